@@ -1,0 +1,66 @@
+"""What one drone knows of itself and of its peers, in the camera frame.
+
+These are the plain values that cross every boundary of the project: the planner reads them,
+the MQTT bus carries them (``flight._wire`` encodes them), the simulator and the runner make
+them. Positions and velocities are in the camera frame of the paper (metres, m/s): origin at
+the camera's optical centre, +y along the optical axis, +x right, +z up.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+
+class Mode(enum.StrEnum):
+    """What a drone is doing.
+
+    The planner emits CRUISE, DETOUR, WAIT, ARRIVED and HOLD. The runner adds the phases around
+    the planned flight (TAKEOFF, LANDING, LANDED) so that peers see them on the bus.
+    """
+
+    CRUISE = "CRUISE"  # straight line to the destination
+    DETOUR = "DETOUR"  # moving around a no-entry area
+    WAIT = "WAIT"  # stopped, waiting for the opponent to clear the path
+    ARRIVED = "ARRIVED"  # at the destination
+    HOLD = "HOLD"  # hovering for safety (overlap resolution pending, stale peer, no data)
+    TAKEOFF = "TAKEOFF"
+    LANDING = "LANDING"
+    LANDED = "LANDED"
+
+
+PLANNER_MODES = frozenset({Mode.CRUISE, Mode.DETOUR, Mode.WAIT, Mode.ARRIVED, Mode.HOLD})
+
+
+@dataclass(frozen=True, slots=True)
+class DroneState:
+    """One drone's published state.
+
+    ``stamp`` is the sender's wall-clock time (seconds since the epoch, GNSS-disciplined on a
+    real drone) at which ``position`` was measured; ``seq`` increases by one per publication.
+    ``online`` is False once the drone's last will (or a clean goodbye) says it left.
+    """
+
+    drone_id: int
+    seq: int
+    stamp: float
+    position: Vec3
+    velocity: Vec3
+    destination: Vec3
+    mode: Mode
+    online: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Peer:
+    """A peer's latest state as the receiving drone sees it.
+
+    ``age_s`` is how old that state is by the receiver's own clock (time since it arrived plus
+    nothing else: clocks of different drones are never compared). The planner treats a peer
+    whose age exceeds its staleness threshold conservatively.
+    """
+
+    state: DroneState
+    age_s: float = 0.0

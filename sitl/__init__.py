@@ -1,0 +1,1 @@
+"""Headless software-in-the-loop vehicles: PX4 SITL instances or the built-in stand-in."""
