@@ -1,0 +1,395 @@
+"""The MQTT wire format of the swarm's shared state: topics and payloads, version 1.
+
+This module is the one place that knows how a :class:`flight.DroneState` looks on the wire; the
+sending and the receiving end both use it. Nothing here touches a socket or a clock.
+
+Topics (``<prefix>`` defaults to ``vlc/<swarm>``, the swarm defaults to ``default``)::
+
+    <prefix>/drones/<id>/state    retained, QoS 0: the drone's latest state
+    <prefix>/drones/<id>/status   retained, QoS 1: online/offline marker, also the last will
+
+Payloads are UTF-8 JSON objects of at most :data:`MAX_PAYLOAD_BYTES` bytes::
+
+    {"v":1,"kind":"state","id":1,"session":"3f9a0c1d2e4b5a69","seq":42,
+     "stamp":1765432100.125,"pos":[1.0,5.0,4.0],"vel":[0.0,0.5,0.0],
+     "dest":[3.0,5.0,4.0],"mode":"CRUISE","online":true}
+    {"v":1,"kind":"status","id":1,"session":"3f9a0c1d2e4b5a69","stamp":1765432090.0,
+     "online":false}
+
+``session`` names one run of a sender (chosen at random when its bus is made), so that a peer
+that restarts and counts ``seq`` from 0 again is told apart from a replay of old messages.
+Decoding is strict: every refusal raises :class:`WireError` with a :class:`DropReason` and a
+sentence naming the offending value; no other exception leaves :func:`decode`.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import re
+import secrets
+from dataclasses import dataclass
+from typing import Any, Final, Literal
+
+from flight._state import DroneState, Mode, Vec3
+
+WIRE_VERSION: Final = 1
+"""Version of the payload format; a receiver drops every other version."""
+
+MAX_PAYLOAD_BYTES: Final = 1024
+"""Largest payload accepted (a version-1 state is about 250 bytes)."""
+
+MIN_DRONE_ID: Final = 1
+MAX_DRONE_ID: Final = 255
+"""Drone ids are MAVLink system ids, 1 to 255."""
+
+MAX_SEQ: Final = 2**53 - 1
+"""Largest sequence number: the largest integer every JSON reader holds exactly."""
+
+DEFAULT_SWARM: Final = "default"
+
+_SESSION_RE: Final = re.compile(r"[0-9A-Za-z_-]{1,32}")
+_ID_RE: Final = re.compile(r"[1-9][0-9]{0,2}")
+_STATE_KEYS: Final = frozenset(
+    {"v", "kind", "id", "session", "seq", "stamp", "pos", "vel", "dest", "mode", "online"}
+)
+_STATUS_KEYS: Final = frozenset({"v", "kind", "id", "session", "stamp", "online"})
+_MODES: Final = ", ".join(m.value for m in Mode)
+
+TopicKind = Literal["state", "status"]
+
+
+class DropReason(enum.StrEnum):
+    """Why a received message was refused (one counter per reason in ``BusStats``)."""
+
+    OVERSIZED = "oversized"  # longer than MAX_PAYLOAD_BYTES
+    MALFORMED = "malformed"  # not UTF-8 JSON, not an object, a field missing/extra/mistyped
+    NON_FINITE = "non_finite"  # NaN or an infinity in a number
+    VERSION = "version"  # a payload version other than WIRE_VERSION
+    ID_MISMATCH = "id_mismatch"  # the payload's drone id is not the one in its topic
+    BAD_TOPIC = "bad_topic"  # a topic outside the grammar above
+    STALE_SEQ = "stale_seq"  # an old or duplicate sequence number of a known session
+
+
+class WireError(ValueError):
+    """A payload, topic or value that the wire format refuses; ``reason`` says which rule."""
+
+    def __init__(self, reason: DropReason, detail: str) -> None:
+        super().__init__(f"{reason.value}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True, slots=True)
+class StateMessage:
+    """A decoded state payload: the drone's state and the run (session) that sent it."""
+
+    state: DroneState
+    session: str
+
+
+@dataclass(frozen=True, slots=True)
+class StatusMessage:
+    """A decoded status payload: a drone's run says it is online, or its will says offline.
+
+    ``stamp`` is the sender's clock when the marker was made; a last will is made at connect
+    time, so its stamp is older than every state the same run publishes afterwards.
+    """
+
+    drone_id: int
+    session: str
+    stamp: float
+    online: bool
+
+
+# --- topics --------------------------------------------------------------------------------
+
+
+def _check_topic_level(name: str, value: str) -> None:
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{name} must be a non-empty string, got {value!r}")
+    bad = set(value) & {"/", "+", "#", "\x00"}
+    if bad:
+        raise ValueError(
+            f"{name} {value!r} may not contain {''.join(sorted(bad))!r} "
+            "(one MQTT topic level, no wildcards)"
+        )
+
+
+def default_prefix(swarm: str = DEFAULT_SWARM) -> str:
+    """The topic prefix of a swarm: ``vlc/<swarm>``."""
+    _check_topic_level("swarm name", swarm)
+    return f"vlc/{swarm}"
+
+
+def check_prefix(prefix: str) -> str:
+    """Return ``prefix`` if it is a valid topic prefix, else raise ValueError saying why."""
+    if not isinstance(prefix, str) or not prefix:
+        raise ValueError(f"topic prefix must be a non-empty string, got {prefix!r}")
+    if prefix.startswith("/") or prefix.endswith("/") or "//" in prefix:
+        raise ValueError(
+            f"topic prefix {prefix!r} must not start or end with '/' nor hold an empty level"
+        )
+    bad = set(prefix) & {"+", "#", "\x00"}
+    if bad:
+        raise ValueError(f"topic prefix {prefix!r} may not contain {''.join(sorted(bad))!r}")
+    if len(prefix.encode()) > 200:
+        raise ValueError(f"topic prefix {prefix!r} is longer than 200 bytes")
+    return prefix
+
+
+def check_drone_id(drone_id: object) -> int:
+    """Return ``drone_id`` if it is an int in 1..255, else raise ValueError naming it."""
+    if (
+        isinstance(drone_id, bool)
+        or not isinstance(drone_id, int)
+        or not MIN_DRONE_ID <= drone_id <= MAX_DRONE_ID
+    ):
+        raise ValueError(
+            f"drone id must be an integer from {MIN_DRONE_ID} to {MAX_DRONE_ID} "
+            f"(a MAVLink system id), got {drone_id!r}"
+        )
+    return drone_id
+
+
+def topic(prefix: str, drone_id: int, kind: TopicKind) -> str:
+    """The topic on which drone ``drone_id`` publishes its ``kind`` messages."""
+    return f"{prefix}/drones/{check_drone_id(drone_id)}/{kind}"
+
+
+def subscriptions(prefix: str) -> tuple[str, str]:
+    """The two topic filters a receiver subscribes to (every drone's state and status)."""
+    return f"{prefix}/drones/+/state", f"{prefix}/drones/+/status"
+
+
+def parse_topic(prefix: str, name: str) -> tuple[int, TopicKind]:
+    """Split a received topic into (drone id, kind); raise WireError(BAD_TOPIC) otherwise."""
+    head = f"{prefix}/drones/"
+    if not name.startswith(head):
+        raise WireError(DropReason.BAD_TOPIC, f"topic {name!r} is not under {head!r}")
+    rest = name[len(head) :].split("/")
+    if len(rest) != 2 or rest[1] not in ("state", "status"):
+        raise WireError(
+            DropReason.BAD_TOPIC, f"topic {name!r} is not {head}<id>/state or {head}<id>/status"
+        )
+    # Only the canonical spelling: "01" or "+1" would let two topics name one drone.
+    if not _ID_RE.fullmatch(rest[0]) or not MIN_DRONE_ID <= int(rest[0]) <= MAX_DRONE_ID:
+        raise WireError(
+            DropReason.BAD_TOPIC,
+            f"drone id {rest[0]!r} in topic {name!r} is not a decimal integer from "
+            f"{MIN_DRONE_ID} to {MAX_DRONE_ID}",
+        )
+    kind: TopicKind = "state" if rest[1] == "state" else "status"
+    return int(rest[0]), kind
+
+
+# --- sessions ------------------------------------------------------------------------------
+
+
+def new_session_id() -> str:
+    """A fresh random name for one run of a sender (64 bits, hex)."""
+    return secrets.token_hex(8)
+
+
+def _check_session(session: object) -> str:
+    if not isinstance(session, str) or not _SESSION_RE.fullmatch(session):
+        raise WireError(
+            DropReason.MALFORMED,
+            f"session must be 1 to 32 characters of [0-9A-Za-z_-], got {session!r}",
+        )
+    return session
+
+
+# --- encoding ------------------------------------------------------------------------------
+
+
+def _finite(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise WireError(DropReason.MALFORMED, f"{name} must be a number, got {value!r}")
+    try:
+        as_float = float(value)
+    except OverflowError:
+        raise WireError(DropReason.NON_FINITE, f"{name} is too large: {value!r}") from None
+    if not math.isfinite(as_float):
+        raise WireError(DropReason.NON_FINITE, f"{name} must be finite, got {value!r}")
+    return as_float
+
+
+def _vec3(name: str, value: object) -> Vec3:
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise WireError(DropReason.MALFORMED, f"{name} must be a list of 3 numbers, got {value!r}")
+    return (
+        _finite(f"{name}[0]", value[0]),
+        _finite(f"{name}[1]", value[1]),
+        _finite(f"{name}[2]", value[2]),
+    )
+
+
+def _seq(value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEQ:
+        raise WireError(
+            DropReason.MALFORMED, f"seq must be an integer from 0 to {MAX_SEQ}, got {value!r}"
+        )
+    return value
+
+
+def _stamp(value: object) -> float:
+    stamp = _finite("stamp", value)
+    if stamp < 0.0:
+        raise WireError(DropReason.MALFORMED, f"stamp must be >= 0 (seconds), got {value!r}")
+    return stamp
+
+
+def _mode(value: object) -> Mode:
+    if isinstance(value, str):
+        try:
+            return Mode(value)
+        except ValueError:
+            pass
+    raise WireError(DropReason.MALFORMED, f"mode must be one of {_MODES}, got {value!r}")
+
+
+def _wire_id(value: object) -> int:
+    try:
+        return check_drone_id(value)
+    except ValueError as exc:
+        raise WireError(DropReason.MALFORMED, str(exc)) from None
+
+
+def _dump(obj: dict[str, Any]) -> bytes:
+    payload = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(
+            DropReason.OVERSIZED,
+            f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES} bytes",
+        )
+    return payload
+
+
+def encode_state(state: DroneState, session: str) -> bytes:
+    """The payload of ``state`` sent by run ``session``; WireError if a value is invalid."""
+    if not isinstance(state.online, bool):
+        raise WireError(DropReason.MALFORMED, f"online must be a bool, got {state.online!r}")
+    return _dump(
+        {
+            "v": WIRE_VERSION,
+            "kind": "state",
+            "id": _wire_id(state.drone_id),
+            "session": _check_session(session),
+            "seq": _seq(state.seq),
+            "stamp": _stamp(state.stamp),
+            "pos": list(_vec3("position", state.position)),
+            "vel": list(_vec3("velocity", state.velocity)),
+            "dest": list(_vec3("destination", state.destination)),
+            "mode": _mode(state.mode).value,
+            "online": state.online,
+        }
+    )
+
+
+def encode_status(drone_id: int, session: str, stamp: float, *, online: bool) -> bytes:
+    """The payload of a status marker (``online=False`` is the last will)."""
+    return _dump(
+        {
+            "v": WIRE_VERSION,
+            "kind": "status",
+            "id": _wire_id(drone_id),
+            "session": _check_session(session),
+            "stamp": _stamp(stamp),
+            "online": bool(online),
+        }
+    )
+
+
+# --- decoding ------------------------------------------------------------------------------
+
+
+def _refuse_constant(name: str) -> float:
+    raise WireError(DropReason.NON_FINITE, f"JSON constant {name} is not a finite number")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    obj: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in obj:
+            raise WireError(DropReason.MALFORMED, f"key {key!r} appears twice")
+        obj[key] = value
+    return obj
+
+
+def _check_keys(obj: dict[str, Any], expected: frozenset[str], kind: str) -> None:
+    missing = expected - obj.keys()
+    extra = obj.keys() - expected
+    if missing or extra:
+        parts = []
+        if missing:
+            parts.append(f"missing {sorted(missing)}")
+        if extra:
+            parts.append(f"unknown {sorted(extra)}")
+        raise WireError(DropReason.MALFORMED, f"{kind} payload: {', '.join(parts)}")
+
+
+def decode(payload: bytes) -> StateMessage | StatusMessage:
+    """Decode one payload; raise WireError (only) with the reason it is refused."""
+    if not isinstance(payload, bytes | bytearray):
+        raise WireError(
+            DropReason.MALFORMED, f"payload must be bytes, got {type(payload).__name__}"
+        )
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(
+            DropReason.OVERSIZED,
+            f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES} bytes",
+        )
+    try:
+        text = bytes(payload).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise WireError(DropReason.MALFORMED, f"payload is not UTF-8: {exc.reason}") from None
+    try:
+        obj = json.loads(text, parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
+    except WireError:
+        raise
+    except (ValueError, RecursionError) as exc:
+        # RecursionError: 1 KiB of "[[[[" nests deeper than the parser's recursion limit.
+        raise WireError(DropReason.MALFORMED, f"payload is not JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise WireError(
+            DropReason.MALFORMED, f"payload must be a JSON object, got {type(obj).__name__}"
+        )
+    # The version is judged first so that a future format is counted as a version mismatch,
+    # not as malformed, whatever else it changed.
+    if "v" not in obj:
+        raise WireError(DropReason.MALFORMED, "payload has no version field 'v'")
+    version = obj["v"]
+    if version != WIRE_VERSION or isinstance(version, bool) or not isinstance(version, int):
+        raise WireError(DropReason.VERSION, f"payload version {version!r} is not {WIRE_VERSION}")
+    kind = obj.get("kind")
+    if kind == "state":
+        _check_keys(obj, _STATE_KEYS, "state")
+        session = _check_session(obj["session"])
+        online = obj["online"]
+        if not isinstance(online, bool):
+            raise WireError(DropReason.MALFORMED, f"online must be true or false, got {online!r}")
+        state = DroneState(
+            drone_id=_wire_id(obj["id"]),
+            seq=_seq(obj["seq"]),
+            stamp=_stamp(obj["stamp"]),
+            position=_vec3("pos", obj["pos"]),
+            velocity=_vec3("vel", obj["vel"]),
+            destination=_vec3("dest", obj["dest"]),
+            mode=_mode(obj["mode"]),
+            online=online,
+        )
+        return StateMessage(state=state, session=session)
+    if kind == "status":
+        _check_keys(obj, _STATUS_KEYS, "status")
+        online = obj["online"]
+        if not isinstance(online, bool):
+            raise WireError(DropReason.MALFORMED, f"online must be true or false, got {online!r}")
+        return StatusMessage(
+            drone_id=_wire_id(obj["id"]),
+            session=_check_session(obj["session"]),
+            stamp=_stamp(obj["stamp"]),
+            online=online,
+        )
+    raise WireError(DropReason.MALFORMED, f"kind must be 'state' or 'status', got {kind!r}")

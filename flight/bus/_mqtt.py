@@ -1,0 +1,346 @@
+"""The MQTT backend, on aiomqtt: a background task that connects, reconnects with backoff,
+receives every peer's messages and sends this drone's latest state."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+
+from flight._state import DroneState
+from flight._wire import DEFAULT_SWARM, encode_status, subscriptions
+from flight.bus._base import Clock, StateBus
+from flight.bus._config import BrokerConfig
+
+_log = logging.getLogger(__name__)
+
+
+def backoff_delay(attempt: int, initial_s: float, max_s: float, rng: random.Random) -> float:
+    """Seconds to wait before reconnection attempt ``attempt`` (0 for the first retry).
+
+    Exponential, capped at ``max_s``, with "equal jitter" (half fixed, half random) so that
+    a swarm that lost its broker together does not hammer it together when it returns.
+    """
+    ceiling = min(max_s, initial_s * 2.0 ** min(attempt, 30))
+    return ceiling / 2.0 + rng.uniform(0.0, ceiling / 2.0)
+
+
+class MqttStateBus(StateBus):
+    """The state bus over an MQTT broker (Mosquitto in this project).
+
+    ``publish`` puts the state in a one-slot outbox and returns; a sender task writes it.
+    A state still unsent when a newer one arrives is replaced (``stats.publish_replaced``);
+    one that waited longer than ``publish_max_age_s`` (a link that was down) is discarded
+    (``stats.publish_expired``) so that peers never receive an old position as a live one.
+
+    ``connected`` turns False when the connection drops, and also when our own last state
+    has not come back from the broker within ``echo_timeout_s``: a broker that went silent
+    without closing the socket is noticed in that time, not after MQTT keepalive.
+    """
+
+    def __init__(
+        self,
+        drone_id: int,
+        host: str = "127.0.0.1",
+        port: int = 1883,
+        *,
+        swarm: str = DEFAULT_SWARM,
+        prefix: str | None = None,
+        username: str | None = None,
+        password: str | None = None,
+        tls: bool = False,
+        tls_ca: str | Path | None = None,
+        keepalive_s: int = 2,
+        connect_timeout_s: float = 2.0,
+        publish_timeout_s: float = 0.2,
+        publish_max_age_s: float = 0.2,
+        echo_timeout_s: float = 0.5,
+        backoff_initial_s: float = 0.1,
+        backoff_max_s: float = 2.0,
+        clock: Clock = time.monotonic,
+        wall_clock: Clock = time.time,
+        on_state: Callable[[DroneState], None] | None = None,
+        rng: random.Random | None = None,
+    ) -> None:
+        super().__init__(
+            drone_id,
+            swarm=swarm,
+            prefix=prefix,
+            clock=clock,
+            wall_clock=wall_clock,
+            on_state=on_state,
+        )
+        if not isinstance(port, int) or isinstance(port, bool) or not 1 <= port <= 65535:
+            raise ValueError(f"broker port must be an integer from 1 to 65535, got {port!r}")
+        if not host:
+            raise ValueError(f"broker host must be a non-empty string, got {host!r}")
+        if password is not None and username is None:
+            raise ValueError("a broker password needs a user name")
+        if isinstance(keepalive_s, bool) or not isinstance(keepalive_s, int) or keepalive_s < 1:
+            raise ValueError(f"keepalive_s must be an integer >= 1 (MQTT), got {keepalive_s!r}")
+        for name, value in (
+            ("connect_timeout_s", connect_timeout_s),
+            ("publish_timeout_s", publish_timeout_s),
+            ("publish_max_age_s", publish_max_age_s),
+            ("echo_timeout_s", echo_timeout_s),
+            ("backoff_initial_s", backoff_initial_s),
+            ("backoff_max_s", backoff_max_s),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        if backoff_max_s < backoff_initial_s:
+            raise ValueError(
+                f"backoff_max_s ({backoff_max_s}) must be >= backoff_initial_s "
+                f"({backoff_initial_s})"
+            )
+        self.host = host
+        self.port = port
+        self._username = username
+        self._password = password
+        self._tls = tls or tls_ca is not None
+        self._tls_ca = None if tls_ca is None else str(tls_ca)
+        self._keepalive_s = keepalive_s
+        self._connect_timeout_s = float(connect_timeout_s)
+        self._publish_timeout_s = float(publish_timeout_s)
+        self._publish_max_age_s = float(publish_max_age_s)
+        self._echo_timeout_s = float(echo_timeout_s)
+        self._backoff_initial_s = float(backoff_initial_s)
+        self._backoff_max_s = float(backoff_max_s)
+        self._rng = rng or random.Random()
+
+        self._outbox: tuple[bytes, int, float] | None = None
+        self._outbox_ready = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._leave = False
+        self._task: asyncio.Task[None] | None = None
+        self._session_up = False
+        # (seq, monotonic time) of the oldest state sent whose echo has not come back.
+        self._unechoed: tuple[int, float] | None = None
+
+    @classmethod
+    def from_config(cls, drone_id: int, config: BrokerConfig, **kwargs: Any) -> MqttStateBus:
+        """A bus for the broker of a :class:`BrokerConfig` (``flight run``'s options)."""
+        return cls(
+            drone_id,
+            config.host,
+            config.port,
+            prefix=config.prefix,
+            username=config.username,
+            password=config.password,
+            tls=config.tls,
+            tls_ca=config.tls_ca,
+            **kwargs,
+        )
+
+    def describe(self) -> str:
+        scheme = "mqtts" if self._tls else "mqtt"
+        return f"{scheme}://{self.host}:{self.port}"
+
+    @property
+    def connected(self) -> bool:
+        if not self._session_up:
+            return False
+        unechoed = self._unechoed
+        return unechoed is None or self._clock() - unechoed[1] <= self._echo_timeout_s
+
+    async def start(self) -> None:
+        if self._task is not None:
+            raise RuntimeError("this bus was already started")
+        self._task = asyncio.get_running_loop().create_task(
+            self._run(), name=f"mqtt-state-bus-{self.drone_id}"
+        )
+
+    async def publish(self, state: DroneState) -> None:
+        payload = self._encode_own(state)
+        if self._outbox is not None:
+            self.stats.publish_replaced += 1
+        self._outbox = (payload, state.seq, self._clock())
+        self._outbox_ready.set()
+
+    async def close(self, *, leave: bool = False) -> None:
+        task = self._task
+        if task is None or task.done():
+            return
+        self._leave = leave
+        self._stop.set()
+        try:
+            # The goodbye is bounded by the publish and disconnect timeouts inside _run; the
+            # extra margin only guards against a wedged executor thread.
+            await asyncio.wait_for(asyncio.shield(task), 3 * self._connect_timeout_s + 1.0)
+        except TimeoutError:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    # --- the connection task ---------------------------------------------------------------
+
+    def _client(self) -> aiomqtt.Client:
+        will = aiomqtt.Will(
+            self.status_topic,
+            encode_status(self.drone_id, self.session, self._wall_clock(), online=False),
+            qos=1,
+            retain=True,
+        )
+        return aiomqtt.Client(
+            self.host,
+            self.port,
+            username=self._username,
+            password=self._password,
+            # Unique per run: a second process given the same drone id must not kick this
+            # one off the broker (and fire its will) in an endless takeover loop.
+            identifier=f"vlc-{self.drone_id}-{self.session}",
+            will=will,
+            clean_session=True,
+            keepalive=self._keepalive_s,
+            timeout=self._connect_timeout_s,
+            tls_params=aiomqtt.TLSParameters(ca_certs=self._tls_ca) if self._tls else None,
+            max_queued_incoming_messages=10_000,
+        )
+
+    async def _run(self) -> None:
+        attempt = 0
+        ever_connected = False
+        while not self._stop.is_set():
+            lost = False
+            try:
+                async with self._client() as client:
+                    await client.subscribe(
+                        [(name, 1) for name in subscriptions(self.prefix)],
+                        timeout=self._connect_timeout_s,
+                    )
+                    await client.publish(
+                        self.status_topic,
+                        encode_status(self.drone_id, self.session, self._wall_clock(), online=True),
+                        qos=1,
+                        retain=True,
+                        timeout=self._connect_timeout_s,
+                    )
+                    self.stats.connects += 1
+                    if ever_connected:
+                        self.stats.reconnects += 1
+                    ever_connected = True
+                    attempt = 0
+                    self._last_error = None
+                    self._unechoed = None
+                    self._session_up = True
+                    self._link_up.set()
+                    _log.info("drone %d connected to %s", self.drone_id, self.describe())
+                    lost = True
+                    await self._serve(client)
+                    lost = False
+                    await self._goodbye(client)
+            except aiomqtt.MqttError as exc:
+                self._last_error = str(exc) or type(exc).__name__
+                if lost:
+                    self.stats.disconnects += 1
+                    _log.warning("drone %d lost the broker: %s", self.drone_id, self._last_error)
+                else:
+                    self.stats.connect_failures += 1
+                    _log.info(
+                        "drone %d cannot connect to %s: %s",
+                        self.drone_id,
+                        self.describe(),
+                        self._last_error,
+                    )
+            finally:
+                self._session_up = False
+                self._link_up.clear()
+            if self._stop.is_set():
+                break
+            delay = backoff_delay(attempt, self._backoff_initial_s, self._backoff_max_s, self._rng)
+            attempt += 1
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), delay)
+
+    async def _serve(self, client: aiomqtt.Client) -> None:
+        """Receive and send until the link fails (MqttError) or close() is called (returns)."""
+        receiver = asyncio.ensure_future(self._receive_loop(client))
+        sender = asyncio.ensure_future(self._send_loop(client))
+        stopper = asyncio.ensure_future(self._stop.wait())
+        tasks = {receiver, sender, stopper}
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+        for task in (receiver, sender):
+            if task in done:
+                failure = task.exception()
+                if failure is not None:
+                    raise failure
+        if stopper not in done:
+            raise aiomqtt.MqttError("message stream ended")
+
+    async def _receive_loop(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            payload = message.payload
+            self._receive(
+                message.topic.value,
+                payload if isinstance(payload, bytes) else b"\xff",
+                retained=bool(message.retain),
+            )
+
+    async def _send_loop(self, client: aiomqtt.Client) -> None:
+        while True:
+            await self._outbox_ready.wait()
+            self._outbox_ready.clear()
+            item, self._outbox = self._outbox, None
+            if item is None:
+                continue
+            payload, seq, queued_at = item
+            if self._clock() - queued_at > self._publish_max_age_s:
+                self.stats.publish_expired += 1
+                continue
+            try:
+                await client.publish(
+                    self.state_topic,
+                    payload,
+                    qos=0,
+                    retain=True,
+                    timeout=self._publish_timeout_s,
+                )
+            except aiomqtt.MqttError as exc:
+                self.stats.publish_failed += 1
+                _log.warning("drone %d could not publish seq %d: %s", self.drone_id, seq, exc)
+                continue
+            self.stats.sent += 1
+            if self._unechoed is None:
+                self._unechoed = (seq, self._clock())
+
+    def _own_echo(self, seq: int) -> None:
+        super()._own_echo(seq)
+        unechoed = self._unechoed
+        if unechoed is not None and seq >= unechoed[0]:
+            self._unechoed = None
+
+    async def _goodbye(self, client: aiomqtt.Client) -> None:
+        """Leave the shared picture cleanly (no will is fired by a clean DISCONNECT)."""
+        try:
+            if self._leave:
+                # An empty retained payload deletes the retained message: late joiners will
+                # not see this drone at all, and current peers forget it.
+                await client.publish(
+                    self.status_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
+                )
+                await client.publish(
+                    self.state_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
+                )
+            else:
+                await client.publish(
+                    self.status_topic,
+                    encode_status(self.drone_id, self.session, self._wall_clock(), online=False),
+                    qos=1,
+                    retain=True,
+                    timeout=self._connect_timeout_s,
+                )
+        except aiomqtt.MqttError as exc:
+            _log.warning("drone %d could not say goodbye: %s", self.drone_id, exc)

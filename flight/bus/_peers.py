@@ -1,0 +1,246 @@
+"""What a receiving drone believes about its peers, fed with raw (topic, payload) messages.
+
+Both backends hand every received message to one :class:`PeerTable`, so that the MQTT bus and
+the virtual bus refuse, count and age messages by the very same rules.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from flight._state import DroneState, Peer
+from flight._wire import (
+    DropReason,
+    StateMessage,
+    StatusMessage,
+    WireError,
+    decode,
+    parse_topic,
+)
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(slots=True)
+class BusStats:
+    """Counters of one bus since it was made. Every dropped message is counted once."""
+
+    received: int = 0
+    """Peer states accepted (live or retained)."""
+    retained_received: int = 0
+    """Of those, retained replays carrying a state newer than the one held (aged as unknown)."""
+    retained_replays: int = 0
+    """Retained replays of a state already held, ignored without touching its age."""
+    status_received: int = 0
+    """Online/offline markers accepted (including last wills)."""
+    peers_left: int = 0
+    """Peers removed by an empty retained payload (a clean ``close(leave=True)``)."""
+    dropped_malformed: int = 0
+    dropped_oversized: int = 0
+    dropped_non_finite: int = 0
+    dropped_version: int = 0
+    dropped_id_mismatch: int = 0
+    dropped_bad_topic: int = 0
+    dropped_stale_seq: int = 0
+    own_echoes: int = 0
+    """Our own messages coming back from the broker (ignored as peers; prove the link)."""
+    duplicate_id_seen: int = 0
+    """Live messages on our own topic from another run: two drones share our id."""
+    published: int = 0
+    """States handed to ``publish``."""
+    sent: int = 0
+    """States written to the broker."""
+    publish_replaced: int = 0
+    """States replaced by a newer one before they could be sent (drop-oldest)."""
+    publish_expired: int = 0
+    """States discarded unsent because they waited longer than the bus's publish age limit."""
+    publish_failed: int = 0
+    """Sends that raised or timed out."""
+    connects: int = 0
+    """Successful connections to the broker (the first one included)."""
+    reconnects: int = 0
+    """Successful connections after a lost one."""
+    connect_failures: int = 0
+    """Connection attempts that failed (refused, timed out, not authorised...)."""
+    disconnects: int = 0
+    """Connections lost (not counting a clean close)."""
+
+    def count_drop(self, reason: DropReason) -> None:
+        field = f"dropped_{reason.value}"
+        setattr(self, field, getattr(self, field) + 1)
+
+    @property
+    def dropped(self) -> int:
+        """All dropped incoming messages, whatever the reason."""
+        return sum(getattr(self, f"dropped_{reason.value}") for reason in DropReason)
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(slots=True)
+class _Record:
+    state: DroneState | None = None
+    session: str | None = None
+    received_at: float = -math.inf
+    status: StatusMessage | None = None
+
+
+class PeerTable:
+    """The latest state of every peer, aged by the receiver's monotonic clock.
+
+    Rules (docs/mqtt.md explains why):
+
+    * a state of a known run (same session) is accepted only if its seq is higher than the
+      one held; a new session (the peer restarted) is always accepted;
+    * a retained replay never makes a state fresh: a newer one is kept with an infinite age
+      (its position is known, its age is not), an already held one is ignored;
+    * a peer is offline when its latest status says so and that status belongs to the
+      state's run or is newer than it; it stays in :meth:`peers` at its last position;
+    * an empty payload on the state topic (the MQTT way to clear a retained message) means
+      the peer left the swarm: it is forgotten.
+    """
+
+    def __init__(
+        self,
+        own_id: int,
+        own_session: str,
+        prefix: str,
+        stats: BusStats,
+        *,
+        on_state: Callable[[DroneState], None] | None = None,
+        on_own_echo: Callable[[int], None] | None = None,
+    ) -> None:
+        self._own_id = own_id
+        self._own_session = own_session
+        self._prefix = prefix
+        self._stats = stats
+        self._on_state = on_state
+        self._on_own_echo = on_own_echo
+        self._records: dict[int, _Record] = {}
+
+    def handle(self, topic: str, payload: bytes, *, retained: bool, now: float) -> None:
+        """Take one received message; never raises for anything a peer can send."""
+        try:
+            drone_id, kind = parse_topic(self._prefix, topic)
+        except WireError as exc:
+            self._drop(exc, topic)
+            return
+        if not payload:
+            if drone_id != self._own_id:
+                self._clear(drone_id, kind)
+            return
+        try:
+            message = decode(payload)
+        except WireError as exc:
+            self._drop(exc, topic)
+            return
+        if isinstance(message, StateMessage):
+            message_id = message.state.drone_id
+        else:
+            message_id = message.drone_id
+        if message_id != drone_id:
+            self._drop(
+                WireError(
+                    DropReason.ID_MISMATCH,
+                    f"payload of drone {message_id} on the topic of drone {drone_id}",
+                ),
+                topic,
+            )
+            return
+        message_kind = "state" if isinstance(message, StateMessage) else "status"
+        if message_kind != kind:
+            self._drop(
+                WireError(DropReason.MALFORMED, f"a {message_kind} payload on a {kind} topic"),
+                topic,
+            )
+            return
+        if drone_id == self._own_id:
+            self._own(message, retained=retained)
+        elif isinstance(message, StateMessage):
+            self._state(message, retained=retained, now=now)
+        else:
+            self._status(message)
+
+    def peers(self, now: float) -> list[Peer]:
+        """Every known peer, by drone id; offline peers included (``state.online`` False)."""
+        out: list[Peer] = []
+        for drone_id in sorted(self._records):
+            record = self._records[drone_id]
+            if record.state is None:
+                continue
+            state = record.state
+            if state.online and self._offline_by_status(record):
+                state = dataclasses.replace(state, online=False)
+            out.append(Peer(state=state, age_s=max(0.0, now - record.received_at)))
+        return out
+
+    # --- rules ---------------------------------------------------------------------------
+
+    def _drop(self, exc: WireError, topic: str) -> None:
+        self._stats.count_drop(exc.reason)
+        _log.debug("dropped a message on %r: %s", topic, exc)
+
+    def _own(self, message: StateMessage | StatusMessage, *, retained: bool) -> None:
+        if message.session == self._own_session:
+            self._stats.own_echoes += 1
+            if isinstance(message, StateMessage) and not retained and self._on_own_echo is not None:
+                self._on_own_echo(message.state.seq)
+        elif not retained and not (isinstance(message, StatusMessage) and not message.online):
+            # A retained message or a will on our topic is our own previous run; anything
+            # else live means another running drone was given our id.
+            self._stats.duplicate_id_seen += 1
+            _log.warning(
+                "another sender (session %s) publishes as drone %d: two drones share this id",
+                message.session,
+                self._own_id,
+            )
+
+    def _state(self, message: StateMessage, *, retained: bool, now: float) -> None:
+        record = self._records.setdefault(message.state.drone_id, _Record())
+        held = record.state
+        if held is not None and record.session == message.session and message.state.seq <= held.seq:
+            if retained:
+                self._stats.retained_replays += 1
+            else:
+                self._stats.count_drop(DropReason.STALE_SEQ)
+            return
+        record.state = message.state
+        record.session = message.session
+        # The broker keeps a retained message for as long as it likes: it tells where the
+        # peer was, never when, so it must not pass for a fresh state.
+        record.received_at = -math.inf if retained else now
+        self._stats.received += 1
+        if retained:
+            self._stats.retained_received += 1
+        if self._on_state is not None:
+            self._on_state(message.state)
+
+    def _status(self, message: StatusMessage) -> None:
+        record = self._records.setdefault(message.drone_id, _Record())
+        record.status = message
+        self._stats.status_received += 1
+
+    def _clear(self, drone_id: int, kind: str) -> None:
+        record = self._records.get(drone_id)
+        if record is None:
+            return
+        if kind == "state":
+            if record.state is not None:
+                self._stats.peers_left += 1
+            del self._records[drone_id]
+        else:
+            record.status = None
+
+    @staticmethod
+    def _offline_by_status(record: _Record) -> bool:
+        status = record.status
+        if status is None or status.online or record.state is None:
+            return False
+        # A will is made at connect time, so its stamp precedes that run's states; a marker
+        # of the same run therefore always applies, one of another run only if it is newer.
+        return status.session == record.session or status.stamp >= record.state.stamp
