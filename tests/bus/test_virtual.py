@@ -1,0 +1,339 @@
+"""The receive rules of every bus, driven through the in-process virtual bus with a test clock.
+
+These are the rules the runner depends on: ages by the receiver's clock, stale and duplicate
+messages dropped, restarts accepted, offline peers kept as obstacles, outages that never make
+an old state look fresh, and bad payloads counted without harm.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import pytest
+
+from flight import DroneState, Mode
+from flight._wire import encode_state, encode_status
+from flight.bus import BrokerUnavailable, StateBus, VirtualBus, VirtualStateBus, WireError
+
+
+class Clock:
+    """A clock the test moves by hand (monotonic and wall time alike)."""
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self.now = start
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += seconds
+
+
+@pytest.fixture
+def clock() -> Clock:
+    return Clock()
+
+
+@pytest.fixture
+def hub() -> VirtualBus:
+    return VirtualBus()
+
+
+def state(
+    drone_id: int,
+    seq: int,
+    *,
+    pos: tuple[float, float, float] = (0.0, 5.0, 3.0),
+    stamp: float | None = None,
+    **changes: Any,
+) -> DroneState:
+    fields: dict[str, Any] = {
+        "drone_id": drone_id,
+        "seq": seq,
+        "stamp": 1_765_000_000.0 + seq * 0.05 if stamp is None else stamp,
+        "position": pos,
+        "velocity": (0.0, 0.0, 0.0),
+        "destination": (3.0, 5.0, 4.0),
+        "mode": Mode.CRUISE,
+    }
+    fields.update(changes)
+    return DroneState(**fields)
+
+
+async def make(hub: VirtualBus, drone_id: int, clock: Clock, **kwargs: Any) -> VirtualStateBus:
+    bus = VirtualStateBus(hub, drone_id, clock=clock, wall_clock=clock, **kwargs)
+    await bus.start()
+    return bus
+
+
+def only_peer(bus: StateBus) -> Any:
+    peers = bus.peers()
+    assert len(peers) == 1, peers
+    return peers[0]
+
+
+async def test_states_are_exchanged_and_own_ones_ignored(hub: VirtualBus, clock: Clock) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, pos=(1.0, 6.0, 3.0)))
+    await b.publish(state(2, 0, pos=(-1.0, 6.0, 3.0)))
+    assert [p.state.drone_id for p in a.peers()] == [2]
+    assert [p.state.drone_id for p in b.peers()] == [1]
+    assert only_peer(b).state.position == (1.0, 6.0, 3.0)
+    assert only_peer(b).age_s == 0.0
+    assert a.stats.own_echoes >= 1 and a.stats.received == 1
+
+
+async def test_age_is_by_the_receivers_clock_not_the_senders_stamp(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, stamp=5.0))  # a sender clock far off from ours
+    clock.advance(0.3)
+    assert only_peer(b).age_s == pytest.approx(0.3)
+    assert b.stale_peers(0.5) == []
+    clock.advance(0.3)
+    assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
+    await a.publish(state(1, 1, stamp=5.05))
+    assert b.stale_peers(0.5) == []
+    assert only_peer(b).age_s == 0.0
+
+
+async def test_old_and_duplicate_seq_are_dropped_and_counted(hub: VirtualBus, clock: Clock) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 5, pos=(1.0, 5.0, 3.0)))
+    clock.advance(0.2)
+    hub.inject(a.state_topic, encode_state(state(1, 5, pos=(9.0, 9.0, 9.0)), a.session))
+    hub.inject(a.state_topic, encode_state(state(1, 4, pos=(9.0, 9.0, 9.0)), a.session))
+    assert b.stats.dropped_stale_seq == 2
+    peer = only_peer(b)
+    assert peer.state.position == (1.0, 5.0, 3.0)
+    assert peer.age_s == pytest.approx(0.2)  # a replay does not refresh the state
+
+
+async def test_a_restarted_peer_counting_from_zero_is_accepted(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    first, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    for seq in range(10):
+        await first.publish(state(1, seq))
+    first.kill()
+    again = await make(hub, 1, clock)
+    await again.publish(state(1, 0, pos=(2.0, 7.0, 3.0)))
+    peer = only_peer(b)
+    assert peer.state.seq == 0 and peer.state.position == (2.0, 7.0, 3.0)
+    assert peer.state.online  # the old run's will does not mark the new run offline
+    assert b.stats.dropped_stale_seq == 0
+
+
+async def test_late_joiner_sees_retained_state_as_of_unknown_age(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a = await make(hub, 1, clock)
+    await a.publish(state(1, 3, pos=(1.0, 6.0, 2.0)))
+    clock.advance(10.0)
+    late = await make(hub, 2, clock)
+    peer = only_peer(late)
+    assert peer.state.position == (1.0, 6.0, 2.0)
+    assert peer.age_s == math.inf  # where it was, not when: never fresh
+    assert [p.state.drone_id for p in late.stale_peers(0.5)] == [1]
+    await a.publish(state(1, 4))
+    assert only_peer(late).age_s == 0.0
+    assert late.stats.retained_received == 1
+
+
+async def test_killed_peer_stays_an_obstacle_at_its_last_position(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, pos=(1.5, 6.0, 3.0)))
+    a.kill()
+    peer = only_peer(b)
+    assert not peer.state.online
+    assert peer.state.position == (1.5, 6.0, 3.0)
+    assert b.stale_peers(0.5) == []  # offline: not waited for, but still in peers()
+    # A drone joining later learns both its last position and that it is offline.
+    late = await make(hub, 3, clock)
+    peer = only_peer(late)
+    assert not peer.state.online and peer.state.position == (1.5, 6.0, 3.0)
+
+
+async def test_an_offline_peer_returns(hub: VirtualBus, clock: Clock) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0))
+    a.kill()
+    clock.advance(1.0)
+    back = await make(hub, 1, clock)
+    # Online again, but only its old position is known: stale, so waited for.
+    assert only_peer(b).state.online
+    assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
+    await back.publish(state(1, 0, stamp=clock.now, pos=(2.0, 6.0, 3.0)))
+    assert only_peer(b).state.position == (2.0, 6.0, 3.0)
+    assert b.stale_peers(0.5) == []
+
+
+async def test_a_late_will_of_an_older_run_does_not_mark_the_new_run_offline(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, stamp=2000.0))
+    old_will = encode_status(1, "0ldrun", 1500.0, online=False)
+    hub.inject(a.status_topic, old_will, retain=True)
+    assert only_peer(b).state.online
+
+
+async def test_an_offline_marker_newer_than_the_state_applies_whatever_its_run(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    # The peer restarted and died again before its first state: its new will is newer.
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, stamp=2000.0))
+    hub.inject(a.status_topic, encode_status(1, "newrun", 2100.0, online=False), retain=True)
+    assert not only_peer(b).state.online
+
+
+async def test_clean_close_keeps_the_drone_as_an_offline_obstacle(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0), mode=Mode.HOLD))
+    await a.close()
+    assert not a.connected
+    peer = only_peer(b)
+    assert not peer.state.online and peer.state.position == (1.0, 5.0, 3.0)
+
+
+async def test_leaving_removes_the_drone_from_the_shared_picture(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, mode=Mode.LANDED))
+    await a.close(leave=True)
+    assert b.peers() == []
+    assert b.stats.peers_left == 1
+    late = await make(hub, 3, clock)
+    assert late.peers() == []
+
+
+async def test_broker_outage_and_return(clock: Clock) -> None:
+    hub = VirtualBus(keep_retained=True)
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0)))
+    hub.stop_broker()
+    assert not a.connected and not b.connected
+    await a.publish(state(1, 1))  # lost with the link, counted
+    assert a.stats.publish_expired == 1
+    clock.advance(2.0)
+    hub.start_broker()
+    assert a.connected and b.connected
+    assert b.stats.reconnects == 1
+    # The retained replay of the state held before the outage does not refresh it.
+    peer = only_peer(b)
+    assert peer.age_s == pytest.approx(2.0)
+    assert b.stats.retained_replays == 1
+    assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
+    await a.publish(state(1, 2))
+    assert b.stale_peers(0.5) == []
+
+
+async def test_outage_without_persistence_forgets_retained(clock: Clock) -> None:
+    hub = VirtualBus()
+    a = await make(hub, 1, clock)
+    await a.publish(state(1, 0))
+    hub.stop_broker()
+    hub.start_broker()
+    late = await make(hub, 2, clock)
+    assert late.peers() == []
+
+
+async def test_wait_connected_names_the_cause(hub: VirtualBus, clock: Clock) -> None:
+    hub.stop_broker()
+    bus = await make(hub, 1, clock)
+    with pytest.raises(BrokerUnavailable, match="virtual bus within 0.01 s"):
+        await bus.wait_connected(0.01)
+    hub.start_broker()
+    await bus.wait_connected(0.01)
+
+
+def raw_state(**changes: Any) -> bytes:
+    obj = json.loads(encode_state(state(1, 50), "1nject"))
+    obj.update(changes)
+    return json.dumps(obj).encode()
+
+
+@pytest.mark.parametrize(
+    ("topic", "payload", "counter"),
+    [
+        ("vlc/default/drones/1/state", b"{garbage", "dropped_malformed"),
+        ("vlc/default/drones/1/state", b" " * 2000, "dropped_oversized"),
+        ("vlc/default/drones/1/state", raw_state(v=2), "dropped_version"),
+        ("vlc/default/drones/1/state", raw_state(pos=[float("nan"), 0, 0]), "dropped_non_finite"),
+        ("vlc/default/drones/1/state", raw_state(id=7), "dropped_id_mismatch"),
+        ("vlc/default/drones/01/state", raw_state(), "dropped_bad_topic"),
+        ("vlc/default/drones/1/status", raw_state(), "dropped_malformed"),
+    ],
+)
+async def test_bad_payloads_are_dropped_counted_and_harmless(
+    hub: VirtualBus, clock: Clock, topic: str, payload: bytes, counter: str
+) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0)))
+    hub.inject(topic, payload)
+    assert getattr(b.stats, counter) == 1
+    assert b.stats.dropped == 1
+    assert only_peer(b).state.position == (1.0, 5.0, 3.0)
+    await a.publish(state(1, 1, pos=(1.1, 5.0, 3.0)))
+    assert only_peer(b).state.position == (1.1, 5.0, 3.0)
+
+
+async def test_another_drone_with_our_id_is_noticed(hub: VirtualBus, clock: Clock) -> None:
+    a = await make(hub, 1, clock)
+    twin = await make(hub, 1, clock)
+    assert a.stats.duplicate_id_seen == 1  # its online marker
+    await twin.publish(state(1, 0))
+    assert a.stats.duplicate_id_seen == 2
+    assert a.peers() == []
+
+
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        (state(2, 0), "publishes for drone 1"),
+        (state(1, 0, position=(math.nan, 0.0, 0.0)), "position"),
+    ],
+)
+async def test_publish_refuses_what_it_cannot_send(
+    hub: VirtualBus, clock: Clock, bad: DroneState, message: str
+) -> None:
+    a = await make(hub, 1, clock)
+    with pytest.raises(ValueError, match=message):
+        await a.publish(bad)
+
+
+async def test_publish_refuses_a_seq_that_does_not_increase(hub: VirtualBus, clock: Clock) -> None:
+    a = await make(hub, 1, clock)
+    await a.publish(state(1, 4))
+    with pytest.raises(ValueError, match="got 4 after 4"):
+        await a.publish(state(1, 4))
+    with pytest.raises(WireError):
+        await a.publish(state(1, 5, mode="FLYING"))
+
+
+async def test_on_state_sees_every_accepted_state(hub: VirtualBus, clock: Clock) -> None:
+    seen: list[int] = []
+    a = await make(hub, 1, clock)
+    await make(hub, 2, clock, on_state=lambda s: seen.append(s.seq))
+    for seq in range(3):
+        await a.publish(state(1, seq))
+    hub.inject(a.state_topic, encode_state(state(1, 1), a.session))
+    assert seen == [0, 1, 2]
+
+
+async def test_swarms_are_separated_by_prefix(hub: VirtualBus, clock: Clock) -> None:
+    a = await make(hub, 1, clock, swarm="red")
+    b = await make(hub, 2, clock, swarm="blue")
+    c = await make(hub, 3, clock, swarm="red")
+    await a.publish(state(1, 0))
+    assert b.peers() == [] and b.stats.dropped == 0
+    assert [p.state.drone_id for p in c.peers()] == [1]

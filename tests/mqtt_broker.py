@@ -1,0 +1,248 @@
+"""A real Mosquitto broker for tests and benchmarks, on a free loopback port.
+
+``MosquittoBroker`` writes a temporary configuration, starts Debian's ``mosquitto`` in the
+foreground, waits until it accepts TCP connections, and can stop, kill and restart it on the
+same port. The ``mosquitto`` fixture gives a test a fresh anonymous broker; the
+``mosquitto_factory`` fixture starts brokers with a configuration of the test's own (the ACL
+test runs docs/mqtt.md's configuration). Registered for the whole suite in tests/conftest.py.
+
+Mosquitto is a required part of the project (scripts/setup.sh installs it): when it is missing
+the tests fail with a message saying so, they do not skip.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pwd
+import shutil
+import signal
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import pytest
+
+_SEARCH = ("/usr/sbin", "/usr/local/sbin", "/sbin")
+
+
+def mosquitto_binary() -> str:
+    """Path of the ``mosquitto`` executable; RuntimeError naming the fix when there is none."""
+    found = shutil.which("mosquitto")
+    if found:
+        return found
+    for folder in _SEARCH:
+        candidate = Path(folder, "mosquitto")
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return str(candidate)
+    raise RuntimeError(
+        "the Mosquitto broker is not installed (no 'mosquitto' on PATH nor in /usr/sbin); "
+        "install it with: apt-get install mosquitto (scripts/setup.sh does)"
+    )
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+class MosquittoBroker:
+    """One ``mosquitto`` process on ``host:port`` with its config and log under ``workdir``.
+
+    ``config`` is the body of mosquitto.conf without a ``listener`` line; the helper adds the
+    listener, logging to a file, and (when run as root) ``user root`` so that Mosquitto keeps
+    the right to read files the test wrote. Default body: anonymous access, no persistence.
+    """
+
+    def __init__(
+        self,
+        workdir: Path,
+        *,
+        config: str = "allow_anonymous true\npersistence false\n",
+        host: str = "127.0.0.1",
+        port: int | None = None,
+    ) -> None:
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.host = host
+        self._fixed_port = port is not None
+        self.port = port if port is not None else free_port(host)
+        self._body = config
+        self.config_path = self.workdir / "mosquitto.conf"
+        self.log_path = self.workdir / "mosquitto.log"
+        self._process: subprocess.Popen[bytes] | None = None
+        self._log_handle: Any = None
+
+    @property
+    def url(self) -> str:
+        return f"mqtt://{self.host}:{self.port}"
+
+    @property
+    def running(self) -> bool:
+        return self._process is not None and self._process.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
+    def log(self) -> str:
+        """Everything Mosquitto logged so far (all starts of this broker)."""
+        try:
+            return self.log_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def _write_config(self) -> None:
+        lines = [f"listener {self.port} {self.host}"]
+        if os.geteuid() == 0:
+            # Run as root, Mosquitto 2 switches to the 'mosquitto' user, which cannot read
+            # the password and ACL files a test wrote (mode 0600, owned by root).
+            lines.append("user root")
+        else:
+            lines.append(f"user {pwd.getpwuid(os.geteuid()).pw_name}")
+        lines += ["log_dest stderr", "log_type all", "connection_messages true"]
+        self.config_path.write_text("\n".join(lines) + "\n" + self._body)
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Start Mosquitto and return once it accepts connections."""
+        if self.running:
+            raise RuntimeError(f"mosquitto is already running on port {self.port}")
+        binary = mosquitto_binary()
+        for attempt in range(5):
+            self._write_config()
+            self._log_handle = self.log_path.open("ab")
+            self._process = subprocess.Popen(
+                [binary, "-c", str(self.config_path)],
+                stdin=subprocess.DEVNULL,
+                stdout=self._log_handle,
+                stderr=subprocess.STDOUT,
+            )
+            if self._wait_listening(timeout_s):
+                return
+            self._reap()
+            in_use = "Address already in use" in self.log()
+            if in_use and not self._fixed_port and attempt < 4:
+                # Someone took the free port between our probe and Mosquitto's bind.
+                self.port = free_port(self.host)
+                continue
+            if in_use and attempt < 4:
+                time.sleep(0.2)
+                continue
+            break
+        raise RuntimeError(
+            f"mosquitto did not start on {self.host}:{self.port}; its log:\n{self.log()}"
+        )
+
+    def _wait_listening(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._process is None or self._process.poll() is not None:
+                return False
+            try:
+                with socket.create_connection((self.host, self.port), timeout=0.2):
+                    return True
+            except OSError:
+                time.sleep(0.02)
+        return False
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop Mosquitto as an operator would (SIGTERM: it closes every connection)."""
+        self._signal(signal.SIGTERM, timeout_s)
+
+    def kill(self) -> None:
+        """Kill Mosquitto outright (SIGKILL), as a crash or a power cut of the broker."""
+        self._signal(signal.SIGKILL, 5.0)
+
+    def pause(self) -> None:
+        """Freeze Mosquitto (SIGSTOP): sockets stay open, nothing is answered, as a hung broker
+        or a link that silently stopped carrying packets."""
+        if self._process is None or not self.running:
+            raise RuntimeError("mosquitto is not running")
+        self._process.send_signal(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        """Undo :meth:`pause` (SIGCONT)."""
+        if self._process is None:
+            raise RuntimeError("mosquitto is not running")
+        self._process.send_signal(signal.SIGCONT)
+
+    def restart(self, timeout_s: float = 10.0) -> None:
+        """Stop (if running) and start again on the same port."""
+        self.stop()
+        self._fixed_port = True
+        self.start(timeout_s)
+
+    def _signal(self, signum: signal.Signals, timeout_s: float) -> None:
+        process = self._process
+        if process is None:
+            return
+        if process.poll() is None:
+            process.send_signal(signal.SIGCONT)  # a paused broker cannot act on SIGTERM
+            process.send_signal(signum)
+            try:
+                process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(5.0)
+        self._reap()
+
+    def _reap(self) -> None:
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+            self._process.wait(5.0)
+        self._process = None
+        if self._log_handle is not None:
+            self._log_handle.close()
+            self._log_handle = None
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+BrokerFactory = Callable[..., MosquittoBroker]
+
+
+@pytest.fixture
+def mosquitto_factory(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[BrokerFactory]:
+    """Start brokers with a configuration of the test's own; all are stopped afterwards.
+
+    Call it as ``mosquitto_factory(config="...", start=True)``; extra keywords go to
+    :class:`MosquittoBroker`.
+    """
+    brokers: list[MosquittoBroker] = []
+
+    def make(*, start: bool = True, **kwargs: object) -> MosquittoBroker:
+        broker = MosquittoBroker(tmp_path_factory.mktemp("mosquitto"), **kwargs)  # type: ignore[arg-type]
+        brokers.append(broker)
+        if start:
+            broker.start()
+        return broker
+
+    yield make
+    for broker in brokers:
+        with contextlib.suppress(Exception):
+            broker.stop()
+
+
+@pytest.fixture
+def mosquitto(mosquitto_factory: BrokerFactory) -> MosquittoBroker:
+    """A fresh anonymous Mosquitto on a free loopback port, stopped after the test."""
+    return mosquitto_factory()
