@@ -1,0 +1,297 @@
+"""The vehicle link the mission runner flies through: an abstract interface, a module per backend.
+
+A link keeps the vehicle's latest telemetry (position, velocity, mode, ...) up to date in the
+background and offers the few actions a mission needs. Every method is a coroutine that never
+blocks the event loop; errors are :class:`VehicleError` subclasses with a message a field
+operator understands.
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+
+#: PX4 SITL instance k sends to 14540+k; from k = 10 on, every instance sends to 14549.
+PX4_REMOTE_PORT_BASE = 14540
+PX4_LOCAL_PORT_BASE = 14580
+
+
+def default_connection_url(drone_id: int) -> str:
+    """The MAVSDK URL that reaches drone N, numbered from 1 like PX4 SITL instance N-1.
+
+    ``udpin://0.0.0.0:<14540+N-1>`` for drones 1 to 10. From the 11th on, PX4 sends every
+    instance to 14549, so there the link must send first: ``udpout://127.0.0.1:<14580+N-1>``.
+    """
+    if not isinstance(drone_id, int) or not 1 <= drone_id <= 250:
+        raise ValueError(f"drone id {drone_id!r} is not an integer in [1, 250]")
+    k = drone_id - 1
+    if k < 10:
+        return f"udpin://0.0.0.0:{PX4_REMOTE_PORT_BASE + k}"
+    return f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
+
+
+@dataclass(frozen=True)
+class GeodeticFix:
+    """A GNSS position: WGS-84 degrees, metres above mean sea level."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    stamp: float
+    """``time.monotonic()`` when received."""
+
+
+@dataclass(frozen=True)
+class NedVector:
+    """A vector in the vehicle's local north-east-down frame (m or m/s)."""
+
+    north: float
+    east: float
+    down: float
+    stamp: float
+    """``time.monotonic()`` when received."""
+
+
+@dataclass(frozen=True)
+class Health:
+    """What the vehicle says about its readiness (MAVSDK's ``telemetry.health()``)."""
+
+    global_position_ok: bool = False
+    local_position_ok: bool = False
+    home_position_ok: bool = False
+    armable: bool = False
+
+
+@dataclass(frozen=True)
+class FailsafeEvent:
+    """The vehicle left OFFBOARD without being asked: its own failsafe took over."""
+
+    flight_mode: str
+    """The mode it switched to, e.g. ``"HOLD"``."""
+    stamp: float
+    reason: str
+    """The vehicle's last status text, if any."""
+
+    def describe(self) -> str:
+        why = f" (vehicle says: {self.reason})" if self.reason else ""
+        return f"the vehicle left OFFBOARD by itself and is now in {self.flight_mode}{why}"
+
+
+class VehicleError(Exception):
+    """Base of every vehicle-link error; the message is meant for a field operator."""
+
+
+class VehicleNotFound(VehicleError):
+    """No heartbeat from an autopilot within the timeout."""
+
+
+class VehicleRefused(VehicleError):
+    """The vehicle refused an action (arm, takeoff, offboard, hold, land)."""
+
+    def __init__(self, action: str, reason: str) -> None:
+        super().__init__(f"the vehicle refused to {action}: {reason}")
+        self.action = action
+        self.reason = reason
+
+
+class FailsafeTakeover(VehicleError):
+    """The vehicle left OFFBOARD by itself (a failsafe); setpoints are no longer flown."""
+
+    def __init__(self, event: FailsafeEvent) -> None:
+        super().__init__(event.describe())
+        self.event = event
+
+
+FailsafeCallback = Callable[[FailsafeEvent], None]
+
+
+def check_finite(name: str, *values: float | None) -> None:
+    for v in values:
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"{name}: {v!r} is not a finite number")
+
+
+class VehicleLink(abc.ABC):
+    """One vehicle, as the mission runner sees it.
+
+    The telemetry attributes are ``None`` until the first value arrives and are kept up to date
+    by background tasks (one per stream) between :meth:`connect` and :meth:`close`.
+    """
+
+    def __init__(self) -> None:
+        self.position: GeodeticFix | None = None
+        self.velocity_ned: NedVector | None = None
+        self.position_ned: NedVector | None = None
+        self.home: GeodeticFix | None = None
+        self.heading_deg: float | None = None
+        self.armed: bool = False
+        self.in_air: bool = False
+        self.flight_mode: str = "UNKNOWN"
+        self.landed_state: str = "UNKNOWN"
+        self.health: Health = Health()
+        self.last_status_text: str = ""
+        self._waiters: set[asyncio.Event] = set()
+        self._offboard_expected = False
+        self._offboard_seen = False
+        self._failsafe: FailsafeEvent | None = None
+        self._failsafe_callbacks: list[FailsafeCallback] = []
+        self._failsafe_queues: list[asyncio.Queue[FailsafeEvent]] = []
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    async def connect(self, timeout_s: float) -> None:
+        """Open the link and wait for the vehicle's heartbeat; VehicleNotFound after timeout."""
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Stop the telemetry tasks and release the link. Safe to call twice."""
+
+    async def __aenter__(self) -> VehicleLink:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def wait_ready(self, timeout_s: float) -> GeodeticFix:
+        """Wait until the vehicle has a global position and a home position; returns home."""
+        try:
+            await self._wait_for(
+                lambda: (
+                    self.health.global_position_ok
+                    and self.health.home_position_ok
+                    and self.home is not None
+                    and self.position is not None
+                ),
+                timeout_s,
+            )
+        except TimeoutError:
+            missing = [
+                what
+                for what, ok in (
+                    ("a global position", self.health.global_position_ok and self.position),
+                    ("a home position", self.health.home_position_ok and self.home),
+                )
+                if not ok
+            ]
+            raise VehicleError(
+                f"the vehicle reported no {' and no '.join(missing)} within {timeout_s:g} s"
+                " (GNSS fix and estimator ready?)"
+            ) from None
+        assert self.home is not None
+        return self.home
+
+    # -- actions -----------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    async def arm(self) -> None: ...
+
+    @abc.abstractmethod
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        """Take off to ``altitude_m`` above home and return once there (in HOLD)."""
+
+    @abc.abstractmethod
+    async def start_offboard(self) -> None:
+        """Stream zero-velocity setpoints (PX4 refuses offboard without them), then switch."""
+
+    @abc.abstractmethod
+    async def set_velocity_ned(
+        self, north: float, east: float, down: float, yaw_deg: float | None = None
+    ) -> None:
+        """Command a velocity in m/s (NED). Raises FailsafeTakeover once the vehicle left
+        OFFBOARD by itself."""
+
+    @abc.abstractmethod
+    async def set_position_ned(
+        self, north: float, east: float, down: float, yaw_deg: float | None = None
+    ) -> None:
+        """Command a position in the vehicle's local NED frame (metres from its origin)."""
+
+    @abc.abstractmethod
+    async def hold(self) -> None:
+        """Leave offboard cleanly into HOLD (loiter where it is)."""
+
+    @abc.abstractmethod
+    async def land(self) -> None: ...
+
+    async def wait_landed(self, timeout_s: float) -> None:
+        """Wait until the vehicle is on the ground."""
+        try:
+            await self._wait_for(
+                lambda: not self.in_air and self.landed_state != "IN_AIR", timeout_s
+            )
+        except TimeoutError:
+            raise VehicleError(
+                f"the vehicle did not land within {timeout_s:g} s (mode {self.flight_mode})"
+            ) from None
+
+    # -- failsafe notice ---------------------------------------------------------------------
+
+    @property
+    def failsafe(self) -> FailsafeEvent | None:
+        """The failsafe that took the vehicle out of OFFBOARD, if one did."""
+        return self._failsafe
+
+    def on_failsafe(self, callback: FailsafeCallback) -> Callable[[], None]:
+        """Call ``callback`` (in the event loop) when a failsafe takes over; returns an
+        unsubscribe function."""
+        self._failsafe_callbacks.append(callback)
+        return lambda: self._failsafe_callbacks.remove(callback)
+
+    async def failsafes(self) -> AsyncIterator[FailsafeEvent]:
+        """Yield each failsafe takeover as it happens."""
+        queue: asyncio.Queue[FailsafeEvent] = asyncio.Queue()
+        self._failsafe_queues.append(queue)
+        try:
+            while True:
+                yield await queue.get()
+        finally:
+            self._failsafe_queues.remove(queue)
+
+    def _raise_if_failsafe(self) -> None:
+        if self._failsafe is not None:
+            raise FailsafeTakeover(self._failsafe)
+
+    def _expect_offboard(self, expected: bool) -> None:
+        self._offboard_expected = expected
+        self._offboard_seen = False
+        if expected:
+            self._failsafe = None
+
+    def _note_flight_mode(self, mode: str) -> None:
+        """Called by the backend on every flight mode update."""
+        self.flight_mode = mode
+        if not self._offboard_expected:
+            return
+        if mode == "OFFBOARD":
+            self._offboard_seen = True
+        elif self._offboard_seen and self._failsafe is None:
+            event = FailsafeEvent(mode, time.monotonic(), self.last_status_text)
+            self._failsafe = event
+            self._offboard_expected = False
+            for cb in list(self._failsafe_callbacks):
+                cb(event)
+            for q in self._failsafe_queues:
+                q.put_nowait(event)
+
+    # -- waiting -----------------------------------------------------------------------------
+
+    def _notify(self) -> None:
+        """Wake every waiter; the backend calls this after each telemetry update."""
+        for ev in self._waiters:
+            ev.set()
+
+    async def _wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Wait until ``predicate()`` holds; TimeoutError after ``timeout_s``."""
+        async with asyncio.timeout(timeout_s):
+            while not predicate():
+                ev = asyncio.Event()
+                self._waiters.add(ev)
+                try:
+                    await ev.wait()
+                finally:
+                    self._waiters.discard(ev)

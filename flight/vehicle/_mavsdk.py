@@ -1,0 +1,337 @@
+"""The vehicle link over MAVSDK (``mavsdk.asyncio``, the native binding): PX4 or the stand-in.
+
+Each link owns its own :class:`mavsdk.asyncio.Mavsdk` instance and connection, so several
+runners on one machine never share state. MAVSDK's blocking calls already run in the default
+executor inside ``mavsdk.asyncio``; what is left blocking here (destroying the instance) is
+moved there too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import re
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+from flight.vehicle._base import (
+    GeodeticFix,
+    Health,
+    NedVector,
+    VehicleError,
+    VehicleLink,
+    VehicleNotFound,
+    VehicleRefused,
+    check_finite,
+)
+
+log = logging.getLogger(__name__)
+
+_URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
+_SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
+_TAKEOFF_MARGIN_M = 0.3
+
+
+class MavsdkVehicle(VehicleLink):
+    """A vehicle reached through MAVSDK at ``url`` (e.g. ``udpin://0.0.0.0:14540``)."""
+
+    def __init__(self, url: str, *, system_id: int | None = None) -> None:
+        super().__init__()
+        if not isinstance(url, str) or not _URL.match(url):
+            raise ValueError(
+                f"connection URL {url!r} is not a MAVSDK URL such as udpin://0.0.0.0:14540,"
+                " udpout://127.0.0.1:14590 or serial:///dev/ttyUSB0:57600"
+            )
+        self.url = url
+        self.system_id = system_id
+        self._mavsdk: Any = None
+        self._telemetry: Any = None
+        self._action: Any = None
+        self._offboard: Any = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._yaw_deg = 0.0
+        self._closed = False
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def connect(self, timeout_s: float) -> None:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        check_finite("connect timeout", timeout_s)
+        if self._mavsdk is not None:
+            raise VehicleError(f"already connected to {self.url}")
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except MavsdkConnectionError as exc:
+            await self._destroy()
+            raise VehicleError(f"cannot open the vehicle link {self.url}: {exc}") from exc
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            await self._destroy()
+            raise VehicleNotFound(
+                f"no vehicle found on {self.url} within {timeout_s:g} s (no autopilot heartbeat):"
+                " is the vehicle powered, and the link and port right?"
+            )
+        found_id = await system.get_system_id()
+        if self.system_id is not None and found_id != self.system_id:
+            await self._destroy()
+            raise VehicleError(
+                f"the vehicle on {self.url} is MAVLink system {found_id},"
+                f" not {self.system_id} as expected: wrong port?"
+            )
+        self.system_id = found_id
+        self._telemetry = TelemetryAsync(system)
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._start_streams()
+
+    def _start_streams(self) -> None:
+        tel = self._telemetry
+
+        def fix(p: Any) -> None:
+            if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
+                self.position = GeodeticFix(
+                    p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, time.monotonic()
+                )
+
+        def home(h: Any) -> None:
+            self.home = GeodeticFix(
+                h.latitude_deg, h.longitude_deg, h.absolute_altitude_m, time.monotonic()
+            )
+
+        def vel(v: Any) -> None:
+            self.velocity_ned = NedVector(v.north_m_s, v.east_m_s, v.down_m_s, time.monotonic())
+
+        def pos_ned(pv: Any) -> None:
+            p = pv.position
+            self.position_ned = NedVector(p.north_m, p.east_m, p.down_m, time.monotonic())
+
+        def health(h: Any) -> None:
+            self.health = Health(
+                h.is_global_position_ok,
+                h.is_local_position_ok,
+                h.is_home_position_ok,
+                h.is_armable,
+            )
+
+        def heading(h: Any) -> None:
+            if math.isfinite(h.heading_deg):
+                self.heading_deg = h.heading_deg
+
+        def status(s: Any) -> None:
+            self.last_status_text = s.text
+            log.info("vehicle %s says: %s", self.system_id, s.text)
+
+        def setter(name: str, conv: Callable[[Any], Any] = lambda x: x) -> Callable[[Any], None]:
+            def apply(v: Any) -> None:
+                setattr(self, name, conv(v))
+
+            return apply
+
+        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
+            ("position", tel.subscribe_position, fix),
+            ("home", tel.subscribe_home, home),
+            ("velocity", tel.subscribe_velocity_ned, vel),
+            ("position_ned", tel.subscribe_position_velocity_ned, pos_ned),
+            ("armed", tel.subscribe_armed, setter("armed", bool)),
+            ("in_air", tel.subscribe_in_air, setter("in_air", bool)),
+            ("landed_state", tel.subscribe_landed_state, setter("landed_state", _name)),
+            ("flight_mode", tel.subscribe_flight_mode, lambda m: self._note_flight_mode(_name(m))),
+            ("health", tel.subscribe_health, health),
+            ("heading", tel.subscribe_heading, heading),
+            ("status_text", tel.subscribe_status_text, status),
+        ]
+        for name, subscribe, apply in streams:
+            self._tasks.append(
+                asyncio.create_task(self._follow(name, subscribe, apply), name=f"telemetry-{name}")
+            )
+
+    async def _follow(
+        self,
+        name: str,
+        subscribe: Callable[[], AsyncIterator[Any]],
+        apply: Callable[[Any], None],
+    ) -> None:
+        try:
+            async for value in subscribe():
+                try:
+                    apply(value)
+                except Exception:  # one odd sample must not end the stream
+                    log.exception("telemetry %s: cannot use %r", name, value)
+                self._notify()
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("telemetry stream %s ended", name)
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._offboard_expected and self.flight_mode == "OFFBOARD" and self._offboard:
+            # Safety: never leave the vehicle in offboard with nobody sending setpoints.
+            with contextlib.suppress(Exception):
+                async with asyncio.timeout(3.0):
+                    await self._offboard.stop()
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._tasks.clear()
+        await self._destroy()
+
+    async def _destroy(self) -> None:
+        loop = asyncio.get_running_loop()
+        plugins = [p for p in (self._offboard, self._action, self._telemetry) if p is not None]
+        self._offboard = self._action = self._telemetry = None
+        for plugin in plugins:
+            await loop.run_in_executor(None, plugin.destroy)
+        if self._mavsdk is not None:
+            mavsdk, self._mavsdk = self._mavsdk, None
+            await loop.run_in_executor(None, mavsdk.destroy)
+
+    # -- actions -----------------------------------------------------------------------------
+
+    def _require(self) -> None:
+        if self._action is None:
+            raise VehicleError(f"not connected to a vehicle on {self.url}")
+
+    async def _refused(self, action: str, exc: Exception) -> VehicleRefused:
+        # PX4 sends its reason as a status text next to the rejection; let it arrive.
+        await asyncio.sleep(0.2)
+        result = getattr(getattr(exc, "result", None), "name", str(exc))
+        reason = f"{result}" + (
+            f"; vehicle says: {self.last_status_text}" if self.last_status_text else ""
+        )
+        return VehicleRefused(action, reason)
+
+    async def arm(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        self.last_status_text = ""
+        try:
+            await self._action.arm()
+        except ActionError as exc:
+            raise await self._refused("arm", exc) from exc
+
+    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        check_finite("takeoff altitude", altitude_m)
+        if not 0.5 <= altitude_m <= 120.0:
+            raise ValueError(f"takeoff altitude {altitude_m:g} m is not in [0.5, 120] m")
+        self.last_status_text = ""
+        try:
+            await self._action.set_takeoff_altitude(altitude_m)
+        except ActionError as exc:
+            raise await self._refused(f"set the takeoff altitude to {altitude_m:g} m", exc) from exc
+        try:
+            await self._action.takeoff()
+        except ActionError as exc:
+            raise await self._refused("take off", exc) from exc
+
+        def reached() -> bool:
+            p = self.position_ned
+            return p is not None and -p.down >= altitude_m - _TAKEOFF_MARGIN_M
+
+        try:
+            await self._wait_for(reached, timeout_s)
+        except TimeoutError:
+            height = -self.position_ned.down if self.position_ned else float("nan")
+            raise VehicleError(
+                f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
+                f" (at {height:.1f} m, mode {self.flight_mode})"
+            ) from None
+
+    async def start_offboard(self) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
+
+        self._require()
+        self._yaw_deg = self.heading_deg if self.heading_deg is not None else 0.0
+        self.last_status_text = ""
+        try:
+            await self._offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg))
+            await asyncio.sleep(_SETPOINT_WARMUP_S)
+            self._expect_offboard(True)
+            await self._offboard.start()
+        except OffboardError as exc:
+            self._expect_offboard(False)
+            raise await self._refused("start offboard", exc) from exc
+        try:
+            await self._wait_for(lambda: self.flight_mode == "OFFBOARD", 3.0)
+        except TimeoutError:
+            self._expect_offboard(False)
+            raise VehicleError(
+                f"the vehicle accepted offboard but reports {self.flight_mode} after 3 s"
+            ) from None
+
+    async def set_velocity_ned(
+        self, north: float, east: float, down: float, yaw_deg: float | None = None
+    ) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
+
+        self._require()
+        self._raise_if_failsafe()
+        check_finite("velocity setpoint", north, east, down, yaw_deg)
+        if yaw_deg is not None:
+            self._yaw_deg = yaw_deg
+        try:
+            await self._offboard.set_velocity_ned(VelocityNedYaw(north, east, down, self._yaw_deg))
+        except OffboardError as exc:
+            raise VehicleError(f"cannot send the velocity setpoint: {exc}") from exc
+
+    async def set_position_ned(
+        self, north: float, east: float, down: float, yaw_deg: float | None = None
+    ) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw
+
+        self._require()
+        self._raise_if_failsafe()
+        check_finite("position setpoint", north, east, down, yaw_deg)
+        if yaw_deg is not None:
+            self._yaw_deg = yaw_deg
+        try:
+            await self._offboard.set_position_ned(PositionNedYaw(north, east, down, self._yaw_deg))
+        except OffboardError as exc:
+            raise VehicleError(f"cannot send the position setpoint: {exc}") from exc
+
+    async def hold(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+        from mavsdk.asyncio.plugins.offboard import OffboardError
+
+        self._require()
+        self._expect_offboard(False)
+        self.last_status_text = ""
+        try:
+            if await self._offboard.is_active():
+                await self._offboard.stop()
+            else:
+                await self._action.hold()
+        except (OffboardError, ActionError) as exc:
+            raise await self._refused("hold", exc) from exc
+
+    async def land(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        self._expect_offboard(False)
+        self.last_status_text = ""
+        try:
+            await self._action.land()
+        except ActionError as exc:
+            raise await self._refused("land", exc) from exc
+
+
+def _name(value: Any) -> str:
+    return str(getattr(value, "name", value))
