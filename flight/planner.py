@@ -113,7 +113,7 @@ class PlannerParams:
     drone_radius_m: float = 0.12
     horizon_s: float = 1.5
     horizon_samples: int = 6
-    wait_horizon_s: float = 0.5  # the farther drone stops only for a conflict this close
+    wait_horizon_s: float = 0.3  # the farther drone stops only for a conflict this close
     margin_px: float = 2.0
     position_uncertainty_m: float = 0.0  # added to d_r on both sides (GNSS/hover wander)
     wait_timeout_s: float = 3.0

@@ -152,7 +152,9 @@ def simulate_run(
     blocked = np.array(
         [c.reason.rule == Rule.DESTINATION_BLOCKED for c in last_cmds] or [False] * n, dtype=bool
     ) & ~arrived
-    straight = np.linalg.norm(dest - np.array([d.start for d in drones]), axis=1)
+    # Against the straight line to where the drone actually stopped: a drone that arrives
+    # stops within the arrival tolerance of its destination, on whichever side it came from.
+    straight = np.linalg.norm(pos - np.array([d.start for d in drones]), axis=1)
     return RunResult(
         seed=seed,
         policy=policy,
