@@ -103,12 +103,12 @@ class FrameParser:
 
     @property
     def in_frame(self) -> bool:
-        """A valid header has been read and its payload is still arriving."""
-        return self._total is not None
+        """A sync word has been seen and its frame is still arriving."""
+        return self._total is not None or self._buf.startswith(_SYNC_PATTERN)
 
     def abandon(self) -> None:
         """Drop everything buffered (the stream broke); a frame in progress counts as lost."""
-        if self._total is not None:
+        if self.in_frame:
             self.stats.frames_lost += 1
         self._buf.clear()
         self._total = None

@@ -42,7 +42,9 @@ over time:
   (``missed_symbols``).
 
 Both WHOLE codes start each message with a preamble of eight 0 bits, so a receiver locks on
-after a gap; OOK ends it with one 0 bit, whose transition closes the last data run.
+after a gap; OOK ends it with one 0 bit, whose transition closes the last data run. A hold of
+8 symbols or more is idle (the transmitter keeps showing its last symbol between messages);
+a hold longer than any symbol run but shorter than that is a timing error.
 
 Messages are framed in the bit stream with a sync word, a header (format version, cell layout,
 keying, 16-bit sequence number, 16-bit length) with its own CRC-16, the payload and a CRC-32
@@ -132,6 +134,7 @@ _PREAMBLE_BITS = 8
 _COLOUR_CODE = (0b001, 0b010, 0b100, 0b111)
 _COLOUR_DECODE = {code: d for d, code in enumerate(_COLOUR_CODE)}
 _OOK_RUNS = (1, 3)
+_IDLE_SYMBOLS = 8
 
 
 def focal_length_px(image_width_px: float, hfov_deg: float) -> float:
@@ -599,31 +602,27 @@ class Demodulator:
 
     def _whole(self, state: int) -> Bits | None:
         s = self.samples_per_symbol
-        if self.keying is Keying.OOK:
-            level = int(state != 0)
-            if level == int(self._prev_state != 0):
-                self._run += 1
-                if not self._idle and self._run > _OOK_RUNS[-1] * s + s / 2:
-                    self._went_idle()
-                return None
-            run, was_idle = self._run, self._idle
-            self._prev_state, self._run, self._idle = state, 1, False
-            if was_idle or run == 0:
+        ook = self.keying is Keying.OOK
+        same = (state != 0) == (self._prev_state != 0) if ook else state == self._prev_state
+        if same:
+            self._run += 1
+            if not self._idle and self._run >= _IDLE_SYMBOLS * s:
+                self._went_idle()
+            return None
+        run, prev, known = self._run, self._prev_state, self._run > 0 and not self._idle
+        self._prev_state, self._run, self._idle = state, 1, False
+        if ook:
+            if not known:
                 return None
             for bit, k in enumerate(_OOK_RUNS):
                 if abs(run - k * s) <= s / 2:
                     self.stats.symbols += k
                     return np.array([bit], dtype=np.uint8)
-            self.stats.timing_errors += 1
-            self._parser.abandon()
+            self._timing_error()
             return None
-        if state == self._prev_state:
-            self._run += 1
-            if not self._idle and self._run > 1.5 * s:
-                self._went_idle()
-            return None
-        change = state ^ self._prev_state
-        self._prev_state, self._run, self._idle = state, 1, False
+        if known and run > 1.5 * s:
+            self._timing_error()
+        change = state ^ prev
         if change not in _COLOUR_DECODE:
             self.stats.missed_symbols += 1
             self._parser.abandon()
@@ -632,9 +631,13 @@ class Demodulator:
         d = _COLOUR_DECODE[change]
         return np.array([d >> 1, d & 1], dtype=np.uint8)
 
+    def _timing_error(self) -> None:
+        # A run no symbol sequence produces: a symbol was missed or shown (sampled) too long.
+        self.stats.timing_errors += 1
+        self._parser.abandon()
+
     def _went_idle(self) -> None:
-        # A hold longer than any symbol run: idle between messages, or, mid-frame, symbols
-        # shown (or sampled) too long.
+        # Held for _IDLE_SYMBOLS symbols: idle between messages, or, mid-frame, a stall.
         self._idle = True
         if self._parser.in_frame:
             self.stats.timing_errors += 1
