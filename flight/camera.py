@@ -400,8 +400,15 @@ def image_radius(
         return np.asarray(drone_radius_m / y, dtype=np.float64)
     if model != "bounding":
         raise CameraModelError(f"silhouette model must be one of {SILHOUETTE_MODELS}, got {model!r}")
-    r = np.sqrt(np.einsum("...i,...i->...", positions, positions))
-    theta = np.arccos(np.clip(y / r, -1.0, 1.0))
-    alpha = np.arcsin(np.clip(drone_radius_m / r, 0.0, 1.0))
-    cos_edge = np.cos(np.minimum(theta + alpha, math.pi / 2 - 1e-9))
-    return np.asarray(drone_radius_m / (y * cos_edge), dtype=np.float64)
+    return np.asarray(drone_radius_m / (y * _cos_edge(positions, drone_radius_m)), dtype=np.float64)
+
+
+def _cos_edge(positions: FloatArray, drone_radius_m: float | FloatArray) -> FloatArray:
+    """``cos(theta + alpha)`` by algebra (no trigonometry: exact square roots, and fast):
+    ``cos(theta) = y / r``, ``sin(theta) = |(x, z)| / r``, ``sin(alpha) = d_r / r``."""
+    x, y, z = positions[..., 0], positions[..., 1], positions[..., 2]
+    lateral2 = x * x + z * z
+    r2 = lateral2 + y * y
+    sin_a2 = np.minimum(np.asarray(drone_radius_m) ** 2 / r2, 1.0)
+    cos_edge = (y * np.sqrt(1.0 - sin_a2) - np.sqrt(lateral2) * np.sqrt(sin_a2)) / np.sqrt(r2)
+    return np.asarray(np.maximum(cos_edge, 1e-9), dtype=np.float64)

@@ -48,7 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight._state import DroneState, Mode, Peer, Vec3
-from flight.camera import SILHOUETTE_MODELS, Camera, FloatArray, SilhouetteModel, image_radius
+from flight.camera import SILHOUETTE_MODELS, Camera, FloatArray, SilhouetteModel, _cos_edge
 
 # Peers in these modes are not going to move on their own soon.
 _STATIONARY_MODES = frozenset({Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LANDED})
@@ -237,19 +237,13 @@ def _gap(
 
 
 def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) -> FloatArray:
-    safe = np.where((p[..., 1] > 1e-6)[..., None], p, np.array([0.0, 1e-6, 0.0]))
-    if np.ndim(radius_m) == 0:
-        return image_radius(safe, float(radius_m), params.silhouette)
-    # Per-drone radii (stale peers are widened): image_radius is linear in d_r for "paper" and
-    # nearly so for "bounding"; evaluate per element to stay exact.
+    """Normalised image radius (the camera's silhouette model) with per-drone sphere radii."""
+    y = np.maximum(p[..., 1], 1e-6)
     r = np.asarray(radius_m, dtype=np.float64)
-    unit = image_radius(safe, 1.0, "paper")  # 1 / y
     if params.silhouette == "paper":
-        return np.asarray(r * unit, dtype=np.float64)
-    dist = np.sqrt(np.einsum("...i,...i->...", safe, safe))
-    theta = np.arccos(np.clip(safe[..., 1] / dist, -1.0, 1.0))
-    alpha = np.arcsin(np.clip(r / dist, 0.0, 1.0))
-    return np.asarray(r * unit / np.cos(np.minimum(theta + alpha, math.pi / 2 - 1e-9)), np.float64)
+        return np.asarray(r / y, dtype=np.float64)
+    safe = np.where((p[..., 1] > 1e-6)[..., None], p, np.array([0.0, 1e-6, 0.0]))
+    return np.asarray(r / (y * _cos_edge(safe, r)), dtype=np.float64)
 
 
 def _plan_rows(
@@ -266,7 +260,6 @@ def _plan_rows(
     independent (ties broken by drone id), so a drone's result does not depend on which other
     rows are planned in the same call, nor on the order of its peers.
     """
-    n = swarm.pos.shape[0]
     t = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
     base_r = params.drone_radius_m + params.position_uncertainty_m
@@ -275,7 +268,6 @@ def _plan_rows(
     peer_r = base_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
-    results: list[tuple[Command, PlannerMemory]] = []
     # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
     # or it stops where it is. A peer may change its mind at any tick (it plans too), and a
     # path must be clear under both for this drone to take it.
@@ -286,17 +278,70 @@ def _plan_rows(
     )  # (N, 2K, 3)
     t = np.concatenate([t, t])
 
-    for row, memory in zip(rows.tolist(), memories, strict=True):
-        own_id = int(swarm.ids[row])
-        p = swarm.pos[row]
-        dest = swarm.dest[row]
-        others = np.ones(n, dtype=bool)
-        others[row] = False
-        others &= ~swarm.ignore
-        cols = np.nonzero(others)[0]
+    # Broad phase: a peer is a neighbour of a planning drone if their images could come
+    # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
+    # picks. Only neighbours can conflict, so the rest is left out of every later test.
+    w_all = swarm.pos[:, [0, 2]] / np.maximum(swarm.pos[:, 1:2], 1e-6)
+    w_paths = peer_paths[..., [0, 2]] / np.maximum(peer_paths[..., 1:2], 1e-6)
+    peer_reach = np.sqrt(((w_paths - w_all[:, None, :]) ** 2).sum(-1)).max(1) + _radius(
+        peer_paths, peer_r[:, None], params
+    ).max(1)
+    own = swarm.pos[rows]
+    travel = params.speed_mps * params.horizon_s
+    y_low = own[:, 1] - travel
+    w_own = w_all[rows]
+    rho_own = _radius(own, base_r, params)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        own_reach = np.where(
+            (y_low > 0.1 * own[:, 1]) & (_cos_edge(own, base_r) > 0.3),
+            travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low + 2.0 * rho_own * own[:, 1] / y_low,
+            np.inf,
+        )
+    sep = np.sqrt(((w_own[:, None, :] - w_all[None, :, :]) ** 2).sum(-1))
+    neighbour = sep <= own_reach[:, None] + peer_reach[None, :] + margin
+    neighbour &= ~swarm.ignore[None, :]
+    neighbour[np.arange(rows.size), rows] = False
+
+    # Vectorised pass over all planning drones: who simply cruises or has arrived.
+    dest = swarm.dest[rows]
+    to_go = dest - own
+    dist = np.sqrt((to_go**2).sum(1))
+    speed = np.minimum(params.speed_mps, dist / params.control_period_s)
+    v_straight = np.where(
+        (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
+    )
+    own_paths = _predict(own, v_straight, dest, t)  # (R, 2K, 3)
+    r_idx, c_idx = np.nonzero(neighbour)
+    overlap_now = np.zeros(rows.size, dtype=bool)
+    conflict = np.zeros(rows.size, dtype=bool)
+    if r_idx.size:
+        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r, peer_r[c_idx], params, margin)
+        overlap_now[r_idx[g_now <= 0.0]] = True
+        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r, peer_r[c_idx][:, None],
+                      params, margin)
+        conflict[r_idx[(g_path <= 0.0).any(1)]] = True
+    detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
+    path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
+    range_ok = ~detectable_now | path_inside
+    arrived = dist <= params.arrival_tolerance_m
+    simple_arrived = ~overlap_now & arrived
+    simple_cruise = ~overlap_now & ~arrived & ~conflict & range_ok
+
+    results: list[tuple[Command, PlannerMemory]] = []
+    for k, (row, memory) in enumerate(zip(rows.tolist(), memories, strict=True)):
+        if simple_arrived[k]:
+            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
+            continue
+        if simple_cruise[k]:
+            results.append(
+                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), PlannerMemory())
+            )
+            continue
+        cols = np.nonzero(neighbour[k])[0]
+        cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
         results.append(
-            _plan_one(own_id, p, dest, memory, swarm, cols, peer_paths, peer_r, stale, t,
-                      margin, base_r, camera, params, now)
+            _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
+                      peer_paths, peer_r, stale, t, margin, base_r, camera, params, now)
         )
     return results
 
