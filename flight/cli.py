@@ -30,7 +30,7 @@ class Progress:
         self.shown = False
 
     def __call__(self, done: int, total: int) -> None:
-        if not self.shown and time.perf_counter() - self.t0 < 0.5 and done < total:
+        if not self.shown and time.perf_counter() - self.t0 < 0.5:
             return
         self.shown = True
         width = 30
