@@ -121,8 +121,8 @@ class _Wander:
         wander = cls()
         weights = (0.45, 0.33, 0.22)  # sums to 1: the peak never exceeds peak_m
         for w in weights:
-            a = peak_m * w
-            wander.amplitudes.append((a, a, a * 0.5))
+            a = peak_m * w / math.sqrt(2.0)  # per axis, so the horizontal norm stays <= peak
+            wander.amplitudes.append((a, a, a * 0.7))
             wander.freqs.append(tuple(rng.uniform(0.03, 0.25) for _ in range(3)))  # type: ignore[arg-type]
             wander.phases.append(tuple(rng.uniform(0.0, 2 * math.pi) for _ in range(3)))  # type: ignore[arg-type]
         return wander
@@ -371,7 +371,7 @@ class VehicleModel:
             loss_t = self.params["COM_OF_LOSS_T"]
             if sp is None or self.time - sp.received_at > loss_t:
                 self._enter_hold()
-                self._say(2, "Failsafe activated: no offboard signal; switching to Hold")
+                self._say(2, "Failsafe: no offboard signal, switching to Hold")
         if (
             self.armed
             and self._armed_at is not None

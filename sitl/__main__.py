@@ -1,0 +1,132 @@
+"""``python -m sitl up --drones N [--px4-dir DIR] ...`` / ``python -m sitl down``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from sitl import launch
+from sitl._px4 import PX4_DIR_ENV, Px4NotFound
+from sitl.vehicle_sim import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE, parse_start
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl",
+        description="Headless vehicles to fly against: real PX4 SITL (SIH) where a PX4 build "
+        "is given, else the built-in PX4-compatible simulator.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    up = sub.add_parser("up", help="start N vehicles in the background and wait until ready")
+    up.add_argument("--drones", type=int, required=True, help="number of vehicles (1 to 64)")
+    up.add_argument(
+        "--px4-dir",
+        default=None,
+        help=f"PX4 build folder holding bin/px4 (default ${PX4_DIR_ENV}; "
+        "without either, the built-in simulator runs)",
+    )
+    up.add_argument(
+        "--starts",
+        nargs="+",
+        metavar="LAT,LON,ALT",
+        help="start position of each vehicle (ground, metres AMSL); default a line 3 m apart",
+    )
+    up.add_argument("--truth", type=Path, help="built-in simulator: write ground truth here")
+    up.add_argument("--speed", type=float, default=None, help="simulation speed factor")
+    up.add_argument("--run-dir", type=Path, default=None, help="state and logs (default out/sitl)")
+    up.add_argument("--ready-timeout", type=float, default=None, help="seconds (default 30/60)")
+    up.add_argument("--gcs", action="store_true", help="built-in: also serve QGC on 14550")
+    up.add_argument("--no-noise", action="store_true", help="built-in: exact vehicles")
+    up.add_argument(
+        "--ready-delay",
+        type=float,
+        default=5.0,
+        help="built-in: simulated seconds from boot to ready-to-arm (default 5, like PX4)",
+    )
+    up.add_argument(
+        "--local-port-base",
+        type=int,
+        default=PX4_LOCAL_PORT_BASE,
+        help="built-in: instance k binds this+k (default 14580, as PX4)",
+    )
+    up.add_argument(
+        "--remote-port-base",
+        type=int,
+        default=PX4_REMOTE_PORT_BASE,
+        help="built-in: instance k sends to this+k (default 14540, as PX4)",
+    )
+    down = sub.add_parser("down", help="stop the vehicles `up` started")
+    down.add_argument("--run-dir", type=Path, default=None)
+    down.add_argument("--grace", type=float, default=10.0, help="seconds before SIGKILL")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "up":
+            return _up(args)
+        return _down(args)
+    except (launch.LaunchError, Px4NotFound, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _up(args: argparse.Namespace) -> int:
+    starts = [parse_start(s) for s in args.starts] if args.starts else None
+    px4_dir = args.px4_dir if args.px4_dir is not None else os.environ.get(PX4_DIR_ENV) or None
+    if px4_dir is not None:
+        if args.truth is not None:
+            raise ValueError("--truth needs the built-in simulator: PX4 keeps its own truth")
+        state, warnings = launch.up_px4(
+            args.drones,
+            px4_dir=px4_dir,
+            starts=starts,
+            run_dir=args.run_dir,
+            speed=args.speed,
+            ready_timeout_s=args.ready_timeout or 60.0,
+        )
+    else:
+        state, warnings = launch.up_builtin(
+            args.drones,
+            starts=starts,
+            run_dir=args.run_dir,
+            speed=args.speed if args.speed is not None else 1.0,
+            truth=args.truth,
+            local_port_base=args.local_port_base,
+            remote_port_base=args.remote_port_base,
+            gcs=args.gcs,
+            noise=not args.no_noise,
+            ready_delay_s=args.ready_delay,
+            ready_timeout_s=args.ready_timeout or 30.0,
+        )
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    what = "PX4 SITL" if state.backend == "px4" else "built-in simulator"
+    print(f"{state.drones} vehicles up ({what}), ready to arm:")
+    for ep in state.endpoints:
+        print(f"  drone {ep.sys_id}: {ep.url}")
+    if state.truth:
+        print(f"ground truth: {state.truth}")
+    print(
+        "stop them with: python -m sitl down"
+        + (f" --run-dir {args.run_dir}" if args.run_dir else "")
+    )
+    return 0
+
+
+def _down(args: argparse.Namespace) -> int:
+    report = launch.down(args.run_dir, grace_s=args.grace)
+    lines = report.lines()
+    if not lines:
+        print("nothing to stop")
+    for line in lines:
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
