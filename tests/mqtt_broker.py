@@ -65,7 +65,7 @@ class MosquittoBroker:
         self,
         workdir: Path,
         *,
-        config: str = "allow_anonymous true\npersistence false\n",
+        config: str = "allow_anonymous true\npersistence false\nset_tcp_nodelay true\n",
         host: str = "127.0.0.1",
         port: int | None = None,
     ) -> None:

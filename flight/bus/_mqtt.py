@@ -8,6 +8,7 @@ import contextlib
 import logging
 import math
 import random
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -202,7 +203,10 @@ class MqttStateBus(StateBus):
             keepalive=self._keepalive_s,
             timeout=self._connect_timeout_s,
             tls_params=aiomqtt.TLSParameters(ca_certs=self._tls_ca) if self._tls else None,
-            max_queued_incoming_messages=10_000,
+            queue_type=self._inline_queue_type(),
+            # Nagle's algorithm holds a small state back until the previous one is acked,
+            # and the receiver acks late (delayed ACK): ~40 ms added to a 250-byte message.
+            socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)],
         )
 
     async def _run(self) -> None:
@@ -280,14 +284,31 @@ class MqttStateBus(StateBus):
         if stopper not in done:
             raise aiomqtt.MqttError("message stream ended")
 
+    def _inline_queue_type(self) -> type[asyncio.Queue[aiomqtt.Message]]:
+        """A stand-in for aiomqtt's incoming queue that hands each message to the peer table
+        at once, in the socket's read callback.
+
+        aiomqtt's message iterator spends a task and an ``asyncio.wait`` per message; with
+        N drones at 20 Hz that is most of the receive cost and several milliseconds of
+        latency on a loaded loop. Nothing is ever queued, so the iterator in
+        ``_receive_loop`` only waits for the disconnection, which it still reports.
+        """
+        bus = self
+
+        class _Inline(asyncio.Queue[aiomqtt.Message]):
+            def put_nowait(self, item: aiomqtt.Message) -> None:
+                payload = item.payload
+                bus._receive(
+                    item.topic.value,
+                    payload if isinstance(payload, bytes) else b"\xff",
+                    retained=bool(item.retain),
+                )
+
+        return _Inline
+
     async def _receive_loop(self, client: aiomqtt.Client) -> None:
-        async for message in client.messages:
-            payload = message.payload
-            self._receive(
-                message.topic.value,
-                payload if isinstance(payload, bytes) else b"\xff",
-                retained=bool(message.retain),
-            )
+        async for _ in client.messages:
+            pass  # never reached: messages are handled inline (see _inline_queue_type)
 
     async def _send_loop(self, client: aiomqtt.Client) -> None:
         while True:

@@ -46,6 +46,8 @@ class BusStats:
     dropped_id_mismatch: int = 0
     dropped_bad_topic: int = 0
     dropped_stale_seq: int = 0
+    callback_errors: int = 0
+    """``on_state`` callbacks that raised (logged, and the message still counted received)."""
     own_echoes: int = 0
     """Our own messages coming back from the broker (ignored as peers; prove the link)."""
     duplicate_id_seen: int = 0
@@ -218,7 +220,13 @@ class PeerTable:
         if retained:
             self._stats.retained_received += 1
         if self._on_state is not None:
-            self._on_state(message.state)
+            try:
+                self._on_state(message.state)
+            except Exception:
+                # The callback runs inside the socket's read handler: letting it raise
+                # would tear the connection down on every message.
+                self._stats.callback_errors += 1
+                _log.exception("on_state callback failed for drone %d", message.state.drone_id)
 
     def _status(self, message: StatusMessage) -> None:
         record = self._records.setdefault(message.drone_id, _Record())

@@ -337,3 +337,18 @@ async def test_swarms_are_separated_by_prefix(hub: VirtualBus, clock: Clock) -> 
     await a.publish(state(1, 0))
     assert b.peers() == [] and b.stats.dropped == 0
     assert [p.state.drone_id for p in c.peers()] == [1]
+
+
+async def test_a_failing_on_state_callback_does_not_break_the_bus(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    def explode(_: DroneState) -> None:
+        raise RuntimeError("runner bug")
+
+    a = await make(hub, 1, clock)
+    b = await make(hub, 2, clock, on_state=explode)
+    await a.publish(state(1, 0))
+    await a.publish(state(1, 1, pos=(2.0, 5.0, 3.0)))
+    assert b.stats.callback_errors == 2
+    assert only_peer(b).state.position == (2.0, 5.0, 3.0)
+    assert b.connected
