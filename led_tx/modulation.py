@@ -86,7 +86,9 @@ __all__ = [
     "Orientation",
     "SymbolMap",
     "bit_rates",
+    "cell_shape",
     "cell_size_m",
+    "cells_to_grid",
     "choose_cell_layout",
     "find_orientation",
     "focal_length_px",
@@ -267,6 +269,29 @@ def _expand(cells: npt.NDArray[np.uint8], layout: PanelLayout) -> npt.NDArray[np
     """Cell states to LED states: each cell fills its block of LEDs."""
     bh, bw = layout.rows // cells.shape[0], layout.cols // cells.shape[1]
     return np.repeat(np.repeat(cells, bh, axis=0), bw, axis=1)
+
+
+def cells_to_grid(cells_rgb: Grid, layout: PanelLayout | None = None) -> Grid:
+    """A receiver's per-cell colours ``(R, C, 3)`` as the LED grid the Demodulator reads.
+
+    A receiver that resolves only the panels (3x3) or only the whole array (1x1) samples one
+    colour per cell; every LED of the cell gets that colour.
+
+    Raises:
+        ValueError: not a uint8 ``(R, C, 3)`` array, or R x C does not divide the LED grid.
+    """
+    layout = layout if layout is not None else PanelLayout()
+    if not isinstance(cells_rgb, np.ndarray) or cells_rgb.ndim != 3 or cells_rgb.shape[2] != 3:
+        got = cells_rgb.shape if isinstance(cells_rgb, np.ndarray) else type(cells_rgb).__name__
+        raise ValueError(f"cells_rgb must be an (R, C, 3) uint8 array, got {got}")
+    if cells_rgb.dtype != np.uint8:
+        raise ValueError(f"cells_rgb must have dtype uint8, got {cells_rgb.dtype}")
+    r, c = cells_rgb.shape[:2]
+    if r == 0 or c == 0 or layout.rows % r or layout.cols % c:
+        raise ValueError(
+            f"{r}x{c} cells do not divide the {layout.rows}x{layout.cols} LED grid evenly"
+        )
+    return _expand(cells_rgb, layout)
 
 
 class Modulator:

@@ -19,6 +19,7 @@ from led_tx.modulation import (
     Orientation,
     bit_rates,
     cell_size_m,
+    cells_to_grid,
     choose_cell_layout,
     find_orientation,
     focal_length_px,
@@ -239,6 +240,20 @@ def test_a_layout_change_mid_stream_is_followed() -> None:
     assert demod.stats.layout_changes == 4
     assert demod.stats.seq_gaps == 0
     assert demod.cell_layout is CellLayout.LEDS
+
+
+def test_a_receiver_resolving_only_panels_follows_panels_and_whole() -> None:
+    """Beyond a few metres the camera sees one colour per panel, not per LED."""
+    mod = Modulator()
+    symbols = mod.encode(b"panel-level")
+    mod.cell_layout = CellLayout.WHOLE
+    symbols += mod.encode(b"blob-level")
+    # The camera's view: the mean colour of each 4x4 panel.
+    seen = [s.reshape(3, 4, 3, 4, 3).mean(axis=(1, 3)).astype(np.uint8) for s in symbols]
+    demod = Demodulator(samples_per_symbol=1)
+    assert demod.feed(cells_to_grid(c) for c in held(seen)) == [b"panel-level", b"blob-level"]
+    with pytest.raises(ValueError, match="divide"):
+        cells_to_grid(np.zeros((5, 5, 3), dtype=np.uint8))
 
 
 @pytest.mark.parametrize(("layout_id", "keying_id"), [(2, 0), (0, 0), (1, 1)])
