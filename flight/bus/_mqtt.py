@@ -349,11 +349,13 @@ class MqttStateBus(StateBus):
             if self._leave:
                 # An empty retained payload deletes the retained message: late joiners will
                 # not see this drone at all, and current peers forget it.
-                await client.publish(
-                    self.status_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
-                )
+                # State first: between the two, peers must not see a cleared offline
+                # marker beside a still-held state (an online peer that never refreshes).
                 await client.publish(
                     self.state_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
+                )
+                await client.publish(
+                    self.status_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
                 )
             else:
                 await client.publish(

@@ -124,6 +124,7 @@ class PeerTable:
         self._on_state = on_state
         self._on_own_echo = on_own_echo
         self._records: dict[int, _Record] = {}
+        self._twins_warned: set[str] = set()
 
     def handle(self, topic: str, payload: bytes, *, retained: bool, now: float) -> None:
         """Take one received message; never raises for anything a peer can send."""
@@ -196,11 +197,13 @@ class PeerTable:
             # A retained message or a will on our topic is our own previous run; anything
             # else live means another running drone was given our id.
             self._stats.duplicate_id_seen += 1
-            _log.warning(
-                "another sender (session %s) publishes as drone %d: two drones share this id",
-                message.session,
-                self._own_id,
-            )
+            if message.session not in self._twins_warned:
+                self._twins_warned.add(message.session)
+                _log.warning(
+                    "another sender (session %s) publishes as drone %d: two drones share this id",
+                    message.session,
+                    self._own_id,
+                )
 
     def _state(self, message: StateMessage, *, retained: bool, now: float) -> None:
         record = self._records.setdefault(message.state.drone_id, _Record())

@@ -166,8 +166,8 @@ class VirtualStateBus(StateBus):
             return
         if self._attached:
             if leave:
-                self._hub._route(self.status_topic, b"", retain=True)
                 self._hub._route(self.state_topic, b"", retain=True)
+                self._hub._route(self.status_topic, b"", retain=True)
             else:
                 self._hub._route(self.status_topic, self._status(online=False), retain=True)
         self._hub._leave(self, fire_will=False)

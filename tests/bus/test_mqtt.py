@@ -176,15 +176,19 @@ async def test_bad_payloads_published_raw_are_dropped_counted_and_harmless(
     assert b.connected
 
 
+@pytest.mark.parametrize("how", ["stop", "kill"])
 async def test_broker_stopped_and_restarted_on_the_same_port(
-    buses: Buses, mosquitto: MosquittoBroker
+    buses: Buses, mosquitto: MosquittoBroker, how: str
 ) -> None:
     a = await buses(1, backoff_max_s=0.5)
     b = await buses(2, backoff_max_s=0.5)
     await a.publish(state(1, 0))
     await eventually(lambda: peer_of(b, 1) is not None, "drone 1 before the outage")
     port = mosquitto.port
-    mosquitto.stop()
+    if how == "stop":
+        mosquitto.stop()
+    else:
+        mosquitto.kill()  # no goodbye from the broker: the kernel resets the connections
     await eventually(lambda: not a.connected and not b.connected, "both buses to notice", 2.0)
     await asyncio.sleep(0.6)
     mosquitto.start()
@@ -290,3 +294,18 @@ async def test_unreachable_broker_gives_a_clear_error() -> None:
     assert "within 1 s" in message
     assert "refused" in message.lower()
     assert bus.stats.connect_failures >= 1
+
+
+async def test_a_restarted_peer_counting_from_zero_again_is_accepted(buses: Buses) -> None:
+    b = await buses(2)
+    first = await buses(1)
+    for seq in range(5):
+        await first.publish(state(1, seq, pos=(1.0, 5.0, 3.0)))
+        await asyncio.sleep(0.05)  # at the control rate: back to back, the outbox keeps one
+    await eventually(lambda: b.stats.received == 5, "the first run's states")
+    await first.close()
+    again = await buses(1)
+    await again.publish(state(1, 0, pos=(2.0, 6.0, 3.0)))
+    await eventually(lambda: peer_of(b, 1).state.position == (2.0, 6.0, 3.0), "the new run")
+    assert peer_of(b, 1).state.online
+    assert b.stats.dropped_stale_seq == 0
