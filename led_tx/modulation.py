@@ -67,7 +67,6 @@ import numpy.typing as npt
 
 from led_tx._mod_framing import (
     MAX_PAYLOAD,
-    OVERHEAD_BITS,
     Bits,
     FrameParser,
     ParserStats,
@@ -621,9 +620,10 @@ class Demodulator:
         return bits
 
     def _reset_whole(self) -> None:
+        # The run in progress began unseen: treat it as idle, so its length is not judged.
         self._prev_state = 0
         self._run = 0
-        self._idle = False
+        self._idle = True
 
     def _whole(self, state: int) -> Bits | None:
         s = self.samples_per_symbol
@@ -634,7 +634,7 @@ class Demodulator:
             if not self._idle and self._run >= _IDLE_SYMBOLS * s:
                 self._went_idle()
             return None
-        run, prev, known = self._run, self._prev_state, self._run > 0 and not self._idle
+        run, prev, known = self._run, self._prev_state, not self._idle
         self._prev_state, self._run, self._idle = state, 1, False
         if ook:
             if not known:
@@ -812,7 +812,3 @@ def bit_rates(
                 )
             )
     return rows
-
-
-# Frame overhead in bits, for documentation and the benchmark.
-FRAME_OVERHEAD_BITS = OVERHEAD_BITS

@@ -127,7 +127,7 @@ def test_bad_arrays_and_indices_are_refused() -> None:
     with pytest.raises(ValueError, match="shape"):
         layout.to_chain(np.zeros((12, 11, 3), dtype=np.uint8))
     with pytest.raises(ValueError, match="uint8"):
-        layout.to_chain(np.zeros((12, 12, 3), dtype=np.int32))  # type: ignore[arg-type]
+        layout.to_chain(np.zeros((12, 12, 3), dtype=np.int32))
     with pytest.raises(ValueError, match="shape"):
         layout.from_chain(np.zeros((143, 3), dtype=np.uint8))
     with pytest.raises(ValueError, match="outside"):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from led_tx.layout import PanelLayout
+from led_tx.layout import ChainOrder, PanelLayout
 from led_tx.modulation import (
     MIN_CELL_PX,
     CellLayout,
@@ -38,7 +38,7 @@ def camera(symbols: list[Grid], phase: float, drift: float, fps: float = 60.0) -
     Frame i is exposed at ((i + phase) / fps) * (1 + drift) seconds of the transmitter's
     clock and sees the symbol shown then.
     """
-    out = []
+    out: list[Grid] = []
     i = 0
     while True:
         t = (i + phase) / fps * (1 + drift)
@@ -73,13 +73,21 @@ def test_round_trip_one_sample_per_symbol(
     messages=st.lists(st.binary(max_size=24), min_size=1, max_size=3),
     phase=st.floats(0, 0.999),
     drift=st.floats(-0.01, 0.01),
+    idle=st.integers(0, 12),
 )
 def test_round_trip_through_a_60fps_camera(
-    cell_layout: CellLayout, keying: Keying, messages: list[bytes], phase: float, drift: float
+    cell_layout: CellLayout,
+    keying: Keying,
+    messages: list[bytes],
+    phase: float,
+    drift: float,
+    idle: int,
 ) -> None:
-    """Each symbol sampled once, twice or three times, as a free-running camera does."""
+    """Each symbol sampled once, twice or three times, as a free-running camera does,
+    after the receiver has watched the LEDs dark for a while."""
     mod = Modulator(cell_layout=cell_layout, keying=keying)
-    symbols = [s for m in messages for s in mod.encode(m)]
+    dark = np.zeros((12, 12, 3), dtype=np.uint8)
+    symbols = [dark] * idle + [s for m in messages for s in mod.encode(m)]
     samples = camera(held(symbols), phase, drift)
     demod = Demodulator(keying=keying, samples_per_symbol=mod.samples_per_symbol)
     assert demod.feed(samples) == messages
@@ -98,8 +106,10 @@ def test_ook_cells_show_the_configured_colour_and_brightness() -> None:
     assert colours <= {(0, 0, 0), (0, 200, 0)}
 
 
-def _payload_positions(cell_layout: CellLayout, keying: Keying, n_bytes: int) -> list[tuple]:
-    """(symbol, row, col) of LEDs carrying payload bits of a message encoded first."""
+def _payload_positions(
+    cell_layout: CellLayout, keying: Keying, n_bytes: int
+) -> list[tuple[int, int, int, int]]:
+    """(symbol, row, col, block) of the LED blocks carrying payload bits of a first message."""
     layout = PanelLayout()
     smap = symbol_map(cell_layout, layout)
     per_cell = 3 if keying is Keying.COLOUR else 1
@@ -312,6 +322,33 @@ def test_pilots_resolve_every_rotation_and_mirror(
     assert find_orientation(seen[:1], cell_layout) is None
 
 
+OTHER_LAYOUTS = [
+    PanelLayout(2, 3, 4),  # 8x12, wider than tall
+    PanelLayout(4, 3, 2, rotations=90),
+    PanelLayout(3, 5, 3, panel_order=ChainOrder.PROGRESSIVE, wiring=ChainOrder.PROGRESSIVE),
+]
+
+
+@pytest.mark.parametrize("layout", OTHER_LAYOUTS, ids=lambda lay: f"{lay.rows}x{lay.cols}")
+@pytest.mark.parametrize(("cell_layout", "keying"), ALL)
+def test_other_panel_layouts_round_trip_and_orient(
+    layout: PanelLayout, cell_layout: CellLayout, keying: Keying
+) -> None:
+    mod = Modulator(layout, cell_layout, keying)
+    message = bytes(range(50))
+    symbols = mod.encode(message)
+    demod = Demodulator(layout, keying, samples_per_symbol=2)
+    assert demod.feed(camera(held(symbols), 0.7, -0.003)) == [message]
+    if cell_layout is CellLayout.WHOLE:
+        return
+    for turns in range(4):
+        for mirrored in (False, True):
+            seen = [orient(s, Orientation(turns, mirrored)) for s in symbols[:2]]
+            fix = find_orientation(seen, cell_layout, layout)
+            assert fix is not None
+            assert all((orient(v, fix) == s).all() for v, s in zip(seen, symbols, strict=False))
+
+
 def test_poc_camera_geometry() -> None:
     """The issue's figures: a 4x4 panel spans a few pixels at 10 m and about one at 40 m."""
     f = focal_length_px(1920, 70)
@@ -388,7 +425,7 @@ def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="shape"):
         demod.feed([np.zeros((3, 3, 3), dtype=np.uint8)])
     with pytest.raises(ValueError, match="uint8"):
-        demod.feed([np.zeros((12, 12, 3), dtype=np.float32)])  # type: ignore[list-item]
+        demod.feed([np.zeros((12, 12, 3), dtype=np.float32)])
     with pytest.raises(ValueError, match="samples_per_symbol"):
         Demodulator(samples_per_symbol=0.5)
     with pytest.raises(ValueError, match="distance_m"):

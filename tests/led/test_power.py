@@ -63,6 +63,6 @@ def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="last axis of 3"):
         estimate_current_a(np.zeros((144, 4), dtype=np.uint8))
     with pytest.raises(ValueError, match="uint8"):
-        cap_current(np.zeros((144, 3), dtype=np.int16))  # type: ignore[arg-type]
+        cap_current(np.zeros((144, 3), dtype=np.int16))
     with pytest.raises(ValueError, match="idle current"):
         cap_current(np.zeros((144, 3), dtype=np.uint8), budget_a=0.1)
