@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import random
 import socket
 import time
 from collections.abc import Callable
@@ -27,6 +28,25 @@ def free_udp_ports(count: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
+
+
+def free_port_block(n: int) -> int:
+    """A base port such that base..base+n-1 are free (UDP), away from PX4's ports."""
+    for _ in range(200):
+        base = random.randrange(30000, 60000 - n)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports")
 
 
 def specs_on_free_ports(count: int, starts: list[Geodetic] | None = None) -> list[InstanceSpec]:

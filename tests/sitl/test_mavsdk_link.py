@@ -1,0 +1,201 @@
+"""The vehicle link through the real MAVSDK library against the built-in simulator.
+
+Outcomes are judged by the simulator's ground truth, not by what the link believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator, Awaitable, Callable
+
+import pytest
+
+from flight.vehicle import (
+    FailsafeTakeover,
+    MavsdkVehicle,
+    VehicleError,
+    VehicleNotFound,
+    VehicleRefused,
+    default_connection_url,
+)
+from sitl import SimSwarm
+from tests.sitl._helpers import free_udp_ports, specs_on_free_ports, started_swarm, url_of
+
+SPEED = 2.0  # simulated time runs twice as fast: nothing asserted here depends on wall time
+
+Factory = Callable[..., Awaitable[tuple[SimSwarm, list[MavsdkVehicle]]]]
+
+
+@pytest.fixture
+async def flight() -> AsyncIterator[Factory]:
+    swarms: list[SimSwarm] = []
+    links: list[MavsdkVehicle] = []
+
+    async def make(count: int = 1, **kwargs: object) -> tuple[SimSwarm, list[MavsdkVehicle]]:
+        specs = specs_on_free_ports(count)
+        opts: dict[str, object] = {"speed": SPEED, "ready_delay_s": 0.5, **kwargs}
+        swarm = await started_swarm(specs, **opts)
+        swarms.append(swarm)
+        made = []
+        for spec in specs:
+            link = MavsdkVehicle(url_of(spec), system_id=spec.sys_id)
+            links.append(link)
+            await link.connect(timeout_s=10.0)
+            made.append(link)
+        return swarm, made
+
+    yield make
+    for link in links:
+        await link.close()
+    for swarm in swarms:
+        await swarm.stop()
+
+
+async def airborne(
+    make: Factory, height: float = 3.0, **kw: object
+) -> tuple[SimSwarm, MavsdkVehicle]:
+    swarm, (link,) = await make(**kw)
+    await link.wait_ready(timeout_s=10.0)
+    await link.arm()
+    await link.takeoff(height, timeout_s=20.0)
+    return swarm, link
+
+
+async def test_connect_reports_health_and_home(flight: Factory) -> None:
+    swarm, (link,) = await flight()
+    home = await link.wait_ready(timeout_s=10.0)
+    start = swarm.vehicles[0].spec.start
+    assert home.lat_deg == pytest.approx(start.lat_deg, abs=1e-7)
+    assert home.lon_deg == pytest.approx(start.lon_deg, abs=1e-7)
+    assert home.alt_amsl_m == pytest.approx(start.alt_amsl_m, abs=0.01)
+    assert link.health.global_position_ok and link.health.home_position_ok
+    assert link.position is not None
+    assert link.position.lat_deg == pytest.approx(start.lat_deg, abs=1e-6)
+    assert link.flight_mode == "HOLD"
+    assert not link.armed and not link.in_air
+
+
+async def test_arm_and_take_off_to_altitude(flight: Factory) -> None:
+    swarm, link = await airborne(flight, 4.0, noise=None)
+    truth = swarm.vehicles[0].truth()
+    assert truth.armed
+    assert truth.alt_amsl_m - swarm.vehicles[0].spec.start.alt_amsl_m == pytest.approx(4.0, abs=0.5)
+    assert link.armed and link.in_air
+
+
+async def test_arm_refused_before_the_vehicle_is_ready(flight: Factory) -> None:
+    swarm, (link,) = await flight(ready_delay_s=600.0)
+    with pytest.raises(VehicleRefused, match="arm") as err:
+        await link.arm()
+    assert "health" in str(err.value)  # the vehicle's own reason is passed on
+    assert not swarm.vehicles[0].truth().armed
+
+
+async def test_offboard_velocity_moves_the_vehicle_the_commanded_way(flight: Factory) -> None:
+    swarm, link = await airborne(flight)
+    await link.start_offboard()
+    assert link.flight_mode == "OFFBOARD"
+    assert swarm.vehicles[0].truth().mode == "OFFBOARD"
+    before = swarm.vehicles[0].truth()
+    for _ in range(40):  # 2 s at 20 Hz, like the runner's loop
+        await link.set_velocity_ned(2.0, 0.0, 0.0)
+        await asyncio.sleep(0.05)
+    mid = swarm.vehicles[0].truth()
+    assert mid.north_m - before.north_m > 3.0
+    assert abs(mid.east_m - before.east_m) < 0.6
+    for _ in range(40):
+        await link.set_velocity_ned(0.0, -2.0, 0.0)
+        await asyncio.sleep(0.05)
+    after = swarm.vehicles[0].truth()
+    assert mid.east_m - after.east_m > 3.0
+    assert after.v_east < -1.0
+    await link.hold()
+    await link._wait_for(lambda: link.flight_mode == "HOLD", 5.0)
+    assert swarm.vehicles[0].truth().mode == "HOLD"
+    assert link.failsafe is None  # asked for: not a failsafe
+
+
+async def test_position_setpoint_is_flown(flight: Factory) -> None:
+    swarm, link = await airborne(flight, noise=None)
+    await link.start_offboard()
+    for _ in range(100):
+        await link.set_position_ned(3.0, 2.0, -5.0)
+        await asyncio.sleep(0.05)
+    truth = swarm.vehicles[0].truth()
+    assert (truth.north_m, truth.east_m, truth.down_m) == pytest.approx((3.0, 2.0, -5.0), abs=0.3)
+
+
+async def test_setpoint_loss_is_a_failsafe_takeover(flight: Factory) -> None:
+    swarm, link = await airborne(flight)
+    await link.start_offboard()
+    noticed: list[str] = []
+    link.on_failsafe(lambda ev: noticed.append(ev.flight_mode))
+    events = link.failsafes()
+    swarm.vehicles[0].drop_setpoints()  # the link to the vehicle loses every setpoint
+    event = await asyncio.wait_for(anext(events), timeout=10.0)
+    assert event.flight_mode == "HOLD"
+    assert "offboard" in event.reason.lower()
+    assert noticed == ["HOLD"]
+    assert swarm.vehicles[0].truth().mode == "HOLD"
+    with pytest.raises(FailsafeTakeover, match="left OFFBOARD by itself"):
+        await link.set_velocity_ned(1.0, 0.0, 0.0)
+    await events.aclose()
+
+
+async def test_land_and_disarm(flight: Factory) -> None:
+    swarm, link = await airborne(flight, 2.0)
+    await link.land()
+    await link.wait_landed(timeout_s=30.0)
+    await link._wait_for(lambda: not link.armed, 10.0)
+    truth = swarm.vehicles[0].truth()
+    assert not truth.armed
+    assert truth.alt_amsl_m == pytest.approx(swarm.vehicles[0].spec.start.alt_amsl_m, abs=0.3)
+    assert truth.landed_state == "ON_GROUND"
+
+
+async def test_two_vehicles_two_links_do_not_collide(flight: Factory) -> None:
+    swarm, (one, two) = await flight(2)
+    assert (one.system_id, two.system_id) == (1, 2)
+    await asyncio.gather(one.wait_ready(10.0), two.wait_ready(10.0))
+    await two.arm()
+    await asyncio.sleep(0.5)
+    assert [v.truth().armed for v in swarm.vehicles] == [False, True]
+    await one.arm()
+    await asyncio.gather(one.takeoff(2.0, 20.0), two.takeoff(4.0, 20.0))
+    alts = [v.truth().alt_amsl_m - v.spec.start.alt_amsl_m for v in swarm.vehicles]
+    assert alts == pytest.approx([2.0, 4.0], abs=0.5)
+    # Each link sees its own vehicle: positions differ by the start spacing.
+    assert one.position is not None and two.position is not None
+    assert not math.isclose(one.position.lon_deg, two.position.lon_deg, abs_tol=1e-6)
+
+
+async def test_missing_vehicle_is_not_found_within_the_timeout() -> None:
+    (port,) = free_udp_ports(1)
+    link = MavsdkVehicle(f"udpin://127.0.0.1:{port}")
+    async with asyncio.timeout(10.0):  # guards against a hang, no timing claim
+        with pytest.raises(VehicleNotFound, match=f"{port}.*2 s"):
+            await link.connect(timeout_s=2.0)
+    await link.close()
+
+
+def test_malformed_url_is_refused_before_connecting() -> None:
+    with pytest.raises(ValueError, match="not a MAVSDK URL"):
+        MavsdkVehicle("14540")
+
+
+async def test_wrong_system_on_the_port_is_an_error(flight: Factory) -> None:
+    swarm, _ = await flight()
+    # A second client reaches the same vehicle the way PX4 allows: sending to its port.
+    link = MavsdkVehicle(f"udpout://127.0.0.1:{swarm.vehicles[0].spec.local_port}", system_id=7)
+    with pytest.raises(VehicleError, match="system 1, not 7"):
+        await link.connect(timeout_s=5.0)
+    await link.close()
+
+
+def test_default_urls_follow_px4_sitl_ports() -> None:
+    assert default_connection_url(1) == "udpin://0.0.0.0:14540"
+    assert default_connection_url(10) == "udpin://0.0.0.0:14549"
+    assert default_connection_url(11) == "udpout://127.0.0.1:14590"
+    with pytest.raises(ValueError, match="drone id 0"):
+        default_connection_url(0)
