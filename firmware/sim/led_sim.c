@@ -1,0 +1,452 @@
+/* simavr harness for the LED firmware: the firmware ELF runs on an emulated ATmega328P at
+ * 16 MHz, its UART is bridged to a pty that the host driver opens with pyserial exactly like the
+ * real Arduino, and the WS2812 data pin is recorded with cycle time stamps.
+ *
+ * Why an own pty bridge instead of simavr's uart_pty part:
+ *  - uart_pty feeds bytes as fast as simavr's 64-byte input FIFO takes them and pauses the host
+ *    when it is full (XON/XOFF). A real ATmega328P receives one byte per frame time on the wire
+ *    and holds only what its receive register holds; a byte that completes while the register is
+ *    still full is lost. This bridge delivers each host byte at the cycle its stop bit completes
+ *    (back to back at the configured baud rate) and flags every byte real hardware would have
+ *    lost: register still full (--rx-depth bytes unread), receiver off, or arriving while the LED
+ *    data is being clocked out with interrupts off.
+ *  - uart_pty always creates the fixed link /tmp/simavr-uart0; this bridge creates the link the
+ *    caller names, so parallel runs do not collide.
+ *  - Opening the pty resets the emulated UNO, like the DTR auto-reset of the real board.
+ *
+ * Outputs:
+ *  --edges FILE   little-endian uint64 records: (cycle << 1) | level of the LED pin (PD6)
+ *  --events FILE  one JSON object per line: ready, open, close, reset, lost, summary
+ *
+ * Time is emulated cycles. With --host-wait-ms N the emulation pauses (up to N ms of wall time)
+ * after each complete reply packet until the host answers, so the figures do not depend on how
+ * fast the host machine runs the Python side; --host-latency-us then models the host's and the
+ * USB bridge's turnaround in emulated time.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <avr_ioport.h>
+#include <avr_uart.h>
+#include <sim_avr.h>
+#include <sim_elf.h>
+#include <sim_interrupts.h>
+#include <sim_io.h>
+#include <sim_regbit.h>
+
+/* the accessors of simavr's UART input FIFO (the header only declares the type) */
+DEFINE_FIFO(uint16_t, uart_fifo);
+
+/* ATmega328P data-space addresses */
+#define R_UCSR0A 0xC0
+#define R_UCSR0B 0xC1
+#define R_UCSR0C 0xC2
+#define R_UBRR0L 0xC4
+#define R_UBRR0H 0xC5
+#define R_UDR0 0xC6
+
+#define HOST_QUEUE (1u << 16)
+#define EDGE_BUF 8192
+#define LED_PIN 6
+/* The LED output is "in progress" while pin edges are closer than this (a bit is 20 cycles). */
+#define OUTPUT_GAP_CYCLES 64
+
+static avr_t *avr;
+static avr_uart_t *uart;
+static avr_io_read_t udr_read_orig;
+static void *udr_read_param;
+
+static int master = -1;
+static char slave_name[128];
+static const char *link_path;
+static int connected;
+static volatile sig_atomic_t stop;
+
+static uint8_t hostq[HOST_QUEUE];
+static uint32_t hq_head, hq_tail;
+static avr_cycle_count_t next_arrival; /* cycle at which the last queued byte completes */
+static int delivering;
+
+static uint8_t outq[4096];
+static uint32_t oq_len;
+
+static uint64_t edgebuf[EDGE_BUF];
+static int edge_n;
+static FILE *edges_f;
+static FILE *events_f;
+static avr_cycle_count_t last_edge = 0;
+static int have_edge;
+
+static int rx_depth = 1;
+static long host_wait_ms;
+static long host_latency_us;
+static unsigned long long max_cycles;
+static int awaiting_host;
+
+static unsigned long long n_injected, n_read, n_lost, n_lost_full, n_lost_rx_off,
+    n_lost_output, n_bytes_in, n_bytes_out, n_resets, n_edges;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    stop = 1;
+}
+
+static void event(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+static void event(const char *fmt, ...)
+{
+    if (!events_f)
+        return;
+    va_list ap;
+    va_start(ap, fmt);
+    vfprintf(events_f, fmt, ap);
+    va_end(ap);
+    fputc('\n', events_f);
+    fflush(events_f);
+}
+
+static void flush_edges(void)
+{
+    if (edges_f && edge_n) {
+        fwrite(edgebuf, sizeof edgebuf[0], edge_n, edges_f);
+        fflush(edges_f);
+    }
+    edge_n = 0;
+}
+
+static void on_led_pin(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    if (edge_n == EDGE_BUF)
+        flush_edges();
+    edgebuf[edge_n++] = ((uint64_t)avr->cycle << 1) | (value & 1);
+    last_edge = avr->cycle;
+    have_edge = 1;
+    n_edges++;
+}
+
+/* Count the bytes the firmware takes out of the receive register. */
+static uint8_t udr_read_wrap(struct avr_t *a, avr_io_addr_t addr, void *param)
+{
+    int had = !uart_fifo_isempty(&uart->input);
+    uint8_t v = udr_read_orig(a, addr, param);
+    if (had)
+        n_read++;
+    return v;
+}
+
+static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    n_bytes_out++;
+    if (oq_len < sizeof outq)
+        outq[oq_len++] = (uint8_t)value;
+    if ((value & 0xFF) == 0) {
+        awaiting_host = 1;
+        flush_edges();
+    }
+}
+
+/* Bit time and frame length as the firmware configured them (8N1 = 10 bits). */
+static avr_cycle_count_t cycles_per_byte(void)
+{
+    uint8_t a = avr->data[R_UCSR0A], b = avr->data[R_UCSR0B], c = avr->data[R_UCSR0C];
+    uint32_t ubrr = avr->data[R_UBRR0L] | ((avr->data[R_UBRR0H] & 0x0F) << 8);
+    uint32_t per_bit = (ubrr + 1) * ((a & (1 << 1)) ? 8 : 16);
+    static const int databits[8] = {5, 6, 7, 8, 8, 8, 8, 9};
+    int db = databits[((c >> 1) & 3) | ((b & (1 << 2)) ? 4 : 0)];
+    int parity = (c & (3 << 4)) ? 1 : 0;
+    int stopbits = (c & (1 << 3)) ? 2 : 1;
+    return per_bit * (1 + db + parity + stopbits);
+}
+
+static avr_cycle_count_t deliver(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)param;
+    (void)a;
+    if (hq_head == hq_tail) {
+        delivering = 0;
+        return 0;
+    }
+    uint8_t byte = hostq[hq_tail % HOST_QUEUE];
+    hq_tail++;
+    int rxen = avr->data[R_UCSR0B] & (1 << 4);
+    unsigned long long unread = uart_fifo_get_read_size(&uart->input);
+    int in_output = have_edge && (avr->cycle - last_edge) < OUTPUT_GAP_CYCLES;
+    const char *why = NULL;
+    if (!rxen) {
+        why = "receiver off";
+        n_lost_rx_off++;
+    } else if (unread >= (unsigned long long)rx_depth) {
+        why = in_output ? "register full during LED output" : "register full";
+        n_lost_full++;
+    }
+    if (in_output)
+        n_lost_output++;
+    if (why) {
+        n_lost++;
+        if (rxen)
+            avr_regbit_setto(avr, uart->dor, 1);
+        event("{\"event\":\"lost\",\"cycle\":%llu,\"byte\":%u,\"why\":\"%s\"}",
+              (unsigned long long)when, byte, why);
+    } else {
+        if (in_output)
+            event("{\"event\":\"lost\",\"cycle\":%llu,\"byte\":%u,\"why\":\"during LED output\"}",
+                  (unsigned long long)when, byte);
+        avr_raise_irq(uart->io.irq + UART_IRQ_INPUT, byte);
+        n_injected++;
+        /* simavr would raise RXC one more byte time later; the stop bit is in now */
+        avr_raise_interrupt(avr, &uart->rxc);
+    }
+    if (hq_head == hq_tail) {
+        delivering = 0;
+        return 0;
+    }
+    next_arrival = when + cycles_per_byte();
+    return next_arrival;
+}
+
+static void queue_host_bytes(const uint8_t *buf, ssize_t n, avr_cycle_count_t extra)
+{
+    avr_cycle_count_t cpb = cycles_per_byte();
+    for (ssize_t i = 0; i < n; i++) {
+        if (hq_head - hq_tail >= HOST_QUEUE) {
+            n_lost++;
+            event("{\"event\":\"lost\",\"cycle\":%llu,\"byte\":%u,\"why\":\"harness queue full\"}",
+                  (unsigned long long)avr->cycle, buf[i]);
+            continue;
+        }
+        hostq[hq_head % HOST_QUEUE] = buf[i];
+        hq_head++;
+    }
+    n_bytes_in += (unsigned long long)n;
+    if (!delivering && hq_head != hq_tail) {
+        /* the bridge starts the first byte now; it completes one frame time later */
+        avr_cycle_count_t first = avr->cycle + extra + cpb;
+        if (next_arrival + cpb > first)
+            first = next_arrival + cpb;
+        next_arrival = first;
+        delivering = 1;
+        avr_cycle_timer_register(avr, first - avr->cycle, deliver, NULL);
+    }
+}
+
+static void reset_avr(const char *why)
+{
+    avr_reset(avr);
+    hq_head = hq_tail = 0;
+    delivering = 0;
+    n_injected = n_read = 0;
+    next_arrival = avr->cycle;
+    awaiting_host = 0;
+    n_resets++;
+    event("{\"event\":\"reset\",\"cycle\":%llu,\"why\":\"%s\"}", (unsigned long long)avr->cycle, why);
+}
+
+static int make_pty(void)
+{
+    master = posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
+    if (master < 0 || grantpt(master) || unlockpt(master))
+        return -1;
+    if (ptsname_r(master, slave_name, sizeof slave_name))
+        return -1;
+    int s = open(slave_name, O_RDWR | O_NOCTTY);
+    if (s < 0)
+        return -1;
+    struct termios t;
+    tcgetattr(s, &t);
+    cfmakeraw(&t);
+    tcsetattr(s, TCSANOW, &t);
+    close(s);
+    if (link_path) {
+        unlink(link_path);
+        if (symlink(slave_name, link_path))
+            return -1;
+    }
+    return 0;
+}
+
+/* Move bytes between the pty and the emulated UART; timeout_ms > 0 waits for the host. */
+static void service_pty(int timeout_ms)
+{
+    struct pollfd p = {.fd = master, .events = POLLIN | (oq_len ? POLLOUT : 0)};
+    int r = poll(&p, 1, timeout_ms);
+    if (r < 0)
+        return;
+    int now_connected = !(p.revents & POLLHUP);
+    if (now_connected != connected) {
+        connected = now_connected;
+        event("{\"event\":\"%s\",\"cycle\":%llu}", connected ? "open" : "close",
+              (unsigned long long)avr->cycle);
+        if (connected)
+            reset_avr("port opened (DTR auto-reset)");
+        oq_len = 0;
+        return;
+    }
+    if (!connected) {
+        oq_len = 0; /* nobody listens: the bridge drops it */
+        return;
+    }
+    if (oq_len) {
+        ssize_t w = write(master, outq, oq_len);
+        if (w > 0) {
+            memmove(outq, outq + w, oq_len - (uint32_t)w);
+            oq_len -= (uint32_t)w;
+        }
+    }
+    if (p.revents & POLLIN) {
+        uint8_t buf[4096];
+        ssize_t n = read(master, buf, sizeof buf);
+        if (n > 0) {
+            avr_cycle_count_t extra = 0;
+            if (awaiting_host && host_wait_ms > 0)
+                extra = (avr_cycle_count_t)host_latency_us * 16;
+            queue_host_bytes(buf, n, extra);
+            awaiting_host = 0;
+        }
+    }
+}
+
+static void usage(void)
+{
+    fprintf(stderr,
+            "usage: led_sim --elf FW.elf --pty-link PATH [--edges FILE] [--events FILE]\n"
+            "               [--rx-depth N] [--host-wait-ms N] [--host-latency-us N]\n"
+            "               [--max-cycles N]\n");
+    exit(2);
+}
+
+int main(int argc, char **argv)
+{
+    const char *elf = NULL, *edges = NULL, *events = NULL;
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!v)
+            usage();
+        if (!strcmp(a, "--elf"))
+            elf = v;
+        else if (!strcmp(a, "--pty-link"))
+            link_path = v;
+        else if (!strcmp(a, "--edges"))
+            edges = v;
+        else if (!strcmp(a, "--events"))
+            events = v;
+        else if (!strcmp(a, "--rx-depth"))
+            rx_depth = atoi(v);
+        else if (!strcmp(a, "--host-wait-ms"))
+            host_wait_ms = atol(v);
+        else if (!strcmp(a, "--host-latency-us"))
+            host_latency_us = atol(v);
+        else if (!strcmp(a, "--max-cycles"))
+            max_cycles = strtoull(v, NULL, 10);
+        else
+            usage();
+        i++;
+    }
+    if (!elf || !link_path || rx_depth < 1)
+        usage();
+    if (edges && !(edges_f = fopen(edges, "wb"))) {
+        perror(edges);
+        return 1;
+    }
+    if (events && !(events_f = fopen(events, "w"))) {
+        perror(events);
+        return 1;
+    }
+
+    elf_firmware_t fw;
+    memset(&fw, 0, sizeof fw);
+    if (elf_read_firmware(elf, &fw)) {
+        fprintf(stderr, "led_sim: cannot read firmware %s\n", elf);
+        return 1;
+    }
+    avr = avr_make_mcu_by_name("atmega328p");
+    if (!avr) {
+        fprintf(stderr, "led_sim: simavr has no atmega328p core\n");
+        return 1;
+    }
+    avr_init(avr);
+    avr->log = LOG_ERROR;
+    fw.frequency = 16000000;
+    strcpy(fw.mmcu, "atmega328p");
+    avr_load_firmware(avr, &fw);
+    avr->frequency = 16000000;
+
+    uint32_t flags = 0; /* no console echo, no usleep() on status polls */
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    avr_io_addr_t udr = AVR_DATA_TO_IO(R_UDR0);
+    uart = (avr_uart_t *)avr->io[udr].r.param;
+    udr_read_orig = avr->io[udr].r.c;
+    udr_read_param = avr->io[udr].r.param;
+    if (!uart || !udr_read_orig) {
+        fprintf(stderr, "led_sim: UART0 not found in the core\n");
+        return 1;
+    }
+    avr->io[udr].r.c = udr_read_wrap;
+
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+                            on_uart_out, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), LED_PIN),
+                            on_led_pin, NULL);
+
+    if (make_pty()) {
+        perror("led_sim: pty");
+        return 1;
+    }
+    signal(SIGTERM, on_signal);
+    signal(SIGINT, on_signal);
+    signal(SIGPIPE, SIG_IGN);
+    event("{\"event\":\"ready\",\"pty\":\"%s\",\"link\":\"%s\",\"rx_depth\":%d}", slave_name,
+          link_path, rx_depth);
+    printf("PTY %s\n", slave_name);
+    fflush(stdout);
+
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    int state = cpu_Running;
+    while (!stop && state != cpu_Done && state != cpu_Crashed) {
+        for (int i = 0; i < 4000 && state != cpu_Done && state != cpu_Crashed; i++)
+            state = avr_run(avr);
+        int wait = 0;
+        if (awaiting_host && connected && host_wait_ms > 0 && hq_head == hq_tail) {
+            if (oq_len)
+                service_pty(0);
+            wait = (int)host_wait_ms;
+        }
+        service_pty(wait);
+        if (wait)
+            awaiting_host = 0;
+        if (max_cycles && avr->cycle >= max_cycles)
+            break;
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    flush_edges();
+    double wall = (double)(t1.tv_sec - t0.tv_sec) + (double)(t1.tv_nsec - t0.tv_nsec) * 1e-9;
+    event("{\"event\":\"summary\",\"cycles\":%llu,\"wall_s\":%.3f,\"bytes_in\":%llu,"
+          "\"bytes_out\":%llu,\"delivered\":%llu,\"lost\":%llu,\"lost_register_full\":%llu,"
+          "\"lost_receiver_off\":%llu,\"arrived_during_output\":%llu,\"resets\":%llu,"
+          "\"edges\":%llu,\"state\":%d}",
+          (unsigned long long)avr->cycle, wall, n_bytes_in, n_bytes_out, n_injected, n_lost,
+          n_lost_full, n_lost_rx_off, n_lost_output, n_resets, n_edges, state);
+    if (link_path)
+        unlink(link_path);
+    if (edges_f)
+        fclose(edges_f);
+    if (events_f)
+        fclose(events_f);
+    return state == cpu_Crashed ? 3 : 0;
+}

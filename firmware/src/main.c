@@ -1,0 +1,467 @@
+/* LED panel firmware for the Arduino UNO (ATmega328P, 16 MHz): frames from the companion
+ * computer over USB serial, out to 144 WS2812B LEDs.
+ *
+ * Receive: the RX interrupt only moves bytes into a ring; the main loop COBS-decodes them into
+ * the packet buffer while they arrive and keeps the CRC running, so a packet is ready to act on
+ * as soon as its delimiter is in.
+ * Flow control: exactly one reply per packet. A frame's ACK goes out only after the frame has
+ * been clocked out (interrupts were off meanwhile), so the host never sends into the window in
+ * which the single-byte UART would lose data. See led_tx/protocol.py.
+ * Safe states: all LEDs off at power-up/reset (including watchdog resets), after the silence
+ * timeout, and every frame limited to the current budget. */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/wdt.h>
+#include <stdint.h>
+#include <string.h>
+#include <util/crc16.h>
+
+#include "config.h"
+#include "protocol.h"
+#include "ws2812.h"
+
+#if BAUD == 1000000UL
+#define UBRR_VALUE 1
+#elif BAUD == 2000000UL
+#define UBRR_VALUE 0
+#elif BAUD == 500000UL
+#define UBRR_VALUE 3
+#else
+#error "BAUD must be 500000, 1000000 or 2000000 (exact at 16 MHz with U2X)"
+#endif
+
+/* Timer1 at clk/64: one tick is 4 us, it wraps after 262 ms (the main loop polls far faster). */
+#define TICKS_PER_MS 250UL
+/* Latch: line low >= 280 us. A difference of d ticks means more than (d - 1) * 4 us passed. */
+#define LATCH_TICKS 72u
+
+#define FRAME_BYTES (3 * LED_COUNT)
+/* Sum of all channel values (0..255) that equals the current budget. */
+#define BUDGET_SUM ((uint32_t)CURRENT_BUDGET_MA * 255UL / MA_PER_CHANNEL)
+
+static uint8_t reset_flags __attribute__((section(".noinit")));
+
+/* After a watchdog reset the watchdog stays on with its shortest period: turn it off before
+ * the C runtime spends time initialising memory. */
+void early_init(void) __attribute__((naked, used, section(".init3")));
+void early_init(void)
+{
+    reset_flags = MCUSR;
+    MCUSR = 0;
+    wdt_disable();
+}
+
+static volatile uint8_t rx_ring[256];
+static volatile uint8_t rx_head;
+static uint8_t rx_tail;
+/* UART status bits (DOR0, FE0) seen, or 0x80 when the ring overflowed; cleared per packet. */
+static volatile uint8_t rx_errors;
+
+ISR(USART_RX_vect)
+{
+    uint8_t status = UCSR0A; /* must be read before UDR0 */
+    uint8_t c = UDR0;
+    uint8_t h = rx_head;
+    uint8_t next = (uint8_t)(h + 1);
+    if (status & ((1 << DOR0) | (1 << FE0)))
+        rx_errors |= status & ((1 << DOR0) | (1 << FE0));
+    if (next == rx_tail) {
+        rx_errors |= 0x80;
+    } else {
+        rx_ring[h] = c;
+        rx_head = next;
+    }
+}
+
+static uint8_t pkt[MAX_PACKET_BYTES];
+static uint16_t pkt_len;
+static uint16_t pkt_crc;
+static uint8_t cobs_code;      /* code byte of the current block, 0 before the first */
+static uint8_t cobs_left;      /* data bytes left in the current block */
+static uint8_t pkt_overflow;
+
+static uint8_t frame[FRAME_BYTES + 1]; /* GRB as sent to the LEDs; +1: ws2812_send reads ahead */
+
+static uint8_t brightness = 255;
+static uint32_t timeout_ticks = SILENCE_TIMEOUT_MS * TICKS_PER_MS;
+static uint16_t timeout_ms = SILENCE_TIMEOUT_MS;
+
+static uint32_t ticks;          /* Timer1 ticks since boot, extended to 32 bits */
+static uint16_t ticks_last;
+static uint32_t last_frame_ticks;
+static uint16_t latch_start;
+static uint8_t dark = 1;
+
+static uint32_t stat_frames;
+static uint16_t stat_naks;
+static uint16_t stat_uart_errors;
+static uint16_t stat_timeouts;
+
+static void tick_update(void)
+{
+    uint16_t now = TCNT1;
+    ticks += (uint16_t)(now - ticks_last);
+    ticks_last = now;
+}
+
+static void uart_put(uint8_t c)
+{
+    while (!(UCSR0A & (1 << UDRE0)))
+        ;
+    UDR0 = c;
+}
+
+/* COBS-encode and send one reply (replies are far shorter than a 254-byte block). */
+static void send_packet(uint8_t type, uint8_t seq, const uint8_t *payload, uint8_t n)
+{
+    uint8_t raw[2 + 10 + 2];
+    uint8_t len = 0, i;
+    uint16_t crc = 0;
+    raw[len++] = type;
+    raw[len++] = seq;
+    for (i = 0; i < n; i++)
+        raw[len++] = payload[i];
+    for (i = 0; i < len; i++)
+        crc = _crc_xmodem_update(crc, raw[i]);
+    raw[len++] = (uint8_t)(crc >> 8);
+    raw[len++] = (uint8_t)crc;
+
+    uint8_t start = 0;
+    while (start <= len) {
+        uint8_t end = start;
+        while (end < len && raw[end] != 0)
+            end++;
+        uart_put((uint8_t)(end - start + 1));
+        for (i = start; i < end; i++)
+            uart_put(raw[i]);
+        start = (uint8_t)(end + 1);
+    }
+    uart_put(0);
+}
+
+static void send_ack(uint8_t seq, uint8_t applied)
+{
+    send_packet(PT_ACK, seq, &applied, 1);
+}
+
+static void send_nak(uint8_t seq, uint8_t reason)
+{
+    stat_naks++;
+    send_packet(PT_NAK, seq, &reason, 1);
+}
+
+static void send_banner(void)
+{
+    uint8_t p[BANNER_PAYLOAD_BYTES];
+    p[0] = PROTOCOL_VERSION;
+    p[1] = FW_VERSION_MAJOR;
+    p[2] = FW_VERSION_MINOR;
+    p[3] = (uint8_t)(LED_COUNT >> 8);
+    p[4] = (uint8_t)LED_COUNT;
+    p[5] = reset_flags & 0x0F;
+    p[6] = (uint8_t)(timeout_ms >> 8);
+    p[7] = (uint8_t)timeout_ms;
+    p[8] = (uint8_t)(CURRENT_BUDGET_MA >> 8);
+    p[9] = (uint8_t)CURRENT_BUDGET_MA;
+    send_packet(PT_BANNER, 0, p, sizeof p);
+}
+
+static void send_stats(uint8_t seq)
+{
+    uint8_t p[STATS_PAYLOAD_BYTES];
+    p[0] = (uint8_t)(stat_frames >> 24);
+    p[1] = (uint8_t)(stat_frames >> 16);
+    p[2] = (uint8_t)(stat_frames >> 8);
+    p[3] = (uint8_t)stat_frames;
+    p[4] = (uint8_t)(stat_naks >> 8);
+    p[5] = (uint8_t)stat_naks;
+    p[6] = (uint8_t)(stat_uart_errors >> 8);
+    p[7] = (uint8_t)stat_uart_errors;
+    p[8] = (uint8_t)(stat_timeouts >> 8);
+    p[9] = (uint8_t)stat_timeouts;
+    send_packet(PT_STATS, seq, p, sizeof p);
+}
+
+/* Clock the frame buffer out, once the previous latch has passed. */
+static void show(void)
+{
+    while ((uint16_t)(TCNT1 - latch_start) < LATCH_TICKS)
+        ;
+    ws2812_send(frame, FRAME_BYTES);
+    latch_start = TCNT1;
+    tick_update();
+    last_frame_ticks = ticks;
+}
+
+static void show_off(void)
+{
+    memset(frame, 0, sizeof frame);
+    show();
+    dark = 1;
+}
+
+/* Scale (0..256, 256 = unchanged) that honours the brightness setting and the current
+ * budget for a frame whose channel values add up to sum. */
+static uint16_t frame_scale(uint32_t sum)
+{
+    uint16_t s = (uint16_t)brightness + (brightness >> 7); /* 255 -> 256 */
+    uint32_t scaled = (sum * s) >> 8;
+    if (scaled > BUDGET_SUM)
+        s = (uint16_t)((BUDGET_SUM << 8) / sum);
+    return s;
+}
+
+static inline uint8_t scale8(uint8_t v, uint16_t s)
+{
+    return (uint8_t)(((uint16_t)v * s) >> 8);
+}
+
+static uint8_t applied_byte(uint16_t s)
+{
+    return s >= 255 ? 255 : (uint8_t)s;
+}
+
+static void frame_full(uint8_t seq, const uint8_t *p, uint16_t n)
+{
+    uint32_t sum = 0;
+    uint16_t i;
+    if (n != FRAME_BYTES) {
+        send_nak(seq, NAK_LENGTH);
+        return;
+    }
+    for (i = 0; i < FRAME_BYTES; i++)
+        sum += p[i];
+    uint16_t s = frame_scale(sum);
+    for (i = 0; i < FRAME_BYTES; i += 3) {
+        frame[i] = scale8(p[i + 1], s);     /* G */
+        frame[i + 1] = scale8(p[i], s);     /* R */
+        frame[i + 2] = scale8(p[i + 2], s); /* B */
+    }
+    show();
+    dark = 0;
+    stat_frames++;
+    send_ack(seq, applied_byte(s));
+}
+
+static void frame_compact(uint8_t seq, const uint8_t *p, uint16_t n)
+{
+    uint8_t palette[16 * 3];
+    uint8_t counts[16];
+    uint8_t bpl, colours, i;
+    uint16_t led, k;
+    if (n < 1) {
+        send_nak(seq, NAK_LENGTH);
+        return;
+    }
+    bpl = p[0];
+    if (bpl != 1 && bpl != 2 && bpl != 4) {
+        send_nak(seq, NAK_BAD_VALUE);
+        return;
+    }
+    colours = (uint8_t)(1u << bpl);
+    const uint8_t *pal = p + 1;
+    const uint8_t *idx = pal + 3u * colours;
+    if (n != 1u + 3u * colours + (LED_COUNT * (uint16_t)bpl + 7u) / 8u) {
+        send_nak(seq, NAK_LENGTH);
+        return;
+    }
+    uint8_t mask = (uint8_t)(colours - 1);
+    memset(counts, 0, sizeof counts);
+    uint8_t shift = 8;
+    k = 0;
+    for (led = 0; led < LED_COUNT; led++) {
+        shift -= bpl;
+        counts[(idx[k] >> shift) & mask]++;
+        if (shift == 0) {
+            shift = 8;
+            k++;
+        }
+    }
+    uint32_t sum = 0;
+    for (i = 0; i < colours; i++)
+        sum += (uint32_t)counts[i] * ((uint16_t)pal[3 * i] + pal[3 * i + 1] + pal[3 * i + 2]);
+    uint16_t s = frame_scale(sum);
+    for (i = 0; i < colours; i++) {
+        palette[3 * i] = scale8(pal[3 * i + 1], s);     /* G */
+        palette[3 * i + 1] = scale8(pal[3 * i], s);     /* R */
+        palette[3 * i + 2] = scale8(pal[3 * i + 2], s); /* B */
+    }
+    uint8_t *out = frame;
+    shift = 8;
+    k = 0;
+    for (led = 0; led < LED_COUNT; led++) {
+        shift -= bpl;
+        const uint8_t *c = palette + 3 * ((idx[k] >> shift) & mask);
+        out[0] = c[0];
+        out[1] = c[1];
+        out[2] = c[2];
+        out += 3;
+        if (shift == 0) {
+            shift = 8;
+            k++;
+        }
+    }
+    show();
+    dark = 0;
+    stat_frames++;
+    send_ack(seq, applied_byte(s));
+}
+
+static void handle_packet(void)
+{
+    uint8_t errors;
+    cli();
+    errors = rx_errors;
+    rx_errors = 0;
+    sei();
+    uint8_t seq = pkt_len >= 2 ? pkt[1] : 0;
+    uint8_t bad_cobs = cobs_left != 0;
+    uint8_t overflow = pkt_overflow;
+    uint16_t len = pkt_len;
+    uint16_t crc = pkt_crc;
+
+    pkt_len = 0;
+    pkt_crc = 0;
+    cobs_code = 0;
+    cobs_left = 0;
+    pkt_overflow = 0;
+
+    if (errors) {
+        stat_uart_errors++;
+        send_nak(seq, (errors & (1 << FE0)) ? NAK_FRAMING : NAK_OVERFLOW);
+        return;
+    }
+    if (len == 0 && !bad_cobs && !overflow)
+        return; /* empty frame: the host's flush delimiter */
+    if (overflow) {
+        send_nak(seq, NAK_OVERFLOW);
+        return;
+    }
+    if (bad_cobs) {
+        send_nak(seq, NAK_FRAMING);
+        return;
+    }
+    if (len < 4) {
+        send_nak(seq, NAK_LENGTH);
+        return;
+    }
+    /* the running CRC also covered the two CRC bytes: XMODEM then leaves 0 */
+    if (crc != 0) {
+        send_nak(seq, NAK_CRC);
+        return;
+    }
+    const uint8_t *payload = pkt + 2;
+    uint16_t n = len - 4;
+    switch (pkt[0]) {
+    case PT_FULL_FRAME:
+        frame_full(seq, payload, n);
+        break;
+    case PT_COMPACT_FRAME:
+        frame_compact(seq, payload, n);
+        break;
+    case PT_BRIGHTNESS:
+        if (n != 1) {
+            send_nak(seq, NAK_LENGTH);
+            break;
+        }
+        brightness = payload[0];
+        send_ack(seq, brightness);
+        break;
+    case PT_TIMEOUT: {
+        if (n != 2) {
+            send_nak(seq, NAK_LENGTH);
+            break;
+        }
+        uint16_t ms = (uint16_t)((payload[0] << 8) | payload[1]);
+        if (ms < TIMEOUT_MS_MIN || ms > TIMEOUT_MS_MAX) {
+            send_nak(seq, NAK_BAD_VALUE);
+            break;
+        }
+        timeout_ms = ms;
+        timeout_ticks = (uint32_t)ms * TICKS_PER_MS;
+        send_ack(seq, 255);
+        break;
+    }
+    case PT_PING:
+        if (n != 0) {
+            send_nak(seq, NAK_LENGTH);
+            break;
+        }
+        send_ack(seq, brightness);
+        break;
+    case PT_STATS_REQUEST:
+        if (n != 0) {
+            send_nak(seq, NAK_LENGTH);
+            break;
+        }
+        send_stats(seq);
+        break;
+    default:
+        send_nak(seq, NAK_UNKNOWN_TYPE);
+        break;
+    }
+}
+
+static inline void emit(uint8_t c)
+{
+    if (pkt_len < MAX_PACKET_BYTES) {
+        pkt[pkt_len++] = c;
+        pkt_crc = _crc_xmodem_update(pkt_crc, c);
+    } else
+        pkt_overflow = 1;
+}
+
+/* Streaming COBS decode of one received byte; returns 1 at a packet delimiter. */
+static inline uint8_t rx_byte(uint8_t c)
+{
+    if (c == 0)
+        return 1;
+    if (cobs_left == 0) {
+        /* a new block: the previous one ended in an implied zero unless it was a full one */
+        if (cobs_code != 0 && cobs_code != 0xFF)
+            emit(0);
+        cobs_code = c;
+        cobs_left = (uint8_t)(c - 1);
+    } else {
+        emit(c);
+        cobs_left--;
+    }
+    return 0;
+}
+
+int main(void)
+{
+    LED_PORT &= (uint8_t)~(1u << LED_BIT);
+    LED_DDR |= (uint8_t)(1u << LED_BIT);
+
+    TCCR1A = 0;
+    TCCR1B = (1 << CS11) | (1 << CS10);
+    latch_start = TCNT1;
+    show_off();
+
+    /* U2X must be set before UBRR0L is written (simavr derives the bit time on that write) */
+    UCSR0A = (1 << U2X0);
+    UBRR0H = 0;
+    UBRR0L = UBRR_VALUE;
+    UCSR0C = (1 << UCSZ01) | (1 << UCSZ00);
+    UCSR0B = (1 << RXEN0) | (1 << TXEN0) | (1 << RXCIE0);
+
+    wdt_enable(WDTO_250MS);
+    sei();
+    send_banner();
+
+    for (;;) {
+        wdt_reset();
+        while (rx_tail != rx_head) {
+            uint8_t c = rx_ring[rx_tail];
+            rx_tail++;
+            if (rx_byte(c))
+                handle_packet();
+        }
+        tick_update();
+        if (!dark && (uint32_t)(ticks - last_frame_ticks) >= timeout_ticks) {
+            show_off();
+            stat_timeouts++;
+        }
+    }
+}
