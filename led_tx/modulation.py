@@ -15,8 +15,9 @@ Symbol structure of the multi-cell layouts (cell coordinates, ``R x C`` cells)::
 
     (0, 0)      pilot, always on          (0, C-1)    pilot, always on
     (R-1, 0)    pilot, always off         (R-1, C-1)  clock: symbol counter bit 0
+    (0, 1)      tear guard: the clock inverted
     last other cell in raster order: symbol counter bit 1
-    LEDS only: (0, 1) pilot, always off
+    LEDS only: (1, 0) pilot, always off
     every other cell: data, raster order; colour cells give their bits as R, G, B
 
 Pilots and counter cells are binary in both keyings (off, or fully on: the OOK colour, white
@@ -27,6 +28,12 @@ toggles; a symmetry of the rectangle that keeps the toggling corner and the stat
 The 2-bit counter (mod 4) tells a receiver sampling at 60 fps whether a grid is the same
 symbol again (difference 0: dropped, counted as repeated), the next one (1) or whether one or
 two symbols were missed (2, 3: counted, the frame in progress is abandoned).
+
+The clock toggles every symbol and the tear guard, at the far end of the grid, always shows
+the opposite. A rolling-shutter camera that reads the panels while they change symbol
+captures a grid that is part old, part new; when the tear line separates the guard from the
+clock (every tear along rows or columns but the one between columns 0 and 1) both show the
+same, and the grid is dropped (``torn_samples``) instead of mixing two symbols' data.
 
 The single WHOLE cell has no room for pilots or a counter, so it signals symbol boundaries
 over time:
@@ -212,6 +219,8 @@ class SymbolMap:
     pilots_off: tuple[Cell, ...]
     clock: Cell
     """Counter bit 0: toggles every symbol."""
+    guard: Cell
+    """Tear guard: always the inverse of the clock."""
     counter_hi: Cell
     """Counter bit 1."""
     data: tuple[Cell, ...]
@@ -223,15 +232,16 @@ def _unusable(cell_layout: CellLayout, layout: PanelLayout) -> str | None:
     if cell_layout is CellLayout.WHOLE:
         return None
     r, c = cell_shape(cell_layout, layout)
-    if r < 2 or c < 3:
+    if r < 2 or c < 3 or r * c < 7:
         return (
-            f"{cell_layout.value} needs at least 2x3 cells for its pilots, "
-            f"the panel layout gives {r}x{c}"
+            f"{cell_layout.value} needs at least 2x4 or 3x3 cells (6 for pilots and counter, "
+            f"one for data), the panel layout gives {r}x{c}"
         )
-    if cell_layout is CellLayout.LEDS and layout.panel_size < 2:
-        return "leds needs panels of at least 2x2 LEDs (with 1x1 panels it equals panels)"
-    if cell_layout is CellLayout.PANELS and r * c < 6:
-        return f"panels needs at least 6 cells (5 pilots and counter cells), got {r * c}"
+    if cell_layout is CellLayout.LEDS and (layout.panel_size < 2 or r < 3):
+        return (
+            "leds needs panels of at least 2x2 LEDs and 3 LED rows "
+            f"(with 1x1 panels it equals panels), the panel layout gives {r}x{c} LEDs"
+        )
     return None
 
 
@@ -250,11 +260,12 @@ def symbol_map(cell_layout: CellLayout, layout: PanelLayout) -> SymbolMap:
     pilots_on = ((0, 0), (0, c - 1))
     pilots_off: tuple[Cell, ...] = ((r - 1, 0),)
     if cell_layout is CellLayout.LEDS:
-        pilots_off += ((0, 1),)
-    clock = (r - 1, c - 1)
-    fixed = set(pilots_on) | set(pilots_off) | {clock}
+        # Next to the on pilot in the same panel: a LEDS symbol is never uniform per panel.
+        pilots_off += ((1, 0),)
+    clock, guard = (r - 1, c - 1), (0, 1)
+    fixed = set(pilots_on) | set(pilots_off) | {clock, guard}
     free = [(i, j) for i in range(r) for j in range(c) if (i, j) not in fixed]
-    return SymbolMap((r, c), pilots_on, pilots_off, clock, free[-1], tuple(free[:-1]))
+    return SymbolMap((r, c), pilots_on, pilots_off, clock, guard, free[-1], tuple(free[:-1]))
 
 
 def _data_bits_per_symbol(cell_layout: CellLayout, keying: Keying, layout: PanelLayout) -> float:
@@ -454,6 +465,7 @@ class Modulator:
             for p in smap.pilots_on:
                 cells[p] = full
             cells[smap.clock] = full * (self._counter & 1)
+            cells[smap.guard] = full * (1 - (self._counter & 1))
             cells[smap.counter_hi] = full * ((self._counter >> 1) & 1)
             cells[data_r, data_c] = values[k]
             out.append(cells)
@@ -479,8 +491,9 @@ class DemodStats(ParserStats):
         missed_symbols: symbols missing by the counter (multi-cell) or by an even-weight
             colour change (WHOLE colour).
         timing_errors: WHOLE runs of a length no symbol sequence gives (missed or repeated).
-        unrecognised_samples: grids matching no cell layout's pilots (e.g. a capture torn
-            across a symbol change); skipped.
+        torn_samples: grids whose tear guard equals the clock: captured while the LEDs
+            changed symbol (rolling shutter); skipped.
+        unrecognised_samples: grids matching no cell layout's pilots; skipped.
         layout_changes: cell layout changes followed.
     """
 
@@ -489,6 +502,7 @@ class DemodStats(ParserStats):
     repeated_symbols: int = 0
     missed_symbols: int = 0
     timing_errors: int = 0
+    torn_samples: int = 0
     unrecognised_samples: int = 0
     layout_changes: int = 0
 
@@ -601,7 +615,11 @@ class Demodulator:
         self._reset_whole()
 
     def _multi(self, smap: SymbolMap, cells: npt.NDArray[np.uint8]) -> Bits | None:
-        counter = (int(cells[smap.counter_hi] != 0) << 1) | int(cells[smap.clock] != 0)
+        clock = int(cells[smap.clock] != 0)
+        if clock == int(cells[smap.guard] != 0):
+            self.stats.torn_samples += 1
+            return None
+        counter = (int(cells[smap.counter_hi] != 0) << 1) | clock
         if self._counter is not None:
             step = (counter - self._counter) & 3
             if step == 0:

@@ -285,23 +285,63 @@ def test_a_header_disagreeing_with_the_symbols_is_refused(layout_id: int, keying
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 60))
 def test_noise_never_yields_a_message(seed: int, n: int) -> None:
+    """Random grids, and random data behind valid pilots and counters: never a message."""
     rng = np.random.default_rng(seed)
     demod = Demodulator(samples_per_symbol=1)
     grids = []
-    for _ in range(n):
-        kind = rng.integers(3)
+    for k in range(n):
+        kind = int(rng.integers(3))
         if kind == 0:
             grids.append(rng.integers(0, 256, (12, 12, 3), dtype=np.uint8))
-        else:
-            block = 4 if kind == 1 else 1
-            cells = rng.integers(0, 2, (12 // block, 12 // block)).astype(np.uint8)
-            cells[0, 0] = cells[0, -1] = 1
-            cells[-1, 0] = 0
-            if block == 1:
-                cells[0, 1] = 0
-            leds = np.repeat(np.repeat(cells, block, 0), block, 1)
-            grids.append((leds[..., None] * np.array([200, 0, 0])).astype(np.uint8))
+            continue
+        cl = CellLayout.PANELS if kind == 1 else CellLayout.LEDS
+        smap = symbol_map(cl, PanelLayout())
+        cells = rng.integers(0, 2, smap.shape).astype(np.uint8)
+        for p in smap.pilots_on:
+            cells[p] = 1
+        for p in smap.pilots_off:
+            cells[p] = 0
+        cells[smap.clock], cells[smap.guard] = k & 1, 1 - (k & 1)
+        cells[smap.counter_hi] = (k >> 1) & 1
+        block = 12 // smap.shape[0]
+        leds = np.repeat(np.repeat(cells, block, 0), block, 1)
+        grids.append((leds[..., None] * np.array([200, 0, 0])).astype(np.uint8))
     assert demod.feed(grids) == []
+
+
+def _tear(old: Grid, new: Grid, rows: bool, at: int) -> Grid:
+    """A rolling-shutter capture: LED rows (or columns) before ``at`` still old, the rest new."""
+    torn = new.copy()
+    if rows:
+        torn[:at] = old[:at]
+    else:
+        torn[:, :at] = old[:, :at]
+    return torn
+
+
+@pytest.mark.parametrize("cell_layout", [CellLayout.PANELS, CellLayout.LEDS])
+@pytest.mark.parametrize("keying", list(Keying))
+@pytest.mark.parametrize("rows", [True, False])
+def test_grids_torn_between_two_symbols_are_dropped(
+    cell_layout: CellLayout, keying: Keying, rows: bool
+) -> None:
+    """Each symbol sampled twice, the first sample of each torn as a rolling shutter does."""
+    mod = Modulator(cell_layout=cell_layout, keying=keying)
+    message = bytes(range(60))
+    symbols = mod.encode(message)
+    block = 12 // symbol_map(cell_layout, PanelLayout()).shape[0]
+    # Tears on cell boundaries, all but the one between columns 0 and 1 (guard and clock
+    # on the same side: documented as not caught).
+    ats = [a for a in range(block, 12, block) if rows or a > block]
+    samples = [symbols[0]]
+    for k in range(1, len(symbols)):
+        samples += [_tear(symbols[k - 1], symbols[k], rows, ats[k % len(ats)]), symbols[k]]
+    demod = Demodulator(keying=keying, samples_per_symbol=2)
+    assert demod.feed(held(samples)) == [message]
+    s = demod.stats
+    assert s.torn_samples + s.repeated_symbols >= len(symbols) - 1
+    assert s.torn_samples >= 1
+    assert s.crc_failures == 0 and s.missed_symbols == 0
 
 
 @pytest.mark.parametrize("cell_layout", [CellLayout.PANELS, CellLayout.LEDS])
@@ -323,7 +363,7 @@ def test_pilots_resolve_every_rotation_and_mirror(
 
 
 OTHER_LAYOUTS = [
-    PanelLayout(2, 3, 4),  # 8x12, wider than tall
+    PanelLayout(2, 4, 3),  # 6x12, wider than tall
     PanelLayout(4, 3, 2, rotations=90),
     PanelLayout(3, 5, 3, panel_order=ChainOrder.PROGRESSIVE, wiring=ChainOrder.PROGRESSIVE),
 ]
@@ -406,7 +446,7 @@ def test_bit_rates_table() -> None:
         ({"symbol_rate_hz": 40.0}, "at least twice"),
         ({"symbol_rate_hz": -1.0}, "symbol_rate_hz"),
         ({"cell_layout": "stripes"}, "stripes"),
-        ({"layout": PanelLayout(1, 1, 4), "cell_layout": CellLayout.PANELS}, "2x3"),
+        ({"layout": PanelLayout(2, 3, 4), "cell_layout": CellLayout.PANELS}, "2x4 or 3x3"),
         ({"layout": PanelLayout(3, 3, 1), "cell_layout": CellLayout.LEDS}, "2x2 LEDs"),
     ],
 )
