@@ -254,6 +254,15 @@ class MqttStateBus(StateBus):
                         self.describe(),
                         self._last_error,
                     )
+            except Exception as exc:
+                # Whatever went wrong, a bus that stops trying would leave the runner without
+                # peers for good; log it loudly and go on reconnecting.
+                self._last_error = f"{type(exc).__name__}: {exc}"
+                if lost:
+                    self.stats.disconnects += 1
+                else:
+                    self.stats.connect_failures += 1
+                _log.exception("drone %d state bus failed", self.drone_id)
             finally:
                 self._session_up = False
                 self._link_up.clear()
