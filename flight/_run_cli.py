@@ -1,24 +1,291 @@
-"""Options and dispatch of ``flight run`` and ``flight demo`` (the mission runner's entry points).
+"""Options and dispatch of ``flight run`` (one drone's mission runner) and ``flight demo``.
 
-Placeholder until the mission runner lands: the subcommands are registered so that ``flight``
-shows them, and they refuse to run with a clear message.
+Everything a user types is checked before anything connects: a bad destination, camera pose,
+broker option or connection URL is refused at once with a message naming the value and what is
+allowed (exit code 2).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
+import logging
+import math
+import signal
 import sys
+from pathlib import Path
 from typing import Any
+
+from flight.scenario import (
+    DEFAULT_GEODETIC,
+    GeodeticPose,
+    Scenario,
+    ScenarioError,
+    check_destination,
+    load_scenario,
+)
+
+DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
+
+
+def _number(kind: str, allowed: str, lo: float, hi: float, *, integer: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            v = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{kind} {text!r} is not a number; allowed: {allowed}"
+            ) from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{kind} {text!r} is out of range; allowed: {allowed}")
+        return v
+
+    return parse
 
 
 def add_run_parser(sub: Any) -> None:
-    sub.add_parser("run", help="fly one drone (mission runner; not yet available)")
+    p = sub.add_parser(
+        "run",
+        help="fly one drone: the positioning algorithm on PX4 through MAVSDK, peers over MQTT",
+        description="Fly one drone to --dest (camera frame, metres) with the positioning "
+        "algorithm, sharing its position with the other drones over MQTT. Exit code 0 only when "
+        "the drone reached its destination and held or landed as asked; 2 refused input or "
+        "destination, 3 vehicle not found, 4 broker unreachable, 5 vehicle refused, "
+        "6 failsafe took over, 7 stopped before arrival, 8 other vehicle failure.",
+    )
+    p.add_argument(
+        "--drone-id",
+        type=_number("drone id", "a whole number from 1 to 250", 1, 250, integer=True),
+        required=True,
+        help="this drone's id (= MAVLink system id; PX4 SITL instance N-1)",
+    )
+    p.add_argument(
+        "--dest",
+        metavar="X,Y,Z",
+        help="destination in the camera frame, metres (+y along the optical axis, +z "
+        "up), e.g. 3,5,4; may come from --scenario's [[drones]] instead",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="URL",
+        help="MAVSDK connection URL (default udpin://0.0.0.0:<14540+N-1>, where PX4 "
+        "SITL instance N-1 sends)",
+    )
+    p.add_argument(
+        "--broker",
+        default=DEFAULT_BROKER,
+        metavar="URL",
+        help=f"MQTT broker, mqtt://HOST:PORT or mqtts://HOST:PORT (default {DEFAULT_BROKER})",
+    )
+    p.add_argument("--username", help="broker user name")
+    p.add_argument("--password-file", type=Path, help="file holding the broker password")
+    p.add_argument("--tls-ca", type=Path, help="CA certificate (PEM) for mqtts://")
+    p.add_argument("--topic-prefix", help="topic prefix (default vlc/<swarm>)")
+    p.add_argument("--swarm", default="default", help="swarm name in the default prefix")
+    p.add_argument(
+        "--camera",
+        metavar="LAT,LON,ALT,HEADING[,PITCH]",
+        help="the camera's geodetic pose: degrees, metres AMSL of the optical centre, "
+        "optical-axis heading in degrees clockwise from north, optional pitch up",
+    )
+    p.add_argument("--scenario", type=Path, help="scenario TOML (camera, drones, planner)")
+    p.add_argument(
+        "--speed",
+        type=_number("speed", "a number in (0, 15] m/s", 1e-3, 15.0),
+        help="cruise speed, m/s (default 1)",
+    )
+    p.add_argument(
+        "--rate",
+        type=_number("rate", "a number in (2, 100] Hz", 2.001, 100.0),
+        default=20.0,
+        help="control loop rate, Hz (default 20)",
+    )
+    p.add_argument(
+        "--takeoff-alt",
+        type=_number("takeoff altitude", "1 to 120 m", 1.0, 120.0),
+        help="take off to this height above home, m (default: the destination's)",
+    )
+    p.add_argument(
+        "--on-arrival",
+        choices=("hold", "land"),
+        default="hold",
+        help="hold at the destination (default) or land there",
+    )
+    p.add_argument(
+        "--hold-for",
+        type=_number("hold time", "0 to 86400 s", 0.0, 86400.0),
+        metavar="SECONDS",
+        help="finish after holding this long (default: until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--log",
+        type=Path,
+        metavar="PATH",
+        help="write every tick (own state, peers, mode, command) as JSON lines",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=_number("timeout", "1 to 600 s", 1.0, 600.0),
+        default=30.0,
+        help="seconds to find the vehicle (default 30)",
+    )
+    p.add_argument(
+        "--broker-timeout",
+        type=_number("timeout", "1 to 600 s", 1.0, 600.0),
+        default=10.0,
+        help="seconds to reach the broker (default 10)",
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
 
 
 def add_demo_parser(sub: Any) -> None:
-    sub.add_parser("demo", help="the whole swarm in SITL (not yet available)")
+    from flight import _demo
+
+    _demo.add_parser(sub)
 
 
 def dispatch(args: argparse.Namespace) -> int:
-    print(f"flight {args.command}: not available in this build yet", file=sys.stderr)
-    return 2
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "demo":
+        from flight import _demo
+
+        return _demo.cmd_demo(args)
+    raise AssertionError(args.command)
+
+
+# --------------------------------------------------------------------------------------------
+# flight run
+# --------------------------------------------------------------------------------------------
+
+
+def parse_camera(text: str) -> GeodeticPose:
+    parts = text.split(",")
+    if len(parts) not in (4, 5):
+        raise ScenarioError(
+            f"--camera {text!r} must be LAT,LON,ALT,HEADING[,PITCH] (degrees, degrees, metres "
+            "AMSL, degrees clockwise from north, degrees up), e.g. 35.6833,139.4833,60,0"
+        )
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ScenarioError(
+            f"--camera {text!r} must be numbers LAT,LON,ALT,HEADING[,PITCH]"
+        ) from None
+    return GeodeticPose(*values)
+
+
+def _camera_and_pose(args: argparse.Namespace, scenario: Scenario) -> tuple[Any, GeodeticPose]:
+    camera = scenario.camera
+    pose = parse_camera(args.camera) if args.camera else scenario.geodetic
+    # The camera model's pitch and the geodetic pose's pitch are one fact; take the one given.
+    if (
+        pose.pitch_deg != 0.0
+        and camera.pose.pitch_deg != 0.0
+        and (abs(pose.pitch_deg - camera.pose.pitch_deg) > 1e-9)
+    ):
+        raise ScenarioError(
+            f"camera pitch {camera.pose.pitch_deg:g} deg (scenario) contradicts the geodetic "
+            f"pitch {pose.pitch_deg:g} deg; give one of them"
+        )
+    if pose.pitch_deg != 0.0:
+        camera = dataclasses.replace(
+            camera, pose=dataclasses.replace(camera.pose, pitch_deg=pose.pitch_deg)
+        )
+    elif camera.pose.pitch_deg != 0.0:
+        pose = dataclasses.replace(pose, pitch_deg=camera.pose.pitch_deg)
+    return camera, pose
+
+
+def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    """Check every option; returns (RunnerConfig, BrokerConfig, connection URL)."""
+    from flight.bus import BrokerConfig, BrokerConfigError
+    from flight.runner import RunnerConfig, flight_params
+    from flight.vehicle import default_connection_url
+
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+    camera, pose = _camera_and_pose(args, scenario)
+    params = flight_params(scenario.planner, args.rate, args.speed)
+    if args.dest is not None:
+        dest = check_destination(camera, params, args.dest)
+    else:
+        spec = next((d for d in scenario.drones if d.drone_id == args.drone_id), None)
+        if spec is None:
+            raise ScenarioError(
+                "no destination: give --dest X,Y,Z (metres, camera frame), or a --scenario "
+                f"whose [[drones]] list drone {args.drone_id}"
+            )
+        dest = check_destination(camera, params, ",".join(repr(c) for c in spec.destination))
+    try:
+        broker = BrokerConfig.from_url(
+            args.broker, username=args.username, password_file=args.password_file,
+            tls_ca=args.tls_ca, topic_prefix=args.topic_prefix, swarm=args.swarm,
+        )  # fmt: skip
+    except BrokerConfigError as exc:
+        raise ScenarioError(str(exc)) from None
+    url = args.connect or default_connection_url(args.drone_id)
+    config = RunnerConfig(
+        drone_id=args.drone_id,
+        destination=dest,
+        camera=camera,
+        pose=pose,
+        params=params,
+        rate_hz=args.rate,
+        takeoff_alt_m=args.takeoff_alt,
+        on_arrival=args.on_arrival,
+        hold_for_s=args.hold_for,
+        connect_timeout_s=args.connect_timeout,
+        broker_timeout_s=args.broker_timeout,
+        log_path=args.log,
+    )
+    try:
+        config.validate()
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    return config, broker, url
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from flight.bus import MqttStateBus
+    from flight.vehicle import MavsdkVehicle
+
+    prog = f"flight run [drone {args.drone_id}]"
+    try:
+        config, broker, url = build_runner_config(args)
+        vehicle = MavsdkVehicle(url, system_id=None)
+    except (ScenarioError, ValueError) as exc:
+        print(f"{prog}: refused: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.WARNING, format=f"{prog}: %(message)s")
+
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(f"{prog}: {text}", file=sys.stderr, flush=True)
+
+    async def main() -> int:
+        from flight.runner import MissionRunner
+
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        bus = MqttStateBus.from_config(config.drone_id, broker)
+        say(f"vehicle {url}, broker {broker.url}, destination {config.destination}")
+        outcome = await MissionRunner(config, vehicle, bus, say=say).run(stop)
+        stream = sys.stdout if outcome.code == 0 else sys.stderr
+        print(f"{prog}: {outcome.message}", file=stream, flush=True)
+        return int(outcome.code)
+
+    return asyncio.run(main())
+
+
+__all__ = [
+    "DEFAULT_GEODETIC",
+    "add_demo_parser",
+    "add_run_parser",
+    "build_runner_config",
+    "cmd_run",
+    "dispatch",
+    "parse_camera",
+]

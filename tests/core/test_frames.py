@@ -18,8 +18,9 @@ LAT, LON, ALT = 35.6833, 139.4833, 60.0
 
 def at(north: float, east: float, up: float, pose: GeodeticPose) -> tuple[float, float, float]:
     """The geodetic point ``north``/``east``/``up`` metres from the camera's optical centre."""
-    lat, lon, alt = pymap3d.ned2geodetic(north, east, -up, pose.lat_deg, pose.lon_deg,
-                                         pose.alt_amsl_m)
+    lat, lon, alt = pymap3d.ned2geodetic(
+        north, east, -up, pose.lat_deg, pose.lon_deg, pose.alt_amsl_m
+    )
     return float(lat), float(lon), float(alt)
 
 
@@ -54,8 +55,14 @@ def test_pitch_up_tilts_the_optical_axis_up_and_the_image_up_backwards() -> None
 def test_the_users_example_destination_lies_where_expected_for_the_default_pose() -> None:
     frame = CameraFrame(DEFAULT_GEODETIC)
     lat, lon, alt = frame.to_geodetic((3.0, 5.0, 4.0))
-    n, e, d = pymap3d.geodetic2ned(lat, lon, alt, DEFAULT_GEODETIC.lat_deg,
-                                   DEFAULT_GEODETIC.lon_deg, DEFAULT_GEODETIC.alt_amsl_m)
+    n, e, d = pymap3d.geodetic2ned(
+        lat,
+        lon,
+        alt,
+        DEFAULT_GEODETIC.lat_deg,
+        DEFAULT_GEODETIC.lon_deg,
+        DEFAULT_GEODETIC.alt_amsl_m,
+    )
     assert close((float(n), float(e), float(d)), (5.0, 3.0, -4.0))
     assert alt == pytest.approx(DEFAULT_GEODETIC.alt_amsl_m + 4.0, abs=1e-5)
 

@@ -1,0 +1,639 @@
+"""The mission runner: one drone flies the positioning algorithm through its autopilot.
+
+One :class:`MissionRunner` per drone, in one asyncio event loop. The vehicle link
+(``flight.vehicle``) keeps the latest value of every telemetry stream, one task per stream;
+the state bus (``flight.bus``) keeps the peers' latest states. The runner's control loop
+ticks at ``rate_hz``: it reads the drone's GNSS position and velocity, converts them to the
+camera frame (``flight.frames``), publishes the drone's state, runs the very planner the
+simulator runs (:func:`flight.planner.plan_step`) on the peers' states, converts the camera-frame
+velocity to NED and sends it as an offboard setpoint.
+
+The flow (docs/runner.md): connect; wait for a global and a home position; check the vehicle
+is near the camera and the destination detectable (before arming: a refused mission never arms);
+wait for the broker; arm; take off; stream setpoints and start offboard; fly until arrival; then
+hold at the destination (position setpoint, still publishing: a holding drone is an obstacle)
+until SIGINT/SIGTERM or ``hold_for_s``, or land and leave the shared picture once on the ground.
+
+Safety rules of the loop, each decided once per tick:
+
+* broker lost (``bus.connected`` False): hover (zero velocity) at this tick, and resume only
+  once every online peer's state is fresh again;
+* own position missing or older than ``stale_after_s``: hover, publish nothing (peers then
+  see this drone stale and keep clear of it);
+* a peer stale for longer than ``peer_lost_after_s`` (its runner died while the broker was
+  away, so no last will marks it) is flown around as an offline obstacle at its last position;
+* the vehicle leaving OFFBOARD by itself (a failsafe) ends the mission with its own exit code;
+* a stop request leaves offboard into HOLD (or lands, with ``on_arrival="land"``): the vehicle
+  is never left in offboard without setpoints.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import enum
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TextIO
+
+from flight._state import DroneState, Mode, Peer, Vec3
+from flight.bus import BrokerUnavailable, StateBus
+from flight.camera import Camera
+from flight.frames import CameraFrame
+from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_step
+from flight.scenario import GeodeticPose
+from flight.vehicle import (
+    FailsafeTakeover,
+    VehicleError,
+    VehicleLink,
+    VehicleNotFound,
+    VehicleRefused,
+)
+
+__all__ = [
+    "FLIGHT_MARGINS",
+    "ExitCode",
+    "MissionError",
+    "MissionRunner",
+    "Outcome",
+    "RunnerConfig",
+    "flight_params",
+]
+
+_log = logging.getLogger(__name__)
+
+OnArrival = Literal["hold", "land"]
+
+#: Margins the runner flies with at the least (the simulator's exact defaults are smaller):
+#: a hovering PX4 SIH vehicle wanders about +-0.25 m and its velocity estimate is noisy by
+#: about 0.3 m/s, and a peer's state is up to one control period plus the bus latency old.
+FLIGHT_MARGINS = {"position_uncertainty_m": 0.3, "margin_px": 4.0, "arrival_tolerance_m": 0.3}
+
+
+def flight_params(
+    params: PlannerParams, rate_hz: float, speed_mps: float | None = None
+) -> PlannerParams:
+    """The planner parameters for flying: at least :data:`FLIGHT_MARGINS`, the control period
+    of ``rate_hz`` and, if given, the cruise speed."""
+    changes: dict[str, Any] = {
+        name: max(getattr(params, name), floor) for name, floor in FLIGHT_MARGINS.items()
+    }
+    changes["control_period_s"] = 1.0 / rate_hz
+    if speed_mps is not None:
+        changes["speed_mps"] = speed_mps
+    return dataclasses.replace(params, **changes).validate()
+
+
+class ExitCode(enum.IntEnum):
+    """``flight run``'s exit status; 0 only when the mission was flown as asked."""
+
+    OK = 0
+    REFUSED = 2
+    """Bad option or destination, or the vehicle is not where the camera frame says."""
+    VEHICLE_NOT_FOUND = 3
+    """No autopilot answered, or it never reported a global and a home position."""
+    BROKER_UNREACHABLE = 4
+    VEHICLE_REFUSED = 5
+    """The vehicle refused to arm, take off or start offboard."""
+    FAILSAFE = 6
+    """The vehicle left OFFBOARD by itself: its failsafe took over."""
+    INTERRUPTED = 7
+    """Stopped (SIGINT/SIGTERM) before the destination was reached."""
+    VEHICLE_ERROR = 8
+    """The vehicle link failed otherwise (lost telemetry, takeoff or landing timed out)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    code: ExitCode
+    message: str
+    arrived: bool = False
+
+
+class MissionError(Exception):
+    def __init__(self, code: ExitCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Everything one drone's mission needs, checked by :meth:`validate` before connecting."""
+
+    drone_id: int
+    destination: Vec3
+    camera: Camera
+    pose: GeodeticPose
+    params: PlannerParams
+    rate_hz: float = 20.0
+    takeoff_alt_m: float | None = None
+    """Above home; None: the destination's height above home (at least 1 m)."""
+    on_arrival: OnArrival = "hold"
+    hold_for_s: float | None = None
+    """Hold this long after arrival, then finish; None: until SIGINT/SIGTERM."""
+    connect_timeout_s: float = 30.0
+    ready_timeout_s: float = 60.0
+    broker_timeout_s: float = 10.0
+    takeoff_timeout_s: float = 60.0
+    land_timeout_s: float = 120.0
+    peer_lost_after_s: float = 5.0
+    max_home_distance_m: float = 1000.0
+    """Refuse to fly a vehicle farther than this from the camera (a wrong --camera pose)."""
+    log_path: Path | None = None
+
+    def validate(self) -> RunnerConfig:
+        if not (math.isfinite(self.rate_hz) and 2.0 < self.rate_hz <= 100.0):
+            raise ValueError(
+                f"control rate {self.rate_hz!r} Hz is not allowed: PX4 needs more than 2 Hz; "
+                "allowed: (2, 100] Hz"
+            )
+        if self.takeoff_alt_m is not None and not (
+            math.isfinite(self.takeoff_alt_m) and 1.0 <= self.takeoff_alt_m <= 120.0
+        ):
+            raise ValueError(f"takeoff altitude {self.takeoff_alt_m!r} m is not in [1, 120] m")
+        if self.on_arrival not in ("hold", "land"):
+            raise ValueError(f"on-arrival action {self.on_arrival!r} is not hold or land")
+        if self.hold_for_s is not None and not (
+            math.isfinite(self.hold_for_s) and self.hold_for_s >= 0
+        ):
+            raise ValueError(f"hold time {self.hold_for_s!r} s must be a finite number >= 0")
+        for name in ("connect_timeout_s", "ready_timeout_s", "broker_timeout_s",
+                     "takeoff_timeout_s", "land_timeout_s", "peer_lost_after_s"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number of seconds > 0, got {v!r}")
+        return self
+
+
+class _Phase(enum.Enum):
+    GROUND = "ground"
+    TAKEOFF = "takeoff"
+    FLY = "fly"
+    HOLD = "hold"  # arrived, holding the destination with position setpoints
+    LANDING = "landing"
+    DONE = "done"
+
+
+class JsonLinesLog:
+    """A JSON-lines file written by a thread, so that the control loop never waits for a disk."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: TextIO = path.open("w", encoding="utf-8")
+        self._queue: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._drain, name="runner-log", daemon=True)
+        self._thread.start()
+
+    def write(self, record: dict[str, Any]) -> None:
+        self._queue.put(json.dumps(record, separators=(",", ":")))
+
+    def _drain(self) -> None:
+        while (line := self._queue.get()) is not None:
+            self._file.write(line + "\n")
+        self._file.close()
+
+    async def close(self) -> None:
+        self._queue.put(None)
+        await asyncio.get_running_loop().run_in_executor(None, self._thread.join, 5.0)
+
+
+def _r(v: Sequence[float], nd: int = 4) -> list[float]:
+    return [round(float(x), nd) for x in v]
+
+
+class MissionRunner:
+    """Flies one mission: ``await MissionRunner(config, vehicle, bus).run(stop)``.
+
+    ``stop`` is set by the caller on SIGINT/SIGTERM. :meth:`run` never raises for anything
+    the field can cause; it returns an :class:`Outcome` with the exit code and a message.
+    """
+
+    def __init__(
+        self,
+        config: RunnerConfig,
+        vehicle: VehicleLink,
+        bus: StateBus,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        say: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config.validate()
+        self.vehicle = vehicle
+        self.bus = bus
+        self.frame = CameraFrame(config.pose)
+        self.params = config.params
+        self._clock = clock
+        self._wall = wall_clock
+        self._say = say or (lambda text: _log.info("%s", text))
+        self._phase = _Phase.GROUND
+        self._memory = PlannerMemory()
+        self._seq = 0
+        self._mode = Mode.LANDED
+        self._last_cmd: Command | None = None
+        self._hold_target_ned: Vec3 | None = None
+        self._arrived = asyncio.Event()
+        self._fatal: MissionError | None = None
+        self._fatal_event = asyncio.Event()
+        self._waiting_fresh = False
+        self._log: JsonLinesLog | None = None
+        self._tick_task: asyncio.Task[None] | None = None
+        self.ticks = 0
+        self.setpoints_sent = 0
+        self.hover_ticks = 0
+        """Ticks on which the loop hovered for safety (broker lost, peers not fresh, no fix)."""
+        self.late_ticks = 0
+
+    # -- the mission -------------------------------------------------------------------------
+
+    async def run(self, stop: asyncio.Event) -> Outcome:
+        if self.config.log_path is not None:
+            self._log = JsonLinesLog(self.config.log_path)
+        outcome = Outcome(ExitCode.VEHICLE_ERROR, "the runner ended unexpectedly")
+        try:
+            await self.bus.start()
+            mission = asyncio.create_task(self._mission(), name="mission")
+            stopper = asyncio.create_task(stop.wait(), name="stop")
+            try:
+                await asyncio.wait({mission, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                stopper.cancel()
+            if mission.done():
+                outcome = mission.result()
+            else:
+                mission.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await mission
+                outcome = await self._stop_requested()
+        finally:
+            await self._shutdown(outcome)
+        return outcome
+
+    async def _mission(self) -> Outcome:
+        cfg = self.config
+        v = self.vehicle
+        try:
+            try:
+                await v.connect(cfg.connect_timeout_s)
+            except VehicleNotFound as exc:
+                raise MissionError(ExitCode.VEHICLE_NOT_FOUND, str(exc)) from None
+            except VehicleError as exc:
+                raise MissionError(ExitCode.VEHICLE_NOT_FOUND, str(exc)) from None
+            self._say(f"drone {cfg.drone_id}: vehicle found, waiting for GNSS and home position")
+            try:
+                home = await v.wait_ready(cfg.ready_timeout_s)
+            except VehicleError as exc:
+                raise MissionError(ExitCode.VEHICLE_NOT_FOUND, str(exc)) from None
+            takeoff_alt = self._check_before_arming(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+            try:
+                await self.bus.wait_connected(cfg.broker_timeout_s)
+            except BrokerUnavailable as exc:
+                raise MissionError(ExitCode.BROKER_UNREACHABLE, str(exc)) from None
+            self._tick_task = asyncio.create_task(self._control_loop(), name="control-loop")
+            v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
+            self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
+            self._phase = _Phase.TAKEOFF
+            await v.arm()
+            await v.takeoff(takeoff_alt, cfg.takeoff_timeout_s)
+            await v.start_offboard()
+            self._phase = _Phase.FLY
+            self._say(f"drone {cfg.drone_id}: offboard, flying to {_fmt(cfg.destination)}")
+            await self._until(self._arrived)
+            self._say(f"drone {cfg.drone_id}: arrived at {_fmt(cfg.destination)}")
+            if cfg.on_arrival == "land":
+                await self._land()
+                return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
+                               "landed", arrived=True)  # fmt: skip
+            if cfg.hold_for_s is not None:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._until_fatal(), cfg.hold_for_s)
+            else:
+                await self._until_fatal()
+            await self._leave_offboard_into_hold()
+            return Outcome(
+                ExitCode.OK,
+                f"drone {cfg.drone_id} reached its destination and held for {cfg.hold_for_s:g} s;"
+                " vehicle left in HOLD",
+                arrived=True,
+            )
+        except MissionError as exc:
+            return await self._abort(exc)
+        except FailsafeTakeover as exc:
+            return await self._abort(MissionError(ExitCode.FAILSAFE, str(exc)))
+        except VehicleRefused as exc:
+            return await self._abort(MissionError(ExitCode.VEHICLE_REFUSED, str(exc)))
+        except VehicleError as exc:
+            return await self._abort(MissionError(ExitCode.VEHICLE_ERROR, str(exc)))
+
+    def _check_before_arming(self, lat: float, lon: float, alt: float) -> float:
+        """Refuse a mission the camera frame cannot support, before anything is armed."""
+        cfg = self.config
+        home_cam = self.frame.from_geodetic(lat, lon, alt)
+        dist = math.dist(home_cam, (0.0, 0.0, 0.0))
+        if dist > cfg.max_home_distance_m:
+            raise MissionError(
+                ExitCode.REFUSED,
+                f"the vehicle is {dist:.0f} m from the camera (at {lat:.6f}, {lon:.6f}), more than "
+                f"{cfg.max_home_distance_m:g} m allowed: is --camera right? Not arming.",
+            )
+        verdict = cfg.camera.check(
+            cfg.destination, self.params.drone_radius_m, self.params.silhouette, what="destination"
+        )
+        if not verdict:
+            raise MissionError(ExitCode.REFUSED, "; ".join(verdict.reasons) + ". Not arming.")
+        if cfg.takeoff_alt_m is not None:
+            return cfg.takeoff_alt_m
+        _, _, dest_alt = self.frame.to_geodetic(cfg.destination)
+        above_home = dest_alt - alt
+        if above_home > 120.0:
+            raise MissionError(
+                ExitCode.REFUSED,
+                f"the destination is {above_home:.0f} m above the vehicle's home, more than 120 m "
+                "allowed. Not arming.",
+            )
+        return max(1.0, above_home)
+
+    async def _until(self, event: asyncio.Event) -> None:
+        """Wait for ``event``; raise the loop's fatal error if one comes first."""
+        waiter = asyncio.create_task(event.wait())
+        fatal = asyncio.create_task(self._fatal_event.wait())
+        try:
+            await asyncio.wait({waiter, fatal}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+            fatal.cancel()
+        if self._fatal is not None:
+            raise self._fatal
+
+    async def _until_fatal(self) -> None:
+        await self._fatal_event.wait()
+        assert self._fatal is not None
+        raise self._fatal
+
+    def _fail(self, code: ExitCode, message: str) -> None:
+        if self._fatal is None:
+            self._fatal = MissionError(code, message)
+            self._fatal_event.set()
+
+    async def _abort(self, exc: MissionError) -> Outcome:
+        """Make the vehicle safe after a failure, then report it."""
+        if exc.code != ExitCode.FAILSAFE and self._phase in (
+            _Phase.TAKEOFF,
+            _Phase.FLY,
+            _Phase.HOLD,
+        ):
+            await self._make_safe()
+        return Outcome(exc.code, str(exc))
+
+    async def _stop_requested(self) -> Outcome:
+        cfg = self.config
+        if self._phase == _Phase.HOLD and cfg.on_arrival == "hold":
+            await self._leave_offboard_into_hold()
+            return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and held "
+                           "until stopped; vehicle left in HOLD", arrived=True)  # fmt: skip
+        if self._phase == _Phase.LANDING and self._arrived.is_set():
+            await self._finish_landing()
+            return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
+                           "landed", arrived=True)  # fmt: skip
+        if self._phase == _Phase.GROUND:
+            return Outcome(ExitCode.INTERRUPTED, f"drone {cfg.drone_id}: stopped before take-off;"
+                           " the vehicle was not armed")  # fmt: skip
+        where = await self._make_safe()
+        return Outcome(ExitCode.INTERRUPTED, f"drone {cfg.drone_id}: stopped before reaching its "
+                       f"destination; {where}")  # fmt: skip
+
+    async def _make_safe(self) -> str:
+        """Leave offboard into HOLD, or land (``on_arrival="land"``). Returns what was done."""
+        try:
+            if self.config.on_arrival == "land":
+                await self._land()
+                return "the vehicle landed"
+            await self._leave_offboard_into_hold()
+            return "the vehicle is holding where it stopped"
+        except (VehicleError, MissionError) as exc:
+            return f"could not make the vehicle safe ({exc}): take over manually"
+
+    async def _leave_offboard_into_hold(self) -> None:
+        phase, self._phase = self._phase, _Phase.DONE  # no more setpoints after this
+        if phase == _Phase.GROUND:
+            return
+        try:
+            await self.vehicle.hold()
+        except VehicleError:
+            self._phase = phase
+            raise
+
+    async def _land(self) -> None:
+        self._phase = _Phase.LANDING
+        await self.vehicle.land()
+        self._say(f"drone {self.config.drone_id}: landing")
+        await self._finish_landing()
+
+    async def _finish_landing(self) -> None:
+        await self.vehicle.wait_landed(self.config.land_timeout_s)
+        self._phase = _Phase.DONE
+        self._mode = Mode.LANDED
+
+    async def _shutdown(self, outcome: Outcome) -> None:
+        task = self._tick_task
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        landed = self._mode == Mode.LANDED and not self.vehicle.in_air
+        with contextlib.suppress(Exception):
+            # A landed drone leaves the shared picture; one still in the air stays an obstacle.
+            await self.bus.close(leave=landed)
+        with contextlib.suppress(Exception):
+            await self.vehicle.close()
+        if self._log is not None:
+            self._log.write(
+                {
+                    "kind": "summary",
+                    "t": round(self._wall(), 4),
+                    "drone": self.config.drone_id,
+                    "exit_code": int(outcome.code),
+                    "message": outcome.message,
+                    "arrived": outcome.arrived,
+                    "ticks": self.ticks,
+                    "setpoints_sent": self.setpoints_sent,
+                    "hover_ticks": self.hover_ticks,
+                    "late_ticks": self.late_ticks,
+                    "bus": self.bus.stats.as_dict(),
+                }
+            )
+            await self._log.close()
+
+    # -- the control loop --------------------------------------------------------------------
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.config.rate_hz
+        next_at = loop.time()
+        while self._phase != _Phase.DONE:
+            try:
+                await self._tick()
+            except FailsafeTakeover as exc:
+                self._fail(ExitCode.FAILSAFE, str(exc))
+                return
+            except VehicleError as exc:
+                self._fail(ExitCode.VEHICLE_ERROR, str(exc))
+                return
+            next_at += period
+            delay = next_at - loop.time()
+            if delay < -period:
+                self.late_ticks += 1
+                next_at = loop.time()  # a stall: do not burst to catch up
+                delay = 0.0
+            await asyncio.sleep(max(delay, 0.0))
+
+    def _own_state(self, now: float) -> DroneState | None:
+        fix = self.vehicle.position
+        if fix is None or now - fix.stamp > self.params.stale_after_s:
+            return None
+        pos = self.frame.from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
+        vel_ned = self.vehicle.velocity_ned
+        vel = (
+            (0.0, 0.0, 0.0)
+            if vel_ned is None
+            else self.frame.vector_from_ned(vel_ned.north, vel_ned.east, vel_ned.down)
+        )
+        self._seq += 1
+        return DroneState(
+            self.config.drone_id,
+            self._seq,
+            self._wall() - (now - fix.stamp),
+            pos,
+            vel,
+            self.config.destination,
+            self._mode,
+        )
+
+    def _planning_peers(self, now: float) -> list[Peer]:
+        out = []
+        for peer in self.bus.peers(now):
+            if peer.state.online and peer.age_s > self.config.peer_lost_after_s:
+                # Gone silent without a will (it died while the broker was away): an obstacle
+                # that stays put at its last known position.
+                peer = Peer(dataclasses.replace(peer.state, online=False), peer.age_s)
+            out.append(peer)
+        return out
+
+    async def _tick(self) -> None:
+        now = self._clock()
+        self.ticks += 1
+        phase = self._phase
+        own = self._own_state(now)
+        if own is not None and phase != _Phase.GROUND:
+            await self.bus.publish(own)
+        peers = self._planning_peers(now)
+        cmd: Command | None = None
+        sent: Vec3 | None = None
+        if phase == _Phase.FLY:
+            cmd = self._decide(own, peers, now)
+            if cmd.mode == Mode.ARRIVED and own is not None:
+                self._start_holding(own)
+            else:
+                sent = self.frame.vector_to_ned(cmd.velocity)
+                await self.vehicle.set_velocity_ned(*sent)
+                self.setpoints_sent += 1
+            self._mode = cmd.mode
+        if self._phase == _Phase.HOLD and self._hold_target_ned is not None:
+            await self.vehicle.set_position_ned(*self._hold_target_ned)
+            self.setpoints_sent += 1
+            self._mode = Mode.ARRIVED
+        elif phase == _Phase.TAKEOFF:
+            self._mode = Mode.TAKEOFF
+        elif phase == _Phase.LANDING:
+            self._mode = Mode.LANDING
+        if self._log is not None:
+            self._write_log(now, phase, own, peers, cmd, sent)
+
+    def _decide(self, own: DroneState | None, peers: list[Peer], now: float) -> Command:
+        if own is None:
+            self.hover_ticks += 1
+            return Command(
+                (0.0, 0.0, 0.0),
+                Mode.HOLD,
+                Reason(Rule.NO_FREE_DIRECTION, detail="no fresh position of our own"),
+            )
+        if not self.bus.connected:
+            if not self._waiting_fresh:
+                self._say(f"drone {self.config.drone_id}: broker lost, hovering")
+            self._waiting_fresh = True
+            self.hover_ticks += 1
+            return Command(
+                (0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.STALE_PEER, detail="broker lost: hover")
+            )
+        if self._waiting_fresh:
+            stale = [p for p in peers if p.state.online and p.age_s > self.params.stale_after_s]
+            if stale:
+                self.hover_ticks += 1
+                ids = ", ".join(str(p.state.drone_id) for p in stale)
+                return Command(
+                    (0.0, 0.0, 0.0),
+                    Mode.HOLD,
+                    Reason(
+                        Rule.STALE_PEER, detail=f"broker back, waiting for fresh states of {ids}"
+                    ),
+                )
+            self._waiting_fresh = False
+            self._say(f"drone {self.config.drone_id}: peers fresh again, resuming")
+        cmd, self._memory = plan_step(
+            own, peers, self.config.camera, self.params, self._memory, now
+        )
+        return cmd
+
+    def _start_holding(self, own: DroneState) -> None:
+        # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,
+        # so go through the displacement from where it is now.
+        here = self.vehicle.position_ned
+        if here is None:
+            return
+        d = self.frame.vector_to_ned(
+            tuple(
+                a - b
+                for a, b in zip(  # type: ignore[arg-type]
+                    self.config.destination, own.position, strict=True
+                )
+            )
+        )
+        self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
+        self._phase = _Phase.HOLD
+        self._arrived.set()
+
+    def _write_log(self, now: float, phase: _Phase, own: DroneState | None, peers: list[Peer],
+                   cmd: Command | None, sent: Vec3 | None) -> None:  # fmt: skip
+        assert self._log is not None
+        self._log.write({
+            "t": round(self._wall(), 4),
+            "mono": round(now, 4),
+            "drone": self.config.drone_id,
+            "phase": phase.value,
+            "mode": self._mode.value,
+            "own": None if own is None else {
+                "seq": own.seq, "pos": _r(own.position), "vel": _r(own.velocity)},
+            "peers": [
+                {"id": p.state.drone_id, "pos": _r(p.state.position), "mode": p.state.mode.value,
+                 "online": p.state.online,
+                 "age": round(p.age_s, 4) if math.isfinite(p.age_s) else None}
+                for p in peers
+            ],
+            "bus_connected": self.bus.connected,
+            "reason": None if cmd is None else str(cmd.reason),
+            "cmd_camera": None if cmd is None else _r(cmd.velocity),
+            "cmd_ned": None if sent is None else _r(sent),
+            "hold_ned": None if self._hold_target_ned is None else _r(self._hold_target_ned),
+        })  # fmt: skip
+
+
+def _fmt(p: Vec3) -> str:
+    return "(" + ", ".join(f"{c:g}" for c in p) + ")"

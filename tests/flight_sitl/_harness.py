@@ -1,0 +1,257 @@
+"""Fly ``flight run`` subprocesses against headless vehicles and judge them by ground truth.
+
+A :class:`Field` is one test's world: the camera's geodetic pose, a real Mosquitto broker (the
+``mosquitto`` fixture), vehicles spawned on the ground below each drone's camera-frame start,
+and a recorder that samples every vehicle's position at 20 Hz. With the built-in simulator
+(``sitl.SimSwarm``, in the test's event loop) the samples are the simulator's ground truth;
+against real PX4 SITL they are PX4's own position estimate, read from its ground-station link
+(SIH's estimate stays within centimetres of its truth).
+
+The runners are real processes (``python -m flight.cli run``) speaking real MAVLink to the
+vehicles through MAVSDK and real MQTT to the broker.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flight._state import Vec3
+from flight.camera import Camera
+from flight.frames import CameraFrame
+from flight.overlap import overlap_matrix
+from flight.scenario import GeodeticPose
+from sitl import Geodetic, InstanceSpec, SimSwarm
+from tests.mqtt_broker import MosquittoBroker
+
+# PX4's default SITL home; the camera's optical centre stands 1 m above that ground.
+GROUND_ALT_M = 488.0
+POSE = GeodeticPose(47.397742, 8.545594, GROUND_ALT_M + 1.0, heading_deg=30.0)
+CAMERA = Camera.simulation()
+DRONE_RADIUS_M = 0.12
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_udp_ports(count: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+@dataclass
+class Sample:
+    mono: float
+    positions: np.ndarray  # (N, 3) camera frame
+    modes: list[str]
+    in_air: list[bool]
+    armed: list[bool]
+
+
+@dataclass
+class Runner:
+    drone_id: int
+    process: asyncio.subprocess.Process
+    log: Path
+    out: Path
+    started: float
+
+    def records(self) -> list[dict[str, Any]]:
+        lines = self.log.read_text().splitlines() if self.log.exists() else []
+        return [json.loads(line) for line in lines if line.strip()]
+
+    def ticks(self) -> list[dict[str, Any]]:
+        return [r for r in self.records() if "phase" in r]
+
+    def summary(self) -> dict[str, Any]:
+        final = [r for r in self.records() if r.get("kind") == "summary"]
+        assert final, f"drone {self.drone_id} wrote no summary; its output:\n{self.output()}"
+        return final[-1]
+
+    def output(self) -> str:
+        return self.out.read_text(errors="replace") if self.out.exists() else ""
+
+    async def wait(self, timeout_s: float) -> int:
+        try:
+            return await asyncio.wait_for(self.process.wait(), timeout_s)
+        except TimeoutError:
+            self.process.kill()
+            await self.process.wait()
+            raise AssertionError(
+                f"drone {self.drone_id}'s runner did not finish within {timeout_s:g} s; its "
+                f"output:\n{self.output()}"
+            ) from None
+
+    def signal(self, sig: signal.Signals) -> None:
+        if self.process.returncode is None:
+            self.process.send_signal(sig)
+
+
+@dataclass
+class Field:
+    """One test's world; ``starts`` are camera-frame positions the drones take off into."""
+
+    broker: MosquittoBroker
+    workdir: Path
+    starts: Sequence[Vec3]
+    pose: GeodeticPose = POSE
+    sim_params: dict[str, float] | None = None
+    swarm: SimSwarm | None = None
+    specs: list[InstanceSpec] = field(default_factory=list)
+    samples: list[Sample] = field(default_factory=list)
+    runners: dict[int, Runner] = field(default_factory=dict)
+    _recorder: asyncio.Task[None] | None = None
+
+    @property
+    def frame(self) -> CameraFrame:
+        return CameraFrame(self.pose)
+
+    def spawn_points(self) -> list[Geodetic]:
+        return [Geodetic(*self.frame.ground_below(s, GROUND_ALT_M)) for s in self.starts]
+
+    def takeoff_alt(self, k: int) -> float:
+        return float(CAMERA.height_above_ground(np.array(self.starts[k]))) + 0.0
+
+    async def __aenter__(self) -> Field:
+        ports = free_udp_ports(2 * len(self.starts))
+        self.specs = [
+            InstanceSpec(k, spawn, ports[2 * k], ports[2 * k + 1])
+            for k, spawn in enumerate(self.spawn_points())
+        ]
+        self.swarm = SimSwarm(self.specs, ready_delay_s=1.0, params=self.sim_params, seed=7)
+        await self.swarm.start()
+        self._recorder = asyncio.create_task(self._record())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for r in self.runners.values():
+            if r.process.returncode is None:
+                r.process.kill()
+                await r.process.wait()
+        if self._recorder is not None:
+            self._recorder.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._recorder
+        if self.swarm is not None:
+            await self.swarm.stop()
+
+    async def _record(self) -> None:
+        assert self.swarm is not None
+        frame = self.frame
+        while True:
+            truth = self.swarm.truth()
+            self.samples.append(
+                Sample(
+                    time.monotonic(),
+                    np.array([frame.from_geodetic(v.lat_deg, v.lon_deg, v.alt_amsl_m)
+                              for v in truth.vehicles]),
+                    [v.mode for v in truth.vehicles],
+                    [v.landed_state != "ON_GROUND" for v in truth.vehicles],
+                    [v.armed for v in truth.vehicles],
+                )
+            )  # fmt: skip
+            await asyncio.sleep(0.05)
+
+    def url(self, drone_id: int) -> str:
+        return f"udpin://127.0.0.1:{self.specs[drone_id - 1].remote_port}"
+
+    def camera_arg(self) -> str:
+        p = self.pose
+        return f"{p.lat_deg},{p.lon_deg},{p.alt_amsl_m},{p.heading_deg},{p.pitch_deg}"
+
+    async def start_runner(
+        self, drone_id: int, dest: Vec3 | str, *extra: str, connect: str | None = None,
+        takeoff: bool = True,
+    ) -> Runner:  # fmt: skip
+        log = self.workdir / f"drone{drone_id}.jsonl"
+        out = self.workdir / f"drone{drone_id}.out"
+        dest_text = dest if isinstance(dest, str) else ",".join(f"{c:g}" for c in dest)
+        argv = [
+            sys.executable, "-m", "flight.cli", "run",
+            "--drone-id", str(drone_id),
+            "--dest", dest_text,
+            "--connect", connect or self.url(drone_id),
+            "--broker", self.broker.url,
+            "--camera", self.camera_arg(),
+            "--log", str(log),
+            "--connect-timeout", "15",
+        ]  # fmt: skip
+        if takeoff and drone_id <= len(self.starts):
+            argv += ["--takeoff-alt", f"{self.takeoff_alt(drone_id - 1):.3f}"]
+        argv += list(extra)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+        with out.open("wb") as handle:
+            proc = await asyncio.create_subprocess_exec(
+                *argv, stdin=asyncio.subprocess.DEVNULL, stdout=handle,
+                stderr=asyncio.subprocess.STDOUT, env=env, cwd=str(REPO),
+            )  # fmt: skip
+        runner = Runner(drone_id, proc, log, out, time.monotonic())
+        self.runners[drone_id] = runner
+        return runner
+
+    async def wait_until(self, predicate: Any, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                outputs = "\n".join(f"--- drone {r.drone_id}:\n{r.output()[-3000:]}"
+                                    for r in self.runners.values())  # fmt: skip
+                raise AssertionError(f"{what} did not happen within {timeout_s:g} s\n{outputs}")
+            await asyncio.sleep(0.05)
+
+    # -- judging -----------------------------------------------------------------------------
+
+    def flying_samples(self, ids: Sequence[int] | None = None) -> list[Sample]:
+        """Samples at which every vehicle of ``ids`` is in the air and done taking off."""
+        idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
+        return [
+            s for s in self.samples
+            if all(s.in_air[i] and s.modes[i] != "TAKEOFF" for i in idx)
+        ]  # fmt: skip
+
+    def overlap_frames(self, ids: Sequence[int] | None = None) -> list[tuple[float, int, int]]:
+        """(time, drone a, drone b) of every sample at which two drones' images overlap,
+        judged from the vehicles' positions with the true drone radius and no margin."""
+        idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
+        found = []
+        for s in self.flying_samples(ids):
+            pos = s.positions[idx]
+            if (pos[:, 1] <= 0).any():
+                continue
+            ov = np.triu(overlap_matrix(pos, CAMERA, DRONE_RADIUS_M, 0.0), 1)
+            for a, b in zip(*np.nonzero(ov), strict=True):
+                found.append((s.mono, idx[int(a)] + 1, idx[int(b)] + 1))
+        return found
+
+    def position(self, drone_id: int) -> np.ndarray:
+        return self.samples[-1].positions[drone_id - 1]
+
+    def ever_armed(self, drone_id: int) -> bool:
+        return any(s.armed[drone_id - 1] for s in self.samples)
+
+
+def modes_flown(runner: Runner) -> set[str]:
+    return {t["mode"] for t in runner.ticks() if t["phase"] == "fly"}
+
+
+def distance(a: Sequence[float], b: Sequence[float]) -> float:
+    return math.dist(tuple(a), tuple(b))

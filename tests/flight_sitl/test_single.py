@@ -1,0 +1,134 @@
+"""One drone through ``flight run``: reaches its destination and holds, or lands; bad input.
+
+Each test runs the real CLI as a process against the built-in simulator through real MAVSDK and
+a real Mosquitto broker, and judges by the simulator's ground truth.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from pathlib import Path
+
+import aiomqtt
+import pytest
+
+from tests.flight_sitl._harness import Field, distance, free_udp_ports, modes_flown
+from tests.mqtt_broker import MosquittoBroker, free_port
+
+pytestmark = pytest.mark.slow
+
+START = (0.0, 5.0, 2.0)
+DEST = (2.0, 5.0, 3.0)
+
+
+async def test_one_drone_reaches_its_destination_and_holds(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        runner = await field.start_runner(1, DEST, "--hold-for", "2")
+        code = await runner.wait(90)
+        assert code == 0, runner.output()
+        assert "reached its destination and held" in runner.output()
+        await asyncio.sleep(0.5)
+        # Ground truth: at the destination, in the air, left in HOLD (not in offboard).
+        assert distance(field.position(1), DEST) < 0.5
+        assert field.samples[-1].in_air[0]
+        assert field.samples[-1].modes[0] == "HOLD"
+        # It held there for the time asked, flying position setpoints in offboard.
+        ticks = runner.ticks()
+        holding = [t for t in ticks if t["phase"] == "hold"]
+        assert holding and holding[-1]["mono"] - holding[0]["mono"] >= 1.9
+        assert all(t["mode"] == "ARRIVED" for t in holding)
+        assert "CRUISE" in modes_flown(runner)
+        summary = runner.summary()
+        assert summary["exit_code"] == 0 and summary["arrived"]
+
+
+async def test_one_drone_lands_on_arrival_and_leaves_the_shared_picture(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        runner = await field.start_runner(1, DEST, "--on-arrival", "land")
+        code = await runner.wait(90)
+        assert code == 0, runner.output()
+        assert "landed" in runner.output()
+        await asyncio.sleep(0.3)
+        last = field.samples[-1]
+        assert not last.in_air[0]
+        pos = field.position(1)
+        assert distance(pos[:2], DEST[:2]) < 0.5  # landed below the destination
+        # Landed: its retained state and status are gone from the broker.
+        retained = await _retained(mosquitto, "vlc/default/drones/1/#")
+        assert retained == {}, retained
+
+
+async def _retained(broker: MosquittoBroker, topic: str) -> dict[str, bytes]:
+    found: dict[str, bytes] = {}
+    async with aiomqtt.Client(broker.host, broker.port) as client:
+        await client.subscribe(topic)
+        try:
+            async with asyncio.timeout(1.0):
+                async for message in client.messages:
+                    if message.retain and isinstance(message.payload, bytes):
+                        found[message.topic.value] = message.payload
+        except TimeoutError:
+            pass
+    return found
+
+
+async def test_a_refused_destination_never_arms_the_vehicle(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        await field.wait_until(lambda: field.swarm is not None and field.swarm.all_ready, 10,
+                               "vehicle ready")  # fmt: skip
+        behind = await field.start_runner(1, "0,-5,4")
+        assert await behind.wait(30) == 2
+        assert "behind the camera" in behind.output() and "-5" in behind.output()
+        too_far = await field.start_runner(1, "3,50,4")
+        assert await too_far.wait(30) == 2
+        assert "outside the detectable range" in too_far.output()
+        # A destination fine for the camera model, but the vehicle is nowhere near this camera:
+        # refused after connecting, before arming.
+        elsewhere = await field.start_runner(1, DEST, "--camera", "35.6833,139.4833,60,0")
+        assert await elsewhere.wait(60) == 2
+        assert "from the camera" in elsewhere.output() and "Not arming" in elsewhere.output()
+        assert field.samples and not field.ever_armed(1)
+
+
+async def test_an_unreachable_vehicle_gives_a_clear_error_within_the_timeout(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        (nobody,) = free_udp_ports(1)
+        t0 = time.monotonic()
+        runner = await field.start_runner(
+            1, DEST, "--connect-timeout", "3", connect=f"udpin://127.0.0.1:{nobody}"
+        )
+        code = await runner.wait(60)
+        elapsed = time.monotonic() - t0
+        assert code == 3, runner.output()
+        assert "no vehicle found" in runner.output()
+        assert f"{nobody}" in runner.output()
+        # The 3 s timeout plus process start-up, with room for a loaded CI machine.
+        assert elapsed < 25, elapsed
+        assert not field.ever_armed(1)
+
+
+async def test_an_unreachable_broker_gives_a_clear_error_and_never_arms(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        dead = free_port()
+        runner = await field.start_runner(
+            1, DEST, "--broker-timeout", "2", "--broker", f"mqtt://127.0.0.1:{dead}"
+        )
+        assert await runner.wait(60) == 4, runner.output()
+        assert f"127.0.0.1:{dead}" in runner.output()
+        assert "broker" in runner.output()
+        assert not field.ever_armed(1)
+        summary = runner.summary()
+        assert summary["exit_code"] == 4
+        json.dumps(summary)
