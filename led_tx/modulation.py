@@ -59,7 +59,11 @@ keying, 16-bit sequence number, 16-bit length) with its own CRC-16, the payload 
 uniform; a PANELS symbol is uniform inside every panel and has its pilots there; a LEDS symbol
 has its off pilot at LED (0, 1) next to the on pilot at (0, 0), so it is never uniform inside the
 top-left panel), and in every message header, which must agree. A message never straddles a
-layout change, so a receiver follows a change from one symbol to the next.
+layout change, so a receiver follows a change from one symbol to the next. The demodulator
+believes a change once a second grid confirms it (at two frames per symbol, the same symbol
+seen again): a WHOLE symbol change torn by a rolling shutter, lit rows above dark ones, can
+pass for a multi-cell grid, but never twice running. Grids a WHOLE receiver cannot classify
+count towards the run in progress, as a threshold would assign a blurred exposure.
 """
 
 from __future__ import annotations
@@ -112,6 +116,8 @@ pixel or so further. Three pixels leave one clean colour sample per cell.
 
 Grid = npt.NDArray[np.uint8]
 Cell = tuple[int, int]
+# A classified grid: its cell layout, its per-LED states and its per-cell states.
+_Found = tuple["CellLayout", npt.NDArray[np.uint8], npt.NDArray[np.uint8]]
 
 
 class CellLayout(enum.StrEnum):
@@ -551,6 +557,7 @@ class Demodulator:
         }
         self._layout: CellLayout | None = None
         self._counter: int | None = None
+        self._pending: _Found | None = None
         self._reset_whole()
 
     @property
@@ -571,19 +578,43 @@ class Demodulator:
             self.stats.samples += 1
             states = self._states(sample)
             found = self._classify(states)
+            if self._pending is not None:
+                pending, self._pending = self._pending, None
+                if found is not None and found[0] is pending[0]:
+                    self._change(pending[0])
+                    out.extend(self._decode(*pending))
+                else:
+                    self._unrecognised()
             if found is None:
-                self.stats.unrecognised_samples += 1
-                continue
-            cl, cells = found
-            if cl is not self._layout:
-                self._change(cl)
-            if cl is CellLayout.WHOLE:
-                bits = self._whole(int(states[0, 0]))
+                self._unrecognised()
+            elif self._layout is None or found[0] is self._layout:
+                if self._layout is None:
+                    self._change(found[0])
+                out.extend(self._decode(*found))
             else:
-                bits = self._multi(self._maps[cl], cells)
-            if bits is not None and len(bits):
-                out.extend(f.payload for f in self._parser.push(bits))
+                # A change of layout is believed once a second grid confirms it: a WHOLE
+                # symbol change torn by the shutter (lit rows above dark rows) can pass for
+                # a multi-cell grid, but only for one sample.
+                self._pending = found
         return out
+
+    def _decode(
+        self, cl: CellLayout, states: npt.NDArray[np.uint8], cells: npt.NDArray[np.uint8]
+    ) -> list[bytes]:
+        if cl is CellLayout.WHOLE:
+            bits = self._whole(int(states[0, 0]))
+        else:
+            bits = self._multi(self._maps[cl], cells)
+        if bits is None or not len(bits):
+            return []
+        return [f.payload for f in self._parser.push(bits)]
+
+    def _unrecognised(self) -> None:
+        self.stats.unrecognised_samples += 1
+        if self._layout is CellLayout.WHOLE:
+            # A WHOLE symbol change caught mid-readout: count the sample to the run in
+            # progress, as a threshold would assign a blurred exposure.
+            self._whole(self._prev_state)
 
     def _states(self, sample: object) -> npt.NDArray[np.uint8]:
         shape = (self.layout.rows, self.layout.cols, 3)
@@ -594,15 +625,13 @@ class Demodulator:
             raise ValueError(f"a sample must have dtype uint8, got {sample.dtype}")
         return _led_states(sample, self.threshold)
 
-    def _classify(
-        self, states: npt.NDArray[np.uint8]
-    ) -> tuple[CellLayout, npt.NDArray[np.uint8]] | None:
+    def _classify(self, states: npt.NDArray[np.uint8]) -> _Found | None:
         if (states == states[0, 0]).all():
-            return CellLayout.WHOLE, states[:1, :1]
+            return CellLayout.WHOLE, states, states[:1, :1]
         for cl, smap in self._maps.items():
             cells = _cells_of(states, cl, self.layout)
             if cells is not None and _pilots_ok(cells, smap):
-                return cl, cells
+                return cl, states, cells
         return None
 
     def _change(self, cl: CellLayout) -> None:

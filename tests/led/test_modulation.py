@@ -344,6 +344,26 @@ def test_grids_torn_between_two_symbols_are_dropped(
     assert s.crc_failures == 0 and s.missed_symbols == 0
 
 
+@pytest.mark.parametrize("keying", list(Keying))
+@settings(max_examples=10, deadline=None)
+@given(phase=st.floats(0, 0.999), at=st.integers(1, 11))
+def test_whole_symbols_torn_by_the_shutter_still_decode(
+    keying: Keying, phase: float, at: int
+) -> None:
+    """A receiver resolving LEDs sees WHOLE symbol changes half-way through some frames."""
+    mod = Modulator(cell_layout=CellLayout.WHOLE, keying=keying)
+    symbols = held(mod.encode(b"torn blob"))
+    clean = camera(symbols, phase, 0.0)
+    samples = list(clean)
+    for i in range(1, len(clean)):
+        if not (clean[i] == clean[i - 1]).all():
+            samples[i] = _tear(clean[i - 1], clean[i], True, at)  # every change torn
+    demod = Demodulator(keying=keying, samples_per_symbol=2)
+    assert demod.feed(samples) == [b"torn blob"]
+    assert demod.stats.unrecognised_samples > 0
+    assert demod.stats.timing_errors == 0
+
+
 @pytest.mark.parametrize("cell_layout", [CellLayout.PANELS, CellLayout.LEDS])
 @pytest.mark.parametrize("turns", range(4))
 @pytest.mark.parametrize("mirrored", [False, True])
