@@ -57,7 +57,7 @@ Messages are framed in the bit stream with a sync word, a header (format version
 keying, 16-bit sequence number, 16-bit length) with its own CRC-16, the payload and a CRC-32
 (:mod:`binascii`). The cell layout is signalled in-band twice: structurally (a WHOLE symbol is
 uniform; a PANELS symbol is uniform inside every panel and has its pilots there; a LEDS symbol
-has its off pilot at LED (0, 1) next to the on pilot at (0, 0), so it is never uniform inside the
+has its off pilot at LED (1, 0) below the on pilot at (0, 0), so it is never uniform inside the
 top-left panel), and in every message header, which must agree. A message never straddles a
 layout change, so a receiver follows a change from one symbol to the next. The demodulator
 believes a change once a second grid confirms it (at two frames per symbol, the same symbol
