@@ -1,4 +1,4 @@
-"""``python -m sitl up --drones N [--px4-dir DIR] ...`` / ``python -m sitl down``."""
+"""``python -m sitl up --drones N [--px4-dir DIR] ...`` / ``down`` / ``sim`` (foreground)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,9 @@ def _parser() -> argparse.ArgumentParser:
         "is given, else the built-in PX4-compatible simulator.",
     )
     sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser(
+        "sim", help="run the built-in simulator in the foreground (see sim --help)", add_help=False
+    )
     up = sub.add_parser("up", help="start N vehicles in the background and wait until ready")
     up.add_argument("--drones", type=int, required=True, help="number of vehicles (1 to 64)")
     up.add_argument(
@@ -65,6 +68,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim"]:
+        # The simulator in the foreground (what `up` runs in the background).
+        from sitl.vehicle_sim import main as sim_main
+
+        return sim_main(argv[1:])
     args = _parser().parse_args(argv)
     try:
         if args.command == "up":

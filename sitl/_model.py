@@ -26,12 +26,12 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import pymap3d
-
 from sitl._modes import FlightMode
 from sitl._params import Params
 
 GRAVITY = 9.80665
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
 
 
 class CommandResult(enum.IntEnum):
@@ -165,6 +165,12 @@ class VehicleModel:
         self.ready_delay_s = ready_delay_s
         self.velocity_tau_s = velocity_tau_s
         self._rng = random.Random(seed * 7919 + sys_id)
+        phi = math.radians(spawn.lat_deg)
+        w = math.sqrt(1.0 - _WGS84_E2 * math.sin(phi) ** 2)
+        self._r_north = _WGS84_A * (1.0 - _WGS84_E2) / w**3 + spawn.alt_amsl_m
+        self._r_east = max((_WGS84_A / w + spawn.alt_amsl_m) * math.cos(phi), 1e-3)
+        self._cache_at = -1.0
+        self._cache: tuple[Vec, Vec, Vec, Vec] | None = None
         self._wander = _Wander.make(self._rng, self.noise.wander_m)
         self.time = 0.0
 
@@ -206,8 +212,24 @@ class VehicleModel:
     def in_air(self) -> bool:
         return self.landed_state != LandedState.ON_GROUND
 
+    def _snapshot(self) -> tuple[Vec, Vec, Vec, Vec]:
+        # Telemetry asks many times per step; compute once per simulated instant.
+        if self._cache is None or self._cache_at != self.time:
+            pos, vel = self._true_ned()
+            est = (
+                Vec(pos.n + self._pos_err.n, pos.e + self._pos_err.e, pos.d + self._pos_err.d),
+                Vec(vel.n + self._vel_err.n, vel.e + self._vel_err.e, vel.d + self._vel_err.d),
+            )
+            self._cache = (pos, vel, *est)
+            self._cache_at = self.time
+        return self._cache
+
     def true_ned(self) -> tuple[Vec, Vec]:
         """Ground truth position and velocity in the local NED frame (origin: spawn point)."""
+        pos, vel, _, _ = self._snapshot()
+        return Vec(pos.n, pos.e, pos.d), Vec(vel.n, vel.e, vel.d)
+
+    def _true_ned(self) -> tuple[Vec, Vec]:
         wp, wv = self._wander.at(self.time)
         g = self._wander_gain
         pos = Vec(self._pos.n + g * wp.n, self._pos.e + g * wp.e, self._pos.d + g * wp.d)
@@ -217,17 +239,22 @@ class VehicleModel:
 
     def estimated_ned(self) -> tuple[Vec, Vec]:
         """What the vehicle reports: ground truth plus estimate error."""
-        pos, vel = self.true_ned()
-        return (
-            Vec(pos.n + self._pos_err.n, pos.e + self._pos_err.e, pos.d + self._pos_err.d),
-            Vec(vel.n + self._vel_err.n, vel.e + self._vel_err.e, vel.d + self._vel_err.d),
-        )
+        _, _, pos, vel = self._snapshot()
+        return Vec(pos.n, pos.e, pos.d), Vec(vel.n, vel.e, vel.d)
 
     def to_geodetic(self, ned: Vec) -> Geodetic:
-        lat, lon, alt = pymap3d.ned2geodetic(
-            ned.n, ned.e, ned.d, self.spawn.lat_deg, self.spawn.lon_deg, self.spawn.alt_amsl_m
+        """A point of the local NED frame on the globe.
+
+        Linearised about the spawn point with WGS-84's radii of curvature there: over the few
+        hundred metres a vehicle flies it matches ``pymap3d.ned2geodetic`` to a few millimetres
+        at a small fraction of the cost (64 vehicles send ~4000 positions a second).
+        """
+        s = self.spawn
+        return Geodetic(
+            s.lat_deg + math.degrees(ned.n / self._r_north),
+            s.lon_deg + math.degrees(ned.e / self._r_east),
+            s.alt_amsl_m - ned.d,
         )
-        return Geodetic(float(lat), float(lon), float(alt))
 
     @property
     def acceleration(self) -> Vec:

@@ -288,7 +288,7 @@ def up_builtin(
         raise LaunchError(f"speed factor {speed!r} is not in [0.1, 50]")
     _refuse_if_running(run_dir)
     argv = [
-        sys.executable, "-m", "sitl.vehicle_sim",
+        sys.executable, "-m", "sitl", "sim",
         "--drones", str(count),
         "--speed", f"{speed:g}",
         "--ready-delay", f"{ready_delay_s:g}",

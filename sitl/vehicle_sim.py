@@ -7,7 +7,7 @@ to a ground station on 14550 from port ``18570+k``, as PX4 does, so QGroundContr
 
 Run it::
 
-    python -m sitl.vehicle_sim --drones 3 --truth out/truth.jsonl
+    python -m sitl sim --drones 3 --truth out/truth.jsonl
 
 or in-process with :class:`SimSwarm`.
 """
@@ -411,7 +411,7 @@ def build_specs(
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m sitl.vehicle_sim",
+        prog="python -m sitl sim",
         description="Headless PX4-compatible vehicles on PX4 SITL's UDP ports.",
     )
     p.add_argument("--drones", type=int, default=1, help="number of vehicles (default 1)")
@@ -448,6 +448,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--truth", type=Path, default=None, help="write ground truth JSON lines here")
     p.add_argument("--truth-hz", type=float, default=10.0, help="ground truth rate (default 10)")
+    p.add_argument(
+        "--stats",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="print CPU use, late ticks and message counts this often (0: never)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="stop after this many wall-clock seconds (0: run until SIGTERM/SIGINT)",
+    )
     p.add_argument(
         "--param",
         action="append",
@@ -507,10 +521,37 @@ async def _serve(args: argparse.Namespace) -> int:
             f" alt {s.start.alt_amsl_m:.1f} m",
             flush=True,
         )
+    stats = asyncio.create_task(_print_stats(swarm, args.stats)) if args.stats > 0 else None
+    if args.duration > 0:
+        loop.call_later(args.duration, stop.set)
     await stop.wait()
+    if stats is not None:
+        stats.cancel()
     await swarm.stop()
     print("simulator stopped", flush=True)
     return 0
+
+
+async def _print_stats(swarm: SimSwarm, every: float) -> None:
+    """Print how hard the simulator works: its own CPU time, late ticks, MAVLink traffic."""
+    last_cpu, last_wall = time.process_time(), time.monotonic()
+    last_sent = last_recv = 0
+    while True:
+        await asyncio.sleep(every)
+        cpu, wall = time.process_time(), time.monotonic()
+        links = [link for v in swarm.vehicles for link in v.links]
+        sent = sum(link.counters.sent for link in links)
+        recv = sum(link.counters.received for link in links)
+        bad = sum(link.counters.bad_data for link in links)
+        span = wall - last_wall
+        print(
+            f"stats: sim t {swarm.sim_time:.1f} s, cpu {100 * (cpu - last_cpu) / span:.1f} %"
+            f" of one core, late ticks {swarm.late_ticks}/{swarm.ticks},"
+            f" sent {(sent - last_sent) / span:.0f}/s, received {(recv - last_recv) / span:.0f}/s,"
+            f" malformed {bad}",
+            flush=True,
+        )
+        last_cpu, last_wall, last_sent, last_recv = cpu, wall, sent, recv
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -520,7 +561,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -40,7 +40,7 @@ FAKE_PX4 = textwrap.dedent(
         while True:
             time.sleep(1)
     start = ",".join(os.environ[f"PX4_HOME_{{a}}"] for a in ("LAT", "LON", "ALT"))
-    os.execv(sys.executable, [sys.executable, "-m", "sitl.vehicle_sim", "--drones", "1",
+    os.execv(sys.executable, [sys.executable, "-m", "sitl", "sim", "--drones", "1",
              "--first-instance", str(k), "--starts", start, "--ready-delay", "0.3",
              "--local-port-base", os.environ["FAKE_LOCAL_BASE"],
              "--remote-port-base", os.environ["FAKE_REMOTE_BASE"]])
