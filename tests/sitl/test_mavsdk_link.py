@@ -19,8 +19,14 @@ from flight.vehicle import (
     VehicleRefused,
     default_connection_url,
 )
-from sitl import SimSwarm
-from tests.sitl._helpers import free_udp_ports, specs_on_free_ports, started_swarm, url_of
+from sitl import SimSwarm, build_specs, client_url
+from tests.sitl._helpers import (
+    free_port_block,
+    free_udp_ports,
+    specs_on_free_ports,
+    started_swarm,
+    url_of,
+)
 
 SPEED = 2.0  # simulated time runs twice as fast: nothing asserted here depends on wall time
 
@@ -199,3 +205,28 @@ def test_default_urls_follow_px4_sitl_ports() -> None:
     assert default_connection_url(11) == "udpout://127.0.0.1:14590"
     with pytest.raises(ValueError, match="drone id 0"):
         default_connection_url(0)
+
+
+async def test_instances_from_ten_on_share_a_port_and_are_reached_by_udpout() -> None:
+    # PX4 sends every instance from k = 10 on to one port; clients send first (udpout) and
+    # each instance answers the client that spoke to it.
+    local, remote = free_port_block(12), free_port_block(10)
+    specs = build_specs(2, first_instance=10, local_port_base=local, remote_port_base=remote)
+    assert [s.remote_port for s in specs] == [remote + 9, remote + 9]
+    assert [s.sys_id for s in specs] == [11, 12]
+    swarm = await started_swarm(specs, speed=SPEED, ready_delay_s=0.5)
+    links = [MavsdkVehicle(f"udpout://127.0.0.1:{s.local_port}", system_id=s.sys_id) for s in specs]
+    try:
+        for link in links:
+            await link.connect(timeout_s=10.0)
+        await asyncio.gather(*(link.wait_ready(10.0) for link in links))
+        await links[1].arm()
+        await asyncio.sleep(0.5)
+        assert [v.truth().armed for v in swarm.vehicles] == [False, True]
+        assert links[1].armed and not links[0].armed
+    finally:
+        for link in links:
+            await link.close()
+        await swarm.stop()
+    assert client_url(10) == "udpout://127.0.0.1:14590"
+    assert client_url(9) == "udpin://0.0.0.0:14549"
