@@ -12,7 +12,7 @@ import abc
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass
 
 #: PX4 SITL instance k sends to 14540+k; from k = 10 on, every instance sends to 14549.
@@ -242,7 +242,7 @@ class VehicleLink(abc.ABC):
         self._failsafe_callbacks.append(callback)
         return lambda: self._failsafe_callbacks.remove(callback)
 
-    async def failsafes(self) -> AsyncIterator[FailsafeEvent]:
+    async def failsafes(self) -> AsyncGenerator[FailsafeEvent, None]:
         """Yield each failsafe takeover as it happens."""
         queue: asyncio.Queue[FailsafeEvent] = asyncio.Queue()
         self._failsafe_queues.append(queue)

@@ -87,6 +87,10 @@ class VirtualVehicle(VehicleLink):
             self._task = asyncio.create_task(self._run(), name=f"virtual-{self.system_id}")
 
     async def close(self) -> None:
+        if self._offboard_expected and self.model.mode == FlightMode.OFFBOARD:
+            # As the MAVSDK link does: never leave the vehicle in offboard without setpoints.
+            self._stream = None
+            self.model.set_mode(FlightMode.HOLD)
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

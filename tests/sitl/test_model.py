@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from typing import Any
 
 import pytest
 
@@ -14,13 +15,26 @@ HOME = Geodetic(47.397742, 8.545594, 488.0)
 DT = 0.02
 
 
-def make(noise: bool = False, **kw: object) -> VehicleModel:
-    m = VehicleModel(1, HOME, noise=None if noise else NoiseSpec.off(), ready_delay_s=1.0, **kw)  # type: ignore[arg-type]
-    return m
+Triple = tuple[float, float, float]
+
+
+def make(noise: bool = False, **kw: Any) -> VehicleModel:
+    return VehicleModel(1, HOME, noise=None if noise else NoiseSpec.off(), ready_delay_s=1.0, **kw)
+
+
+def mode(m: VehicleModel) -> FlightMode:
+    return m.mode
+
+
+def landed(m: VehicleModel) -> LandedState:
+    return m.landed_state
 
 
 def run(
-    m: VehicleModel, seconds: float, setpoint: tuple | None = None, rate_hz: float = 50
+    m: VehicleModel,
+    seconds: float,
+    setpoint: tuple[Triple | None, Triple | None] | None = None,
+    rate_hz: float = 50,
 ) -> None:
     """Step ``seconds``; offer ``setpoint`` (position, velocity) at ``rate_hz`` if given."""
     every = max(1, round(1 / (rate_hz * DT)))
@@ -31,7 +45,7 @@ def run(
 
 
 def airborne(
-    height: float = 3.0, params: dict[str, float] | None = None, **kw: object
+    height: float = 3.0, params: dict[str, float] | None = None, **kw: Any
 ) -> VehicleModel:
     m = make(params={"MIS_TAKEOFF_ALT": height, **(params or {})}, **kw)
     run(m, 1.1)
@@ -101,7 +115,7 @@ def test_losing_setpoints_for_com_of_loss_t_falls_back_to_hold(loss_t: float) ->
     run(m, loss_t - 0.1)  # stream stopped, not yet for COM_OF_LOSS_T
     assert m.mode == FlightMode.OFFBOARD
     run(m, 0.2)
-    assert m.mode == FlightMode.HOLD
+    assert mode(m) == FlightMode.HOLD
     assert any("offboard" in t.lower() for t in texts)
     run(m, 5.0)  # Hold brakes to a stop
     _, vel = m.true_ned()
@@ -147,7 +161,7 @@ def test_land_descends_and_disarms_on_the_ground() -> None:
     assert m.landed_state == LandedState.LANDING
     _, vel = m.true_ned()
     assert vel.d == pytest.approx(0.7, abs=0.05)  # MPC_LAND_SPEED
-    while m.landed_state != LandedState.ON_GROUND:
+    while landed(m) != LandedState.ON_GROUND:
         run(m, DT)
     run(m, 1.8)
     assert m.armed  # COM_DISARM_LAND = 2 s after touchdown
