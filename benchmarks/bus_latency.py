@@ -29,7 +29,9 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -51,12 +53,18 @@ def percentile(sorted_values: list[float], q: float) -> float:
 
 
 async def run_drones(
-    ids: list[int], config: BrokerConfig, rate_hz: float, duration_s: float, start_at: float
+    ids: list[int],
+    config: BrokerConfig,
+    rate_hz: float,
+    duration_s: float,
+    ready: Callable[[], Awaitable[float]],
 ) -> dict[str, Any]:
-    """Fly the bus of each drone in ``ids`` (publish on schedule, receive everything)."""
+    """Fly the bus of each drone in ``ids`` (publish on schedule, receive everything).
+
+    Once all are connected, ``ready()`` returns the common wall-clock start time.
+    """
     latencies: list[float] = []
-    measure_from = start_at + WARMUP_S
-    stop_at = start_at + WARMUP_S + duration_s
+    measure_from = stop_at = math.inf
 
     def on_state(state: DroneState) -> None:
         if measure_from <= state.stamp <= stop_at:
@@ -70,6 +78,9 @@ async def run_drones(
         await bus.start()
     for bus in buses:
         await bus.wait_connected(30.0)
+    start_at = await ready()
+    measure_from = start_at + WARMUP_S
+    stop_at = start_at + WARMUP_S + duration_s
 
     async def fly(bus: MqttStateBus) -> None:
         period = 1.0 / rate_hz
@@ -99,12 +110,16 @@ async def run_drones(
             seq += 1
             tick += period
 
+    # CPU is measured over the measured seconds only, not over connecting and warming up.
+    flights = [asyncio.ensure_future(fly(bus)) for bus in buses]
+    await asyncio.sleep(max(0.0, measure_from - time.time()))
     usage_before = resource.getrusage(resource.RUSAGE_SELF)
     wall_before = time.monotonic()
-    await asyncio.gather(*(fly(bus) for bus in buses))
-    await asyncio.sleep(0.3)  # let the last states arrive
+    await asyncio.sleep(max(0.0, stop_at - time.time()))
     wall = time.monotonic() - wall_before
     usage_after = resource.getrusage(resource.RUSAGE_SELF)
+    await asyncio.gather(*flights)
+    await asyncio.sleep(0.3)  # let the last states arrive
     for bus in buses:
         await bus.close(leave=True)
     cpu_s = (usage_after.ru_utime - usage_before.ru_utime) + (
@@ -132,9 +147,16 @@ def proc_cpu_s(pid: int) -> float:
 
 
 def worker_main(args: argparse.Namespace) -> None:
+    """One of ``--processes``: says ``ready`` once connected, reads the start time back."""
     ids = [int(v) for v in args.worker_ids.split(",")]
     config = BrokerConfig.from_url(args.broker)
-    result = asyncio.run(run_drones(ids, config, args.rate, args.duration, args.start_at))
+
+    async def ready() -> float:
+        print("ready", flush=True)
+        line = await asyncio.to_thread(sys.stdin.readline)
+        return float(line)
+
+    result = asyncio.run(run_drones(ids, config, args.rate, args.duration, ready))
     json.dump(result, sys.stdout)
 
 
@@ -147,7 +169,6 @@ def main() -> None:
     parser.add_argument("--broker", help="use this broker (mqtt://HOST:PORT) instead of our own")
     parser.add_argument("--json", type=Path, help="also write the figures to this file")
     parser.add_argument("--worker-ids", help=argparse.SUPPRESS)
-    parser.add_argument("--start-at", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker_ids:
         worker_main(args)
@@ -181,11 +202,25 @@ def main() -> None:
 def measure(args: argparse.Namespace, url: str, broker_pid: int | None) -> dict[str, Any]:
     ids = list(range(1, args.drones + 1))
     groups = [ids[k :: args.processes] for k in range(args.processes)]
-    start_at = time.time() + 2.0 + 0.2 * args.drones / args.processes
-    broker_cpu_before = proc_cpu_s(broker_pid) if broker_pid else math.nan
+    broker_samples: list[float] = []
+
+    def sample_broker(start_at: float) -> None:
+        for at in (start_at + WARMUP_S, start_at + WARMUP_S + args.duration):
+            time.sleep(max(0.0, at - time.time()))
+            broker_samples.append(proc_cpu_s(broker_pid) if broker_pid else math.nan)
+
+    def start() -> float:
+        start_at = time.time() + 1.0
+        threading.Thread(target=sample_broker, args=(start_at,), daemon=True).start()
+        return start_at
+
     if args.processes == 1:
         config = BrokerConfig.from_url(url)
-        results = [asyncio.run(run_drones(ids, config, args.rate, args.duration, start_at))]
+
+        async def ready() -> float:
+            return start()
+
+        results = [asyncio.run(run_drones(ids, config, args.rate, args.duration, ready))]
     else:
         workers = [
             subprocess.Popen(
@@ -200,27 +235,38 @@ def measure(args: argparse.Namespace, url: str, broker_pid: int | None) -> dict[
                     str(args.duration),
                     "--worker-ids",
                     ",".join(map(str, group)),
-                    "--start-at",
-                    repr(start_at),
                 ],
+                stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 text=True,
             )
             for group in groups
         ]
+        for worker in workers:
+            assert worker.stdout is not None
+            if worker.stdout.readline().strip() != "ready":
+                raise SystemExit("a worker did not connect to the broker")
+        start_at = start()
+        for worker in workers:
+            assert worker.stdin is not None
+            worker.stdin.write(f"{start_at!r}\n")
+            worker.stdin.flush()
         results = []
         for worker in workers:
             out, _ = worker.communicate()
             if worker.returncode != 0:
                 raise SystemExit(f"a worker failed with exit code {worker.returncode}")
             results.append(json.loads(out))
-    broker_cpu = proc_cpu_s(broker_pid) - broker_cpu_before if broker_pid else math.nan
+    deadline = time.monotonic() + 5.0
+    while len(broker_samples) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    broker_cpu = broker_samples[1] - broker_samples[0] if len(broker_samples) == 2 else math.nan
 
     latencies = sorted(x for r in results for x in r["latencies_s"])
     lateness = sorted(x for r in results for x in r["tick_lateness_s"])
     published = sum(sum(r["published"].values()) for r in results)
     expected = published * (args.drones - 1)
-    wall = max(r["wall_s"] for r in results)
+    wall = args.duration
     ms = 1000.0
     return {
         "drones": args.drones,
@@ -242,6 +288,7 @@ def measure(args: argparse.Namespace, url: str, broker_pid: int | None) -> dict[
         "dropped": sum(r["dropped"] for r in results),
         "disconnects": sum(r["disconnects"] for r in results),
         "bus_cpu_percent_of_a_core": 100.0 * sum(r["cpu_s"] for r in results) / wall,
+        "bus_cpu_percent_per_drone": 100.0 * sum(r["cpu_s"] for r in results) / wall / args.drones,
         "broker_cpu_percent_of_a_core": 100.0 * broker_cpu / wall,
         "machine_cores": os.cpu_count(),
     }
@@ -267,7 +314,8 @@ def print_figures(f: dict[str, Any]) -> None:
         f"tick lateness p99 {f['tick_lateness_p99_ms']:.2f} ms"
     )
     print(
-        f"  CPU: buses {f['bus_cpu_percent_of_a_core']:.1f} % of a core, "
+        f"  CPU: buses {f['bus_cpu_percent_of_a_core']:.1f} % of a core "
+        f"({f['bus_cpu_percent_per_drone']:.2f} % per drone), "
         f"mosquitto {f['broker_cpu_percent_of_a_core']:.1f} %"
     )
 
