@@ -96,6 +96,10 @@ class InstanceSpec:
     remote_port: int
     gcs: bool = False
     host: str = "127.0.0.1"
+    gcs_local_port: int | None = None
+    """The port of the ground-station link (default 18570+k, as PX4)."""
+    gcs_port: int = GCS_PORT
+    """Where the ground-station link sends (QGroundControl listens on 14550)."""
 
     @property
     def sys_id(self) -> int:
@@ -257,8 +261,11 @@ class SimSwarm:
                     await self._open_link(
                         loop,
                         v,
-                        (v.spec.host, PX4_GCS_LOCAL_PORT_BASE + v.spec.index),
-                        ("127.0.0.1", GCS_PORT),
+                        (
+                            v.spec.host,
+                            v.spec.gcs_local_port or PX4_GCS_LOCAL_PORT_BASE + v.spec.index,
+                        ),
+                        ("127.0.0.1", v.spec.gcs_port),
                     )
         except OSError:
             self._close_links()

@@ -186,3 +186,43 @@ async def test_message_interval_can_stop_a_stream(sim: tuple[SimSwarm, WireClien
         await client.wait_for("GLOBAL_POSITION_INT", timeout=1.0)
     ack = await client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0, target=3)
     await client.wait_for("GLOBAL_POSITION_INT")
+
+
+async def test_ground_station_link_sees_the_vehicle_too() -> None:
+    local, remote, gcs_local, gcs = free_udp_ports(4)
+    spec = InstanceSpec(0, ORIGIN, local, remote, gcs=True, gcs_local_port=gcs_local, gcs_port=gcs)
+    swarm = await started_swarm([spec], speed=2.0, ready_delay_s=0.2)
+    station = await WireClient.open(gcs, gcs_local)
+    onboard = await WireClient.open(remote, local)
+    try:
+        hb = await station.wait_for("HEARTBEAT")
+        assert hb.get_srcSystem() == 1 and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        await onboard.wait_for("HEARTBEAT")
+        # A command on the ground-station link acts on the same vehicle.
+        ack = await station.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=1)
+        assert ack.result == ACCEPTED
+        assert swarm.vehicle(1).truth().armed
+        await onboard.wait_for(
+            "HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        )
+    finally:
+        station.close()
+        onboard.close()
+        await swarm.stop()
+
+
+def test_ground_truth_is_sampled_at_a_fixed_rate_of_simulated_time() -> None:
+    specs = [InstanceSpec(k, ORIGIN, 0, 0) for k in range(3)]
+    swarm = SimSwarm(specs, truth_hz=10.0, keep_truth=1000)
+    for _ in range(200):  # 4 s in steps of 20 ms, without the network
+        swarm.step(0.02)
+    history = swarm.truth_history()
+    assert len(history) == 41  # t = 0 (first tick), 0.1, ..., 4.0
+    gaps = [b.t - a.t for a, b in zip(history[1:], history[2:], strict=False)]
+    assert all(0.099 < g < 0.121 for g in gaps)  # on the first tick at or after each 0.1 s
+    last = history[-1].vehicles
+    assert [v.sys_id for v in last] == [1, 2, 3]
+    assert all(v.mode == "HOLD" and not v.armed for v in last)
+    assert (last[0].lat_deg, last[0].lon_deg, last[0].alt_amsl_m) == pytest.approx(
+        (ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_amsl_m)
+    )
