@@ -335,7 +335,7 @@ class SimSwarm:
             v.model.step(dt)
             for link in v.links:
                 link.tick(v.model.time)
-        if self.sim_time >= self._next_truth:
+        if self.sim_time + 1e-9 >= self._next_truth:  # float steps must not skip a tick
             self._next_truth = max(self._next_truth + 1.0 / self.truth_hz, self.sim_time)
             self._record_truth()
 
