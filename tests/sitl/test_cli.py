@@ -70,3 +70,7 @@ def test_up_refuses_bad_input_clearly(tmp_path: Path) -> None:
         "up", "--drones", "1", "--px4-dir", str(tmp_path / "no-build"), "--run-dir", str(tmp_path)
     )
     assert bad.returncode == 2 and "does not exist" in bad.stderr
+    bad = sitl("sim", "--param", "COM_OF_LOSS_T=99", "--duration", "1")
+    assert bad.returncode == 2 and "COM_OF_LOSS_T = 99 is outside its range [0, 60]" in bad.stderr
+    bad = sitl("sim", "--param", "NO_SUCH=1", "--duration", "1")
+    assert bad.returncode == 2 and "no parameter 'NO_SUCH'" in bad.stderr
