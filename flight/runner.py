@@ -571,7 +571,7 @@ class MissionRunner:
             self._waiting_fresh = True
             self.hover_ticks += 1
             return Command(
-                (0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.STALE_PEER, detail="broker lost: hover")
+                (0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.STALE_PEER, detail="broker lost, hovering")
             )
         if self._waiting_fresh:
             stale = [p for p in peers if p.state.online and p.age_s > self.params.stale_after_s]

@@ -28,11 +28,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from flight._state import Vec3
 from flight.camera import Camera
 from flight.frames import CameraFrame
-from flight.overlap import overlap_matrix
+from flight.overlap import overlap_matrix, separation_matrix
 from flight.scenario import GeodeticPose
 from sitl import Geodetic, InstanceSpec, SimSwarm
 from tests.mqtt_broker import MosquittoBroker
@@ -153,6 +154,15 @@ class Field:
                 await self._recorder
         if self.swarm is not None:
             await self.swarm.stop()
+        if len(self.starts) > 1 and self.flying_samples():
+            print(
+                f"\n{self.workdir.name}: smallest image clearance while flying "
+                f"{self.min_clearance_px():.1f} px over {len(self.flying_samples())} samples"
+            )
+        with (self.workdir / "truth.jsonl").open("w") as out:  # for a person looking into a failure
+            for s in self.samples:
+                out.write(json.dumps({"mono": s.mono, "pos": s.positions.round(3).tolist(),
+                                      "modes": s.modes, "in_air": s.in_air}) + "\n")  # fmt: skip
 
     async def _record(self) -> None:
         assert self.swarm is not None
@@ -188,7 +198,7 @@ class Field:
         argv = [
             sys.executable, "-m", "flight.cli", "run",
             "--drone-id", str(drone_id),
-            "--dest", dest_text,
+            f"--dest={dest_text}",  # "=": a negative x must not read as an option
             "--connect", connect or self.url(drone_id),
             "--broker", self.broker.url,
             "--camera", self.camera_arg(),
@@ -242,8 +252,20 @@ class Field:
                 found.append((s.mono, idx[int(a)] + 1, idx[int(b)] + 1))
         return found
 
+    def min_clearance_px(self, ids: Sequence[int] | None = None) -> float:
+        """The smallest gap between two drones' image disks while flying, in pixels."""
+        idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
+        best = math.inf
+        for s in self.flying_samples(ids):
+            pos = s.positions[idx]
+            if (pos[:, 1] <= 0).any():
+                continue
+            gap = separation_matrix(pos, CAMERA, DRONE_RADIUS_M, 0.0)
+            best = min(best, float(gap.min()) * CAMERA.intrinsics.fx_px)
+        return best
+
     def position(self, drone_id: int) -> np.ndarray:
-        return self.samples[-1].positions[drone_id - 1]
+        return np.asarray(self.samples[-1].positions[drone_id - 1])
 
     def ever_armed(self, drone_id: int) -> bool:
         return any(s.armed[drone_id - 1] for s in self.samples)
@@ -253,5 +275,55 @@ def modes_flown(runner: Runner) -> set[str]:
     return {t["mode"] for t in runner.ticks() if t["phase"] == "fly"}
 
 
-def distance(a: Sequence[float], b: Sequence[float]) -> float:
-    return math.dist(tuple(a), tuple(b))
+def distance(a: npt.ArrayLike, b: npt.ArrayLike) -> float:
+    return float(np.linalg.norm(np.asarray(a, dtype=float) - np.asarray(b, dtype=float)))
+
+
+class MavlinkTap(asyncio.DatagramProtocol):
+    """A UDP relay between a runner and its vehicle that parses what the runner sends with
+    pymavlink and notes the arrival time of every offboard setpoint.
+
+    One socket on ``vehicle_port`` (where the vehicle sends): datagrams from the runner's port
+    go on to the vehicle, everything else goes to the runner.
+    """
+
+    def __init__(self, vehicle_addr: tuple[str, int], runner_port: int) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.vehicle_addr = vehicle_addr
+        self.runner_addr = ("127.0.0.1", runner_port)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.setpoints: list[tuple[float, Any]] = []
+        self.transport: asyncio.DatagramTransport | None = None
+
+    @classmethod
+    async def open(cls, vehicle_port: int, vehicle_addr: tuple[str, int]) -> MavlinkTap:
+        (runner_port,) = free_udp_ports(1)
+        loop = asyncio.get_running_loop()
+        _, tap = await loop.create_datagram_endpoint(
+            lambda: cls(vehicle_addr, runner_port), local_addr=("127.0.0.1", vehicle_port)
+        )
+        return tap
+
+    @property
+    def runner_url(self) -> str:
+        return f"udpin://127.0.0.1:{self.runner_addr[1]}"
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        assert self.transport is not None
+        if addr == self.runner_addr:
+            now = time.monotonic()
+            for msg in self.parser.parse_buffer(data) or []:
+                if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                    self.setpoints.append((now, msg))
+            self.transport.sendto(data, self.vehicle_addr)
+        else:
+            self.transport.sendto(data, self.runner_addr)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

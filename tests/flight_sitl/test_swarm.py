@@ -1,0 +1,151 @@
+"""Several ``flight run`` processes sharing one broker: crossing paths, a broker outage, a runner
+killed mid-flight, and malformed MQTT traffic. Overlap is judged from the vehicles' ground
+truth (true drone radius, no margin), never from what the runners believe.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+from pathlib import Path
+
+import aiomqtt
+import numpy as np
+import pytest
+
+from tests.flight_sitl._harness import Field, distance, modes_flown
+from tests.mqtt_broker import MosquittoBroker
+
+pytestmark = pytest.mark.slow
+
+# Drone 1 (nearer, y = 4) and drone 2 (farther, y = 6) swap sides of the image at one height.
+NEAR_START, NEAR_DEST = (-2.0, 4.0, 2.0), (2.0, 4.0, 2.0)
+FAR_START, FAR_DEST = (3.0, 6.0, 3.0), (-3.0, 6.0, 3.0)
+
+
+async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START]) as field:
+        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1")
+        far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
+        assert await near.wait(120) == 0, near.output()
+        assert await far.wait(120) == 0, far.output()
+        assert field.overlap_frames() == [], field.min_clearance_px()
+        assert len(field.flying_samples()) > 40  # they did fly together
+        assert "DETOUR" in modes_flown(near), modes_flown(near)
+        assert "WAIT" in modes_flown(far), modes_flown(far)
+        assert "WAIT" not in modes_flown(near)
+        assert distance(field.position(1), NEAR_DEST) < 0.5
+        assert distance(field.position(2), FAR_DEST) < 0.5
+
+
+async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    starts = [(-2.5, 5.0, 2.0), (-2.5, 7.0, 4.0)]
+    dests = [(2.5, 5.0, 2.0), (2.5, 7.0, 4.0)]
+    async with Field(mosquitto, tmp_path, starts) as field:
+        runners = [
+            await field.start_runner(k + 1, dests[k], "--hold-for", "1", "--speed", "0.7")
+            for k in range(2)
+        ]
+
+        def both_cruising() -> bool:
+            s = field.samples[-1] if field.samples else None
+            return (
+                s is not None
+                and all(m == "OFFBOARD" for m in s.modes)
+                and all(abs(s.positions[k][0] - starts[k][0]) > 0.5 for k in range(2))
+            )
+
+        await field.wait_until(both_cruising, 60, "both drones cruising")
+        mosquitto.kill()
+        killed_at = len(field.samples)
+        await asyncio.sleep(4.0)
+        # Hovering: from 1.5 s after the kill (0.5 s to notice, one period, braking) on,
+        # neither vehicle moves more than its hover wander.
+        outage = field.samples[killed_at + 30 :]
+        assert len(outage) > 30
+        for k in range(2):
+            xs = np.array([s.positions[k] for s in outage])
+            assert np.ptp(xs[:, 0]) < 0.6, (k, np.ptp(xs[:, 0]))
+            assert distance(xs[-1], dests[k]) > 0.8  # still on the way: it stopped, not arrived
+        mosquitto.start()
+        for r in runners:
+            assert await r.wait(90) == 0, r.output()
+        assert field.overlap_frames() == [], field.min_clearance_px()
+        for k in range(2):
+            assert distance(field.position(k + 1), dests[k]) < 0.5
+            ticks = runners[k].ticks()
+            lost = [t for t in ticks if t["phase"] == "fly" and not t["bus_connected"]]
+            assert lost, "the runner never noticed the broker was gone"
+            # Every tick flown while the broker was lost commanded a hover.
+            assert all(t["cmd_camera"] == [0.0, 0.0, 0.0] for t in lost)
+            assert all("broker lost" in t["reason"] for t in lost)
+            assert runners[k].summary()["bus"]["reconnects"] >= 1
+
+
+async def test_one_runner_killed_the_other_keeps_clear_of_its_last_position(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    # Drone 1 flies slowly across the image; drone 2 climbs slowly across drone 1's path and
+    # its runner is killed on the way. Its vehicle stops (offboard loss, then HOLD) near its
+    # last published position, and the broker publishes its last will.
+    starts = [(-3.0, 5.0, 2.5), (0.2, 7.0, 1.5)]
+    dests = [(3.0, 5.0, 2.5), (0.2, 7.0, 6.0)]
+    async with Field(mosquitto, tmp_path, starts) as field:
+        survivor = await field.start_runner(1, dests[0], "--hold-for", "1", "--speed", "0.4")
+        victim = await field.start_runner(2, dests[1], "--speed", "0.3")
+        await field.wait_until(
+            lambda: bool(field.samples) and field.samples[-1].positions[1][2] > 3.0,
+            60, "drone 2 climbing into drone 1's path",
+        )  # fmt: skip
+        assert survivor.process.returncode is None
+        assert field.position(1)[0] < -0.5  # drone 1 has not passed yet
+        victim.signal(signal.SIGKILL)
+        await victim.wait(10)
+        assert await survivor.wait(120) == 0, survivor.output()
+        assert field.overlap_frames([1, 2]) == [], field.min_clearance_px([1, 2])
+        assert distance(field.position(1), dests[0]) < 0.5
+        # It learnt live that drone 2 was gone and flew around it as an obstacle.
+        ticks = [t for t in survivor.ticks() if t["phase"] == "fly"]
+        offline = [t for t in ticks if any(p["id"] == 2 and not p["online"] for p in t["peers"])]
+        assert offline, "drone 1 never saw drone 2 go offline"
+        after = [t["mode"] for t in ticks if t["mono"] >= offline[0]["mono"]]
+        assert "DETOUR" in after, set(after)
+        assert field.samples[-1].modes[1] == "HOLD"  # the orphan went to HOLD by itself
+
+
+async def test_malformed_mqtt_payloads_are_dropped_and_counted(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [(0.0, 5.0, 2.0)]) as field:
+        runner = await field.start_runner(1, (2.0, 5.0, 3.0), "--hold-for", "1")
+        await field.wait_until(
+            lambda: bool(field.samples) and field.samples[-1].modes[0] == "OFFBOARD",
+            60, "drone 1 in offboard",
+        )  # fmt: skip
+        good = (
+            b'{"v":1,"kind":"state","id":7,"session":"abc","seq":1,"stamp":1.0,'
+            b'"pos":[0.0,5.0,2.0],"vel":[0.0,0.0,0.0],"dest":[0.0,5.0,2.0],'
+            b'"mode":"CRUISE","online":true}'
+        )
+        topic = "vlc/default/drones/7/state"
+        bad = {
+            "malformed": (b"\xff\xfe not json", topic),
+            "oversized": (b"{" + b" " * 5000 + b"}", topic),
+            "version": (good.replace(b'"v":1', b'"v":9'), topic),
+            "id_mismatch": (good, "vlc/default/drones/8/state"),
+            "non_finite": (good.replace(b"5.0,2.0]", b"5.0,1e999]", 1), topic),
+        }  # fmt: skip
+        async with aiomqtt.Client(mosquitto.host, mosquitto.port) as client:
+            for _ in range(3):
+                for payload, topic in bad.values():
+                    await client.publish(topic, payload, qos=1)
+        assert await runner.wait(90) == 0, runner.output()
+        stats = runner.summary()["bus"]
+        for reason in bad:
+            assert stats[f"dropped_{reason}"] >= 3, (reason, stats)
+        assert stats["received"] == 0  # nothing bad became a peer
+        assert distance(field.position(1), (2.0, 5.0, 3.0)) < 0.5
