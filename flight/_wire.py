@@ -205,6 +205,9 @@ def _check_session(session: object) -> str:
 
 
 def _finite(name: str, value: object) -> float:
+    # The common case first: every received state holds ten of these.
+    if type(value) is float and math.isfinite(value):
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise WireError(DropReason.MALFORMED, f"{name} must be a number, got {value!r}")
     try:
