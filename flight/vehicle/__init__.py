@@ -16,7 +16,7 @@ from flight.vehicle._base import (
     VehicleRefused,
     default_connection_url,
 )
-from flight.vehicle._mavsdk import MavsdkVehicle
+from flight.vehicle._mavsdk import MavsdkVehicle, forward_mavsdk_logs
 from flight.vehicle._virtual import VirtualVehicle
 
 __all__ = [
@@ -32,4 +32,5 @@ __all__ = [
     "VehicleRefused",
     "VirtualVehicle",
     "default_connection_url",
+    "forward_mavsdk_logs",
 ]

@@ -72,7 +72,12 @@ class MavsdkVehicle(VehicleLink):
             await self._mavsdk.add_any_connection(self.url)
         except MavsdkConnectionError as exc:
             await self._destroy()
-            raise VehicleError(f"cannot open the vehicle link {self.url}: {exc}") from exc
+            hint = (
+                ": the port is taken; is another runner already listening on it?"
+                if "BIND" in str(exc).upper()
+                else ""
+            )
+            raise VehicleError(f"cannot open the vehicle link {self.url} ({exc}){hint}") from exc
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             await self._destroy()
@@ -331,6 +336,29 @@ class MavsdkVehicle(VehicleLink):
             await self._action.land()
         except ActionError as exc:
             raise await self._refused("land", exc) from exc
+
+
+def forward_mavsdk_logs(logger: logging.Logger | None = None) -> None:
+    """Send MAVSDK's own log lines (process-wide) to ``logger`` instead of stdout.
+
+    MAVSDK prints every debug line of every instance to stdout by default; a runner wants
+    them in its log at the right level.
+    """
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    target = logger if logger is not None else logging.getLogger("mavsdk")
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def forward(level: Any, message: str, file: str | None, line: int) -> bool:
+        target.log(levels.get(level, logging.INFO), "%s", message)
+        return True  # handled: MAVSDK prints nothing itself
+
+    log_subscribe(forward)
 
 
 def _name(value: Any) -> str:

@@ -185,6 +185,37 @@ async def test_missing_vehicle_is_not_found_within_the_timeout() -> None:
     await link.close()
 
 
+async def test_port_already_taken_is_a_clear_error() -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        link = MavsdkVehicle(f"udpin://127.0.0.1:{port}")
+        with pytest.raises(VehicleError, match="another runner already listening"):
+            await link.connect(timeout_s=2.0)
+        await link.close()
+
+
+async def test_mavsdk_logs_go_to_python_logging(
+    flight: Factory, caplog: pytest.LogCaptureFixture
+) -> None:
+    import logging
+
+    from mavsdk.logging import log_unsubscribe
+
+    from flight.vehicle import forward_mavsdk_logs
+
+    forward_mavsdk_logs(logging.getLogger("test.mavsdk"))
+    try:
+        with caplog.at_level(logging.DEBUG, logger="test.mavsdk"):
+            await flight()
+            await asyncio.sleep(0.2)
+        assert any("system" in r.getMessage().lower() for r in caplog.records)
+    finally:
+        log_unsubscribe()
+
+
 def test_malformed_url_is_refused_before_connecting() -> None:
     with pytest.raises(ValueError, match="not a MAVSDK URL"):
         MavsdkVehicle("14540")
