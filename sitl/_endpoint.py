@@ -114,7 +114,8 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         except Exception:  # pymavlink raises on some garbage even when robust
             self.counters.bad_data += 1
             return
-        if messages:
+        if any(msg.get_type() != "BAD_DATA" for msg in messages):
+            # Like PX4 on UDP: answer whoever last sent us valid MAVLink.
             self.remote = (str(addr[0]), int(addr[1]))
         for msg in messages:
             if msg.get_type() == "BAD_DATA":

@@ -320,7 +320,7 @@ def up_builtin(
     _write_state(run_dir, state)
     try:
         warnings = wait_ready(endpoints, ready_timeout_s, processes=[rec])
-    except LaunchError:
+    except BaseException:  # not ready, or Ctrl-C while waiting: leave nothing running
         down(run_dir)
         raise
     return state, warnings

@@ -169,6 +169,9 @@ async def test_answers_whoever_spoke_last(sim: tuple[SimSwarm, WireClient]) -> N
     (other_port,) = free_udp_ports(1)
     other = await WireClient.open(other_port, swarm.vehicle(3).spec.local_port)
     try:
+        other.send_raw(b"\xfd\x09 not mavlink")  # garbage does not redirect the telemetry
+        await asyncio.sleep(0.1)
+        await client.wait_for("HEARTBEAT")
         other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 0))
         await other.wait_for("HEARTBEAT")  # like PX4 on UDP: telemetry follows the client
     finally:
