@@ -161,6 +161,9 @@ class MqttStateBus(StateBus):
 
     async def publish(self, state: DroneState) -> None:
         payload = self._encode_own(state)
+        if self._stop.is_set():
+            self.stats.publish_expired += 1  # closed: nobody will send it
+            return
         if self._outbox is not None:
             self.stats.publish_replaced += 1
         self._outbox = (payload, state.seq, self._clock())

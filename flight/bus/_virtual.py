@@ -10,7 +10,8 @@ and the drop counters behave alike. Where it differs from Mosquitto, on purpose:
   :meth:`VirtualBus.start_broker`); every live bus reconnects at once on start, without
   backoff; a state published while the link is down is never sent
   (``stats.publish_expired``);
-* a crash is :meth:`VirtualStateBus.kill`, which fires the last will as the broker would.
+* a crash is :meth:`VirtualStateBus.kill`, which fires the last will as the broker would;
+  publishing on a killed bus is a test error (RuntimeError).
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ class VirtualStateBus(StateBus):
         self._attached = False
         self._started = False
         self._dead = False
+        self._killed = False
         self._ever_connected = False
         self._will: bytes | None = None
 
@@ -152,8 +154,8 @@ class VirtualStateBus(StateBus):
         self._hub._join(self)
 
     async def publish(self, state: DroneState) -> None:
-        if self._dead:
-            raise RuntimeError(f"drone {self.drone_id}'s bus was killed or closed")
+        if self._killed:
+            raise RuntimeError(f"drone {self.drone_id}'s bus was killed (a crashed process)")
         payload = self._encode_own(state)
         if self._attached and self._hub._route(self.state_topic, payload, retain=True):
             self.stats.sent += 1
@@ -179,6 +181,7 @@ class VirtualStateBus(StateBus):
         """Die without a goodbye, as a killed process: the broker fires the last will."""
         self._hub._leave(self, fire_will=True)
         self._dead = True
+        self._killed = True
         self._attached = False
         self._link_up.clear()
 

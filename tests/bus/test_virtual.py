@@ -352,3 +352,11 @@ async def test_a_failing_on_state_callback_does_not_break_the_bus(
     assert b.stats.callback_errors == 2
     assert only_peer(b).state.position == (2.0, 5.0, 3.0)
     assert b.connected
+
+
+async def test_publishing_after_close_is_counted_not_sent(hub: VirtualBus, clock: Clock) -> None:
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    await a.close()
+    await a.publish(state(1, 0))
+    assert a.stats.publish_expired == 1 and a.stats.sent == 0
+    assert b.peers() == []
