@@ -88,8 +88,6 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         self.counters = LinkCounters()
         self._time_us = time_us
         self._mav = mavlink.MAVLink(None, srcSystem=model.sys_id, srcComponent=1)
-        self._rx = mavlink.MAVLink(None)
-        self._rx.robust_parsing = True
         self._transport: asyncio.DatagramTransport | None = None
         self._streams = {m: _Stream(1.0 / hz) for m, hz in DEFAULT_RATES_HZ.items()}
         self._status_queue: list[tuple[int, str]] = []
@@ -109,11 +107,17 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         pass
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        # One parser per datagram: a UDP datagram holds whole messages, so a torn one is
+        # dropped with its datagram instead of swallowing the next sender's message.
+        rx = mavlink.MAVLink(None)
+        rx.robust_parsing = True
         try:
-            messages = self._rx.parse_buffer(data) or []
+            messages = rx.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some garbage even when robust
             self.counters.bad_data += 1
             return
+        if rx.buf_len() > 0:
+            self.counters.bad_data += 1  # a torn message at the end
         if any(msg.get_type() != "BAD_DATA" for msg in messages):
             # Like PX4 on UDP: answer whoever last sent us valid MAVLink.
             self.remote = (str(addr[0]), int(addr[1]))
