@@ -229,3 +229,19 @@ def test_ground_truth_is_sampled_at_a_fixed_rate_of_simulated_time() -> None:
     assert (last[0].lat_deg, last[0].lon_deg, last[0].alt_amsl_m) == pytest.approx(
         (ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_amsl_m)
     )
+
+
+async def test_command_int_is_understood_like_command_long(
+    sim: tuple[SimSwarm, WireClient],
+) -> None:
+    swarm, client = sim
+    await take_off(client)
+    client.send(
+        client.mav.command_int_encode(
+            3, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
+    ack = await client.wait_for("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_NAV_LAND)
+    assert ack.result == ACCEPTED
+    await client.wait_for("HEARTBEAT", lambda m: mode_of(m) == (4, 6))  # AUTO.LAND
+    assert swarm.vehicle(3).model.mode == FlightMode.LAND
