@@ -1,0 +1,67 @@
+"""``flight demo`` end to end: its own broker, built-in vehicles, one runner per drone, and a
+report computed from the vehicles' ground truth."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.flight_sitl._harness import REPO
+
+pytestmark = pytest.mark.slow
+
+
+def _free_block(count: int) -> int:
+    """A base port with ``count`` consecutive free UDP ports (the demo numbers vehicles like
+    PX4 from a base; the tests must not take PX4's own ports)."""
+    for _ in range(200):
+        base = random.randrange(20000, 60000, 50)
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports")
+
+
+def test_demo_flies_the_paper_scenario_and_writes_a_ground_truth_report(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    remote = _free_block(3)
+    local = _free_block(3)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("PX4_DIR", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "flight.cli", "demo", "--drones", "3", "--seed", "1",
+         "--out", str(out), "--ready-delay", "1", "--max-time", "120",
+         "--remote-port-base", str(remote), "--local-port-base", str(local)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "overlap frames" in proc.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["drones"] == 3
+    assert metrics["overlap_frames"] == 0
+    assert metrics["arrived_fraction"] == 1.0
+    assert metrics["judged_from"] == "simulator ground truth"
+    assert set(metrics["exit_codes"].values()) == {0}
+    for figure in ("trajectories.png", "camera_image.png", "added_distance.png", "wait_time.png"):
+        assert (out / figure).stat().st_size > 1000, figure
+    # The ground truth behind it covers the whole flight of all three vehicles.
+    lines = (out / "truth.jsonl").read_text().splitlines()
+    assert len(lines) > 100 and len(json.loads(lines[-1])["vehicles"]) == 3
+    # Everything it started is stopped: the vehicles' state file is gone.
+    assert not (out / "sitl" / "sitl-state.json").exists()
