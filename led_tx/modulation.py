@@ -13,27 +13,30 @@ default: 30 symbols/s for a 60 fps camera). Each cell is either on-off keyed
 
 Symbol structure of the multi-cell layouts (cell coordinates, ``R x C`` cells)::
 
-    (0, 0)      pilot, always on          (0, C-1)    pilot, always on
-    (R-1, 0)    pilot, always off         (R-1, C-1)  clock: symbol counter bit 0
-    (0, 1)      tear guard: the clock inverted
+    (0, 0)      tear guard: the clock inverted     (0, C-1)    pilot, always on
+    (R-1, 0)    pilot, always off                  (R-1, C-1)  clock: symbol counter bit 0
     last other cell in raster order: symbol counter bit 1
-    LEDS only: (1, 0) pilot, always off
+    LEDS only: (0, C-2) pilot, always off
     every other cell: data, raster order; colour cells give their bits as R, G, B
 
-Pilots and counter cells are binary in both keyings (off, or fully on: the OOK colour, white
-in colour keying). The corner pattern, read over two symbols, is unambiguous under every
-rotation and mirror image: two static-on corners, one static-off corner, one corner that
-toggles; a symmetry of the rectangle that keeps the toggling corner and the static-off corner
-(which are adjacent) in place is the identity. :func:`find_orientation` uses exactly this.
+Pilots, guard and counter cells are binary in both keyings (off, or fully on: the OOK colour,
+white in colour keying).
+
+Orientation: the static-on and static-off corners are diagonally opposite, the guard and the
+clock toggle in antiphase in the other two. Every rotation or mirror image of the rectangle
+moves a static corner onto a toggling one or swaps the two static ones, except the reflection
+across the static corners' diagonal, which swaps guard and clock; read that way the counter
+counts down, so a few symbols settle it. :func:`find_orientation` does exactly this.
+
 The 2-bit counter (mod 4) tells a receiver sampling at 60 fps whether a grid is the same
 symbol again (difference 0: dropped, counted as repeated), the next one (1) or whether one or
 two symbols were missed (2, 3: counted, the frame in progress is abandoned).
 
-The clock toggles every symbol and the tear guard, at the far end of the grid, always shows
-the opposite. A rolling-shutter camera that reads the panels while they change symbol
-captures a grid that is part old, part new; when the tear line separates the guard from the
-clock (every tear along rows or columns but the one between columns 0 and 1) both show the
-same, and the grid is dropped (``torn_samples``) instead of mixing two symbols' data.
+Torn captures: a rolling-shutter camera that reads the panels while they change symbol
+captures a grid that is part old, part new, whose new part's counter would pass it for the
+next symbol. Guard and clock sit in opposite corners, so every tear along rows or columns
+puts them on different sides; they then show the same value, and the grid is dropped
+(``torn_samples``) for the symbol's next, clean sample.
 
 The single WHOLE cell has no room for pilots or a counter, so it signals symbol boundaries
 over time:
@@ -57,13 +60,16 @@ Messages are framed in the bit stream with a sync word, a header (format version
 keying, 16-bit sequence number, 16-bit length) with its own CRC-16, the payload and a CRC-32
 (:mod:`binascii`). The cell layout is signalled in-band twice: structurally (a WHOLE symbol is
 uniform; a PANELS symbol is uniform inside every panel and has its pilots there; a LEDS symbol
-has its off pilot at LED (1, 0) below the on pilot at (0, 0), so it is never uniform inside the
-top-left panel), and in every message header, which must agree. A message never straddles a
-layout change, so a receiver follows a change from one symbol to the next. The demodulator
-believes a change once a second grid confirms it (at two frames per symbol, the same symbol
-seen again): a WHOLE symbol change torn by a rolling shutter, lit rows above dark ones, can
-pass for a multi-cell grid, but never twice running. Grids a WHOLE receiver cannot classify
-count towards the run in progress, as a threshold would assign a blurred exposure.
+has an off pilot at LED (0, C-2) beside the on pilot at (0, C-1), so it is never uniform inside
+the top-right panel), and in every message header, which must agree. A message never straddles a
+layout change, so a receiver follows a change from one symbol to the next. A WHOLE symbol
+change torn by a rolling shutter (lit rows above dark ones) can pass for a multi-cell grid for
+one sample, so the demodulator believes a change from WHOLE to a multi-cell layout only once a
+second grid confirms it, and the modulator shows the first symbol after a change of layout
+for two symbol periods so that there always is one. Torn multi-cell grids never pass for
+another layout (their static pilots), so the other changes are immediate. Grids a WHOLE
+receiver cannot classify count towards the run in progress, as a threshold would assign a
+blurred exposure.
 """
 
 from __future__ import annotations
@@ -238,14 +244,14 @@ def _unusable(cell_layout: CellLayout, layout: PanelLayout) -> str | None:
     if cell_layout is CellLayout.WHOLE:
         return None
     r, c = cell_shape(cell_layout, layout)
-    if r < 2 or c < 3 or r * c < 7:
+    if r < 2 or c < 3:
         return (
-            f"{cell_layout.value} needs at least 2x4 or 3x3 cells (6 for pilots and counter, "
+            f"{cell_layout.value} needs at least 2x3 cells (5 for pilots, guard and counter, "
             f"one for data), the panel layout gives {r}x{c}"
         )
-    if cell_layout is CellLayout.LEDS and (layout.panel_size < 2 or r < 3):
+    if cell_layout is CellLayout.LEDS and (layout.panel_size < 2 or c < 4):
         return (
-            "leds needs panels of at least 2x2 LEDs and 3 LED rows "
+            "leds needs panels of at least 2x2 LEDs and 4 LED columns "
             f"(with 1x1 panels it equals panels), the panel layout gives {r}x{c} LEDs"
         )
     return None
@@ -263,12 +269,12 @@ def symbol_map(cell_layout: CellLayout, layout: PanelLayout) -> SymbolMap:
     if why is not None:
         raise ValueError(why)
     r, c = cell_shape(cell_layout, layout)
-    pilots_on = ((0, 0), (0, c - 1))
+    pilots_on = ((0, c - 1),)
     pilots_off: tuple[Cell, ...] = ((r - 1, 0),)
     if cell_layout is CellLayout.LEDS:
-        # Next to the on pilot in the same panel: a LEDS symbol is never uniform per panel.
-        pilots_off += ((1, 0),)
-    clock, guard = (r - 1, c - 1), (0, 1)
+        # Next to the on pilot, in the same panel: a LEDS symbol is never uniform per panel.
+        pilots_off += ((0, c - 2),)
+    clock, guard = (r - 1, c - 1), (0, 0)
     fixed = set(pilots_on) | set(pilots_off) | {clock, guard}
     free = [(i, j) for i in range(r) for j in range(c) if (i, j) not in fixed]
     return SymbolMap((r, c), pilots_on, pilots_off, clock, guard, free[-1], tuple(free[:-1]))
@@ -432,6 +438,10 @@ class Modulator:
             symbols = [np.full((1, 1), s, dtype=np.uint8) for s in states]
         else:
             symbols = self._multi_cells(cl, bits)
+            if self._last_layout is not cl:
+                # Shown for two symbol periods, so a receiver sees the new layout in at least
+                # two camera frames and can confirm the change (see Demodulator).
+                symbols.insert(0, symbols[0])
         self._last_layout = cl
         return [self._palette[_expand(cells, self.layout)] for cells in symbols]
 
@@ -587,15 +597,16 @@ class Demodulator:
                     self._unrecognised()
             if found is None:
                 self._unrecognised()
-            elif self._layout is None or found[0] is self._layout:
-                if self._layout is None:
+            elif self._layout is CellLayout.WHOLE and found[0] is not CellLayout.WHOLE:
+                # From WHOLE, a change is believed once a second grid confirms it: a WHOLE
+                # symbol change torn by the shutter (lit rows above dark rows) can pass for a
+                # multi-cell grid, but only for one sample. Torn multi-cell grids never pass
+                # for another layout (their static pilots), so other changes are immediate.
+                self._pending = found
+            else:
+                if found[0] is not self._layout:
                     self._change(found[0])
                 out.extend(self._decode(*found))
-            else:
-                # A change of layout is believed once a second grid confirms it: a WHOLE
-                # symbol change torn by the shutter (lit rows above dark rows) can pass for
-                # a multi-cell grid, but only for one sample.
-                self._pending = found
         return out
 
     def _decode(
@@ -763,13 +774,17 @@ def find_orientation(
     layout: PanelLayout | None = None,
     threshold: int = 16,
 ) -> Orientation | None:
-    """The orientation that makes sampled grids upright, from their pilots.
+    """The orientation that makes sampled grids upright, from their pilots and counter.
 
-    A grid seen rotated or mirrored is made upright by :func:`orient` with the result. Two
-    static-on corners, a static-off corner and a toggling clock corner identify every
-    rotation and mirror image, but only once the clock has been seen both on and off: with
-    fewer distinct symbols the answer is ambiguous and None is returned, as it is when no
-    orientation fits.
+    ``samples`` are consecutive grids of one stream, as seen (repeats and torn grids are
+    fine, missed symbols are not). A grid seen rotated or mirrored is made upright by
+    :func:`orient` with the result. The static-on and static-off corners (diagonally
+    opposite) and the two toggling corners (guard and clock) rule out every rotation and
+    mirror image but the reflection across the diagonal through the static corners, which
+    swaps guard and clock; the symbol counter rules that out, as it counts up only when read
+    from the real clock and counter cells. With too few distinct symbols (a single one, or a
+    counter that happens to count up either way) the answer is ambiguous and None is returned,
+    as it is when no orientation fits.
 
     Raises:
         ValueError: ``cell_layout`` is WHOLE (a single cell has no orientation).
@@ -780,7 +795,7 @@ def find_orientation(
     for mirrored in (False, True):
         for turns in range(4):
             o = Orientation(turns, mirrored)
-            clock_seen: set[bool] = set()
+            counters: list[int] = []
             ok = True
             for sample in samples:
                 g = orient(sample, o)
@@ -791,8 +806,14 @@ def find_orientation(
                 if cells is None or not _pilots_ok(cells, smap):
                     ok = False
                     break
-                clock_seen.add(bool(cells[smap.clock]))
-            if ok and len(clock_seen) == 2:
+                clock = int(cells[smap.clock] != 0)
+                if clock == int(cells[smap.guard] != 0):
+                    continue  # torn between two symbols
+                counter = (int(cells[smap.counter_hi] != 0) << 1) | clock
+                if not counters or counters[-1] != counter:
+                    counters.append(counter)
+            steps = [(b - a) & 3 for a, b in zip(counters, counters[1:], strict=False)]
+            if ok and steps and all(step == 1 for step in steps):
                 fits.append(o)
     return fits[0] if len(fits) == 1 else None
 
@@ -806,7 +827,7 @@ class BitRate:
         data_bps: bits available to frames after pilots, counter and line code (WHOLE OOK:
             the mean over random data).
         net_bps: payload bits per second for back-to-back messages of ``message_bytes``
-            pseudo-random bytes, after framing, padding and preamble.
+            pseudo-random bytes in one layout, after framing, padding and preamble.
     """
 
     cell_layout: CellLayout
@@ -845,6 +866,7 @@ def bit_rates(
             mod = Modulator(
                 layout, cl, keying, symbol_rate_hz=symbol_rate_hz, camera_fps=2 * symbol_rate_hz
             )
+            mod.encode(payload)  # the first message after a change of layout is one longer
             n = len(mod.encode(payload))
             rows.append(
                 BitRate(

@@ -119,7 +119,8 @@ def _payload_positions(
     for bit in range(HEADER_BITS, HEADER_BITS + 8 * n_bytes, per_cell):
         k, j = divmod(bit // per_cell * per_cell, per_symbol)
         r, c = smap.data[j // per_cell]
-        out.append((k, r * block, c * block, block))
+        # + 1: the first symbol after a change of layout (here: the first ever) is doubled.
+        out.append((k + 1, r * block, c * block, block))
     return out
 
 
@@ -153,9 +154,11 @@ def _corrupt_one_symbol(
         out[k][:] = 0 if levels[k] else out[k - 2]  # k - 2: the previous (lit) run
         return out
     k, r, c, block = _payload_positions(cell_layout, keying, n_bytes)[pick % (8 * n_bytes // 3)]
-    patch = out[k][r : r + block, c : c + block]
-    # Toggle the red channel: an OOK cell (red) goes on <-> off, a colour cell flips its R bit.
-    patch[..., 0] = np.where(patch[..., 0] > 0, 0, 128).astype(np.uint8)
+    # Symbols 0 and 1 are one symbol shown twice (the first after a change of layout).
+    for shown in (0, 1) if k == 1 else (k,):
+        patch = out[shown][r : r + block, c : c + block]
+        # Toggle the red channel: an OOK cell (red) goes on <-> off, a colour cell flips R.
+        patch[..., 0] = np.where(patch[..., 0] > 0, 0, 128).astype(np.uint8)
     return out
 
 
@@ -191,7 +194,8 @@ def test_a_missed_symbol_is_detected(
     mod = Modulator(cell_layout=cell_layout, keying=keying)
     symbols = mod.encode(message)
     # Inside the frame: after the WHOLE preamble, before the OOK tail symbol.
-    first = {CellLayout.WHOLE: 8 if keying is Keying.OOK else 4}.get(cell_layout, 1)
+    # (Multi-cell: symbol 1 repeats symbol 0, the doubled first symbol; dropping it is no miss.)
+    first = {CellLayout.WHOLE: 8 if keying is Keying.OOK else 4}.get(cell_layout, 2)
     k = first + pick % (len(symbols) - 1 - first)
     stream = camera(symbols[:k] + symbols[k + 1 :] + mod.encode(b"after"), 0.5, 0.0)
     demod = Demodulator(keying=keying, samples_per_symbol=2)
@@ -212,8 +216,9 @@ def test_a_repeated_symbol_is_detected_and_dropped(cell_layout: CellLayout, keyi
     k = len(symbols) // 2
     demod = Demodulator(keying=keying, samples_per_symbol=1)
     assert demod.feed(symbols[: k + 1] + symbols[k:]) == [bytes(range(40))]
-    assert demod.stats.repeated_symbols == 1
-    assert demod.stats.symbols == len(symbols)
+    # One repeat from the test, one from the doubled first symbol of a new layout.
+    assert demod.stats.repeated_symbols == 2
+    assert demod.stats.symbols == len(symbols) - 1
 
 
 @pytest.mark.parametrize("keying", list(Keying))
@@ -330,9 +335,8 @@ def test_grids_torn_between_two_symbols_are_dropped(
     message = bytes(range(60))
     symbols = mod.encode(message)
     block = 12 // symbol_map(cell_layout, PanelLayout()).shape[0]
-    # Tears on cell boundaries, all but the one between columns 0 and 1 (guard and clock
-    # on the same side: documented as not caught).
-    ats = [a for a in range(block, 12, block) if rows or a > block]
+    # Tears on every cell boundary: the guard and the clock are on opposite sides of each.
+    ats = list(range(block, 12, block))
     samples = [symbols[0]]
     for k in range(1, len(symbols)):
         samples += [_tear(symbols[k - 1], symbols[k], rows, ats[k % len(ats)]), symbols[k]]
@@ -371,15 +375,68 @@ def test_pilots_resolve_every_rotation_and_mirror(
     cell_layout: CellLayout, turns: int, mirrored: bool
 ) -> None:
     mod = Modulator(cell_layout=cell_layout)
-    symbols = mod.encode(b"which way up?")
+    message = b"which way up?" * 40
+    symbols = mod.encode(message)
     seen = [orient(s, Orientation(turns, mirrored)) for s in symbols]
-    fix = find_orientation(seen[:2], cell_layout)
+    fix = find_orientation(seen[:10], cell_layout)
     assert fix is not None
     upright = [orient(s, fix) for s in seen]
     assert all((u == s).all() for u, s in zip(upright, symbols, strict=True))
-    assert Demodulator(samples_per_symbol=1).feed(upright) == [b"which way up?"]
-    # One symbol shows the clock in one state only: not enough to decide, and it says so.
-    assert find_orientation(seen[:1], cell_layout) is None
+    assert Demodulator(samples_per_symbol=1).feed(upright) == [message]
+    # One symbol (here shown twice) has its clock in one state only: not enough to decide,
+    # and it says so.
+    assert find_orientation(seen[:2], cell_layout) is None
+
+
+@pytest.mark.parametrize("keying", list(Keying))
+@settings(max_examples=12, deadline=None)
+@given(
+    plan=st.lists(
+        st.tuples(st.sampled_from(list(CellLayout)), st.binary(min_size=1, max_size=20)),
+        min_size=2,
+        max_size=4,
+    ),
+    phase=st.floats(0, 0.999),
+    drift=st.floats(-0.005, 0.005),
+    seed=st.integers(0, 2**32 - 1),
+    p_tear=st.floats(0, 0.5),
+    p_drop=st.floats(0, 0.02),
+)
+def test_a_rough_camera_never_yields_a_wrong_message_nor_loses_one_silently(
+    keying: Keying,
+    plan: list[tuple[CellLayout, bytes]],
+    phase: float,
+    drift: float,
+    seed: int,
+    p_tear: float,
+    p_drop: float,
+) -> None:
+    """Layout changes, clock drift, rolling-shutter tears and dropped camera frames at once."""
+    rng = np.random.default_rng(seed)
+    mod = Modulator(keying=keying)
+    sent = [b"%d:" % i + m for i, (_, m) in enumerate(plan)]
+    symbols: list[Grid] = []
+    for (cl, _), m in zip(plan, sent, strict=True):
+        mod.cell_layout = cl
+        symbols += mod.encode(m)
+    clean = camera(held(symbols, 12), phase, drift)
+    samples = []
+    for i, g in enumerate(clean):
+        if rng.random() < p_drop:
+            continue  # the camera dropped a frame
+        if i and not (g == clean[i - 1]).all() and rng.random() < p_tear:
+            rows = bool(rng.random() < 0.5)
+            at = int(rng.integers(1, 12))
+            g = _tear(clean[i - 1], g, rows, at)
+        samples.append(g)
+    demod = Demodulator(keying=keying, samples_per_symbol=2)
+    got = demod.feed(samples)
+    it = iter(sent)
+    assert all(m in it for m in got), "only sent messages, in order"
+    if len(got) < len(sent):
+        s = demod.stats
+        errors = s.missed_symbols + s.timing_errors + s.crc_failures + s.bad_headers + s.frames_lost
+        assert errors > 0, f"lost {len(sent) - len(got)} message(s) without a trace: {s}"
 
 
 OTHER_LAYOUTS = [
@@ -395,7 +452,7 @@ def test_other_panel_layouts_round_trip_and_orient(
     layout: PanelLayout, cell_layout: CellLayout, keying: Keying
 ) -> None:
     mod = Modulator(layout, cell_layout, keying)
-    message = bytes(range(50))
+    message = bytes(range(256)) * 2
     symbols = mod.encode(message)
     demod = Demodulator(layout, keying, samples_per_symbol=2)
     assert demod.feed(camera(held(symbols), 0.7, -0.003)) == [message]
@@ -403,7 +460,7 @@ def test_other_panel_layouts_round_trip_and_orient(
         return
     for turns in range(4):
         for mirrored in (False, True):
-            seen = [orient(s, Orientation(turns, mirrored)) for s in symbols[:2]]
+            seen = [orient(s, Orientation(turns, mirrored)) for s in symbols[:10]]
             fix = find_orientation(seen, cell_layout, layout)
             assert fix is not None
             assert all((orient(v, fix) == s).all() for v, s in zip(seen, symbols, strict=False))
@@ -446,9 +503,12 @@ def test_bit_rates_table() -> None:
         bits = 3 if r.keying is Keying.COLOUR else 1
         assert r.raw_bps == r.cells * bits * 30.0
         assert 0 < r.net_bps < r.data_bps <= r.raw_bps
-        n = len(Modulator(cell_layout=r.cell_layout, keying=r.keying).encode(bytes(64)))
+        mod = Modulator(cell_layout=r.cell_layout, keying=r.keying)
+        first, second = len(mod.encode(bytes(64))), len(mod.encode(bytes(64)))
+        if r.cell_layout is not CellLayout.WHOLE:
+            assert first == second + 1  # the first symbol after a change of layout, doubled
         if r.cell_layout is not CellLayout.WHOLE or r.keying is Keying.COLOUR:
-            assert r.symbols_per_message == n  # independent of the data
+            assert r.symbols_per_message == second  # independent of the data
     by = {(r.cell_layout, r.keying): r.net_bps for r in rows}
     for k in Keying:
         assert by[CellLayout.WHOLE, k] < by[CellLayout.PANELS, k] < by[CellLayout.LEDS, k]
@@ -466,8 +526,9 @@ def test_bit_rates_table() -> None:
         ({"symbol_rate_hz": 40.0}, "at least twice"),
         ({"symbol_rate_hz": -1.0}, "symbol_rate_hz"),
         ({"cell_layout": "stripes"}, "stripes"),
-        ({"layout": PanelLayout(2, 3, 4), "cell_layout": CellLayout.PANELS}, "2x4 or 3x3"),
+        ({"layout": PanelLayout(1, 3, 4), "cell_layout": CellLayout.PANELS}, "2x3"),
         ({"layout": PanelLayout(3, 3, 1), "cell_layout": CellLayout.LEDS}, "2x2 LEDs"),
+        ({"layout": PanelLayout(1, 1, 3), "cell_layout": CellLayout.LEDS}, "4 LED columns"),
     ],
 )
 def test_bad_modulator_configuration_is_refused(kwargs: dict[str, object], match: str) -> None:
