@@ -58,14 +58,18 @@ class Intrinsics:
         for name in ("width_px", "height_px"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value > 0):
-                raise CameraModelError(f"{name} must be a whole number of pixels > 0, got {value!r}")
+                raise CameraModelError(
+                    f"{name} must be a whole number of pixels > 0, got {value!r}"
+                )
         _require_finite_positive("fx_px", self.fx_px)
         if self.fy_px is not None:
             _require_finite_positive("fy_px", self.fy_px)
         for name, limit in (("cx_px", self.width_px), ("cy_px", self.height_px)):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and 0 < value < limit):
-                raise CameraModelError(f"{name} must lie inside the image (0, {limit}), got {value!r}")
+                raise CameraModelError(
+                    f"{name} must lie inside the image (0, {limit}), got {value!r}"
+                )
 
     @classmethod
     def from_fov(cls, width_px: int, height_px: int, hfov_deg: float) -> Intrinsics:
@@ -136,7 +140,9 @@ class CameraPose:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.height_m) and self.height_m >= 0):
-            raise CameraModelError(f"camera height_m must be finite and >= 0, got {self.height_m!r}")
+            raise CameraModelError(
+                f"camera height_m must be finite and >= 0, got {self.height_m!r}"
+            )
         if not math.isfinite(self.yaw_deg):
             raise CameraModelError(f"camera yaw_deg must be finite, got {self.yaw_deg!r}")
         if not (math.isfinite(self.pitch_deg) and -90 < self.pitch_deg < 90):
@@ -192,7 +198,9 @@ class DetectableRange:
         big_l = (magnification + 1) ** 2 / magnification * focal_m
         centre = big_l - b  # equals r_focus: the in-focus object distance
         origin = f"lens(f={focal_m} m, M={magnification}, l={half_width_m} m)"
-        return cls(r_min_m=max(0.0, centre - half_width_m), r_max_m=centre + half_width_m, origin=origin)
+        return cls(
+            r_min_m=max(0.0, centre - half_width_m), r_max_m=centre + half_width_m, origin=origin
+        )
 
     @classmethod
     def physical(
@@ -366,22 +374,26 @@ class Camera:
             col, row = self.to_pixels(np.array([u, v]))
             reasons.append(
                 f"{what} ({shown}) is outside the field of view: its image at pixel "
-                f"({col:.0f}, {row:.0f}) with radius {rho * self.intrinsics.fx_px:.1f} px must lie "
+                f"({col:.0f}, {row:.0f}) with radius {rho * self.intrinsics.fx_px:.1f} px "
+                "must lie "
                 f"inside the {self.intrinsics.width_px}x{self.intrinsics.height_px} image "
-                f"(|x| <= {u_hi:.3f} y and {v_lo:.3f} y <= z <= {v_hi:.3f} y, less the drone's size)"
+                f"(|x| <= {u_hi:.3f} y and {v_lo:.3f} y <= z <= {v_hi:.3f} y, "
+                "less the drone's size)"
             )
         if rng.min_diameter_px is not None:
             diameter = 2 * self.intrinsics.fx_px * drone_radius_m / y
+            y_max = 2 * self.intrinsics.fx_px * drone_radius_m / rng.min_diameter_px
             if diameter < rng.min_diameter_px:
                 reasons.append(
                     f"{what} ({shown}) is too far for the detector: the drone spans "
                     f"{diameter:.1f} px, at least {rng.min_diameter_px:g} px needed "
-                    f"(y <= {2 * self.intrinsics.fx_px * drone_radius_m / rng.min_diameter_px:.1f} m)"
+                    f"(y <= {y_max:.1f} m)"
                 )
         height = float(self.height_above_ground(p))
         if height <= drone_radius_m:
             reasons.append(
-                f"{what} ({shown}) is {height:.2f} m above ground, must be above {drone_radius_m:g} m"
+                f"{what} ({shown}) is {height:.2f} m above ground, "
+                f"must be above {drone_radius_m:g} m"
             )
         return Detectability(not reasons, tuple(reasons))
 
@@ -399,7 +411,9 @@ def image_radius(
     if model == "paper":
         return np.asarray(drone_radius_m / y, dtype=np.float64)
     if model != "bounding":
-        raise CameraModelError(f"silhouette model must be one of {SILHOUETTE_MODELS}, got {model!r}")
+        raise CameraModelError(
+            f"silhouette model must be one of {SILHOUETTE_MODELS}, got {model!r}"
+        )
     return np.asarray(drone_radius_m / (y * _cos_edge(positions, drone_radius_m)), dtype=np.float64)
 
 

@@ -1,8 +1,8 @@
 """``flight``: simulate the paper's evaluation, fly one drone, or run the whole demo.
 
-    flight simulate [--drones 8] [--runs 10] [--seed 0] [--policy paper|straight] ...
-    flight run --drone-id 1 --dest 3,5,4 [...]
-    flight demo [--drones 8] [...]
+flight simulate [--drones 8] [--runs 10] [--seed 0] [--policy paper|straight] ...
+flight run --drone-id 1 --dest 3,5,4 [...]
+flight demo [--drones 8] [...]
 """
 
 from __future__ import annotations
@@ -70,20 +70,29 @@ def build_parser() -> argparse.ArgumentParser:
         description="Reproduce the paper's simulation: 8 drones, d_r = 0.12 m, a 6 m square "
         "area, 1 m/s, random starts and destinations, heights 3 m to 7 m, 10 runs.",
     )
-    s.add_argument("--scenario", type=Path, help="scenario TOML (camera, area, planner, sim, drones)")
+    s.add_argument(
+        "--scenario", type=Path, help="scenario TOML (camera, area, planner, sim, drones)"
+    )
     s.add_argument("--drones", type=_positive_int, help="drones per run (default 8)")
     s.add_argument("--runs", type=_positive_int, default=10, help="runs (default 10)")
     s.add_argument("--seed", type=int, default=0, help="seed of the first run; run k uses seed+k")
-    s.add_argument("--policy", choices=POLICIES, default="paper",
-                   help="paper: the positioning algorithm; straight: no avoidance (baseline)")
+    s.add_argument(
+        "--policy",
+        choices=POLICIES,
+        default="paper",
+        help="paper: the positioning algorithm; straight: no avoidance (baseline)",
+    )
     s.add_argument("--dt", type=_positive_float, help="time step in seconds (default 0.05)")
     s.add_argument("--speed", type=_positive_float, help="cruise speed m/s (default 1)")
     s.add_argument("--wait-timeout", type=_positive_float, help="wait timeout s (default 3)")
     s.add_argument("--max-time", type=_positive_float, help="time limit per run s (default 120)")
     s.add_argument("--json", type=Path, dest="json_path", help="write the metrics as JSON here")
     s.add_argument("--plots", type=Path, help="write PNG figures into this folder")
-    s.add_argument("--no-baseline", action="store_true",
-                   help="do not also run the straight baseline for the comparison table")
+    s.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="do not also run the straight baseline for the comparison table",
+    )
 
     from flight import _run_cli  # the runner's options live beside the runner
 
@@ -118,12 +127,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from flight.report import comparison_table, write_plots
 
     scenario = _scenario_for(args)
-    main = evaluate(scenario, args.runs, args.seed, args.policy,
-                    progress=Progress(f"simulate ({args.policy})"))
+    main = evaluate(
+        scenario, args.runs, args.seed, args.policy, progress=Progress(f"simulate ({args.policy})")
+    )
     baseline: Evaluation | None = None
     if args.policy == "paper" and not args.no_baseline:
-        baseline = evaluate(scenario, args.runs, args.seed, "straight",
-                            progress=Progress("simulate (straight)"))
+        baseline = evaluate(
+            scenario, args.runs, args.seed, "straight", progress=Progress("simulate (straight)")
+        )
     summary = main.summary()
     n = summary["drones"]
     print(
@@ -135,8 +146,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.json_path:
         out = dict(summary)
         if baseline is not None:
-            out["baseline"] = {k: v for k, v in baseline.summary().items()
-                               if k not in ("added_distance_m", "wait_time_s")}
+            out["baseline"] = {
+                k: v
+                for k, v in baseline.summary().items()
+                if k not in ("added_distance_m", "wait_time_s")
+            }
         args.json_path.parent.mkdir(parents=True, exist_ok=True)
         args.json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
         print(f"metrics written to {args.json_path}")

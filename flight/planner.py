@@ -152,7 +152,8 @@ class PlannerParams:
             )
         if not (isinstance(self.detour_directions, int) and 8 <= self.detour_directions <= 256):
             raise PlannerConfigError(
-                f"detour_directions must be a whole number in [8, 256], got {self.detour_directions!r}"
+                "detour_directions must be a whole number in [8, 256], got "
+                f"{self.detour_directions!r}"
             )
         if not (0 < self.min_detour_speed_fraction <= 1):
             raise PlannerConfigError(
@@ -223,8 +224,12 @@ def _predict(pos: FloatArray, vel: FloatArray, dest: FloatArray, t: FloatArray) 
 
 
 def _gap(
-    a: FloatArray, b: FloatArray, ra_m: FloatArray | float, rb_m: FloatArray | float,
-    params: PlannerParams, margin: float,
+    a: FloatArray,
+    b: FloatArray,
+    ra_m: FloatArray | float,
+    rb_m: FloatArray | float,
+    params: PlannerParams,
+    margin: float,
 ) -> FloatArray:
     """Image clearance between drones at positions a and b (..., 3); <= 0 means overlap."""
     ya = np.maximum(a[..., 1], 1e-6)
@@ -234,6 +239,24 @@ def _gap(
     rho_a = _radius(a, ra_m, params)
     rho_b = _radius(b, rb_m, params)
     return np.asarray(np.sqrt(du * du + dv * dv) - (rho_a + rho_b + margin), dtype=np.float64)
+
+
+def _image(
+    p: FloatArray, radius_m: FloatArray | float, params: PlannerParams
+) -> tuple[FloatArray, FloatArray]:
+    """Normalised image centres (..., 2) and radii (...) of drones at ``p`` (..., 3)."""
+    y = np.maximum(p[..., 1], 1e-6)
+    w = np.stack([p[..., 0] / y, p[..., 2] / y], axis=-1)
+    return w, _radius(p, radius_m, params)
+
+
+def _clearance(
+    wa: FloatArray, ra: FloatArray, wb: FloatArray, rb: FloatArray, margin: float
+) -> FloatArray:
+    """Image clearance from precomputed centres and radii (the same arithmetic as _gap)."""
+    du = wa[..., 0] - wb[..., 0]
+    dv = wa[..., 1] - wb[..., 1]
+    return np.asarray(np.sqrt(du * du + dv * dv) - (ra + rb + margin), dtype=np.float64)
 
 
 def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) -> FloatArray:
@@ -256,11 +279,14 @@ def _plan_rows(
 ) -> list[tuple[Command, PlannerMemory]]:
     """Plan for the drones at ``rows`` of ``swarm``; each sees every other column as a peer.
 
-    Everything per pair (row, column) is elementwise, and reductions over columns are order
-    independent (ties broken by drone id), so a drone's result does not depend on which other
-    rows are planned in the same call, nor on the order of its peers.
+    The whole step is array code over all planning drones and their (row, peer) pairs. Every
+    quantity of a pair is computed elementwise, and every reduction over a drone's peers is
+    either exact (min, any) or runs over its pairs in drone-id order, with ties broken by id;
+    so a drone's result does not depend on which other rows are planned in the same call, nor
+    on the order of its peers: :func:`plan_step` and :func:`plan_swarm` agree bit for bit.
     """
-    t = _sample_times(params)
+    n_rows = rows.size
+    t_single = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
     base_r = params.drone_radius_m + params.position_uncertainty_m
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
@@ -271,12 +297,16 @@ def _plan_rows(
     # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
     # or it stops where it is. A peer may change its mind at any tick (it plans too), and a
     # path must be clear under both for this drone to take it.
-    k_half = t.size
+    k_half = t_single.size
     peer_paths = np.concatenate(
-        [_predict(swarm.pos, swarm.vel, swarm.dest, t), np.repeat(swarm.pos[:, None, :], k_half, 1)],
+        [
+            _predict(swarm.pos, swarm.vel, swarm.dest, t_single),
+            np.repeat(swarm.pos[:, None, :], k_half, 1),
+        ],
         axis=1,
     )  # (N, 2K, 3)
-    t = np.concatenate([t, t])
+    t = np.concatenate([t_single, t_single])
+    dt_sample = params.horizon_s / params.horizon_samples
 
     # Broad phase: a peer is a neighbour of a planning drone if their images could come
     # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
@@ -287,6 +317,7 @@ def _plan_rows(
         peer_paths, peer_r[:, None], params
     ).max(1)
     own = swarm.pos[rows]
+    own_ids = swarm.ids[rows]
     travel = params.speed_mps * params.horizon_s
     y_low = own[:, 1] - travel
     w_own = w_all[rows]
@@ -297,12 +328,18 @@ def _plan_rows(
             travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low + 2.0 * rho_own * own[:, 1] / y_low,
             np.inf,
         )
-    sep = np.sqrt(((w_own[:, None, :] - w_all[None, :, :]) ** 2).sum(-1))
-    neighbour = sep <= own_reach[:, None] + peer_reach[None, :] + margin
+    du = w_own[:, None, 0] - w_all[None, :, 0]
+    dv = w_own[:, None, 1] - w_all[None, :, 1]
+    reach = own_reach[:, None] + peer_reach[None, :] + margin
+    neighbour = du * du + dv * dv <= reach * reach
     neighbour &= ~swarm.ignore[None, :]
-    neighbour[np.arange(rows.size), rows] = False
+    neighbour[np.arange(n_rows), rows] = False
+    pr, pc = np.nonzero(neighbour)
+    order = np.lexsort((swarm.ids[pc], pr))  # pairs by row, then by the peer's drone id
+    pr, pc = pr[order], pc[order]
+    p_ids = swarm.ids[pc]
 
-    # Vectorised pass over all planning drones: who simply cruises or has arrived.
+    # Every drone's straight line and its clearance to each neighbour, now and ahead.
     dest = swarm.dest[rows]
     to_go = dest - own
     dist = np.sqrt((to_go**2).sum(1))
@@ -311,294 +348,444 @@ def _plan_rows(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
     own_paths = _predict(own, v_straight, dest, t)  # (R, 2K, 3)
-    r_idx, c_idx = np.nonzero(neighbour)
-    overlap_now = np.zeros(rows.size, dtype=bool)
-    conflict = np.zeros(rows.size, dtype=bool)
-    if r_idx.size:
-        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r, peer_r[c_idx], params, margin)
-        overlap_now[r_idx[g_now <= 0.0]] = True
-        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r, peer_r[c_idx][:, None],
-                      params, margin)
-        conflict[r_idx[(g_path <= 0.0).any(1)]] = True
+    g_now = _gap(own[pr], swarm.pos[pc], base_r, peer_r[pc], params, margin)
+    w_peer, rho_peer = _image(peer_paths, peer_r[:, None], params)  # (N, 2K, 2), (N, 2K)
+    w_path, rho_path = _image(own_paths, base_r, params)
+    g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
+    hit = g_path <= 0.0
+    conf_pair = hit.any(1)
+    first_k = np.minimum(
+        np.where(hit[:, :k_half].any(1), np.argmax(hit[:, :k_half], axis=1), k_half),
+        np.where(hit[:, k_half:].any(1), np.argmax(hit[:, k_half:], axis=1), k_half),
+    ).astype(np.float64)
+    ov_pair = g_now <= 0.0
+    y_r, y_c = own[pr, 1], swarm.pos[pc, 1]
+    eps = params.tie_epsilon_m
+    nearer_pair = (y_c < y_r - eps) | ((np.abs(y_c - y_r) <= eps) & (p_ids < own_ids[pr]))
+    moving_pair = ~swarm.stationary[pc]
+    stale_pair = stale[pc]
+
+    def any_per_row(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        return np.bincount(pr[mask], minlength=n_rows) > 0
+
+    overlap_now = any_per_row(ov_pair)
+    conflict = any_per_row(conf_pair)
     detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
     path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
     range_ok = ~detectable_now | path_inside
     arrived = dist <= params.arrival_tolerance_m
-    simple_arrived = ~overlap_now & arrived
-    simple_cruise = ~overlap_now & ~arrived & ~conflict & range_ok
+
+    # Decisions, as arrays: mode, rule, opponent pair (-1 none), velocity, detail.
+    mode = np.full(n_rows, -1, dtype=np.int64)  # index into _MODES; -1: to be decided
+    rule = np.full(n_rows, -1, dtype=np.int64)  # index into _RULES
+    opp_pair = np.full(n_rows, -1, dtype=np.int64)
+    vel = np.zeros((n_rows, 3))
+    detail = [""] * n_rows
+    wait_started = np.array(
+        [np.nan if m.wait_started is None else m.wait_started for m in memories]
+    )
+    forced_mem = np.array([m.forced_detour for m in memories], dtype=bool)
+    # New memory: 0 reset, 1 keep with wait_started set, 2 keep (wait cleared), 3 detour.
+    mem_kind = np.zeros(n_rows, dtype=np.int64)
+
+    # 1. Drones whose images touch now (start-up overlap, or closer than the margin).
+    if overlap_now.any():
+        deepest = _lexmin_per_row(ov_pair, g_now, p_ids, pr, n_rows)
+        holds = any_per_row(ov_pair & nearer_pair)
+        rows_hold = overlap_now & holds
+        rows_apart = overlap_now & ~holds
+        mode[rows_hold], rule[rows_hold] = _M[Mode.HOLD], _R[Rule.STARTUP_OVERLAP]
+        mode[rows_apart], rule[rows_apart] = _M[Mode.DETOUR], _R[Rule.STARTUP_OVERLAP]
+        opp_pair[overlap_now] = deepest[overlap_now]
+        for k in np.nonzero(rows_hold)[0]:
+            detail[k] = "farther drone holds"
+        for k in np.nonzero(rows_apart)[0]:
+            detail[k] = "nearer drone moves apart"
+        mem_kind[overlap_now] = 2
+        sel = ov_pair & rows_apart[pr]
+        away = _away_per_row(own, swarm.pos, pr, pc, sel, n_rows)
+        vel[rows_apart] = away[rows_apart] * params.speed_mps
+
+    # 2. Arrived.
+    todo = mode < 0
+    done = todo & arrived
+    mode[done], rule[done] = _M[Mode.ARRIVED], _R[Rule.ARRIVED]
+    # 3. Straight line clear.
+    todo = mode < 0
+    done = todo & ~conflict & range_ok
+    mode[done], rule[done] = _M[Mode.CRUISE], _R[Rule.PATH_CLEAR]
+    vel[done] = v_straight[done]
+
+    # 4. Conflicts ahead: the paper's rule and the decisions of the module docstring.
+    todo = mode < 0
+    detour_rows = np.zeros(n_rows, dtype=bool)
+    if todo.any():
+        live = todo[pr]
+        opp_all = _lexmin_per_row(conf_pair & live, first_k, p_ids, pr, n_rows)
+        # Destination blocked by a peer that stays put.
+        still = live & swarm.stationary[pc]
+        g_dest = np.full(pr.size, np.inf)
+        if still.any():
+            g_dest[still] = _gap(
+                dest[pr[still]], swarm.pos[pc[still]], base_r, peer_r[pc[still]], params, margin
+            )
+        blocker = _lexmin_per_row(still & (g_dest <= 0.0), g_dest, p_ids, pr, n_rows)
+        near_dest = dist < 4 * (params.drone_radius_m + base_r) + 0.5
+        blocked = todo & (blocker >= 0) & ((opp_all == blocker) | near_dest)
+        # opp_all == blocker compares pair indices: both are pairs of the same row.
+        mode[blocked], rule[blocked] = _M[Mode.HOLD], _R[Rule.DESTINATION_BLOCKED]
+        opp_pair[blocked] = blocker[blocked]
+        mem_kind[blocked] = 2
+        for k in np.nonzero(blocked)[0]:
+            detail[k] = "destination lies in its no-entry area"
+        todo &= ~blocked
+
+        yield_pair = conf_pair & ((nearer_pair & moving_pair) | stale_pair)
+        soon_pair = first_k * dt_sample <= params.wait_horizon_s + 1e-12
+        wait_pair = yield_pair & soon_pair & todo[pr]
+        has_wait = any_per_row(wait_pair)
+        ws_eff = np.where(np.isnan(wait_started), now, wait_started)
+        timeout = params.wait_timeout_s * (1 + 0.15 * (own_ids % 5))
+        # forced detour (the wait timed out before) goes on
+        f_rows = todo & forced_mem
+        rule[f_rows], opp_pair[f_rows] = _R[Rule.WAIT_TIMEOUT], opp_all[f_rows]
+        w_rows = todo & ~forced_mem & has_wait
+        waiting = w_rows & (now - ws_eff < timeout)
+        waited_for = _lexmin_per_row(wait_pair, first_k, p_ids, pr, n_rows)
+        mode[waiting] = _M[Mode.WAIT]
+        opp_pair[waiting] = waited_for[waiting]
+        stale_opp = np.zeros(n_rows, dtype=bool)
+        stale_opp[waiting] = stale_pair[waited_for[waiting]]
+        rule[waiting] = np.where(stale_opp[waiting], _R[Rule.STALE_PEER], _R[Rule.FARTHER_WAITS])
+        mem_kind[waiting] = 1
+        timed_out = w_rows & ~waiting
+        rule[timed_out], opp_pair[timed_out] = _R[Rule.WAIT_TIMEOUT], opp_all[timed_out]
+        rest = todo & ~forced_mem & ~has_wait
+        around_pair = conf_pair & ~yield_pair & rest[pr]
+        around = _lexmin_per_row(around_pair, first_k, p_ids, pr, n_rows)
+        r_around = rest & (around >= 0)
+        opp_pair[r_around] = around[r_around]
+        mv = np.zeros(n_rows, dtype=bool)
+        mv[r_around] = moving_pair[around[r_around]]
+        rule[r_around] = np.where(
+            mv[r_around], _R[Rule.NEARER_DETOURS], _R[Rule.OPPONENT_STATIONARY]
+        )
+        r_ahead = rest & (around < 0) & range_ok
+        # Only conflicts beyond the wait horizon, with nearer drones that will detour.
+        mode[r_ahead], rule[r_ahead] = _M[Mode.CRUISE], _R[Rule.PATH_CLEAR]
+        opp_pair[r_ahead] = opp_all[r_ahead]
+        vel[r_ahead] = v_straight[r_ahead]
+        for k in np.nonzero(r_ahead)[0]:
+            detail[k] = "the nearer drone detours ahead"
+        r_range = rest & (around < 0) & ~range_ok
+        rule[r_range], opp_pair[r_range] = _R[Rule.DETECTABLE_RANGE], opp_all[r_range]
+        detour_rows = todo & (mode < 0)
+
+    # 5. Detours, all at once.
+    side_out = np.zeros(n_rows, dtype=np.int64)
+    if detour_rows.any():
+        _detour_batch(
+            np.nonzero(detour_rows)[0],
+            own,
+            dest,
+            v_straight,
+            memories,
+            swarm,
+            pr,
+            pc,
+            opp_pair,
+            rule,
+            mode,
+            vel,
+            side_out,
+            mem_kind,
+            peer_paths,
+            peer_r,
+            t,
+            margin,
+            base_r,
+            camera,
+            params,
+            detectable_now,
+            w_peer,
+            rho_peer,
+        )
 
     results: list[tuple[Command, PlannerMemory]] = []
-    for k, (row, memory) in enumerate(zip(rows.tolist(), memories, strict=True)):
-        if simple_arrived[k]:
-            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
-            continue
-        if simple_cruise[k]:
-            results.append(
-                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), PlannerMemory())
-            )
-            continue
-        cols = np.nonzero(neighbour[k])[0]
-        cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
-        results.append(
-            _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
-                      peer_paths, peer_r, stale, t, margin, base_r, camera, params, now)
+    for k in range(n_rows):
+        opponent = int(p_ids[opp_pair[k]]) if opp_pair[k] >= 0 else None
+        r = _RULES[rule[k]]
+        reason = (
+            _PLAIN_REASONS[r]
+            if opponent is None and not detail[k]
+            else Reason(r, opponent, detail[k])
         )
+        command = Command(
+            (float(vel[k, 0]), float(vel[k, 1]), float(vel[k, 2])), _MODES[mode[k]], reason
+        )
+        memory = memories[k]
+        kind = mem_kind[k]
+        if kind == 0:
+            new_memory = _FRESH
+        elif kind == 1:
+            new_memory = replace(memory, wait_started=float(ws_eff[k]))
+        elif kind == 2:
+            new_memory = replace(memory, wait_started=None)
+        elif kind == 3:  # a detour with a free direction
+            new_memory = PlannerMemory(None, r == Rule.WAIT_TIMEOUT, int(side_out[k]), opponent)
+        elif kind == 4:  # nowhere free: hover
+            new_memory = replace(
+                memory,
+                forced_detour=r == Rule.WAIT_TIMEOUT,
+                wait_started=memory.wait_started or None,
+            )
+        else:  # escape
+            new_memory = replace(memory, forced_detour=r == Rule.WAIT_TIMEOUT)
+        results.append((command, new_memory))
     return results
 
 
-def _nearer(y_a: float, id_a: int, y_b: npt.NDArray[np.float64], id_b: npt.NDArray[np.int64],
-            eps: float) -> npt.NDArray[np.bool_]:
-    """Is b nearer the camera than a? Ties (within eps) go to the lower drone id."""
-    return np.asarray((y_b < y_a - eps) | ((np.abs(y_b - y_a) <= eps) & (id_b < id_a)), bool)
+_MODES: tuple[Mode, ...] = tuple(Mode)
+_M = {m: i for i, m in enumerate(_MODES)}
+_RULES: tuple[Rule, ...] = tuple(Rule)
+_R = {r: i for i, r in enumerate(_RULES)}
+_PLAIN_REASONS = {r: Reason(r) for r in Rule}
+_FRESH = PlannerMemory()
 
 
-def _first_by_time_then_id(times: FloatArray, ids: npt.NDArray[np.int64]) -> int:
-    """Index of the earliest entry, ties broken by the lowest id (order independent)."""
-    best = np.min(times)
-    candidates = np.nonzero(times == best)[0]
-    return int(candidates[np.argmin(ids[candidates])])
+def _lexmin_per_row(
+    mask: npt.NDArray[np.bool_],
+    primary: FloatArray,
+    ids: npt.NDArray[np.int64],
+    pr: npt.NDArray[np.intp],
+    n_rows: int,
+) -> npt.NDArray[np.int64]:
+    """Per row, the pair (index) with the smallest ``primary`` among ``mask``, ties to the
+    lowest id; -1 where the row has none."""
+    out = np.full(n_rows, -1, dtype=np.int64)
+    sel = np.nonzero(mask)[0]
+    if sel.size == 0:
+        return out
+    order = sel[np.lexsort((ids[sel], primary[sel], pr[sel]))]
+    rows_sorted = pr[order]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = rows_sorted[1:] != rows_sorted[:-1]
+    out[rows_sorted[first]] = order[first]
+    return out
 
 
-def _plan_one(
-    own_id: int, p: FloatArray, dest: FloatArray, memory: PlannerMemory, swarm: _Swarm,
-    cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
-    stale: npt.NDArray[np.bool_], t: FloatArray, margin: float, base_r: float,
-    camera: Camera, params: PlannerParams, now: float,
-) -> tuple[Command, PlannerMemory]:
-    zero: Vec3 = (0.0, 0.0, 0.0)
-    to_go = dest - p
-    dist = float(math.sqrt(float(to_go @ to_go)))
-    ids = swarm.ids[cols]
-
-    # The drone's image against each peer, now.
-    gap_now = _gap(p[None, :], swarm.pos[cols], base_r, peer_r[cols], params, margin)
-    overlapping = gap_now <= 0.0
-    if overlapping.any():
-        j = _first_by_time_then_id(gap_now, ids)  # the deepest overlap
-        opp = int(ids[j])
-        nearer = _nearer(float(p[1]), own_id, swarm.pos[cols][overlapping, 1], ids[overlapping],
-                         params.tie_epsilon_m)
-        if nearer.any():
-            return (
-                Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, "farther drone holds")),
-                replace(memory, wait_started=None),
-            )
-        away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])
-        v = away * params.speed_mps
-        return (
-            Command(_vec(v), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP, opp, "nearer drone moves apart")),
-            replace(memory, wait_started=None),
-        )
-
-    if dist <= params.arrival_tolerance_m:
-        return Command(zero, Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()
-
-    # Straight velocity, slowing so as not to overshoot within one control period.
-    speed = min(params.speed_mps, dist / params.control_period_s)
-    v_straight = to_go / dist * speed
-    own_path = _predict(p[None, :], v_straight[None, :], dest[None, :], t)[0]  # (K, 3)
-    gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
-    conflict_k = gaps <= 0.0  # (M, K)
-    conflicting = conflict_k.any(axis=1)
-    detectable_now = bool(camera.detectable_mask(p, params.drone_radius_m, params.silhouette))
-
-    range_ok = True
-    if detectable_now:
-        range_ok = bool(camera.detectable_mask(own_path, params.drone_radius_m, params.silhouette).all())
-
-    if not conflicting.any() and range_ok:
-        return (
-            Command(_vec(v_straight), Mode.CRUISE, Reason(Rule.PATH_CLEAR)),
-            PlannerMemory(),
-        )
-
-    # Who is the opponent: the earliest conflict (then lowest id).
-    k_half = t.size // 2
-    first_k = np.minimum(
-        np.where(conflict_k[:, :k_half].any(1), np.argmax(conflict_k[:, :k_half], axis=1), k_half),
-        np.where(conflict_k[:, k_half:].any(1), np.argmax(conflict_k[:, k_half:], axis=1), k_half),
+def _away_per_row(
+    own: FloatArray,
+    pos: FloatArray,
+    pr: npt.NDArray[np.intp],
+    pc: npt.NDArray[np.intp],
+    sel: npt.NDArray[np.bool_],
+    n_rows: int,
+) -> FloatArray:
+    """Unit x-z directions that move each drone's image away from the peers of ``sel``
+    (summed in the pairs' drone-id order); +x where they cancel."""
+    p = own[pr[sel]]
+    q = pos[pc[sel]]
+    c = q[:, [0, 2]] * (p[:, 1] / np.maximum(q[:, 1], 1e-6))[:, None]
+    d = p[:, [0, 2]] - c
+    nd = np.hypot(d[:, 0], d[:, 1])
+    unit = np.where((nd > 1e-9)[:, None], d / np.maximum(nd, 1e-300)[:, None], np.array([1.0, 0.0]))
+    push = np.stack(
+        [np.bincount(pr[sel], unit[:, 0], n_rows), np.bincount(pr[sel], unit[:, 1], n_rows)], 1
     )
-    first_t = np.where(conflicting, first_k.astype(np.float64), np.inf)
-    if conflicting.any():
-        j = _first_by_time_then_id(first_t, ids)
-        opponent: int | None = int(ids[j])
-    else:
-        j, opponent = -1, None
-
-    peers_conf = cols[conflicting]
-    dest_blocked = _destination_blocked(dest, swarm, cols, peer_r, base_r, params, margin)
-    if dest_blocked is not None and (
-        opponent == dest_blocked or dist < 4 * (params.drone_radius_m + base_r) + 0.5
-    ):
-        return (
-            Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
-                                            "destination lies in its no-entry area")),
-            replace(memory, wait_started=None),
-        )
-
-    rule = Rule.DETECTABLE_RANGE
-    if conflicting.any():
-        conf_ids = swarm.ids[peers_conf]
-        conf_t = first_t[conflicting] * (params.horizon_s / params.horizon_samples)
-        nearer = _nearer(float(p[1]), own_id, swarm.pos[peers_conf, 1], conf_ids,
-                         params.tie_epsilon_m)
-        moving = ~swarm.stationary[peers_conf]
-        stale_conf = stale[peers_conf]
-        # The paper's rule: the farther drone waits for a nearer one that is moving (it will
-        # detour), and for a peer whose state is stale (it may be anywhere near).
-        yield_to = (nearer & moving) | stale_conf
-        soon = conf_t <= params.wait_horizon_s + 1e-12
-        wait_started = memory.wait_started if memory.wait_started is not None else now
-        timeout = params.wait_timeout_s * (1 + 0.15 * (own_id % 5))
-        if memory.forced_detour:
-            rule = Rule.WAIT_TIMEOUT
-        elif (yield_to & soon).any():
-            if now - wait_started < timeout:
-                sel = yield_to & soon
-                k = _first_by_time_then_id(conf_t[sel], conf_ids[sel])
-                why = Rule.STALE_PEER if stale_conf[sel][k] else Rule.FARTHER_WAITS
-                return (
-                    Command(zero, Mode.WAIT, Reason(why, int(conf_ids[sel][k]))),
-                    replace(memory, wait_started=wait_started),
-                )
-            rule = Rule.WAIT_TIMEOUT
-        elif (~yield_to).any():
-            sel = ~yield_to
-            k = _first_by_time_then_id(conf_t[sel], conf_ids[sel])
-            opponent = int(conf_ids[sel][k])
-            j = int(np.nonzero(cols == peers_conf[sel][k])[0][0])
-            rule = Rule.NEARER_DETOURS if moving[sel][k] else Rule.OPPONENT_STATIONARY
-        elif range_ok:
-            # Only conflicts beyond the wait horizon, with nearer drones that will detour.
-            k = _first_by_time_then_id(conf_t, conf_ids)
-            return (
-                Command(_vec(v_straight), Mode.CRUISE,
-                        Reason(Rule.PATH_CLEAR, int(conf_ids[k]), "the nearer drone detours ahead")),
-                PlannerMemory(),
-            )
-
-    return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths, peer_r, t,
-                   margin, base_r, camera, params, rule, opponent, j, detectable_now)
+    npush = np.hypot(push[:, 0], push[:, 1])
+    u = np.where(
+        (npush > 1e-9)[:, None], push / np.maximum(npush, 1e-300)[:, None], np.array([1.0, 0.0])
+    )
+    return np.stack([u[:, 0], np.zeros(n_rows), u[:, 1]], axis=1)
 
 
-def _destination_blocked(
-    dest: FloatArray, swarm: _Swarm, cols: npt.NDArray[np.intp], peer_r: FloatArray,
-    base_r: float, params: PlannerParams, margin: float,
-) -> int | None:
-    still = cols[swarm.stationary[cols]]
-    if still.size == 0:
-        return None
-    g = _gap(dest[None, :], swarm.pos[still], base_r, peer_r[still], params, margin)
-    if not (g <= 0).any():
-        return None
-    return int(swarm.ids[still][_first_by_time_then_id(g, swarm.ids[still])])
-
-
-def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np.int64]) -> FloatArray:
-    """Unit x-z direction that moves p's image away from the others' (start-up overlap)."""
-    y = p[1]
-    push = np.zeros(2)
-    for q in others:
-        c = q[[0, 2]] * (y / max(q[1], 1e-6))  # its no-entry centre in our plane
-        d = p[[0, 2]] - c
-        n = math.hypot(d[0], d[1])
-        push += d / n if n > 1e-9 else np.array([1.0, 0.0])
-    n = math.hypot(push[0], push[1])
-    u = push / n if n > 1e-9 else np.array([1.0, 0.0])
-    return np.array([u[0], 0.0, u[1]])
-
-
-def _detour(
-    own_id: int, p: FloatArray, dest: FloatArray, v_straight: FloatArray, memory: PlannerMemory,
-    swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
-    t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
-    rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
-) -> tuple[Command, PlannerMemory]:
+def _detour_batch(
+    drows: npt.NDArray[np.intp],
+    own: FloatArray,
+    dest: FloatArray,
+    v_straight: FloatArray,
+    memories: Sequence[PlannerMemory],
+    swarm: _Swarm,
+    pr: npt.NDArray[np.intp],
+    pc: npt.NDArray[np.intp],
+    opp_pair: npt.NDArray[np.int64],
+    rule: npt.NDArray[np.int64],
+    mode: npt.NDArray[np.int64],
+    vel: FloatArray,
+    side_out: npt.NDArray[np.int64],
+    mem_kind: npt.NDArray[np.int64],
+    peer_paths: FloatArray,
+    peer_r: FloatArray,
+    t: FloatArray,
+    margin: float,
+    base_r: float,
+    camera: Camera,
+    params: PlannerParams,
+    detectable_now: npt.NDArray[np.bool_],
+    w_peer: FloatArray,
+    rho_peer: FloatArray,
+) -> None:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
 
     Moving in the x-z plane at a given depth speed is moving the drone's image: with
     ``w = (x, z) / y``, ``dw/dt = (v_xz - w v_y) / y``. The candidates are therefore image
     directions around the drone's image, converted back to x-z velocities; the straight path's
-    image is the segment from ``w`` to the destination's image, so the detour that turns least
-    from that segment is the shorter way around the no-entry area.
+    image is the segment from ``w`` to the destination's image, so the free direction that
+    turns least from that segment goes the shorter way around the no-entry area. Candidates
+    are tried cheapest first, a few at a time, which picks the same one as trying them all.
     """
     speed = params.speed_mps
-    y = float(p[1])
-    w = p[[0, 2]] / y
-    w_dest = dest[[0, 2]] / max(float(dest[1]), 1e-6)
+    nd = drows.size
+    p = own[drows]
+    y = p[:, 1]
+    w = p[:, [0, 2]] / y[:, None]
+    d_img = dest[drows]
+    w_dest = d_img[:, [0, 2]] / np.maximum(d_img[:, 1], 1e-6)[:, None]
     to_goal = w_dest - w
-    if math.hypot(to_goal[0], to_goal[1]) > 1e-9:
-        base_angle = math.atan2(to_goal[1], to_goal[0])
-    elif opp_col >= 0:
-        away = _away_direction(p, swarm.pos[cols][opp_col:opp_col + 1], swarm.ids[cols][opp_col:opp_col + 1])
-        base_angle = math.atan2(away[2], away[0])
-    else:
-        base_angle = 0.0
-    n_dir = params.detour_directions
-    angles = base_angle + 2 * math.pi * np.arange(n_dir) / n_dir
-    # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
-    if opp_col >= 0:
-        q = swarm.pos[cols][opp_col]
-        wq = q[[0, 2]] / max(float(q[1]), 1e-6)
-        reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params))
-        reach = (reach + margin) * 1.1
-        d = wq - w
-        dn = math.hypot(d[0], d[1])
-        if dn > reach:
-            a0, da = math.atan2(d[1], d[0]), math.asin(reach / dn)
-            angles = np.concatenate([np.array([a0 + da, a0 - da]), angles])
-    v_y = float(v_straight[1])
-    # Image speed: that of the straight path, but at least a fraction of the cruise speed.
-    img_speed = max(float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
-                    params.min_detour_speed_fraction * speed / y)
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    cands = []
-    for vy in (v_y, 0.0):
-        v_xz = y * img_speed * dirs + w[None, :] * vy
-        c = np.stack([v_xz[:, 0], np.full(len(angles), vy), v_xz[:, 1]], axis=1)
-        cands.append(_limit_rows(c, speed))  # scaling keeps the image direction
-    cand = np.concatenate(cands)
-    n_c = cand.shape[0]
-    paths = p[None, None, :] + cand[:, None, :] * t[None, :, None]  # (C, K, 3)
-    gaps = _gap(paths[:, None, :, :], peer_paths[cols][None, :, :, :], base_r,
-                peer_r[cols][None, :, None], params, margin)  # (C, M, K)
-    worst = gaps.min(axis=(1, 2)) if cols.size else np.full(n_c, np.inf)
-    free = worst > 0.0
-    if detectable_now:
-        inside = camera.detectable_mask(paths, params.drone_radius_m, params.silhouette).all(axis=1)
-        free &= inside
-    # Cost: turn away from the goal direction, a penalty for leaving the committed side,
-    # and a little for dropping the depth motion.
-    all_angles = np.concatenate([angles, angles])
-    dev = np.angle(np.exp(1j * (all_angles - base_angle)))
-    side = np.sign(dev)
-    cost = np.abs(dev) + 0.05 * (np.arange(n_c) >= len(angles))
-    same_opp = memory.detour_opponent == opponent and opponent is not None
-    if memory.detour_side != 0 and same_opp:
-        cost = cost + np.where(side == -memory.detour_side, math.pi, 0.0)
-    forced = rule == Rule.WAIT_TIMEOUT
-    if free.any():
-        cost_free = np.where(free, cost, np.inf)
-        k = int(np.argmin(cost_free))  # first minimum: deterministic
-        chosen_side = int(side[k]) if side[k] != 0 else (memory.detour_side or 1)
-        mem = PlannerMemory(
-            wait_started=None, forced_detour=forced, detour_side=chosen_side,
-            detour_opponent=opponent,
-        )
-        return Command(_vec(cand[k]), Mode.DETOUR, Reason(rule, opponent)), mem
-    # Nowhere free: hover if hovering is safe, else back away from whatever closes in.
-    hover = p[None, None, :] + np.zeros((1, t.size, 3))
-    hover_gap = _gap(hover, peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
-    if cols.size == 0 or hover_gap.min() > 0.0:
-        return (
-            Command((0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.NO_FREE_DIRECTION, opponent)),
-            replace(memory, forced_detour=forced, wait_started=memory.wait_started or None),
-        )
-    k = int(np.argmax(np.where(np.isfinite(worst), worst, -np.inf)))
-    return (
-        Command(_vec(cand[k]), Mode.DETOUR, Reason(Rule.ESCAPE, opponent)),
-        replace(memory, forced_detour=forced),
+    has_opp = opp_pair[drows] >= 0
+    # Rows without an opponent (a detour only to stay detectable) carry a placeholder column,
+    # masked by has_opp wherever it matters.
+    opp_col = pc[np.maximum(opp_pair[drows], 0)] if pc.size else np.zeros(nd, dtype=np.intp)
+    q = swarm.pos[opp_col]
+    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
+    # Degenerate goal direction: away from the opponent (or +x).
+    away = p[:, [0, 2]] - q[:, [0, 2]] * (y / np.maximum(q[:, 1], 1e-6))[:, None]
+    n_away = np.hypot(away[:, 0], away[:, 1])
+    away_angle = np.where(n_away > 1e-9, np.arctan2(away[:, 1], away[:, 0]), 0.0)
+    goal_ok = np.hypot(to_goal[:, 0], to_goal[:, 1]) > 1e-9
+    base = np.where(
+        goal_ok, np.arctan2(to_goal[:, 1], to_goal[:, 0]), np.where(has_opp, away_angle, 0.0)
     )
+    n_dir = params.detour_directions
+    ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
+    # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
+    reach = (_radius(p, base_r, params) + _radius(q, peer_r[opp_col], params) + margin) * 1.1
+    dq = wq - w
+    dn = np.hypot(dq[:, 0], dq[:, 1])
+    tangent_ok = has_opp & (dn > reach)
+    a0 = np.arctan2(dq[:, 1], dq[:, 0])
+    da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
+    angles = np.concatenate([(a0 + da)[:, None], (a0 - da)[:, None], ring], axis=1)  # (D, A)
+    n_a = angles.shape[1]
+    v_y = v_straight[drows, 1]
+    s_img = np.hypot(*((v_straight[drows][:, [0, 2]] - w * v_y[:, None]) / y[:, None]).T)
+    img_speed = np.maximum(s_img, params.min_detour_speed_fraction * speed / y)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (D, A, 2)
+    cands = []
+    for vy in (v_y, np.zeros(nd)):
+        v_xz = (y * img_speed)[:, None, None] * dirs + w[:, None, :] * vy[:, None, None]
+        c = np.stack([v_xz[..., 0], np.broadcast_to(vy[:, None], v_xz.shape[:2]), v_xz[..., 1]], -1)
+        s = np.sqrt((c * c).sum(-1))
+        cands.append(c * np.where(s > speed, speed / np.maximum(s, 1e-12), 1.0)[..., None])
+    cand = np.concatenate(cands, axis=1)  # (D, C, 3)
+    n_c = cand.shape[1]
+    valid = np.concatenate(
+        [tangent_ok[:, None], tangent_ok[:, None], np.ones((nd, n_dir), bool)], 1
+    )
+    valid = np.concatenate([valid, valid], axis=1)
+    # Cost: turn away from the goal direction, a penalty for leaving the committed side, and a
+    # little for dropping the depth motion.
+    all_angles = np.concatenate([angles, angles], axis=1)
+    dev = np.angle(np.exp(1j * (all_angles - base[:, None])))
+    side = np.sign(dev)
+    cost = np.abs(dev) + 0.05 * (np.arange(n_c) >= n_a)[None, :]
+    mem_side = np.array([memories[k].detour_side for k in drows], dtype=np.int64)
+    mem_opp = np.array(
+        [-1 if memories[k].detour_opponent is None else memories[k].detour_opponent for k in drows],
+        dtype=np.int64,
+    )
+    opp_id = np.where(has_opp, swarm.ids[opp_col], -2)
+    committed = (mem_side != 0) & has_opp & (mem_opp == opp_id)
+    cost = cost + np.where(committed[:, None] & (side == -mem_side[:, None]), math.pi, 0.0)
+    cost = np.where(valid, cost, np.inf)
+
+    # The drone's pairs (its neighbours), grouped by detour row.
+    slot = np.full(own.shape[0], -1, dtype=np.int64)
+    slot[drows] = np.arange(nd)
+    in_d = slot[pr] >= 0
+    dpr, dpc = slot[pr[in_d]], pc[in_d]  # sorted by detour row (pairs were sorted by row)
+    worst = np.full((nd, n_c), np.inf)
+    evaluated = np.zeros((nd, n_c), dtype=bool)
+    inside = np.ones((nd, n_c), dtype=bool)
+    ranked = np.argsort(cost, axis=1, kind="stable")
+    chosen = np.full(nd, -1, dtype=np.int64)
+    for lo, hi in ((0, 8), (8, 24), (24, n_c)):
+        pending = np.nonzero(chosen < 0)[0]
+        if pending.size == 0:
+            break
+        idx = ranked[pending, lo:hi]  # (Pn, B)
+        paths = (
+            p[pending, None, None, :]
+            + cand[pending[:, None], idx][:, :, None, :] * t[None, None, :, None]
+        )
+        if detectable_now[drows[pending]].any():
+            ins = camera.detectable_mask(paths, params.drone_radius_m, params.silhouette).all(-1)
+            ins |= ~detectable_now[drows[pending]][:, None]
+            inside[pending[:, None], idx] = ins
+        slot_p = np.full(nd, -1, dtype=np.int64)
+        slot_p[pending] = np.arange(pending.size)
+        mine = slot_p[dpr] >= 0
+        if mine.any():
+            a_rows = slot_p[dpr[mine]]
+            w_c, rho_c = _image(paths, base_r, params)  # once per candidate, not per pair
+            g = _clearance(
+                w_c[a_rows],
+                rho_c[a_rows],
+                w_peer[dpc[mine]][:, None],
+                rho_peer[dpc[mine]][:, None],
+                margin,
+            ).min(-1)  # (Pm, B)
+            starts = np.nonzero(np.r_[True, a_rows[1:] != a_rows[:-1]])[0]
+            mins = np.minimum.reduceat(g, starts, axis=0)
+            wb = np.full((pending.size, idx.shape[1]), np.inf)
+            wb[a_rows[starts]] = mins
+        else:
+            wb = np.full((pending.size, idx.shape[1]), np.inf)
+        worst[pending[:, None], idx] = wb
+        evaluated[pending[:, None], idx] = True
+        ok = (wb > 0.0) & inside[pending[:, None], idx] & np.isfinite(cost[pending[:, None], idx])
+        first = np.where(ok.any(1), np.argmax(ok, axis=1), -1)
+        got = first >= 0
+        chosen[pending[got]] = idx[got, first[got]]
+
+    rows_ok = chosen >= 0
+    k_rows = drows[rows_ok]
+    ch = chosen[rows_ok]
+    vel[k_rows] = cand[np.nonzero(rows_ok)[0], ch]
+    mode[k_rows] = _M[Mode.DETOUR]
+    s_ch = side[np.nonzero(rows_ok)[0], ch].astype(np.int64)
+    side_out[k_rows] = np.where(
+        s_ch != 0, s_ch, np.where(mem_side[rows_ok] != 0, mem_side[rows_ok], 1)
+    )
+    mem_kind[k_rows] = 3
+    # Nowhere free: hover if hovering is safe, else back away from whatever closes in.
+    stuck = np.nonzero(~rows_ok)[0]
+    for i in stuck:
+        k = int(drows[i])
+        mine = dpr == i
+        if mine.any():
+            hover = _gap(
+                p[i][None, None, :],
+                peer_paths[dpc[mine]],
+                base_r,
+                peer_r[dpc[mine]][:, None],
+                params,
+                margin,
+            )
+            safe = bool(hover.min() > 0.0)
+        else:
+            safe = True
+        if safe:
+            mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.NO_FREE_DIRECTION]
+            vel[k] = 0.0
+            mem_kind[k] = 4
+        else:
+            wv = np.where(np.isfinite(cost[i]) & np.isfinite(worst[i]), worst[i], -np.inf)
+            j = int(np.argmax(wv))
+            mode[k], rule[k] = _M[Mode.DETOUR], _R[Rule.ESCAPE]
+            vel[k] = cand[i, j]
+            mem_kind[k] = 5
 
 
 def _limit_rows(v: FloatArray, limit: float) -> FloatArray:

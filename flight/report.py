@@ -30,14 +30,30 @@ def comparison_table(paper: dict[str, object], straight: dict[str, object] | Non
 
     rows = [
         ("metric", "this run", "paper (Figs. 6-7)", "straight baseline"),
-        ("overlap frames", str(paper["overlap_frames"]), "not reported",
-         str(straight["overlap_frames"]) if straight else "-"),
-        ("drones arrived", pct(paper["arrived_fraction"]), "all (implied)",
-         pct(straight["arrived_fraction"]) if straight else "-"),
-        ("deadlocks (runs at time limit)", str(paper["deadlocks"]), "not reported",
-         str(straight["deadlocks"]) if straight else "-"),
-        ("detouring drones, added < 1 m", pct(paper["added_distance_under_1m_fraction"]),
-         "about 50 %", "-"),
+        (
+            "overlap frames",
+            str(paper["overlap_frames"]),
+            "not reported",
+            str(straight["overlap_frames"]) if straight else "-",
+        ),
+        (
+            "drones arrived",
+            pct(paper["arrived_fraction"]),
+            "all (implied)",
+            pct(straight["arrived_fraction"]) if straight else "-",
+        ),
+        (
+            "deadlocks (runs at time limit)",
+            str(paper["deadlocks"]),
+            "not reported",
+            str(straight["deadlocks"]) if straight else "-",
+        ),
+        (
+            "detouring drones, added < 1 m",
+            pct(paper["added_distance_under_1m_fraction"]),
+            "about 50 %",
+            "-",
+        ),
         ("waiting drones, wait <= 1 s", pct(paper["wait_within_1s_fraction"]), "most cases", "-"),
         ("drones that detoured", pct(paper["detoured_fraction"]), "not reported", "-"),
         ("drones that waited", str(len(paper["wait_time_s"])), "not reported", "-"),  # type: ignore[arg-type]
@@ -49,8 +65,11 @@ def comparison_table(paper: dict[str, object], straight: dict[str, object] | Non
 
 
 def write_plots(
-    evaluation: Evaluation, out_dir: str | Path, camera: Camera,
-    baseline: Evaluation | None = None, example: RunResult | None = None,
+    evaluation: Evaluation,
+    out_dir: str | Path,
+    camera: Camera,
+    baseline: Evaluation | None = None,
+    example: RunResult | None = None,
 ) -> list[Path]:
     """Write the PNG figures into ``out_dir``; returns their paths."""
     import matplotlib
@@ -67,11 +86,20 @@ def write_plots(
     added = np.asarray(summary["added_distance_m"], dtype=float)
     fig, ax = plt.subplots(figsize=(6, 4))
     if added.size:
-        ax.hist(added, bins=np.linspace(0, max(3.0, float(added.max())), 31), color="tab:blue",
-                edgecolor="white", label=f"this run (n = {added.size})")
+        ax.hist(
+            added,
+            bins=np.linspace(0, max(3.0, float(added.max())), 31),
+            color="tab:blue",
+            edgecolor="white",
+            label=f"this run (n = {added.size})",
+        )
         share = float(np.mean(added < 1.0))
-        ax.axvline(1.0, color="tab:red", ls="--",
-                   label=f"1 m: {100 * share:.0f} % below (paper: about 50 %)")
+        ax.axvline(
+            1.0,
+            color="tab:red",
+            ls="--",
+            label=f"1 m: {100 * share:.0f} % below (paper: about 50 %)",
+        )
     ax.set_xlabel("increase in moving distance [m] (drones that detoured)")
     ax.set_ylabel("drones")
     ax.set_title("Increase in moving distance (paper Fig. 6)")
@@ -82,11 +110,20 @@ def write_plots(
     waits = np.asarray(summary["wait_time_s"], dtype=float)
     fig, ax = plt.subplots(figsize=(6, 4))
     if waits.size:
-        ax.hist(waits, bins=np.linspace(0, max(3.0, float(waits.max())), 31), color="tab:green",
-                edgecolor="white", label=f"this run (n = {waits.size})")
+        ax.hist(
+            waits,
+            bins=np.linspace(0, max(3.0, float(waits.max())), 31),
+            color="tab:green",
+            edgecolor="white",
+            label=f"this run (n = {waits.size})",
+        )
         share = float(np.mean(waits <= 1.0 + 1e-9))
-        ax.axvline(1.0, color="tab:red", ls="--",
-                   label=f"1 s: {100 * share:.0f} % within (paper: most cases)")
+        ax.axvline(
+            1.0,
+            color="tab:red",
+            ls="--",
+            label=f"1 s: {100 * share:.0f} % within (paper: most cases)",
+        )
     ax.set_xlabel("wait time [s] (drones that waited)")
     ax.set_ylabel("drones")
     ax.set_title("Wait time (paper Fig. 7)")
@@ -99,7 +136,7 @@ def write_plots(
         fig, (top, cam) = plt.subplots(1, 2, figsize=(12, 5))
         for k, d in enumerate(run.drones):
             path = run.positions[:, k, :]
-            line, = top.plot(path[:, 0], path[:, 1], lw=1.2, label=f"drone {d.drone_id}")
+            (line,) = top.plot(path[:, 0], path[:, 1], lw=1.2, label=f"drone {d.drone_id}")
             top.plot(*d.start[:2], "o", color=line.get_color())
             top.plot(*d.destination[:2], "*", color=line.get_color(), ms=10)
             uv = path[:, [0, 2]] / path[:, 1:2]
@@ -123,9 +160,15 @@ def write_plots(
         d_r = 0.12
         for ax, f in zip(axes.ravel(), frames, strict=True):
             centres, radii = camera.project(run.positions[f], d_r)
-            over = run.overlap_pairs[f].any(axis=1) if run.overlap_pairs.size else np.zeros(len(radii), bool)
+            over = (
+                run.overlap_pairs[f].any(axis=1)
+                if run.overlap_pairs.size
+                else np.zeros(len(radii), bool)
+            )
             for c, r, o in zip(centres, radii, over, strict=True):
-                ax.add_patch(Circle((c[0], c[1]), r, color="tab:red" if o else "tab:blue", alpha=0.8))
+                ax.add_patch(
+                    Circle((c[0], c[1]), r, color="tab:red" if o else "tab:blue", alpha=0.8)
+                )
             ax.set_xlim(0, camera.intrinsics.width_px)
             ax.set_ylim(camera.intrinsics.height_px, 0)
             ax.set_aspect("equal")

@@ -74,9 +74,13 @@ class Area:
         for name in ("x_m", "y_m", "height_m"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ScenarioError(f"area.{name} must be [low, high] with low < high, got [{lo}, {hi}]")
+                raise ScenarioError(
+                    f"area.{name} must be [low, high] with low < high, got [{lo}, {hi}]"
+                )
         if self.y_m[0] <= 0:
-            raise ScenarioError(f"area.y_m must lie in front of the camera (> 0), got {list(self.y_m)}")
+            raise ScenarioError(
+                f"area.y_m must lie in front of the camera (> 0), got {list(self.y_m)}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,15 +95,23 @@ class GeodeticPose:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lat_deg) and -90 <= self.lat_deg <= 90):
-            raise ScenarioError(f"camera latitude must be in [-90, 90] degrees, got {self.lat_deg!r}")
+            raise ScenarioError(
+                f"camera latitude must be in [-90, 90] degrees, got {self.lat_deg!r}"
+            )
         if not (math.isfinite(self.lon_deg) and -180 <= self.lon_deg <= 180):
-            raise ScenarioError(f"camera longitude must be in [-180, 180] degrees, got {self.lon_deg!r}")
+            raise ScenarioError(
+                f"camera longitude must be in [-180, 180] degrees, got {self.lon_deg!r}"
+            )
         if not (math.isfinite(self.alt_amsl_m) and -500 < self.alt_amsl_m < 9000):
-            raise ScenarioError(f"camera altitude must be in (-500, 9000) m AMSL, got {self.alt_amsl_m!r}")
+            raise ScenarioError(
+                f"camera altitude must be in (-500, 9000) m AMSL, got {self.alt_amsl_m!r}"
+            )
         if not math.isfinite(self.heading_deg):
             raise ScenarioError(f"camera heading must be finite, got {self.heading_deg!r}")
         if not (math.isfinite(self.pitch_deg) and -90 < self.pitch_deg < 90):
-            raise ScenarioError(f"camera pitch must be in (-90, 90) degrees, got {self.pitch_deg!r}")
+            raise ScenarioError(
+                f"camera pitch must be in (-90, 90) degrees, got {self.pitch_deg!r}"
+            )
 
 
 # A field near Tokyo University of Agriculture and Technology; any open field works.
@@ -121,7 +133,9 @@ class SimSettings:
         if not (math.isfinite(self.max_time_s) and self.max_time_s > 0):
             raise ScenarioError(f"sim.max_time_s must be > 0, got {self.max_time_s!r}")
         if not (isinstance(self.drones, int) and 1 <= self.drones <= 4096):
-            raise ScenarioError(f"sim.drones must be a whole number in [1, 4096], got {self.drones!r}")
+            raise ScenarioError(
+                f"sim.drones must be a whole number in [1, 4096], got {self.drones!r}"
+            )
         if self.accel_limit_mps2 is not None and not (
             math.isfinite(self.accel_limit_mps2) and self.accel_limit_mps2 > 0
         ):
@@ -158,7 +172,9 @@ class Scenario:
         for d in self.drones:
             for what, point in (("start", d.start), ("destination", d.destination)):
                 verdict = self.camera.check(
-                    point, self.planner.drone_radius_m, self.planner.silhouette,
+                    point,
+                    self.planner.drone_radius_m,
+                    self.planner.silhouette,
                     what=f"drone {d.drone_id} {what}",
                 )
                 if not verdict:
@@ -215,7 +231,9 @@ def random_drones(scenario: Scenario, n: int, rng: np.random.Generator) -> tuple
             if distinct and len(pts):
                 both = np.vstack([pts, p])
                 reach = params.drone_radius_m + params.position_uncertainty_m
-                if overlap_matrix(both, cam, reach, params.margin_px * 2, params.silhouette)[-1].any():
+                if overlap_matrix(both, cam, reach, params.margin_px * 2, params.silhouette)[
+                    -1
+                ].any():
                     continue
             pts = np.vstack([pts, p])
             if len(pts) == k:
@@ -227,9 +245,7 @@ def random_drones(scenario: Scenario, n: int, rng: np.random.Generator) -> tuple
 
     starts = draw(n, distinct=not scenario.sim.allow_start_overlap)
     dests = draw(n, distinct=True)
-    return tuple(
-        DroneSpec(i + 1, _v(starts[i]), _v(dests[i])) for i in range(n)
-    )
+    return tuple(DroneSpec(i + 1, _v(starts[i]), _v(dests[i])) for i in range(n))
 
 
 def _v(a: np.ndarray) -> Vec3:
@@ -241,8 +257,17 @@ def _v(a: np.ndarray) -> Vec3:
 # --------------------------------------------------------------------------------------------
 
 _CAMERA_KEYS = {
-    "preset", "width_px", "height_px", "hfov_deg", "fx_px", "fy_px", "height_m", "yaw_deg",
-    "pitch_deg", "detectable", "geodetic",
+    "preset",
+    "width_px",
+    "height_px",
+    "hfov_deg",
+    "fx_px",
+    "fy_px",
+    "height_m",
+    "yaw_deg",
+    "pitch_deg",
+    "detectable",
+    "geodetic",
 }
 _DETECTABLE_KEYS = {"r_min_m", "r_max_m", "lens", "physical"}
 _LENS_KEYS = {"focal_m", "magnification", "half_width_m"}
@@ -305,13 +330,19 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> Sce
         if missing:
             raise ScenarioError(f"{source} drones[{k}] lacks {', '.join(sorted(missing))}")
         if isinstance(d["id"], bool) or not isinstance(d["id"], int) or d["id"] < 1:
-            raise ScenarioError(f"{source} drones[{k}].id must be a whole number >= 1, got {d['id']!r}")
+            raise ScenarioError(
+                f"{source} drones[{k}].id must be a whole number >= 1, got {d['id']!r}"
+            )
         drones.append(
-            DroneSpec(d["id"], _vec3(f"drones[{k}].start", d["start"]),
-                      _vec3(f"drones[{k}].destination", d["destination"]))
+            DroneSpec(
+                d["id"],
+                _vec3(f"drones[{k}].start", d["start"]),
+                _vec3(f"drones[{k}].destination", d["destination"]),
+            )
         )
-    scenario = Scenario(camera=camera, area=area, planner=planner, sim=sim, drones=tuple(drones),
-                        geodetic=geodetic)
+    scenario = Scenario(
+        camera=camera, area=area, planner=planner, sim=sim, drones=tuple(drones), geodetic=geodetic
+    )
     try:
         return scenario.validate()
     except ScenarioError as e:
@@ -331,19 +362,22 @@ def _camera_from(
     preset = table.get("preset", "simulation")
     presets = {"simulation": Camera.simulation, "poc": Camera.poc}
     if preset not in presets:
-        raise ScenarioError(f"{source} camera.preset must be one of {sorted(presets)}, got {preset!r}")
+        raise ScenarioError(
+            f"{source} camera.preset must be one of {sorted(presets)}, got {preset!r}"
+        )
     cam = presets[preset]()
     intr = cam.intrinsics
     width = table.get("width_px", intr.width_px)
     height = table.get("height_px", intr.height_px)
     if "hfov_deg" in table and "fx_px" in table:
-        raise ScenarioError(f"{source} [camera]: give hfov_deg or fx_px, not both (they contradict)")
+        raise ScenarioError(
+            f"{source} [camera]: give hfov_deg or fx_px, not both (they contradict)"
+        )
     if "hfov_deg" in table:
         intr = Intrinsics.from_fov(width, height, _num("camera.hfov_deg", table["hfov_deg"]))
     elif "fx_px" in table or "width_px" in table or "height_px" in table:
         fx = _num("camera.fx_px", table.get("fx_px", intr.fx_px))
-        intr = Intrinsics(width_px=width, height_px=height, fx_px=fx,
-                          fy_px=table.get("fy_px"))
+        intr = Intrinsics(width_px=width, height_px=height, fx_px=fx, fy_px=table.get("fy_px"))
     pose = CameraPose(
         height_m=_num("camera.height_m", table.get("height_m", cam.pose.height_m)),
         yaw_deg=_num("camera.yaw_deg", table.get("yaw_deg", cam.pose.yaw_deg)),
@@ -353,7 +387,9 @@ def _camera_from(
     if "detectable" in table:
         dt = table["detectable"]
         _check_keys(f"{source} [camera.detectable]", dt, _DETECTABLE_KEYS)
-        forms = [k for k in ("lens", "physical") if k in dt] + (["explicit"] if "r_max_m" in dt or "r_min_m" in dt else [])
+        forms = [k for k in ("lens", "physical") if k in dt] + (
+            ["explicit"] if "r_max_m" in dt or "r_min_m" in dt else []
+        )
         if len(forms) > 1:
             raise ScenarioError(
                 f"{source} [camera.detectable]: give one form (explicit r_min_m/r_max_m, lens or "

@@ -84,7 +84,6 @@ def simulate_run(
     vel = np.zeros((n, 3))
     memories = [PlannerMemory() for _ in range(n)]
     modes = [Mode.CRUISE] * n
-    seq = 0
     steps = int(math.ceil(sim.max_time_s / dt))
     flown = np.zeros(n)
     detoured = np.zeros(n, dtype=bool)
@@ -104,7 +103,7 @@ def simulate_run(
     overlap_frames = 0
     last_cmds: list[Command] = []
     t = 0.0
-    for _ in range(steps):
+    for seq in range(steps):
         shared = pos
         if sim.position_noise_m > 0:
             shared = pos + rng.normal(0.0, sim.position_noise_m, size=pos.shape)
@@ -117,7 +116,10 @@ def simulate_run(
             cmds = [c for c, _ in out]
             memories = [m for _, m in out]
         else:
-            cmds = [_straight(states[k], params.speed_mps, dt, params.arrival_tolerance_m) for k in range(n)]
+            cmds = [
+                _straight(states[k], params.speed_mps, dt, params.arrival_tolerance_m)
+                for k in range(n)
+            ]
         last_cmds = cmds
         want = np.array([c.velocity for c in cmds], dtype=np.float64)
         want = _limit_speed(want, params.speed_mps)
@@ -135,7 +137,6 @@ def simulate_run(
                 detoured[k] = True
             elif c.mode == Mode.WAIT:
                 wait[k] += dt
-        seq += 1
         t += dt
         ov = judge(pos)
         excused &= np.triu(ov, 1)
@@ -149,9 +150,13 @@ def simulate_run(
             times.append(t)
         if arrived.all():
             break
-    blocked = np.array(
-        [c.reason.rule == Rule.DESTINATION_BLOCKED for c in last_cmds] or [False] * n, dtype=bool
-    ) & ~arrived
+    blocked = (
+        np.array(
+            [c.reason.rule == Rule.DESTINATION_BLOCKED for c in last_cmds] or [False] * n,
+            dtype=bool,
+        )
+        & ~arrived
+    )
     # Against the straight line to where the drone actually stopped: a drone that arrives
     # stops within the arrival tolerance of its destination, on whichever side it came from.
     straight = np.linalg.norm(pos - np.array([d.start for d in drones]), axis=1)
@@ -215,7 +220,9 @@ class Evaluation:
     seed: int
 
     def summary(self) -> dict[str, object]:
-        added = np.concatenate([r.added_distance_m for r in self.runs]) if self.runs else np.zeros(0)
+        added = (
+            np.concatenate([r.added_distance_m for r in self.runs]) if self.runs else np.zeros(0)
+        )
         waits = np.concatenate([r.waited_s for r in self.runs]) if self.runs else np.zeros(0)
         n_drones = sum(len(r.drones) for r in self.runs)
         return {
@@ -224,13 +231,17 @@ class Evaluation:
             "policy": self.policy,
             "seed": self.seed,
             "overlap_frames": int(sum(r.overlap_frames for r in self.runs)),
-            "arrived_fraction": float(sum(int(r.arrived.sum()) for r in self.runs) / max(n_drones, 1)),
+            "arrived_fraction": float(
+                sum(int(r.arrived.sum()) for r in self.runs) / max(n_drones, 1)
+            ),
             "deadlocks": int(sum(r.deadlock for r in self.runs)),
             "destination_blocked": int(sum(int(r.blocked.sum()) for r in self.runs)),
             "startup_overlaps": int(sum(len(r.startup_overlaps) for r in self.runs)),
             "added_distance_m": [round(float(a), 6) for a in added],
             "wait_time_s": [round(float(w), 6) for w in waits],
-            "detoured_fraction": float(sum(int(r.detoured.sum()) for r in self.runs) / max(n_drones, 1)),
+            "detoured_fraction": float(
+                sum(int(r.detoured.sum()) for r in self.runs) / max(n_drones, 1)
+            ),
             "added_distance_under_1m_fraction": float(np.mean(added < 1.0)) if added.size else None,
             "wait_within_1s_fraction": float(np.mean(waits <= 1.0 + 1e-9)) if waits.size else None,
             "sim_seconds": float(sum(r.sim_seconds for r in self.runs)),

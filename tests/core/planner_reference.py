@@ -1,0 +1,392 @@
+"""The planner's first implementation, drone by drone, kept as a reference for the tests.
+
+``flight.planner`` plans the whole swarm as array code; this is the same algorithm written one
+drone and one candidate at a time, as it was before it was vectorised. The tests hold the two
+together: same modes, rules, opponents and memories, velocities equal to rounding.
+"""
+# ruff: noqa
+# mypy: ignore-errors
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+
+from flight._state import DroneState, Mode, Peer, Vec3
+from flight.camera import Camera, FloatArray, _cos_edge
+from flight.planner import (
+    Command, PlannerMemory, PlannerParams, Reason, Rule, _Swarm, _gap, _limit_rows, _predict,
+    _radius, _sample_times, _swarm_from, _vec,
+)
+
+
+def plan_step_reference(own, peers, camera, params, memory, now):
+    states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
+    ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
+    return _plan_rows(np.array([0]), _swarm_from(states, ages), [memory], camera, params, now)[0]
+
+
+def plan_swarm_reference(states, camera, params, memories, now, ages=None):
+    swarm = _swarm_from(states, ages if ages is not None else [0.0] * len(states))
+    return _plan_rows(np.arange(len(states)), swarm, memories, camera, params, now)
+
+
+def _plan_rows(
+    rows: npt.NDArray[np.int64],
+    swarm: _Swarm,
+    memories: Sequence[PlannerMemory],
+    camera: Camera,
+    params: PlannerParams,
+    now: float,
+) -> list[tuple[Command, PlannerMemory]]:
+    """Plan for the drones at ``rows`` of ``swarm``; each sees every other column as a peer.
+
+    Everything per pair (row, column) is elementwise, and reductions over columns are order
+    independent (ties broken by drone id), so a drone's result does not depend on which other
+    rows are planned in the same call, nor on the order of its peers.
+    """
+    t = _sample_times(params)
+    margin = params.margin_px / camera.intrinsics.fx_px
+    base_r = params.drone_radius_m + params.position_uncertainty_m
+    stale = (swarm.age > params.stale_after_s) & ~swarm.offline
+    # A stale peer could have flown this far since its state was measured.
+    peer_r = base_r + np.where(
+        stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
+    )
+    # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
+    # or it stops where it is. A peer may change its mind at any tick (it plans too), and a
+    # path must be clear under both for this drone to take it.
+    k_half = t.size
+    peer_paths = np.concatenate(
+        [_predict(swarm.pos, swarm.vel, swarm.dest, t), np.repeat(swarm.pos[:, None, :], k_half, 1)],
+        axis=1,
+    )  # (N, 2K, 3)
+    t = np.concatenate([t, t])
+
+    # Broad phase: a peer is a neighbour of a planning drone if their images could come
+    # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
+    # picks. Only neighbours can conflict, so the rest is left out of every later test.
+    w_all = swarm.pos[:, [0, 2]] / np.maximum(swarm.pos[:, 1:2], 1e-6)
+    w_paths = peer_paths[..., [0, 2]] / np.maximum(peer_paths[..., 1:2], 1e-6)
+    peer_reach = np.sqrt(((w_paths - w_all[:, None, :]) ** 2).sum(-1)).max(1) + _radius(
+        peer_paths, peer_r[:, None], params
+    ).max(1)
+    own = swarm.pos[rows]
+    travel = params.speed_mps * params.horizon_s
+    y_low = own[:, 1] - travel
+    w_own = w_all[rows]
+    rho_own = _radius(own, base_r, params)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        own_reach = np.where(
+            (y_low > 0.1 * own[:, 1]) & (_cos_edge(own, base_r) > 0.3),
+            travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low + 2.0 * rho_own * own[:, 1] / y_low,
+            np.inf,
+        )
+    sep = np.sqrt(((w_own[:, None, :] - w_all[None, :, :]) ** 2).sum(-1))
+    neighbour = sep <= own_reach[:, None] + peer_reach[None, :] + margin
+    neighbour &= ~swarm.ignore[None, :]
+    neighbour[np.arange(rows.size), rows] = False
+
+    # Vectorised pass over all planning drones: who simply cruises or has arrived.
+    dest = swarm.dest[rows]
+    to_go = dest - own
+    dist = np.sqrt((to_go**2).sum(1))
+    speed = np.minimum(params.speed_mps, dist / params.control_period_s)
+    v_straight = np.where(
+        (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
+    )
+    own_paths = _predict(own, v_straight, dest, t)  # (R, 2K, 3)
+    r_idx, c_idx = np.nonzero(neighbour)
+    overlap_now = np.zeros(rows.size, dtype=bool)
+    conflict = np.zeros(rows.size, dtype=bool)
+    if r_idx.size:
+        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r, peer_r[c_idx], params, margin)
+        overlap_now[r_idx[g_now <= 0.0]] = True
+        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r, peer_r[c_idx][:, None],
+                      params, margin)
+        conflict[r_idx[(g_path <= 0.0).any(1)]] = True
+    detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
+    path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
+    range_ok = ~detectable_now | path_inside
+    arrived = dist <= params.arrival_tolerance_m
+    simple_arrived = ~overlap_now & arrived
+    simple_cruise = ~overlap_now & ~arrived & ~conflict & range_ok
+
+    results: list[tuple[Command, PlannerMemory]] = []
+    for k, (row, memory) in enumerate(zip(rows.tolist(), memories, strict=True)):
+        if simple_arrived[k]:
+            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
+            continue
+        if simple_cruise[k]:
+            results.append(
+                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), PlannerMemory())
+            )
+            continue
+        cols = np.nonzero(neighbour[k])[0]
+        cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
+        results.append(
+            _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
+                      peer_paths, peer_r, stale, t, margin, base_r, camera, params, now)
+        )
+    return results
+
+
+def _nearer(y_a: float, id_a: int, y_b: npt.NDArray[np.float64], id_b: npt.NDArray[np.int64],
+            eps: float) -> npt.NDArray[np.bool_]:
+    """Is b nearer the camera than a? Ties (within eps) go to the lower drone id."""
+    return np.asarray((y_b < y_a - eps) | ((np.abs(y_b - y_a) <= eps) & (id_b < id_a)), bool)
+
+
+def _first_by_time_then_id(times: FloatArray, ids: npt.NDArray[np.int64]) -> int:
+    """Index of the earliest entry, ties broken by the lowest id (order independent)."""
+    best = np.min(times)
+    candidates = np.nonzero(times == best)[0]
+    return int(candidates[np.argmin(ids[candidates])])
+
+
+def _plan_one(
+    own_id: int, p: FloatArray, dest: FloatArray, memory: PlannerMemory, swarm: _Swarm,
+    cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
+    stale: npt.NDArray[np.bool_], t: FloatArray, margin: float, base_r: float,
+    camera: Camera, params: PlannerParams, now: float,
+) -> tuple[Command, PlannerMemory]:
+    zero: Vec3 = (0.0, 0.0, 0.0)
+    to_go = dest - p
+    dist = float(math.sqrt(float(to_go @ to_go)))
+    ids = swarm.ids[cols]
+
+    # The drone's image against each peer, now.
+    gap_now = _gap(p[None, :], swarm.pos[cols], base_r, peer_r[cols], params, margin)
+    overlapping = gap_now <= 0.0
+    if overlapping.any():
+        j = _first_by_time_then_id(gap_now, ids)  # the deepest overlap
+        opp = int(ids[j])
+        nearer = _nearer(float(p[1]), own_id, swarm.pos[cols][overlapping, 1], ids[overlapping],
+                         params.tie_epsilon_m)
+        if nearer.any():
+            return (
+                Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, "farther drone holds")),
+                replace(memory, wait_started=None),
+            )
+        away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])
+        v = away * params.speed_mps
+        return (
+            Command(_vec(v), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP, opp, "nearer drone moves apart")),
+            replace(memory, wait_started=None),
+        )
+
+    if dist <= params.arrival_tolerance_m:
+        return Command(zero, Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()
+
+    # Straight velocity, slowing so as not to overshoot within one control period.
+    speed = min(params.speed_mps, dist / params.control_period_s)
+    v_straight = to_go / dist * speed
+    own_path = _predict(p[None, :], v_straight[None, :], dest[None, :], t)[0]  # (K, 3)
+    gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
+    conflict_k = gaps <= 0.0  # (M, K)
+    conflicting = conflict_k.any(axis=1)
+    detectable_now = bool(camera.detectable_mask(p, params.drone_radius_m, params.silhouette))
+
+    range_ok = True
+    if detectable_now:
+        range_ok = bool(camera.detectable_mask(own_path, params.drone_radius_m, params.silhouette).all())
+
+    if not conflicting.any() and range_ok:
+        return (
+            Command(_vec(v_straight), Mode.CRUISE, Reason(Rule.PATH_CLEAR)),
+            PlannerMemory(),
+        )
+
+    # Who is the opponent: the earliest conflict (then lowest id).
+    k_half = t.size // 2
+    first_k = np.minimum(
+        np.where(conflict_k[:, :k_half].any(1), np.argmax(conflict_k[:, :k_half], axis=1), k_half),
+        np.where(conflict_k[:, k_half:].any(1), np.argmax(conflict_k[:, k_half:], axis=1), k_half),
+    )
+    first_t = np.where(conflicting, first_k.astype(np.float64), np.inf)
+    if conflicting.any():
+        j = _first_by_time_then_id(first_t, ids)
+        opponent: int | None = int(ids[j])
+    else:
+        j, opponent = -1, None
+
+    peers_conf = cols[conflicting]
+    dest_blocked = _destination_blocked(dest, swarm, cols, peer_r, base_r, params, margin)
+    if dest_blocked is not None and (
+        opponent == dest_blocked or dist < 4 * (params.drone_radius_m + base_r) + 0.5
+    ):
+        return (
+            Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
+                                            "destination lies in its no-entry area")),
+            replace(memory, wait_started=None),
+        )
+
+    rule = Rule.DETECTABLE_RANGE
+    if conflicting.any():
+        conf_ids = swarm.ids[peers_conf]
+        conf_t = first_t[conflicting] * (params.horizon_s / params.horizon_samples)
+        nearer = _nearer(float(p[1]), own_id, swarm.pos[peers_conf, 1], conf_ids,
+                         params.tie_epsilon_m)
+        moving = ~swarm.stationary[peers_conf]
+        stale_conf = stale[peers_conf]
+        # The paper's rule: the farther drone waits for a nearer one that is moving (it will
+        # detour), and for a peer whose state is stale (it may be anywhere near).
+        yield_to = (nearer & moving) | stale_conf
+        soon = conf_t <= params.wait_horizon_s + 1e-12
+        wait_started = memory.wait_started if memory.wait_started is not None else now
+        timeout = params.wait_timeout_s * (1 + 0.15 * (own_id % 5))
+        if memory.forced_detour:
+            rule = Rule.WAIT_TIMEOUT
+        elif (yield_to & soon).any():
+            if now - wait_started < timeout:
+                sel = yield_to & soon
+                k = _first_by_time_then_id(conf_t[sel], conf_ids[sel])
+                why = Rule.STALE_PEER if stale_conf[sel][k] else Rule.FARTHER_WAITS
+                return (
+                    Command(zero, Mode.WAIT, Reason(why, int(conf_ids[sel][k]))),
+                    replace(memory, wait_started=wait_started),
+                )
+            rule = Rule.WAIT_TIMEOUT
+        elif (~yield_to).any():
+            sel = ~yield_to
+            k = _first_by_time_then_id(conf_t[sel], conf_ids[sel])
+            opponent = int(conf_ids[sel][k])
+            j = int(np.nonzero(cols == peers_conf[sel][k])[0][0])
+            rule = Rule.NEARER_DETOURS if moving[sel][k] else Rule.OPPONENT_STATIONARY
+        elif range_ok:
+            # Only conflicts beyond the wait horizon, with nearer drones that will detour.
+            k = _first_by_time_then_id(conf_t, conf_ids)
+            return (
+                Command(_vec(v_straight), Mode.CRUISE,
+                        Reason(Rule.PATH_CLEAR, int(conf_ids[k]), "the nearer drone detours ahead")),
+                PlannerMemory(),
+            )
+
+    return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths, peer_r, t,
+                   margin, base_r, camera, params, rule, opponent, j, detectable_now)
+
+
+def _destination_blocked(
+    dest: FloatArray, swarm: _Swarm, cols: npt.NDArray[np.intp], peer_r: FloatArray,
+    base_r: float, params: PlannerParams, margin: float,
+) -> int | None:
+    still = cols[swarm.stationary[cols]]
+    if still.size == 0:
+        return None
+    g = _gap(dest[None, :], swarm.pos[still], base_r, peer_r[still], params, margin)
+    if not (g <= 0).any():
+        return None
+    return int(swarm.ids[still][_first_by_time_then_id(g, swarm.ids[still])])
+
+
+def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np.int64]) -> FloatArray:
+    """Unit x-z direction that moves p's image away from the others' (start-up overlap)."""
+    y = p[1]
+    push = np.zeros(2)
+    for q in others:
+        c = q[[0, 2]] * (y / max(q[1], 1e-6))  # its no-entry centre in our plane
+        d = p[[0, 2]] - c
+        n = math.hypot(d[0], d[1])
+        push += d / n if n > 1e-9 else np.array([1.0, 0.0])
+    n = math.hypot(push[0], push[1])
+    u = push / n if n > 1e-9 else np.array([1.0, 0.0])
+    return np.array([u[0], 0.0, u[1]])
+
+
+def _detour(
+    own_id: int, p: FloatArray, dest: FloatArray, v_straight: FloatArray, memory: PlannerMemory,
+    swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
+    t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
+    rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
+) -> tuple[Command, PlannerMemory]:
+    """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
+
+    Moving in the x-z plane at a given depth speed is moving the drone's image: with
+    ``w = (x, z) / y``, ``dw/dt = (v_xz - w v_y) / y``. The candidates are therefore image
+    directions around the drone's image, converted back to x-z velocities; the straight path's
+    image is the segment from ``w`` to the destination's image, so the detour that turns least
+    from that segment is the shorter way around the no-entry area.
+    """
+    speed = params.speed_mps
+    y = float(p[1])
+    w = p[[0, 2]] / y
+    w_dest = dest[[0, 2]] / max(float(dest[1]), 1e-6)
+    to_goal = w_dest - w
+    if math.hypot(to_goal[0], to_goal[1]) > 1e-9:
+        base_angle = math.atan2(to_goal[1], to_goal[0])
+    elif opp_col >= 0:
+        away = _away_direction(p, swarm.pos[cols][opp_col:opp_col + 1], swarm.ids[cols][opp_col:opp_col + 1])
+        base_angle = math.atan2(away[2], away[0])
+    else:
+        base_angle = 0.0
+    n_dir = params.detour_directions
+    angles = base_angle + 2 * math.pi * np.arange(n_dir) / n_dir
+    # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
+    if opp_col >= 0:
+        q = swarm.pos[cols][opp_col]
+        wq = q[[0, 2]] / max(float(q[1]), 1e-6)
+        reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params))
+        reach = (reach + margin) * 1.1
+        d = wq - w
+        dn = math.hypot(d[0], d[1])
+        if dn > reach:
+            a0, da = math.atan2(d[1], d[0]), math.asin(reach / dn)
+            angles = np.concatenate([np.array([a0 + da, a0 - da]), angles])
+    v_y = float(v_straight[1])
+    # Image speed: that of the straight path, but at least a fraction of the cruise speed.
+    img_speed = max(float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
+                    params.min_detour_speed_fraction * speed / y)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    cands = []
+    for vy in (v_y, 0.0):
+        v_xz = y * img_speed * dirs + w[None, :] * vy
+        c = np.stack([v_xz[:, 0], np.full(len(angles), vy), v_xz[:, 1]], axis=1)
+        cands.append(_limit_rows(c, speed))  # scaling keeps the image direction
+    cand = np.concatenate(cands)
+    n_c = cand.shape[0]
+    paths = p[None, None, :] + cand[:, None, :] * t[None, :, None]  # (C, K, 3)
+    gaps = _gap(paths[:, None, :, :], peer_paths[cols][None, :, :, :], base_r,
+                peer_r[cols][None, :, None], params, margin)  # (C, M, K)
+    worst = gaps.min(axis=(1, 2)) if cols.size else np.full(n_c, np.inf)
+    free = worst > 0.0
+    if detectable_now:
+        inside = camera.detectable_mask(paths, params.drone_radius_m, params.silhouette).all(axis=1)
+        free &= inside
+    # Cost: turn away from the goal direction, a penalty for leaving the committed side,
+    # and a little for dropping the depth motion.
+    all_angles = np.concatenate([angles, angles])
+    dev = np.angle(np.exp(1j * (all_angles - base_angle)))
+    side = np.sign(dev)
+    cost = np.abs(dev) + 0.05 * (np.arange(n_c) >= len(angles))
+    same_opp = memory.detour_opponent == opponent and opponent is not None
+    if memory.detour_side != 0 and same_opp:
+        cost = cost + np.where(side == -memory.detour_side, math.pi, 0.0)
+    forced = rule == Rule.WAIT_TIMEOUT
+    if free.any():
+        cost_free = np.where(free, cost, np.inf)
+        k = int(np.argmin(cost_free))  # first minimum: deterministic
+        chosen_side = int(side[k]) if side[k] != 0 else (memory.detour_side or 1)
+        mem = PlannerMemory(
+            wait_started=None, forced_detour=forced, detour_side=chosen_side,
+            detour_opponent=opponent,
+        )
+        return Command(_vec(cand[k]), Mode.DETOUR, Reason(rule, opponent)), mem
+    # Nowhere free: hover if hovering is safe, else back away from whatever closes in.
+    hover = p[None, None, :] + np.zeros((1, t.size, 3))
+    hover_gap = _gap(hover, peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
+    if cols.size == 0 or hover_gap.min() > 0.0:
+        return (
+            Command((0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.NO_FREE_DIRECTION, opponent)),
+            replace(memory, forced_detour=forced, wait_started=memory.wait_started or None),
+        )
+    k = int(np.argmax(np.where(np.isfinite(worst), worst, -np.inf)))
+    return (
+        Command(_vec(cand[k]), Mode.DETOUR, Reason(Rule.ESCAPE, opponent)),
+        replace(memory, forced_detour=forced),
+    )
+
+

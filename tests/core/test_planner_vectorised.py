@@ -1,0 +1,104 @@
+"""The array planner against its drone-by-drone reference, and plan_step against plan_swarm.
+
+``flight.planner`` decides the whole swarm in array code; ``planner_reference`` is the same
+algorithm one drone and one candidate at a time. Both must give the same modes, rules,
+opponents and memories (velocities to rounding), on swarms the simulator really flies and on
+random swarms with stale, offline and landed peers; and one drone's ``plan_step`` must give
+exactly the bits ``plan_swarm`` gives it, whatever the order of its peers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flight import DroneState, Mode, Peer
+from flight.camera import Camera
+from flight.planner import PlannerMemory, PlannerParams, plan_step, plan_swarm
+from flight.scenario import Scenario
+from flight.sim import simulate_run
+from tests.core.planner_reference import plan_swarm_reference
+
+MODES = [Mode.CRUISE, Mode.DETOUR, Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LANDED]
+
+
+def _same(a, b):  # type: ignore[no-untyped-def]
+    (ca, ma), (cb, mb) = a, b
+    return (
+        ca.mode == cb.mode
+        and ca.reason == cb.reason
+        and np.allclose(ca.velocity, cb.velocity, rtol=0, atol=1e-9)
+        and ma == mb
+    )
+
+
+def _random_swarm(seed: int) -> tuple[list[DroneState], list[float], list[PlannerMemory]]:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 24))
+    pos = np.c_[rng.uniform(-2, 2, n), rng.uniform(6.5, 9, n), rng.uniform(2, 5, n)]
+    dest = np.c_[rng.uniform(-2, 2, n), rng.uniform(6.5, 9, n), rng.uniform(2, 5, n)]
+    vel = rng.normal(0, 0.6, (n, 3))
+    states = [
+        DroneState(k + 1, 0, 0.0, tuple(pos[k]), tuple(vel[k]), tuple(dest[k]),
+                   MODES[int(rng.integers(0, len(MODES)))], online=bool(rng.random() > 0.1))
+        for k in range(n)
+    ]
+    ages = [float(a) for a in rng.choice([0.0, 0.1, 0.7, 3.0], n)]
+    memories = [
+        PlannerMemory(
+            wait_started=float(rng.uniform(-5, 2)) if rng.random() < 0.5 else None,
+            forced_detour=bool(rng.random() < 0.2),
+            detour_side=int(rng.integers(-1, 2)),
+            detour_opponent=int(rng.integers(1, n + 1)),
+        )
+        for _ in range(n)
+    ]
+    return states, ages, memories
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
+    states, ages, memories = _random_swarm(seed)
+    cam, params = Camera.simulation(), PlannerParams()
+    fast = plan_swarm(states, cam, params, memories, 2.0, ages)
+    slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
+    mismatched = [k for k in range(len(states)) if not _same(fast[k], slow[k])]
+    assert not mismatched, [(fast[k], slow[k]) for k in mismatched[:3]]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> None:
+    scenario = Scenario()
+    params = dataclasses.replace(scenario.planner, control_period_s=scenario.sim.dt_s)
+    run = simulate_run(scenario, seed, "paper")
+    checked = 0
+    for ti in range(0, len(run.times) - 1, 5):
+        pos = run.positions[ti]
+        vel = (run.positions[ti + 1] - pos) / run.dt_s
+        states = [
+            DroneState(d.drone_id, ti, 0.0, tuple(pos[k]), tuple(vel[k]), d.destination, run.modes[ti][k])
+            for k, d in enumerate(run.drones)
+        ]
+        memories = [PlannerMemory(wait_started=0.0 if k % 3 == 0 else None,
+                                  forced_detour=k % 5 == 0, detour_side=k % 3 - 1,
+                                  detour_opponent=k % len(states) + 1) for k in range(len(states))]
+        fast = plan_swarm(states, scenario.camera, params, memories, 2.0)
+        slow = plan_swarm_reference(states, scenario.camera, params, memories, 2.0)
+        assert all(_same(a, b) for a, b in zip(fast, slow, strict=True)), ti
+        checked += len(states)
+    assert checked > 50
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_plan_step_gives_the_bits_of_plan_swarm_in_any_peer_order(seed: int) -> None:
+    states, _, memories = _random_swarm(1000 + seed)
+    ages = [0.0] * len(states)  # one clock for all, as the simulator has
+    cam, params = Camera.simulation(), PlannerParams()
+    swarm = plan_swarm(states, cam, params, memories, 2.0, ages)
+    rng = np.random.default_rng(seed)
+    for k, own in enumerate(states):
+        others = [j for j in range(len(states)) if j != k]
+        peers = [Peer(states[j], ages[j]) for j in rng.permutation(others)]
+        assert plan_step(own, peers, cam, params, memories[k], 2.0) == swarm[k]
