@@ -258,7 +258,7 @@ def _unusable(cell_layout: CellLayout, layout: PanelLayout) -> str | None:
 
 
 def symbol_map(cell_layout: CellLayout, layout: PanelLayout) -> SymbolMap:
-    """Pilot, counter and data cells of ``cell_layout`` on ``layout``.
+    """Pilot, tear-guard, counter and data cells of ``cell_layout`` on ``layout``.
 
     Raises:
         ValueError: WHOLE (it has no cell map), or a panel layout too small for the pilots.
@@ -323,7 +323,9 @@ class Modulator:
     one until the next message (a WHOLE receiver reads a held last symbol as idle, not as data).
     The modulator is stateful: the symbol counter, the WHOLE line-code state and the message
     sequence number continue from one :meth:`encode` to the next, so messages can be shown
-    back to back, and ``cell_layout`` may be changed between messages.
+    back to back, and ``cell_layout`` may be changed between messages. The first multi-cell
+    message after a change of layout (or the first ever) starts with its first symbol twice,
+    so a receiver coming from WHOLE can confirm the change.
 
     Args:
         layout: the panel arrangement.
@@ -414,7 +416,10 @@ class Modulator:
         return self._seq
 
     def encode(self, message: bytes) -> list[Grid]:
-        """The symbols carrying ``message`` in the current cell layout.
+        """The symbols carrying ``message`` in the current cell layout, in display order.
+
+        Each is a fresh ``(rows, cols, 3)`` uint8 grid; put it in chain order with
+        :meth:`PanelLayout.to_chain` and cap it with :func:`led_tx.power.cap_current`.
 
         Raises:
             TypeError: ``message`` is not bytes-like.
@@ -529,8 +534,9 @@ class Demodulator:
     Feed it one ``(rows, cols, 3)`` RGB grid per camera frame, oriented upright (see
     :func:`find_orientation`); a receiver that resolves only panels, or only the whole array,
     fills each LED of a cell with the cell's colour. A channel above ``threshold`` is on.
-    The cell layout is found per grid and followed; the keying is configuration shared with
-    the :class:`Modulator` (and checked against every message header).
+    The cell layout is found per grid and followed (a change from WHOLE once a second grid
+    confirms it); the keying is configuration shared with the :class:`Modulator` (and checked
+    against every message header). Everything dropped is counted in :attr:`stats`.
 
     Args:
         layout: the panel arrangement.
