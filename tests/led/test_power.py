@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, Keying, Modulator
+from led_tx.modulation import CellLayout, Demodulator, Keying, Modulator
 from led_tx.power import DEFAULT_BUDGET_A, cap_current, estimate_current_a
 
 frames = arrays(np.uint8, (144, 3))
@@ -66,3 +66,20 @@ def test_bad_input_is_refused() -> None:
         cap_current(np.zeros((144, 3), dtype=np.int16))
     with pytest.raises(ValueError, match="idle current"):
         cap_current(np.zeros((144, 3), dtype=np.uint8), budget_a=0.1)
+
+
+def test_capped_symbols_still_decode() -> None:
+    """Dimming to the budget keeps every lit channel above the receiver's threshold."""
+    layout = PanelLayout()
+    mod = Modulator(cell_layout=CellLayout.LEDS, keying=Keying.COLOUR, brightness=1.0)
+    message = b"\xff" * 300  # mostly white cells: far over budget at full brightness
+    shown = []
+    dimmed = 0
+    for symbol in mod.encode(message):
+        capped, scale, note = cap_current(layout.to_chain(symbol))
+        dimmed += note is not None
+        assert estimate_current_a(capped) <= DEFAULT_BUDGET_A
+        shown.append(layout.from_chain(capped))
+    assert dimmed >= len(shown) - 1  # all but, perhaps, the zero-padded last symbol
+    demod = Demodulator(keying=Keying.COLOUR, samples_per_symbol=1)
+    assert demod.feed(shown) == [message]
