@@ -253,14 +253,14 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         return None
 
     def _home(self) -> mavlink.MAVLink_message:
-        s = self.model.spawn
+        s, local = self.model.home, self.model.home_ned
         return self._mav.home_position_encode(
             int(round(s.lat_deg * 1e7)),
             int(round(s.lon_deg * 1e7)),
             int(round(s.alt_amsl_m * 1000)),
-            0.0,
-            0.0,
-            0.0,
+            local.n,
+            local.e,
+            local.d,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,

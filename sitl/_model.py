@@ -160,6 +160,9 @@ class VehicleModel:
             raise ValueError(f"ready_delay_s {ready_delay_s!r} must be a finite number >= 0")
         self.sys_id = sys_id
         self.spawn = spawn
+        self.home = spawn
+        """Home: the spawn point until the vehicle arms, then where it armed (as PX4)."""
+        self.home_ned = Vec()
         self.params = Params({**(params or {}), "MAV_SYS_ID": float(sys_id)})
         self.noise = noise if noise is not None else NoiseSpec()
         self.ready_delay_s = ready_delay_s
@@ -278,6 +281,11 @@ class VehicleModel:
                 return CommandResult.TEMPORARILY_REJECTED
         self.armed = True
         self._armed_at = self.time
+        if not self.in_air:
+            # PX4 sets home where the vehicle arms on the ground.
+            pos, _ = self.estimated_ned()
+            self.home_ned = Vec(pos.n, pos.e, 0.0)
+            self.home = self.to_geodetic(self.home_ned)
         self._landed_at = None
         self._hold_point = Vec(self._pos.n, self._pos.e, self._pos.d)
         self._say(6, "Armed by external command")

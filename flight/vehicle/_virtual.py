@@ -122,7 +122,7 @@ class VirtualVehicle(VehicleLink):
         if m.ready:
             geo = m.to_geodetic(pos)
             self.position = GeodeticFix(geo.lat_deg, geo.lon_deg, geo.alt_amsl_m, now)
-            self.home = GeodeticFix(m.spawn.lat_deg, m.spawn.lon_deg, m.spawn.alt_amsl_m, now)
+            self.home = GeodeticFix(m.home.lat_deg, m.home.lon_deg, m.home.alt_amsl_m, now)
             self.position_ned = NedVector(pos.n, pos.e, pos.d, now)
             self.velocity_ned = NedVector(vel.n, vel.e, vel.d, now)
         self.heading_deg = math.degrees(m.yaw_rad) % 360.0

@@ -242,3 +242,19 @@ def test_bad_setpoints_are_refused_and_counted() -> None:
 def test_start_position_must_be_on_earth(bad: tuple[float, float, float]) -> None:
     with pytest.raises(ValueError, match="not in"):
         Geodetic(*bad)
+
+
+def test_home_moves_to_where_the_vehicle_arms() -> None:
+    m = airborne()
+    run(m, 0.5, (None, (0.0, 0.0, 0.0)), rate_hz=20.0)
+    m.set_mode(FlightMode.OFFBOARD)
+    run(m, 12.0, ((10.0, 0.0, -3.0), None), rate_hz=20.0)
+    m.land()
+    while landed(m) != LandedState.ON_GROUND:
+        run(m, DT)
+    assert m.home == HOME  # set when it first armed, at the spawn point
+    run(m, 3.0)
+    assert m.arm() == CommandResult.ACCEPTED
+    assert m.home_ned.n == pytest.approx(10.0, abs=0.05)
+    assert m.home.lat_deg > HOME.lat_deg
+    assert m.home.alt_amsl_m == HOME.alt_amsl_m
