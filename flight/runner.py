@@ -532,7 +532,9 @@ class MissionRunner:
         self.ticks += 1
         phase = self._phase
         own = self._own_state(now)
+        published_at: float | None = None
         if own is not None and phase != _Phase.GROUND:
+            published_at = self._wall()
             await self.bus.publish(own)
         peers = self._planning_peers(now)
         cmd: Command | None = None
@@ -555,7 +557,7 @@ class MissionRunner:
         elif phase == _Phase.LANDING:
             self._mode = Mode.LANDING
         if self._log is not None:
-            self._write_log(now, phase, own, peers, cmd, sent)
+            self._write_log(now, phase, own, peers, cmd, sent, published_at)
 
     def _decide(self, own: DroneState | None, peers: list[Peer], now: float) -> Command:
         if own is None:
@@ -610,12 +612,15 @@ class MissionRunner:
         self._phase = _Phase.HOLD
         self._arrived.set()
 
-    def _write_log(self, now: float, phase: _Phase, own: DroneState | None, peers: list[Peer],
-                   cmd: Command | None, sent: Vec3 | None) -> None:  # fmt: skip
+    def _write_log(
+        self, now: float, phase: _Phase, own: DroneState | None, peers: list[Peer],
+        cmd: Command | None, sent: Vec3 | None, published_at: float | None,
+    ) -> None:  # fmt: skip
         assert self._log is not None
         self._log.write({
             "t": round(self._wall(), 4),
             "mono": round(now, 4),
+            "pub_t": None if published_at is None else round(published_at, 6),
             "drone": self.config.drone_id,
             "phase": phase.value,
             "mode": self._mode.value,

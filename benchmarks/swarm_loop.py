@@ -1,0 +1,342 @@
+"""The whole loop under load: N ``flight run`` processes, N simulated vehicles and Mosquitto on
+this machine, flying the paper's scenario at 20 Hz.
+
+    .venv/bin/python benchmarks/swarm_loop.py --drones 8 --json out/swarm_loop_8.json
+
+Starts its own Mosquitto on a free loopback port, the built-in PX4-compatible simulator in this
+process (``sitl.SimSwarm``, on free UDP ports) and one real ``flight run`` process per drone
+(real MAVSDK, real MQTT). For N above 8 the paper's 6 m square is widened by sqrt(N / 8) so
+that N detectable, non-overlapping starts and destinations exist. Measured over the window
+from "every drone flies its plan" to "every drone holds at its destination" plus
+``--hold-window`` seconds:
+
+* ``setpoint_rate_hz``: offboard setpoints arriving at each vehicle per second (median over
+  drones). This is what PX4's offboard watchdog sees; it includes MAVSDK's own repeats of the
+  last setpoint (MAVSDK resends at 20 Hz when nothing new came);
+* ``setpoint_gap_p99_ms``: 99th percentile of the gaps between setpoints at a vehicle, over
+  all vehicles;
+* ``control_rate_hz`` / ``control_gap_p99_ms``: the runners' own control ticks (their logs);
+* ``state_latency_p50_ms`` / ``state_latency_p99_ms``: from a runner's ``publish`` call (its
+  log records the wall time) to the arrival of that state at a subscriber on the broker
+  (this process, one more peer); the same machine's clock at both ends;
+* ``runner_cpu_percent``: CPU time of each runner process over the window, per cent of one
+  core (median; max also given);
+* ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check).
+
+Targets (issue 3, section 6): 20 Hz with p99 gap <= 75 ms, state latency p99 <= 10 ms, each
+runner <= 5 % of a core. ``held_20hz`` says whether this run met the rate and gap targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import aiomqtt  # noqa: E402
+
+from flight.frames import CameraFrame  # noqa: E402
+from flight.overlap import overlap_matrix  # noqa: E402
+from flight.runner import flight_params  # noqa: E402
+from flight.scenario import DEFAULT_GEODETIC, Area, Scenario, random_drones  # noqa: E402
+from sitl import Geodetic, InstanceSpec, SimSwarm  # noqa: E402
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_udp_ports(count: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def cpu_seconds(pid: int) -> float:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return math.nan
+    fields = stat[stat.rindex(")") + 2 :].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def pct(values: list[float] | np.ndarray, q: float) -> float:
+    a = np.asarray(values, dtype=float)
+    return float(np.percentile(a, q)) if a.size else math.nan
+
+
+class Broker:
+    def __init__(self) -> None:
+        self.dir = tempfile.TemporaryDirectory(prefix="swarm-loop-mqtt-")
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        conf = Path(self.dir.name, "mosquitto.conf")
+        conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
+                        "persistence false\nmax_queued_messages 100000\n")  # fmt: skip
+        self.log = Path(self.dir.name, "mosquitto.log").open("wb")  # noqa: SIM115 (closed in close())
+        import subprocess
+
+        self.proc = subprocess.Popen(["mosquitto", "-c", str(conf)], stdout=self.log,
+                                     stderr=subprocess.STDOUT)  # fmt: skip
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with (
+                contextlib.suppress(OSError),
+                socket.create_connection(("127.0.0.1", self.port), 0.2),
+            ):
+                return
+            time.sleep(0.05)
+        raise RuntimeError("mosquitto did not start")
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(5)
+        self.log.close()
+        self.dir.cleanup()
+
+
+def scenario_for(n: int) -> Scenario:
+    scenario = Scenario()
+    scenario = dataclasses.replace(scenario, planner=flight_params(scenario.planner, 20.0))
+    if n > 8:
+        s = math.sqrt(n / 8)
+        a = scenario.area
+        half = (a.x_m[1] - a.x_m[0]) / 2 * s
+        depth = (a.y_m[1] - a.y_m[0]) * s
+        scenario = dataclasses.replace(
+            scenario, area=Area(x_m=(-half, half), y_m=(a.y_m[0], a.y_m[0] + depth),
+                                height_m=a.height_m)
+        )  # fmt: skip
+    return scenario
+
+
+async def run(args: argparse.Namespace) -> dict[str, Any]:
+    n = args.drones
+    scenario = scenario_for(n)
+    drones = random_drones(scenario, n, np.random.default_rng(args.seed))
+    pose = DEFAULT_GEODETIC
+    frame = CameraFrame(pose)
+    camera = scenario.camera
+    ground = pose.alt_amsl_m - camera.pose.height_m
+    spawns = [Geodetic(*frame.ground_below(d.start, ground)) for d in drones]
+    ports = free_udp_ports(2 * n)
+    specs = [InstanceSpec(k, spawns[k], ports[2 * k], ports[2 * k + 1]) for k in range(n)]
+    swarm = SimSwarm(specs, ready_delay_s=1.0, seed=args.seed)
+    arrivals: list[list[float]] = [[] for _ in range(n)]
+    for k, v in enumerate(swarm.vehicles):
+        offer = v.model.offer_setpoint
+
+        def recording(*a: Any, _offer: Any = offer, _k: int = k) -> bool:
+            ok = bool(_offer(*a))
+            if ok:
+                arrivals[_k].append(time.time())
+            return ok
+
+        v.model.offer_setpoint = recording  # type: ignore[method-assign]
+    broker = Broker()
+    work = Path(tempfile.mkdtemp(prefix="swarm-loop-"))
+    received: dict[tuple[int, int], float] = {}
+    procs: list[asyncio.subprocess.Process] = []
+    truth: list[tuple[float, np.ndarray, list[str]]] = []
+    try:
+        await swarm.start()
+
+        async def subscribe() -> None:
+            async with aiomqtt.Client(
+                "127.0.0.1", broker.port, max_queued_incoming_messages=0
+            ) as c:
+                await c.subscribe("vlc/default/drones/+/state", qos=0)
+                async for m in c.messages:
+                    now = time.time()
+                    if isinstance(m.payload, bytes) and m.payload and not m.retain:
+                        with contextlib.suppress(Exception):
+                            d = json.loads(m.payload)
+                            received[(int(d["id"]), int(d["seq"]))] = now
+
+        async def record() -> None:
+            while True:
+                t = swarm.truth()
+                truth.append(
+                    (
+                        time.time(),
+                        np.array(
+                            [
+                                frame.from_geodetic(v.lat_deg, v.lon_deg, v.alt_amsl_m)
+                                for v in t.vehicles
+                            ]
+                        ),
+                        [v.mode for v in t.vehicles],
+                    )
+                )
+                await asyncio.sleep(0.1)
+
+        sub = asyncio.create_task(subscribe())
+        rec = asyncio.create_task(record())
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        for k, d in enumerate(drones):
+            argv = [
+                sys.executable, "-m", "flight.cli", "run", "-q",
+                "--drone-id", str(d.drone_id),
+                "--dest=" + ",".join(f"{c:.4f}" for c in d.destination),
+                "--connect", f"udpin://127.0.0.1:{specs[k].remote_port}",
+                "--broker", f"mqtt://127.0.0.1:{broker.port}",
+                "--camera", f"{pose.lat_deg},{pose.lon_deg},{pose.alt_amsl_m},{pose.heading_deg}",
+                "--takeoff-alt", f"{float(camera.height_above_ground(np.array(d.start))):.3f}",
+                "--log", str(work / f"drone{d.drone_id}.jsonl"),
+                "--connect-timeout", "120", "--broker-timeout", "60",
+            ]  # fmt: skip
+            out = (work / f"drone{d.drone_id}.out").open("wb")
+            procs.append(
+                await asyncio.create_subprocess_exec(
+                    *argv, stdout=out, stderr=asyncio.subprocess.STDOUT, env=env, cwd=str(REPO)
+                )
+            )
+            out.close()
+
+        def phases() -> list[str | None]:
+            out: list[str | None] = []
+            for d in drones:
+                path = work / f"drone{d.drone_id}.jsonl"
+                try:
+                    with path.open("rb") as h:
+                        h.seek(0, os.SEEK_END)
+                        h.seek(max(0, h.tell() - 2000))
+                        tail = h.read().decode(errors="replace").splitlines()
+                    out.append(json.loads(tail[-2])["phase"] if len(tail) >= 2 else None)
+                except (OSError, ValueError, KeyError):
+                    out.append(None)
+            return out
+
+        t_start = time.monotonic()
+        while not all(p in ("fly", "hold") for p in phases()):
+            if time.monotonic() - t_start > args.timeout:
+                raise RuntimeError(f"not all runners flying after {args.timeout} s: {phases()}")
+            await asyncio.sleep(0.2)
+        w0 = time.time()
+        cpu0 = [cpu_seconds(p.pid) for p in procs]
+        while not all(p == "hold" for p in phases()):
+            if time.monotonic() - t_start > args.timeout:
+                break
+            await asyncio.sleep(0.2)
+        await asyncio.sleep(args.hold_window)
+        w1 = time.time()
+        cpu1 = [cpu_seconds(p.pid) for p in procs]
+        for p in procs:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGTERM)
+        codes = [await asyncio.wait_for(p.wait(), 60) for p in procs]
+        sub.cancel()
+        rec.cancel()
+        for t in (sub, rec):
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+    finally:
+        for p in procs:
+            if p.returncode is None:
+                p.kill()
+                await p.wait()
+        await swarm.stop()
+        broker.close()
+
+    rates, gaps = [], []
+    for a in arrivals:
+        ts = np.array([t for t in a if w0 <= t <= w1])
+        if ts.size > 1:
+            rates.append((ts.size - 1) / (ts[-1] - ts[0]))
+            gaps.extend(np.diff(ts).tolist())
+    ctl_rates, ctl_gaps, latencies = [], [], []
+    for d in drones:
+        lines = (work / f"drone{d.drone_id}.jsonl").read_text().splitlines()
+        ticks = [json.loads(x) for x in lines if '"phase"' in x]
+        window = [t for t in ticks if w0 <= t["t"] <= w1]
+        tt = np.array([t["mono"] for t in window])
+        if tt.size > 1:
+            ctl_rates.append((tt.size - 1) / (tt[-1] - tt[0]))
+            ctl_gaps.extend(np.diff(tt).tolist())
+        for t in window:
+            own, pub = t.get("own"), t.get("pub_t")
+            if own and pub is not None and (d.drone_id, own["seq"]) in received:
+                latencies.append(received[(d.drone_id, own["seq"])] - pub)
+    cpu = [100 * (b - a) / (w1 - w0) for a, b in zip(cpu0, cpu1, strict=True)]
+    flying = [(p, m) for (t, p, m) in truth if w0 <= t <= w1]
+    overlap = sum(bool(np.triu(overlap_matrix(p, camera, 0.12, 0.0), 1).any())
+                  for p, _ in flying if (p[:, 1] > 0).all())  # fmt: skip
+    final = truth[-1][1] if truth else np.zeros((n, 3))
+    arrived = [bool(np.linalg.norm(final[k] - np.array(d.destination)) < 0.5)
+               for k, d in enumerate(drones)]  # fmt: skip
+    result = {
+        "drones": n,
+        "cores": os.cpu_count(),
+        "window_s": round(w1 - w0, 2),
+        "setpoint_rate_hz": round(pct(rates, 50), 2),
+        "setpoint_rate_min_hz": round(min(rates), 2) if rates else math.nan,
+        "setpoint_gap_p99_ms": round(1e3 * pct(gaps, 99), 1),
+        "setpoint_gap_max_ms": round(1e3 * max(gaps), 1) if gaps else math.nan,
+        "control_rate_hz": round(pct(ctl_rates, 50), 2),
+        "control_gap_p99_ms": round(1e3 * pct(ctl_gaps, 99), 1),
+        "state_latency_p50_ms": round(1e3 * pct(latencies, 50), 2),
+        "state_latency_p99_ms": round(1e3 * pct(latencies, 99), 2),
+        "state_samples": len(latencies),
+        "runner_cpu_percent": round(pct(cpu, 50), 2),
+        "runner_cpu_max_percent": round(max(cpu), 2),
+        "simulator_late_ticks": swarm.late_ticks,
+        "overlap_frames": int(overlap),
+        "arrived": int(sum(arrived)),
+        "exit_codes": codes,
+    }
+    result["held_20hz"] = bool(
+        result["setpoint_rate_hz"] >= 19.0 and result["setpoint_gap_p99_ms"] <= 75.0
+        and result["control_rate_hz"] >= 19.0 and result["control_gap_p99_ms"] <= 75.0
+    )  # fmt: skip
+    result["targets_met"] = bool(
+        result["held_20hz"] and result["state_latency_p99_ms"] <= 10.0
+        and result["runner_cpu_percent"] <= 5.0
+    )  # fmt: skip
+    return result
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--drones", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--hold-window", type=float, default=3.0, help="seconds measured after all hold (default 3)"
+    )
+    p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--json", type=Path, dest="json_path")
+    args = p.parse_args()
+    result = asyncio.run(run(args))
+    for k, v in result.items():
+        print(f"{k:24s} {v}")
+    if args.json_path:
+        args.json_path.parent.mkdir(parents=True, exist_ok=True)
+        args.json_path.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"written to {args.json_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
