@@ -184,7 +184,7 @@ def main() -> None:
     if args.broker is None:
         from tests.mqtt_broker import MosquittoBroker
 
-        broker = MosquittoBroker(Path(tempfile.mkdtemp(prefix="bus-latency-")))
+        broker = MosquittoBroker(Path(tempfile.mkdtemp(prefix="bus-latency-")), verbose=False)
         broker.start()
         url = broker.url
     else:

@@ -68,6 +68,7 @@ class MosquittoBroker:
         config: str = "allow_anonymous true\npersistence false\nset_tcp_nodelay true\n",
         host: str = "127.0.0.1",
         port: int | None = None,
+        verbose: bool = True,
     ) -> None:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -75,6 +76,10 @@ class MosquittoBroker:
         self._fixed_port = port is not None
         self.port = port if port is not None else free_port(host)
         self._body = config
+        # Debug logging shows every PUBLISH (and every ACL denial, which tests look for);
+        # at swarm rates it costs the broker more than forwarding does, so benchmarks turn
+        # it off.
+        self._log_types = ["all"] if verbose else ["error", "warning", "notice"]
         self.config_path = self.workdir / "mosquitto.conf"
         self.log_path = self.workdir / "mosquitto.log"
         self._process: subprocess.Popen[bytes] | None = None
@@ -107,7 +112,8 @@ class MosquittoBroker:
             lines.append("user root")
         else:
             lines.append(f"user {pwd.getpwuid(os.geteuid()).pw_name}")
-        lines += ["log_dest stderr", "log_type all", "connection_messages true"]
+        lines += ["log_dest stderr", "connection_messages true"]
+        lines += [f"log_type {kind}" for kind in self._log_types]
         self.config_path.write_text("\n".join(lines) + "\n" + self._body)
 
     def start(self, timeout_s: float = 10.0) -> None:
