@@ -284,8 +284,10 @@ def up_builtin(
     """Start the built-in simulator with ``count`` vehicles in one background process."""
     run_dir = run_dir if run_dir is not None else default_run_dir()
     starts = _check_starts(count, starts)
-    if not (math.isfinite(speed) and 0.1 <= speed <= 50.0):
-        raise LaunchError(f"speed factor {speed!r} is not in [0.1, 50]")
+    if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
+        raise LaunchError(
+            f"speed factor {speed!r} is not in [0.5, 50]: below 0.5 MAVSDK's 3 s heartbeat timeout drops the link"
+        )
     _refuse_if_running(run_dir)
     argv = [
         sys.executable, "-m", "sitl", "sim",
