@@ -286,7 +286,8 @@ def up_builtin(
     starts = _check_starts(count, starts)
     if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
         raise LaunchError(
-            f"speed factor {speed!r} is not in [0.5, 50]: below 0.5 MAVSDK's 3 s heartbeat timeout drops the link"
+            f"speed factor {speed!r} is not in [0.5, 50]"
+            " (below 0.5, MAVSDK's 3 s heartbeat timeout drops the link)"
         )
     _refuse_if_running(run_dir)
     argv = [

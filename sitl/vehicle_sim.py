@@ -207,7 +207,8 @@ class SimSwarm:
             raise ValueError("a swarm needs at least one vehicle")
         if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
             raise ValueError(
-                f"speed factor {speed!r} is not in [0.5, 50]: below 0.5 MAVSDK's 3 s heartbeat timeout drops the link"
+                f"speed factor {speed!r} is not in [0.5, 50]"
+                " (below 0.5, MAVSDK's 3 s heartbeat timeout drops the link)"
             )
         if not (math.isfinite(tick_hz) and 5.0 <= tick_hz <= 1000.0):
             raise ValueError(f"tick rate {tick_hz!r} Hz is not in [5, 1000]")
