@@ -160,7 +160,7 @@ class VehicleLink(abc.ABC):
     async def wait_ready(self, timeout_s: float) -> GeodeticFix:
         """Wait until the vehicle has a global position and a home position; returns home."""
         try:
-            await self._wait_for(
+            await self.wait_until(
                 lambda: (
                     self.health.global_position_ok
                     and self.health.home_position_ok
@@ -221,7 +221,7 @@ class VehicleLink(abc.ABC):
     async def wait_landed(self, timeout_s: float) -> None:
         """Wait until the vehicle is on the ground."""
         try:
-            await self._wait_for(
+            await self.wait_until(
                 lambda: not self.in_air and self.landed_state != "IN_AIR", timeout_s
             )
         except TimeoutError:
@@ -285,8 +285,10 @@ class VehicleLink(abc.ABC):
         for ev in self._waiters:
             ev.set()
 
-    async def _wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> None:
-        """Wait until ``predicate()`` holds; TimeoutError after ``timeout_s``."""
+    async def wait_until(self, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Wait until ``predicate()`` holds, re-checked after every telemetry update;
+        TimeoutError after ``timeout_s``. E.g. ``await link.wait_until(lambda: not link.armed, 5)``
+        """
         async with asyncio.timeout(timeout_s):
             while not predicate():
                 ev = asyncio.Event()

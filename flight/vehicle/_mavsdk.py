@@ -251,7 +251,7 @@ class MavsdkVehicle(VehicleLink):
             return p is not None and -p.down >= altitude_m - _TAKEOFF_MARGIN_M
 
         try:
-            await self._wait_for(reached, timeout_s)
+            await self.wait_until(reached, timeout_s)
         except TimeoutError:
             height = -self.position_ned.down if self.position_ned else float("nan")
             raise VehicleError(
@@ -274,7 +274,7 @@ class MavsdkVehicle(VehicleLink):
             self._expect_offboard(False)
             raise await self._refused("start offboard", exc) from exc
         try:
-            await self._wait_for(lambda: self.flight_mode == "OFFBOARD", 3.0)
+            await self.wait_until(lambda: self.flight_mode == "OFFBOARD", 3.0)
         except TimeoutError:
             self._expect_offboard(False)
             raise VehicleError(

@@ -162,7 +162,7 @@ class VirtualVehicle(VehicleLink):
             return p is not None and -p.down >= altitude_m - 0.3
 
         try:
-            await self._wait_for(reached, timeout_s)
+            await self.wait_until(reached, timeout_s)
         except TimeoutError:
             raise VehicleError(
                 f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"

@@ -117,7 +117,7 @@ async def test_offboard_velocity_moves_the_vehicle_the_commanded_way(flight: Fac
     assert mid.east_m - after.east_m > 3.0
     assert after.v_east < -1.0
     await link.hold()
-    await link._wait_for(lambda: link.flight_mode == "HOLD", 5.0)
+    await link.wait_until(lambda: link.flight_mode == "HOLD", 5.0)
     assert swarm.vehicles[0].truth().mode == "HOLD"
     assert link.failsafe is None  # asked for: not a failsafe
 
@@ -153,7 +153,7 @@ async def test_land_and_disarm(flight: Factory) -> None:
     swarm, link = await airborne(flight, 2.0)
     await link.land()
     await link.wait_landed(timeout_s=30.0)
-    await link._wait_for(lambda: not link.armed, 10.0)
+    await link.wait_until(lambda: not link.armed, 10.0)
     truth = swarm.vehicles[0].truth()
     assert not truth.armed
     assert truth.alt_amsl_m == pytest.approx(swarm.vehicles[0].spec.start.alt_amsl_m, abs=0.3)
