@@ -79,7 +79,7 @@ class MosquittoBroker:
         # Debug logging shows every PUBLISH (and every ACL denial, which tests look for);
         # at swarm rates it costs the broker more than forwarding does, so benchmarks turn
         # it off.
-        self._log_types = ["all"] if verbose else ["error", "warning", "notice"]
+        self._log_types = ["all"] if verbose else ["error", "warning", "notice", "information"]
         self.config_path = self.workdir / "mosquitto.conf"
         self.log_path = self.workdir / "mosquitto.log"
         self._process: subprocess.Popen[bytes] | None = None
@@ -117,12 +117,19 @@ class MosquittoBroker:
         self.config_path.write_text("\n".join(lines) + "\n" + self._body)
 
     def start(self, timeout_s: float = 10.0) -> None:
-        """Start Mosquitto and return once it accepts connections."""
+        """Start Mosquitto and return once it accepts connections.
+
+        The first start may move to another free port if the one probed was taken meanwhile;
+        every later start (after :meth:`stop` or :meth:`kill`) keeps the port, retrying while
+        the old socket is still being released.
+        """
         if self.running:
             raise RuntimeError(f"mosquitto is already running on port {self.port}")
         binary = mosquitto_binary()
-        for attempt in range(5):
+        attempts = 25
+        for attempt in range(attempts):
             self._write_config()
+            log_offset = self.log_path.stat().st_size if self.log_path.exists() else 0
             self._log_handle = self.log_path.open("ab")
             self._process = subprocess.Popen(
                 [binary, "-c", str(self.config_path)],
@@ -130,32 +137,43 @@ class MosquittoBroker:
                 stdout=self._log_handle,
                 stderr=subprocess.STDOUT,
             )
-            if self._wait_listening(timeout_s):
+            if self._wait_listening(timeout_s, log_offset):
+                # Clients know this port now: a later start (after stop or kill) must reuse it.
+                self._fixed_port = True
                 return
             self._reap()
-            in_use = "Address already in use" in self.log()
-            if in_use and not self._fixed_port and attempt < 4:
+            with self.log_path.open("rb") as handle:
+                handle.seek(log_offset)
+                in_use = b"Address already in use" in handle.read()
+            if not in_use or attempt == attempts - 1:
+                break
+            if self._fixed_port:
+                time.sleep(0.2)  # wait for whoever holds the port to let it go
+            else:
                 # Someone took the free port between our probe and Mosquitto's bind.
                 self.port = free_port(self.host)
-                continue
-            if in_use and attempt < 4:
-                time.sleep(0.2)
-                continue
-            break
         raise RuntimeError(
             f"mosquitto did not start on {self.host}:{self.port}; its log:\n{self.log()}"
         )
 
-    def _wait_listening(self, timeout_s: float) -> bool:
+    def _wait_listening(self, timeout_s: float, log_offset: int) -> bool:
+        # Mosquitto's own word that it listens, then a connection: a connection alone could
+        # be accepted by some other program that holds the port.
+        opened = f"listen socket on port {self.port}.".encode()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self._process is None or self._process.poll() is not None:
                 return False
-            try:
-                with socket.create_connection((self.host, self.port), timeout=0.2):
-                    return True
-            except OSError:
-                time.sleep(0.02)
+            with self.log_path.open("rb") as handle:
+                handle.seek(log_offset)
+                said_so = opened in handle.read()
+            if said_so:
+                try:
+                    with socket.create_connection((self.host, self.port), timeout=0.2):
+                        return True
+                except OSError:
+                    pass
+            time.sleep(0.02)
         return False
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -182,7 +200,6 @@ class MosquittoBroker:
     def restart(self, timeout_s: float = 10.0) -> None:
         """Stop (if running) and start again on the same port."""
         self.stop()
-        self._fixed_port = True
         self.start(timeout_s)
 
     def _signal(self, signum: signal.Signals, timeout_s: float) -> None:
