@@ -437,7 +437,6 @@ class VehicleModel:
             if abs(self._pos.d - self._takeoff_target_d) < 0.1 and abs(self._vel.d) < 0.2:
                 self._hold_point = target
                 self.mode = FlightMode.HOLD
-                self._say(6, "Takeoff detected")
             return v
         if self.mode == FlightMode.LAND:
             v = self._position_control(
@@ -551,6 +550,7 @@ class VehicleModel:
             if self.armed and height > 0.05:
                 self.landed_state = LandedState.TAKEOFF
                 self._landed_at = None
+                self._say(6, "Takeoff detected")
         elif height <= 0.01 and self._vel.d >= -0.01:
             self.landed_state = LandedState.ON_GROUND
             self._vel = Vec()

@@ -65,6 +65,7 @@ async def airborne(
     await link.wait_ready(timeout_s=10.0)
     await link.arm()
     await link.takeoff(height, timeout_s=20.0)
+    await link.wait_until(lambda: link.flight_mode == "HOLD", 10.0)  # takeoff complete
     return swarm, link
 
 
@@ -120,6 +121,33 @@ async def test_offboard_velocity_moves_the_vehicle_the_commanded_way(flight: Fac
     await link.wait_until(lambda: link.flight_mode == "HOLD", 5.0)
     assert swarm.vehicles[0].truth().mode == "HOLD"
     assert link.failsafe is None  # asked for: not a failsafe
+
+
+async def test_offboard_refused_by_the_vehicle_without_setpoints_accepted_with_them(
+    flight: Factory,
+) -> None:
+    swarm, link = await airborne(flight)
+    vehicle = swarm.vehicles[0]
+    # MAVSDK itself refuses to start offboard before a setpoint was set; to see the vehicle's
+    # own rule, let every setpoint get lost on the way so only the mode request arrives.
+    vehicle.drop_setpoints()
+    with pytest.raises(VehicleRefused, match="start offboard") as err:
+        await link.start_offboard()
+    assert "Offboard is currently not available" in str(err.value)
+    assert vehicle.truth().mode == "HOLD"
+    vehicle.drop_setpoints(False)
+    await link.start_offboard()
+    assert vehicle.truth().mode == "OFFBOARD"
+
+
+async def test_mavsdk_refuses_offboard_before_any_setpoint(flight: Factory) -> None:
+    from mavsdk.asyncio.plugins.offboard import OffboardError, OffboardResult
+
+    swarm, link = await airborne(flight)
+    with pytest.raises(OffboardError) as err:
+        await link._offboard.start()
+    assert err.value.result == OffboardResult.NO_SETPOINT_SET
+    assert swarm.vehicles[0].truth().mode == "HOLD"
 
 
 async def test_position_setpoint_is_flown(flight: Factory) -> None:
