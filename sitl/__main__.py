@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
         default=PX4_REMOTE_PORT_BASE,
         help="built-in: instance k sends to this+k (default 14540, as PX4)",
     )
+    status = sub.add_parser("status", help="list what `up` started and whether it still runs")
+    status.add_argument("--run-dir", type=Path, default=None)
     down = sub.add_parser("down", help="stop the vehicles `up` started")
     down.add_argument("--run-dir", type=Path, default=None)
     down.add_argument("--grace", type=float, default=10.0, help="seconds before SIGKILL")
@@ -78,6 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "up":
             return _up(args)
+        if args.command == "status":
+            return _status(args)
         return _down(args)
     except (launch.LaunchError, Px4NotFound, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -125,6 +129,22 @@ def _up(args: argparse.Namespace) -> int:
         + (f" --run-dir {args.run_dir}" if args.run_dir else "")
     )
     return 0
+
+
+def _status(args: argparse.Namespace) -> int:
+    state = launch.read_state(args.run_dir or launch.default_run_dir())
+    if state is None:
+        print("nothing running (no state file)")
+        return 1
+    print(f"{state.backend} swarm of {state.drones}:")
+    running = 0
+    for rec in state.processes:
+        alive = launch.process_start_ticks(rec.pid) == rec.start_ticks
+        running += alive
+        print(f"  {rec.role} (pid {rec.pid}): {'running' if alive else 'gone'}")
+    for ep in state.endpoints:
+        print(f"  drone {ep.sys_id}: {ep.url}")
+    return 0 if running == len(state.processes) else 1
 
 
 def _down(args: argparse.Namespace) -> int:

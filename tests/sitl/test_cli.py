@@ -52,12 +52,17 @@ def test_up_three_then_down_leaves_nothing_behind(tmp_path: Path) -> None:
     first = json.loads(truth.read_text().splitlines()[0])
     assert [v["sys_id"] for v in first["vehicles"]] == [1, 2, 3]
 
+    status = sitl("status", "--run-dir", str(tmp_path))
+    assert status.returncode == 0
+    assert f"simulator (pid {pids[0]}): running" in status.stdout
+
     down = sitl("down", "--run-dir", str(tmp_path))
     assert down.returncode == 0, down.stderr
     assert "stopped simulator" in down.stdout
     assert processes_with(marker) == []
     assert not (tmp_path / "sitl-state.json").exists()
     assert sitl("down", "--run-dir", str(tmp_path)).stdout.strip() == "nothing to stop"
+    assert sitl("status", "--run-dir", str(tmp_path)).returncode == 1
 
 
 def test_up_refuses_bad_input_clearly(tmp_path: Path) -> None:
