@@ -36,7 +36,7 @@ class BusStats:
     retained_replays: int = 0
     """Retained replays of a state already held, ignored without touching its age."""
     status_received: int = 0
-    """Online/offline markers accepted (including last wills)."""
+    """Online/offline markers accepted (including last wills) or cleared."""
     peers_left: int = 0
     """Peers removed by an empty retained payload (a clean ``close(leave=True)``)."""
     dropped_malformed: int = 0
@@ -48,6 +48,9 @@ class BusStats:
     dropped_stale_seq: int = 0
     callback_errors: int = 0
     """``on_state`` callbacks that raised (logged, and the message still counted received)."""
+    ignored: int = 0
+    """Harmless messages with no effect: our own previous run's retained messages and will,
+    empty payloads with nothing to clear."""
     own_echoes: int = 0
     """Our own messages coming back from the broker (ignored as peers; prove the link)."""
     duplicate_id_seen: int = 0
@@ -134,7 +137,9 @@ class PeerTable:
             self._drop(exc, topic)
             return
         if not payload:
-            if drone_id != self._own_id:
+            if drone_id == self._own_id:
+                self._stats.ignored += 1
+            else:
                 self._clear(drone_id, kind)
             return
         try:
@@ -204,6 +209,8 @@ class PeerTable:
                     message.session,
                     self._own_id,
                 )
+        else:
+            self._stats.ignored += 1
 
     def _state(self, message: StateMessage, *, retained: bool, now: float) -> None:
         record = self._records.setdefault(message.state.drone_id, _Record())
@@ -238,14 +245,14 @@ class PeerTable:
 
     def _clear(self, drone_id: int, kind: str) -> None:
         record = self._records.get(drone_id)
-        if record is None:
-            return
-        if kind == "state":
-            if record.state is not None:
-                self._stats.peers_left += 1
+        if kind == "state" and record is not None and record.state is not None:
+            self._stats.peers_left += 1
             del self._records[drone_id]
-        else:
+        elif kind == "status" and record is not None and record.status is not None:
+            self._stats.status_received += 1
             record.status = None
+        else:
+            self._stats.ignored += 1
 
     @staticmethod
     def _offline_by_status(record: _Record) -> bool:
