@@ -72,6 +72,8 @@ _log = logging.getLogger(__name__)
 
 OnArrival = Literal["hold", "land"]
 
+_POSITION_LOST_S = 3.0  # no position for this long while flying: the link is gone
+
 #: Margins the runner flies with at the least (the simulator's exact defaults are smaller):
 #: a hovering PX4 SIH vehicle wanders about +-0.25 m and its velocity estimate is noisy by
 #: about 0.3 m/s, and a peer's state is up to one control period plus the bus latency old.
@@ -536,6 +538,8 @@ class MissionRunner:
         if own is not None and phase != _Phase.GROUND:
             published_at = self._wall()
             await self.bus.publish(own)
+            # Let the bus's sender write it now, before this tick plans: peers get it sooner.
+            await asyncio.sleep(0)
         peers = self._planning_peers(now)
         cmd: Command | None = None
         sent: Vec3 | None = None
@@ -561,6 +565,11 @@ class MissionRunner:
 
     def _decide(self, own: DroneState | None, peers: list[Peer], now: float) -> Command:
         if own is None:
+            fix = self.vehicle.position
+            silent = math.inf if fix is None else now - fix.stamp
+            if silent > _POSITION_LOST_S:
+                self._fail(ExitCode.VEHICLE_ERROR, f"no position from the vehicle for "
+                           f"{silent:.1f} s: telemetry link lost?")  # fmt: skip
             self.hover_ticks += 1
             return Command(
                 (0.0, 0.0, 0.0),

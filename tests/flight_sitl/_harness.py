@@ -115,8 +115,11 @@ class Field:
     workdir: Path
     starts: Sequence[Vec3]
     pose: GeodeticPose = POSE
+    backend: str = "builtin"
+    """``builtin``: the simulator in this event loop; ``px4``: PX4 SITL from $PX4_DIR."""
     sim_params: dict[str, float] | None = None
     swarm: SimSwarm | None = None
+    _gcs: Any = None
     specs: list[InstanceSpec] = field(default_factory=list)
     samples: list[Sample] = field(default_factory=list)
     runners: dict[int, Runner] = field(default_factory=dict)
@@ -133,6 +136,8 @@ class Field:
         return float(CAMERA.height_above_ground(np.array(self.starts[k]))) + 0.0
 
     async def __aenter__(self) -> Field:
+        if self.backend == "px4":
+            return await self._enter_px4()
         ports = free_udp_ports(2 * len(self.starts))
         self.specs = [
             InstanceSpec(k, spawn, ports[2 * k], ports[2 * k + 1])
@@ -142,6 +147,55 @@ class Field:
         await self.swarm.start()
         self._recorder = asyncio.create_task(self._record())
         return self
+
+    async def _enter_px4(self) -> Field:
+        from flight._demo import _GcsRecorder
+        from sitl import launch, px4_local_port, px4_remote_port
+
+        n = len(self.starts)
+        spawns = self.spawn_points()
+        self.specs = [
+            InstanceSpec(k, spawns[k], px4_local_port(k), px4_remote_port(k)) for k in range(n)
+        ]
+        self._gcs = _GcsRecorder(self.workdir / "px4_gcs.jsonl", n)
+        self._gcs.start()
+        await asyncio.to_thread(
+            launch.up_px4, n, starts=spawns, run_dir=self.workdir / "px4", params=self.sim_params
+        )
+        self._recorder = asyncio.create_task(self._record_px4())
+        return self
+
+    async def _record_px4(self) -> None:
+        frame = self.frame
+        path = self.workdir / "px4_gcs.jsonl"
+        while True:
+            await asyncio.sleep(0.05)
+            try:
+                with path.open("rb") as handle:
+                    handle.seek(0, os.SEEK_END)
+                    handle.seek(max(0, handle.tell() - 8192))
+                    lines = handle.read().decode(errors="replace").splitlines()
+                sample = json.loads(lines[-2]) if len(lines) >= 2 else None
+            except (OSError, ValueError):
+                sample = None
+            if sample is None:
+                continue
+            vs = sorted(sample["vehicles"], key=lambda v: v["sys_id"])
+            self.samples.append(
+                Sample(
+                    time.monotonic(),
+                    np.array([frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs]),
+                    [v["mode"] for v in vs],
+                    [v["landed_state"] != "ON_GROUND" for v in vs],
+                    [v["armed"] for v in vs],
+                )
+            )
+
+    def ready(self) -> bool:
+        """Every vehicle is ready to arm."""
+        if self.swarm is not None:
+            return self.swarm.all_ready
+        return bool(self.samples)
 
     async def __aexit__(self, *exc: object) -> None:
         for r in self.runners.values():
@@ -154,6 +208,12 @@ class Field:
                 await self._recorder
         if self.swarm is not None:
             await self.swarm.stop()
+        if self.backend == "px4":
+            from sitl import launch
+
+            await asyncio.to_thread(launch.down, self.workdir / "px4")
+            if self._gcs is not None:
+                self._gcs.stop()
         if len(self.starts) > 1 and self.flying_samples():
             print(
                 f"\n{self.workdir.name}: smallest image clearance while flying "

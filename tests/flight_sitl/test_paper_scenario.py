@@ -29,10 +29,10 @@ def paper_drones(
 
 
 async def test_eight_drones_all_arrive_with_zero_overlap(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     drones = paper_drones(8, seed=0)
-    async with Field(mosquitto, tmp_path, [s for s, _ in drones]) as field:
+    async with Field(mosquitto, tmp_path, [s for s, _ in drones], backend=backend) as field:
         runners = [await field.start_runner(k + 1, d) for k, (_, d) in enumerate(drones)]
 
         def all_holding() -> bool:

@@ -24,9 +24,9 @@ DEST = (2.0, 5.0, 3.0)
 
 
 async def test_one_drone_reaches_its_destination_and_holds(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [START]) as field:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
         runner = await field.start_runner(1, DEST, "--hold-for", "2")
         code = await runner.wait(90)
         assert code == 0, runner.output()
@@ -47,9 +47,9 @@ async def test_one_drone_reaches_its_destination_and_holds(
 
 
 async def test_one_drone_lands_on_arrival_and_leaves_the_shared_picture(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [START]) as field:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
         runner = await field.start_runner(1, DEST, "--on-arrival", "land")
         code = await runner.wait(90)
         assert code == 0, runner.output()
@@ -79,11 +79,10 @@ async def _retained(broker: MosquittoBroker, topic: str) -> dict[str, bytes]:
 
 
 async def test_a_refused_destination_never_arms_the_vehicle(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [START]) as field:
-        await field.wait_until(lambda: field.swarm is not None and field.swarm.all_ready, 10,
-                               "vehicle ready")  # fmt: skip
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
+        await field.wait_until(field.ready, 60, "vehicle ready")
         behind = await field.start_runner(1, "0,-5,4")
         assert await behind.wait(30) == 2
         assert "behind the camera" in behind.output() and "-5" in behind.output()
@@ -99,9 +98,9 @@ async def test_a_refused_destination_never_arms_the_vehicle(
 
 
 async def test_an_unreachable_vehicle_gives_a_clear_error_within_the_timeout(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [START]) as field:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
         (nobody,) = free_udp_ports(1)
         t0 = time.monotonic()
         runner = await field.start_runner(
@@ -118,9 +117,9 @@ async def test_an_unreachable_vehicle_gives_a_clear_error_within_the_timeout(
 
 
 async def test_an_unreachable_broker_gives_a_clear_error_and_never_arms(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [START]) as field:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
         dead = free_port()
         runner = await field.start_runner(
             1, DEST, "--broker-timeout", "2", "--broker", f"mqtt://127.0.0.1:{dead}"

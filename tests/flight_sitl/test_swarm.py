@@ -24,9 +24,9 @@ FAR_START, FAR_DEST = (3.0, 6.0, 3.0), (-3.0, 6.0, 3.0)
 
 
 async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START]) as field:
+    async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
         near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1")
         far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
         assert await near.wait(120) == 0, near.output()
@@ -41,11 +41,11 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
 
 
 async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     starts = [(-2.5, 5.0, 2.0), (-2.5, 7.0, 4.0)]
     dests = [(2.5, 5.0, 2.0), (2.5, 7.0, 4.0)]
-    async with Field(mosquitto, tmp_path, starts) as field:
+    async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
         runners = [
             await field.start_runner(k + 1, dests[k], "--hold-for", "1", "--speed", "0.7")
             for k in range(2)
@@ -87,14 +87,14 @@ async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
 
 
 async def test_one_runner_killed_the_other_keeps_clear_of_its_last_position(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     # Drone 1 flies slowly across the image; drone 2 climbs slowly across drone 1's path and
     # its runner is killed on the way. Its vehicle stops (offboard loss, then HOLD) near its
     # last published position, and the broker publishes its last will.
     starts = [(-3.0, 5.0, 2.5), (0.2, 7.0, 1.5)]
     dests = [(3.0, 5.0, 2.5), (0.2, 7.0, 6.0)]
-    async with Field(mosquitto, tmp_path, starts) as field:
+    async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
         survivor = await field.start_runner(1, dests[0], "--hold-for", "1", "--speed", "0.4")
         victim = await field.start_runner(2, dests[1], "--speed", "0.3")
         await field.wait_until(
@@ -118,9 +118,9 @@ async def test_one_runner_killed_the_other_keeps_clear_of_its_last_position(
 
 
 async def test_malformed_mqtt_payloads_are_dropped_and_counted(
-    mosquitto: MosquittoBroker, tmp_path: Path
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [(0.0, 5.0, 2.0)]) as field:
+    async with Field(mosquitto, tmp_path, [(0.0, 5.0, 2.0)], backend=backend) as field:
         runner = await field.start_runner(1, (2.0, 5.0, 3.0), "--hold-for", "1")
         await field.wait_until(
             lambda: bool(field.samples) and field.samples[-1].modes[0] == "OFFBOARD",

@@ -16,9 +16,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("rate_hz", [20.0, 40.0])
 async def test_setpoints_arrive_at_the_requested_rate(
-    mosquitto: MosquittoBroker, tmp_path: Path, rate_hz: float
+    mosquitto: MosquittoBroker, tmp_path: Path, rate_hz: float, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [(-2.5, 5.0, 2.0)]) as field:
+    async with Field(mosquitto, tmp_path, [(-2.5, 5.0, 2.0)], backend=backend) as field:
         spec = field.specs[0]
         tap = await MavlinkTap.open(spec.remote_port, ("127.0.0.1", spec.local_port))
         try:
