@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import time
 from pathlib import Path
 
@@ -131,3 +132,39 @@ async def test_an_unreachable_broker_gives_a_clear_error_and_never_arms(
         summary = runner.summary()
         assert summary["exit_code"] == 4
         json.dumps(summary)
+
+
+async def test_stopped_before_arrival_leaves_offboard_into_hold(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
+        runner = await field.start_runner(1, (-2.0, 5.0, 3.0), "--speed", "0.3")
+        await field.wait_until(
+            lambda: any(t["phase"] == "fly" for t in runner.ticks()[-3:]), 60, "flying"
+        )
+        await asyncio.sleep(1.0)
+        runner.signal(signal.SIGTERM)
+        assert await runner.wait(30) == 7, runner.output()
+        assert "stopped before reaching its destination" in runner.output()
+        assert "holding" in runner.output()
+        await asyncio.sleep(0.5)
+        assert field.samples[-1].modes[0] == "HOLD" and field.samples[-1].in_air[0]
+        assert distance(field.position(1), (-2.0, 5.0, 3.0)) > 1.0
+
+
+async def test_a_failsafe_taking_over_ends_the_mission_with_its_own_code(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    # Fault injection needs the built-in simulator: its link starts losing every setpoint, so
+    # the vehicle's offboard-loss failsafe (COM_OF_LOSS_T) puts it in HOLD.
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        runner = await field.start_runner(1, (-2.0, 5.0, 3.0), "--speed", "0.3")
+        await field.wait_until(
+            lambda: bool(field.samples) and field.samples[-1].modes[0] == "OFFBOARD", 60,
+            "offboard",
+        )  # fmt: skip
+        assert field.swarm is not None
+        field.swarm.vehicle(1).drop_setpoints()
+        assert await runner.wait(30) == 6, runner.output()
+        assert "left OFFBOARD by itself" in runner.output()
+        assert field.samples[-1].modes[0] == "HOLD"
