@@ -256,6 +256,11 @@ def wait_ready(
 # -- up ----------------------------------------------------------------------------------------
 
 
+def _shares_port(k: int, count: int) -> bool:
+    """Instance k sends to the port shared from instance 9 on, with others listening there."""
+    return k >= 10 or (k == 9 and count > 10)
+
+
 def _check_starts(count: int, starts: Sequence[Geodetic] | None) -> list[Geodetic]:
     if not 1 <= count <= 64:
         raise LaunchError(f"drone count {count} is not in [1, 64]")
@@ -310,7 +315,7 @@ def up_builtin(
     for k in range(count):
         remote = remote_port_base + k if k < 10 else remote_port_base + 9
         url = (
-            f"udpin://0.0.0.0:{remote}" if k < 10
+            f"udpin://0.0.0.0:{remote}" if not _shares_port(k, count)
             else f"udpout://127.0.0.1:{local_port_base + k}"
         )  # fmt: skip
         endpoints.append(Endpoint(k + 1, url, remote))
@@ -370,7 +375,7 @@ def up_px4(
             _write_state(run_dir, state)  # after each start: a crash here still leaves a record
             remote = remote_port_base + k if k < 10 else remote_port_base + 9
             url = (
-                f"udpin://0.0.0.0:{remote}" if k < 10
+                f"udpin://0.0.0.0:{remote}" if not _shares_port(k, count)
                 else f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
             )  # fmt: skip
             endpoints.append(Endpoint(k + 1, url, remote))

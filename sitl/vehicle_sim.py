@@ -51,9 +51,13 @@ def px4_remote_port(k: int) -> int:
     return PX4_REMOTE_PORT_BASE + k if k < 10 else PX4_SHARED_REMOTE_PORT
 
 
-def client_url(k: int) -> str:
-    """The MAVSDK connection URL that reaches instance k, as with PX4 SITL."""
-    if k < 10:
+def client_url(k: int, count: int | None = None) -> str:
+    """The MAVSDK connection URL that reaches instance k of ``count``, as with PX4 SITL.
+
+    Instance 9 sends to 14549 like every instance from 10 on, so in a swarm of more than 10 it
+    is reached by ``udpout`` too: a client listening on the shared port would hear them all.
+    """
+    if k < 9 or (k == 9 and (count is None or count <= 10)):
         return f"udpin://0.0.0.0:{px4_remote_port(k)}"
     return f"udpout://127.0.0.1:{px4_local_port(k)}"
 

@@ -20,16 +20,21 @@ PX4_REMOTE_PORT_BASE = 14540
 PX4_LOCAL_PORT_BASE = 14580
 
 
-def default_connection_url(drone_id: int) -> str:
+def default_connection_url(drone_id: int, swarm_size: int | None = None) -> str:
     """The MAVSDK URL that reaches drone N, numbered from 1 like PX4 SITL instance N-1.
 
     ``udpin://0.0.0.0:<14540+N-1>`` for drones 1 to 10. From the 11th on, PX4 sends every
     instance to 14549, so there the link must send first: ``udpout://127.0.0.1:<14580+N-1>``.
+    Drone 10 also sends to 14549, so in a swarm of more than 10 (``swarm_size``) it shares that
+    port with the 11th and later and is reached by ``udpout`` too.
     """
     if not isinstance(drone_id, int) or not 1 <= drone_id <= 250:
         raise ValueError(f"drone id {drone_id!r} is not an integer in [1, 250]")
+    if swarm_size is not None and (not isinstance(swarm_size, int) or swarm_size < drone_id):
+        raise ValueError(f"swarm size {swarm_size!r} is not an integer >= drone id {drone_id}")
     k = drone_id - 1
-    if k < 10:
+    shared = k >= 10 or (k == 9 and swarm_size is not None and swarm_size > 10)
+    if not shared:
         return f"udpin://0.0.0.0:{PX4_REMOTE_PORT_BASE + k}"
     return f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
 

@@ -78,25 +78,47 @@ class MavsdkVehicle(VehicleLink):
                 else ""
             )
             raise VehicleError(f"cannot open the vehicle link {self.url} ({exc}){hint}") from exc
-        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if self.system_id is None:
+            system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+            seen: list[int] = []
+        else:
+            # Several vehicles may send to one port (PX4 sends instances 9 and up all to
+            # 14549): wait for ours, not for whichever speaks first.
+            system, seen = await self._find_system(self.system_id, timeout_s)
         if system is None:
             await self._destroy()
+            if seen:
+                raise VehicleError(
+                    f"the vehicles on {self.url} are MAVLink system(s)"
+                    f" {', '.join(map(str, sorted(seen)))}, not {self.system_id} as expected:"
+                    " wrong port?"
+                )
             raise VehicleNotFound(
                 f"no vehicle found on {self.url} within {timeout_s:g} s (no autopilot heartbeat):"
                 " is the vehicle powered, and the link and port right?"
             )
         found_id = await system.get_system_id()
-        if self.system_id is not None and found_id != self.system_id:
-            await self._destroy()
-            raise VehicleError(
-                f"the vehicle on {self.url} is MAVLink system {found_id},"
-                f" not {self.system_id} as expected: wrong port?"
-            )
         self.system_id = found_id
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
         self._start_streams()
+
+    async def _find_system(self, want: int, timeout_s: float) -> tuple[Any, list[int]]:
+        seen: set[int] = set()
+        try:
+            async with asyncio.timeout(timeout_s):
+                while True:
+                    for system in await self._mavsdk.get_systems():
+                        if not await system.has_autopilot():
+                            continue
+                        sid = await system.get_system_id()
+                        if sid == want:
+                            return system, sorted(seen)
+                        seen.add(sid)
+                    await asyncio.sleep(0.1)
+        except TimeoutError:
+            return None, sorted(seen)
 
     def _start_streams(self) -> None:
         tel = self._telemetry

@@ -253,7 +253,7 @@ async def test_wrong_system_on_the_port_is_an_error(flight: Factory) -> None:
     swarm, _ = await flight()
     # A second client reaches the same vehicle the way PX4 allows: sending to its port.
     link = MavsdkVehicle(f"udpout://127.0.0.1:{swarm.vehicles[0].spec.local_port}", system_id=7)
-    with pytest.raises(VehicleError, match="system 1, not 7"):
+    with pytest.raises(VehicleError, match=r"system\(s\) 1, not 7"):
         await link.connect(timeout_s=5.0)
     await link.close()
 
@@ -289,3 +289,36 @@ async def test_instances_from_ten_on_share_a_port_and_are_reached_by_udpout() ->
         await swarm.stop()
     assert client_url(10) == "udpout://127.0.0.1:14590"
     assert client_url(9) == "udpin://0.0.0.0:14549"
+
+
+async def test_a_link_picks_its_own_vehicle_among_several_on_one_port() -> None:
+    # Instances 9, 10 and 11 all send to the same port (PX4: 14549).
+    local, remote = free_port_block(12), free_port_block(10)
+    specs = build_specs(3, first_instance=9, local_port_base=local, remote_port_base=remote)
+    assert {s.remote_port for s in specs} == {remote + 9}
+    swarm = await started_swarm(specs, speed=SPEED, ready_delay_s=0.5)
+    shared = f"udpin://127.0.0.1:{remote + 9}"
+    try:
+        link = MavsdkVehicle(shared, system_id=11)
+        await link.connect(timeout_s=10.0)
+        try:
+            assert link.system_id == 11
+            await link.wait_ready(10.0)
+            assert link.home is not None
+            assert link.home.lon_deg == pytest.approx(specs[1].start.lon_deg, abs=1e-7)
+        finally:
+            await link.close()
+        stranger = MavsdkVehicle(shared, system_id=7)
+        with pytest.raises(VehicleError, match=r"system\(s\) 10, 11, 12, not 7"):
+            await stranger.connect(timeout_s=3.0)
+        await stranger.close()
+    finally:
+        await swarm.stop()
+
+
+def test_drone_ten_of_a_larger_swarm_is_reached_by_udpout() -> None:
+    assert default_connection_url(10, swarm_size=10) == "udpin://0.0.0.0:14549"
+    assert default_connection_url(10, swarm_size=12) == "udpout://127.0.0.1:14589"
+    assert client_url(9, 12) == "udpout://127.0.0.1:14589"
+    with pytest.raises(ValueError, match="swarm size 5"):
+        default_connection_url(10, swarm_size=5)
