@@ -346,6 +346,7 @@ class Camera:
         whole image disk inside the image, the minimum size in pixels of the physical form,
         and above the ground.
         """
+        check_drone_radius(drone_radius_m)
         p = np.asarray(position, dtype=np.float64).reshape(-1)
         shown = ", ".join(f"{c:g}" for c in p)
         if p.shape != (3,):
@@ -398,6 +399,19 @@ class Camera:
         return Detectability(not reasons, tuple(reasons))
 
 
+def check_drone_radius(drone_radius_m: float) -> float:
+    """d_r must be a finite number > 0 (the drone's sphere radius in metres)."""
+    if isinstance(drone_radius_m, bool) or not (
+        isinstance(drone_radius_m, int | float)
+        and math.isfinite(drone_radius_m)
+        and drone_radius_m > 0
+    ):
+        raise CameraModelError(
+            f"drone_radius_m (d_r) must be a finite number of metres > 0, got {drone_radius_m!r}"
+        )
+    return float(drone_radius_m)
+
+
 def image_radius(
     positions: FloatArray, drone_radius_m: float, model: SilhouetteModel = "bounding"
 ) -> FloatArray:
@@ -407,6 +421,7 @@ def image_radius(
     ``"bounding"``: ``d_r / (y cos(theta + alpha))``, the smallest disk centred on the projected
     centre that contains the sphere's exact silhouette (see the module docstring).
     """
+    check_drone_radius(drone_radius_m)
     y = positions[..., 1]
     if model == "paper":
         return np.asarray(drone_radius_m / y, dtype=np.float64)

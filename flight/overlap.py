@@ -27,8 +27,22 @@ BoolArray = npt.NDArray[np.bool_]
 def image_disks(
     positions: npt.ArrayLike, drone_radius_m: float, model: SilhouetteModel = "bounding"
 ) -> tuple[FloatArray, FloatArray]:
-    """Normalised image centres (N, 2) and radii (N,) of N drones at ``positions`` (N, 3)."""
+    """Normalised image centres (N, 2) and radii (N,) of N drones at ``positions`` (N, 3).
+
+    Raises ValueError for a position that is not finite or not in front of the camera: such a
+    drone has no image, and calling it "clear" would be a lie.
+    """
     p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions must be an (N, 3) array of x, y, z, got shape {p.shape}")
+    bad = ~np.isfinite(p).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"drone {k} position {tuple(p[k])} is not finite (nan or inf)")
+    behind = p[:, 1] <= 0
+    if behind.any():
+        k = int(np.argmax(behind))
+        raise ValueError(f"drone {k} position {tuple(p[k])} is behind the camera (y must be > 0)")
     return p[:, [0, 2]] / p[:, 1:2], image_radius(p, drone_radius_m, model)
 
 

@@ -24,11 +24,17 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   one of them moves first and the other sees it move.
 * **Drones that start overlapping**: the nearer moves straight apart in its x-z plane, the
   farther holds; the command's reason says so (``Rule.STARTUP_OVERLAP``).
-* **Destination blocked**: a destination inside the no-entry area of a peer that stays put
-  (arrived, holding or offline) is reported with that opponent (``Rule.DESTINATION_BLOCKED``);
-  the drone holds clear of the opponent instead of circling it, and resumes when it leaves.
+* **Destination blocked**: a destination inside the no-entry area of a peer that stays put is
+  reported with that opponent (``Rule.DESTINATION_BLOCKED``); the drone holds clear of the
+  opponent instead of circling it, and resumes when it leaves. If the opponent has arrived (or
+  is offline) it will never leave, and the simulator reports the drone as blocked, not
+  deadlocked. Two drones that hold on each other's destinations would wait forever: the one
+  with the higher id, or one whose own blocker never leaves, makes way (``Rule.MAKE_WAY``),
+  moving off the other's destination so that it can arrive.
+* **A state that is not finite** (own or a peer's): the drone holds (``Rule.INVALID_STATE``).
 * **Detectable range and field of view**: no command leads the drone, within the horizon, to a
-  position that is not detectable (``Camera.detectable_mask``) when it is detectable now.
+  position that is not detectable (``Camera.detectable_mask``) when it is detectable now; to
+  get round the near limit of the range the drone may also change its depth.
 * **Stale peers** (state older than ``stale_after_s``): their area is widened by the distance
   they could have flown since, and the drone waits rather than moves toward them.
 
@@ -70,6 +76,8 @@ class Rule(enum.StrEnum):
     STALE_PEER = "peer state stale: wait"
     STARTUP_OVERLAP = "start-up overlap: resolve"
     DESTINATION_BLOCKED = "destination blocked"
+    MAKE_WAY = "make way for a blocked drone"
+    INVALID_STATE = "state not finite: hold"
     DETECTABLE_RANGE = "keep inside detectable range"
     NO_FREE_DIRECTION = "no free direction: hold"
     ESCAPE = "escape a closing opponent"
@@ -142,9 +150,18 @@ class PlannerParams:
             "control_period_s",
         ):
             positive(name)
-        for name in ("margin_px", "position_uncertainty_m", "tie_epsilon_m"):
+        for name in (
+            "margin_px",
+            "position_uncertainty_m",
+            "tie_epsilon_m",
+            "min_detour_speed_fraction",
+        ):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not (math.isfinite(v) and v >= 0)
+            ):
                 raise PlannerConfigError(f"{name} must be a finite number >= 0, got {v!r}")
         if not (isinstance(self.horizon_samples, int) and 1 <= self.horizon_samples <= 64):
             raise PlannerConfigError(
@@ -192,6 +209,9 @@ class _Swarm:
     offline: npt.NDArray[np.bool_]  # (N,)
     age: FloatArray  # (N,) age of the state as the planning drone sees it
     ignore: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))  # landed
+    arrived: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    holding: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
 
 
 def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
@@ -205,7 +225,19 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     stationary = np.array([m in _STATIONARY_MODES for m in modes], dtype=bool) | offline
     vel = np.where(stationary[:, None], 0.0, vel)
     ignore = np.array([m == Mode.LANDED for m in modes], dtype=bool)
-    return _Swarm(ids, pos, vel, dest, stationary, offline, np.asarray(ages, np.float64), ignore)
+    arrived = np.array([m == Mode.ARRIVED for m in modes], dtype=bool)
+    holding = np.array([m == Mode.HOLD for m in modes], dtype=bool)
+    age = np.asarray(ages, np.float64)
+    # A state that is not finite cannot be placed: it is parked far behind the camera, out of
+    # every test, and every drone that sees it holds (safety first, see _plan_rows).
+    invalid = ~(np.isfinite(pos).all(1) & np.isfinite(vel).all(1) & np.isfinite(dest).all(1))
+    invalid |= ~np.isfinite(age)
+    if invalid.any():
+        pos = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), pos)
+        dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
+        vel = np.where(invalid[:, None], 0.0, vel)
+        age = np.where(invalid, 0.0, age)
+    return _Swarm(ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid)
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -388,7 +420,23 @@ def _plan_rows(
     # New memory: 0 reset, 1 keep with wait_started set, 2 keep (wait cleared), 3 detour.
     mem_kind = np.zeros(n_rows, dtype=np.int64)
 
+    make_way_from = np.full((n_rows, 3), np.nan)
+    opp_override = np.full(n_rows, -1, dtype=np.int64)
+
+    # 0. A state that is not finite, own or a peer's: hold (parked out of every other test).
+    if swarm.invalid.any():
+        bad_cols = np.nonzero(swarm.invalid & ~swarm.ignore)[0]
+        bad_ids = swarm.ids[bad_cols]
+        for k, row in enumerate(rows.tolist()):
+            others_bad = bad_ids[bad_cols != row]
+            if swarm.invalid[row] or others_bad.size:
+                mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.INVALID_STATE]
+                opp_override[k] = -1 if swarm.invalid[row] else int(others_bad.min())
+                detail[k] = "own state" if swarm.invalid[row] else "a peer's state"
+                mem_kind[k] = 2
+
     # 1. Drones whose images touch now (start-up overlap, or closer than the margin).
+    overlap_now &= mode < 0
     if overlap_now.any():
         deepest = _lexmin_per_row(ov_pair, g_now, p_ids, pr, n_rows)
         holds = any_per_row(ov_pair & nearer_pair)
@@ -433,12 +481,31 @@ def _plan_rows(
         near_dest = dist < 4 * (params.drone_radius_m + base_r) + 0.5
         blocked = todo & (blocker >= 0) & ((opp_all == blocker) | near_dest)
         # opp_all == blocker compares pair indices: both are pairs of the same row.
-        mode[blocked], rule[blocked] = _M[Mode.HOLD], _R[Rule.DESTINATION_BLOCKED]
-        opp_pair[blocked] = blocker[blocked]
-        mem_kind[blocked] = 2
-        for k in np.nonzero(blocked)[0]:
+        # Make way: a blocked drone that sits on the destination of a holding peer moves off
+        # it when its own blocker will never leave (arrived or offline), or when the two
+        # block each other and the peer has the lower id: one gives way, the other gets home.
+        sits = live & swarm.holding[pc]
+        g_sit = np.full(pr.size, np.inf)
+        if sits.any():
+            g_sit[sits] = _gap(
+                swarm.dest[pc[sits]], own[pr[sits]], peer_r[pc[sits]], base_r, params, margin
+            )
+        target = _lexmin_per_row(sits & (g_sit <= 0.0), g_sit, p_ids, pr, n_rows)
+        b_col = pc[np.maximum(blocker, 0)] if pc.size else np.zeros(n_rows, dtype=np.intp)
+        genuine = (blocker >= 0) & (swarm.arrived[b_col] | swarm.offline[b_col])
+        t_ids = np.where(target >= 0, p_ids[np.maximum(target, 0)] if pc.size else -1, -1)
+        make_way = blocked & (target >= 0) & (genuine | (t_ids < own_ids))
+        rule[make_way], opp_pair[make_way] = _R[Rule.MAKE_WAY], target[make_way]
+        if make_way.any():
+            make_way_from[make_way] = swarm.dest[pc[target[make_way]]]
+        held = blocked & ~make_way
+        mode[held], rule[held] = _M[Mode.HOLD], _R[Rule.DESTINATION_BLOCKED]
+        opp_pair[held] = blocker[held]
+        mem_kind[held] = 2
+        for k in np.nonzero(held)[0]:
             detail[k] = "destination lies in its no-entry area"
-        todo &= ~blocked
+        todo &= ~held
+        todo &= ~make_way
 
         yield_pair = conf_pair & ((nearer_pair & moving_pair) | stale_pair)
         soon_pair = first_k * dt_sample <= params.wait_horizon_s + 1e-12
@@ -479,10 +546,11 @@ def _plan_rows(
             detail[k] = "the nearer drone detours ahead"
         r_range = rest & (around < 0) & ~range_ok
         rule[r_range], opp_pair[r_range] = _R[Rule.DETECTABLE_RANGE], opp_all[r_range]
-        detour_rows = todo & (mode < 0)
+        detour_rows = (todo & (mode < 0)) | make_way
 
     # 5. Detours, all at once.
     side_out = np.zeros(n_rows, dtype=np.int64)
+    forced_out = rule == _R[Rule.WAIT_TIMEOUT]  # before a detour may turn it into HOLD/ESCAPE
     if detour_rows.any():
         _detour_batch(
             np.nonzero(detour_rows)[0],
@@ -509,11 +577,15 @@ def _plan_rows(
             detectable_now,
             w_peer,
             rho_peer,
+            make_way_from,
         )
 
     results: list[tuple[Command, PlannerMemory]] = []
     for k in range(n_rows):
-        opponent = int(p_ids[opp_pair[k]]) if opp_pair[k] >= 0 else None
+        if opp_override[k] >= 0:
+            opponent: int | None = int(opp_override[k])
+        else:
+            opponent = int(p_ids[opp_pair[k]]) if opp_pair[k] >= 0 else None
         r = _RULES[rule[k]]
         reason = (
             _PLAIN_REASONS[r]
@@ -532,15 +604,15 @@ def _plan_rows(
         elif kind == 2:
             new_memory = replace(memory, wait_started=None)
         elif kind == 3:  # a detour with a free direction
-            new_memory = PlannerMemory(None, r == Rule.WAIT_TIMEOUT, int(side_out[k]), opponent)
+            new_memory = PlannerMemory(None, bool(forced_out[k]), int(side_out[k]), opponent)
         elif kind == 4:  # nowhere free: hover
             new_memory = replace(
                 memory,
-                forced_detour=r == Rule.WAIT_TIMEOUT,
+                forced_detour=bool(forced_out[k]),
                 wait_started=memory.wait_started or None,
             )
         else:  # escape
-            new_memory = replace(memory, forced_detour=r == Rule.WAIT_TIMEOUT)
+            new_memory = replace(memory, forced_detour=bool(forced_out[k]))
         results.append((command, new_memory))
     return results
 
@@ -625,6 +697,7 @@ def _detour_batch(
     detectable_now: npt.NDArray[np.bool_],
     w_peer: FloatArray,
     rho_peer: FloatArray,
+    make_way_from: FloatArray,
 ) -> None:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
 
@@ -657,6 +730,14 @@ def _detour_batch(
     base = np.where(
         goal_ok, np.arctan2(to_goal[:, 1], to_goal[:, 0]), np.where(has_opp, away_angle, 0.0)
     )
+    # Making way: away from the image of the destination being freed.
+    mw = np.isfinite(make_way_from[drows, 0])
+    if mw.any():
+        fr = make_way_from[drows[mw]]
+        off = w[mw] - fr[:, [0, 2]] / np.maximum(fr[:, 1], 1e-6)[:, None]
+        base[mw] = np.where(
+            np.hypot(off[:, 0], off[:, 1]) > 1e-9, np.arctan2(off[:, 1], off[:, 0]), 0.0
+        )
     n_dir = params.detour_directions
     ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
     # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
@@ -672,8 +753,11 @@ def _detour_batch(
     s_img = np.hypot(*((v_straight[drows][:, [0, 2]] - w * v_y[:, None]) / y[:, None]).T)
     img_speed = np.maximum(s_img, params.min_detour_speed_fraction * speed / y)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (D, A, 2)
+    # Keeping the depth motion around no-entry areas (the paper); to stay detectable the drone
+    # may also move away from or toward the camera.
+    depth = params.min_detour_speed_fraction * speed
     cands = []
-    for vy in (v_y, np.zeros(nd)):
+    for vy in (v_y, np.zeros(nd), np.full(nd, depth), np.full(nd, -depth)):
         v_xz = (y * img_speed)[:, None, None] * dirs + w[:, None, :] * vy[:, None, None]
         c = np.stack([v_xz[..., 0], np.broadcast_to(vy[:, None], v_xz.shape[:2]), v_xz[..., 1]], -1)
         s = np.sqrt((c * c).sum(-1))
@@ -683,13 +767,15 @@ def _detour_batch(
     valid = np.concatenate(
         [tangent_ok[:, None], tangent_ok[:, None], np.ones((nd, n_dir), bool)], 1
     )
-    valid = np.concatenate([valid, valid], axis=1)
+    for_range = (rule[drows] == _R[Rule.DETECTABLE_RANGE])[:, None]
+    valid = np.concatenate([valid, valid, valid & for_range, valid & for_range], axis=1)
     # Cost: turn away from the goal direction, a penalty for leaving the committed side, and a
     # little for dropping the depth motion.
-    all_angles = np.concatenate([angles, angles], axis=1)
+    all_angles = np.concatenate([angles] * 4, axis=1)
     dev = np.angle(np.exp(1j * (all_angles - base[:, None])))
     side = np.sign(dev)
-    cost = np.abs(dev) + 0.05 * (np.arange(n_c) >= n_a)[None, :]
+    group = np.arange(n_c) // n_a
+    cost = np.abs(dev) + 0.05 * (group >= 1)[None, :] + 0.1 * (group >= 2)[None, :]
     mem_side = np.array([memories[k].detour_side for k in drows], dtype=np.int64)
     mem_opp = np.array(
         [-1 if memories[k].detour_opponent is None else memories[k].detour_opponent for k in drows],
@@ -710,7 +796,10 @@ def _detour_batch(
     inside = np.ones((nd, n_c), dtype=bool)
     ranked = np.argsort(cost, axis=1, kind="stable")
     chosen = np.full(nd, -1, dtype=np.int64)
-    for lo, hi in ((0, 8), (8, 24), (24, n_c)):
+    n_finite = int(np.isfinite(cost).sum(1).max())
+    for lo, hi in ((0, 8), (8, 24), (24, n_finite)):
+        if lo >= hi:
+            break
         pending = np.nonzero(chosen < 0)[0]
         if pending.size == 0:
             break
@@ -818,6 +907,7 @@ def plan_step(
     own clock, used only for the wait timeout. Returns the command and the memory to pass
     to the next step.
     """
+    params.validate()
     states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
     ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
     swarm = _swarm_from(states, ages)
@@ -836,5 +926,6 @@ def plan_swarm(
 
     Gives exactly what :func:`plan_step` gives each drone with the others as its peers.
     """
+    params.validate()
     swarm = _swarm_from(states, ages if ages is not None else [0.0] * len(states))
     return _plan_rows(np.arange(len(states)), swarm, memories, camera, params, now)

@@ -118,6 +118,10 @@ class GeodeticPose:
 DEFAULT_GEODETIC = GeodeticPose(lat_deg=35.6833, lon_deg=139.4833, alt_amsl_m=60.0, heading_deg=0.0)
 
 
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True, slots=True)
 class SimSettings:
     dt_s: float = 0.05
@@ -128,6 +132,17 @@ class SimSettings:
     allow_start_overlap: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("dt_s", "max_time_s", "position_noise_m"):
+            if not _is_number(getattr(self, name)):
+                raise ScenarioError(f"sim.{name} must be a number, got {getattr(self, name)!r}")
+        if self.accel_limit_mps2 is not None and not _is_number(self.accel_limit_mps2):
+            raise ScenarioError(
+                f"sim.accel_limit_mps2 must be a number, got {self.accel_limit_mps2!r}"
+            )
+        if not isinstance(self.allow_start_overlap, bool):
+            raise ScenarioError(
+                f"sim.allow_start_overlap must be true or false, got {self.allow_start_overlap!r}"
+            )
         if not (math.isfinite(self.dt_s) and 0 < self.dt_s <= 1):
             raise ScenarioError(f"sim.dt_s must be in (0, 1] s, got {self.dt_s!r}")
         if not (math.isfinite(self.max_time_s) and self.max_time_s > 0):

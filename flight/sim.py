@@ -148,15 +148,9 @@ def simulate_run(
             mode_log.append(list(modes))
             overlap_log.append(ov)
             times.append(t)
-        if arrived.all():
+        if (arrived | _genuinely_blocked(cmds, modes, ids)).all():
             break
-    blocked = (
-        np.array(
-            [c.reason.rule == Rule.DESTINATION_BLOCKED for c in last_cmds] or [False] * n,
-            dtype=bool,
-        )
-        & ~arrived
-    )
+    blocked = _genuinely_blocked(last_cmds, modes, ids) & ~arrived
     # Against the straight line to where the drone actually stopped: a drone that arrives
     # stops within the arrival tolerance of its destination, on whichever side it came from.
     straight = np.linalg.norm(pos - np.array([d.start for d in drones]), axis=1)
@@ -182,6 +176,18 @@ def simulate_run(
         wall_seconds=time.perf_counter() - wall0,
         last_reasons=[c.reason for c in last_cmds],
     )
+
+
+def _genuinely_blocked(cmds: list[Command], modes: list[Mode], ids: list[int]) -> np.ndarray:
+    """Drones holding because their destination lies in the no-entry area of a drone that has
+    arrived and will stay: reported as blocked, not as a deadlock. A drone held up by one that
+    is only holding or waiting is not blocked: if the run ends that way, it is a deadlock."""
+    index = {i: k for k, i in enumerate(ids)}
+    out = np.zeros(len(ids), dtype=bool)
+    for k, c in enumerate(cmds):
+        if c.reason.rule == Rule.DESTINATION_BLOCKED and c.reason.opponent in index:
+            out[k] = modes[index[c.reason.opponent]] == Mode.ARRIVED
+    return out
 
 
 def _with_period(params, dt):  # type: ignore[no-untyped-def]

@@ -219,6 +219,21 @@ def _plan_one(
     if dest_blocked is not None and (
         opponent == dest_blocked or dist < 4 * (params.drone_radius_m + base_r) + 0.5
     ):
+        b_col = cols[swarm.ids[cols] == dest_blocked][0]
+        genuine = bool(swarm.arrived[b_col] or swarm.offline[b_col])
+        sits = cols[swarm.holding[cols]]
+        if sits.size:
+            g = _gap(swarm.dest[sits], p[None, :], peer_r[sits], base_r, params, margin)
+            if (g <= 0).any():
+                on = sits[g <= 0]
+                g_on = g[g <= 0]
+                t_col = on[_first_by_time_then_id(g_on, swarm.ids[on])]
+                t_id = int(swarm.ids[t_col])
+                if genuine or t_id < own_id:
+                    t_j = int(np.nonzero(cols == t_col)[0][0])
+                    return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths,
+                                   peer_r, t, margin, base_r, camera, params, Rule.MAKE_WAY,
+                                   t_id, t_j, detectable_now, make_way_from=swarm.dest[t_col])
         return (
             Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
                                             "destination lies in its no-entry area")),
@@ -302,6 +317,7 @@ def _detour(
     swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
     t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
     rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
+    make_way_from: FloatArray | None = None,
 ) -> tuple[Command, PlannerMemory]:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
 
@@ -323,6 +339,9 @@ def _detour(
         base_angle = math.atan2(away[2], away[0])
     else:
         base_angle = 0.0
+    if make_way_from is not None:
+        off = w - make_way_from[[0, 2]] / max(float(make_way_from[1]), 1e-6)
+        base_angle = math.atan2(off[1], off[0]) if math.hypot(off[0], off[1]) > 1e-9 else 0.0
     n_dir = params.detour_directions
     angles = base_angle + 2 * math.pi * np.arange(n_dir) / n_dir
     # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
@@ -341,8 +360,10 @@ def _detour(
     img_speed = max(float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
                     params.min_detour_speed_fraction * speed / y)
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    depth = params.min_detour_speed_fraction * speed
+    groups = (v_y, 0.0, depth, -depth) if rule == Rule.DETECTABLE_RANGE else (v_y, 0.0)
     cands = []
-    for vy in (v_y, 0.0):
+    for vy in groups:
         v_xz = y * img_speed * dirs + w[None, :] * vy
         c = np.stack([v_xz[:, 0], np.full(len(angles), vy), v_xz[:, 1]], axis=1)
         cands.append(_limit_rows(c, speed))  # scaling keeps the image direction
@@ -358,10 +379,11 @@ def _detour(
         free &= inside
     # Cost: turn away from the goal direction, a penalty for leaving the committed side,
     # and a little for dropping the depth motion.
-    all_angles = np.concatenate([angles, angles])
+    all_angles = np.concatenate([angles] * len(groups))
     dev = np.angle(np.exp(1j * (all_angles - base_angle)))
     side = np.sign(dev)
-    cost = np.abs(dev) + 0.05 * (np.arange(n_c) >= len(angles))
+    group = np.arange(n_c) // len(angles)
+    cost = np.abs(dev) + 0.05 * (group >= 1) + 0.1 * (group >= 2)
     same_opp = memory.detour_opponent == opponent and opponent is not None
     if memory.detour_side != 0 and same_opp:
         cost = cost + np.where(side == -memory.detour_side, math.pi, 0.0)

@@ -380,7 +380,6 @@ def test_bad_pose_is_refused_with_the_name(kwargs: dict[str, float], name: str) 
         CameraPose(**kwargs)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: d_r <= 0 or NaN is accepted by the camera (reported)")
 @pytest.mark.parametrize("d_r", [0.0, -0.1, math.nan])
 def test_non_positive_drone_radius_is_refused(d_r: float) -> None:
     """d_r <= 0 must be refused, naming the value: today check() calls (0, 5, 1) detectable

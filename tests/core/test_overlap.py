@@ -242,8 +242,6 @@ def test_unknown_shape_is_refused_with_the_allowed_ones() -> None:
                        shape="ellipse")  # type: ignore[arg-type]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a NaN position is reported as not overlapping "
-                   "instead of refused (reported)")
 def test_a_non_finite_position_is_refused_not_called_clear() -> None:
     """NaN gives a NaN clearance, and NaN <= 0 is False: the pair reads "no overlap"."""
     p = np.array([[0.0, 5.0, 1.0], [math.nan, 5.0, 1.0]])

@@ -433,8 +433,6 @@ def test_simulated_flights_stay_detectable() -> None:
         assert CAM.detectable_mask(flat, 0.12).all()
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a drone whose straight path dips under r_min at "
-                   "constant depth holds 'no free direction' forever (reported)")
 def test_a_path_past_the_near_limit_still_arrives() -> None:
     """Start and destination are detectable, and so is a way round (over the top, or further
     from the camera), yet the drone ends holding: its detours never change its depth."""
@@ -443,8 +441,6 @@ def test_a_path_past_the_near_limit_still_arrives() -> None:
     assert run.arrived.all(), run.last_reasons
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a peer with a NaN position is ignored and the drone "
-                   "cruises (reported)")
 def test_a_peer_with_a_non_finite_position_is_not_ignored() -> None:
     ghost = dataclasses.replace(FAR, position=(math.nan, 10.0, 3.75))
     try:
@@ -587,8 +583,6 @@ def test_default_parameters_are_valid() -> None:
     assert PlannerParams().validate() == PlannerParams()
 
 
-@pytest.mark.xfail(strict=True, reason="bug: plan_step/plan_swarm run with parameters validate() "
-                   "refuses (reported)")
 @pytest.mark.parametrize("change", [{"drone_radius_m": -0.12}, {"wait_timeout_s": 0.0}])
 def test_planning_with_bad_parameters_is_refused(change: dict[str, float]) -> None:
     bad = dataclasses.replace(P, **change)  # type: ignore[arg-type]

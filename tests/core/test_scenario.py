@@ -198,8 +198,6 @@ def test_bad_or_contradictory_parameters_are_refused(tmp_path: Path, text: str, 
     assert words in _refused(tmp_path, text)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a [sim] value of the wrong type gives 'must be real "
-                   "number, not str' without naming the key (reported)")
 def test_a_value_of_the_wrong_type_names_its_key(tmp_path: Path) -> None:
     assert "dt_s" in _refused(tmp_path, '[sim]\ndt_s = "fast"\n')
 

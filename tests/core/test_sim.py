@@ -127,8 +127,6 @@ def test_the_paper_policy_has_no_overlap_frames_over_30_seeds() -> None:
     assert summary["runs"] == 30 and summary["drones"] == 8
 
 
-@pytest.mark.xfail(strict=True, reason="bug: seed 13, drones 6 and 7 each hold 'destination "
-                   "blocked' by the other until the time limit (reported)")
 def test_the_paper_policy_brings_every_drone_home_over_30_seeds() -> None:
     summary = _thirty_seeds()
     assert summary["arrived_fraction"] == 1.0
@@ -157,8 +155,6 @@ SEED_13 = (
 )
 
 
-@pytest.mark.xfail(strict=True, reason="bug: drones 6 and 7 hold 'destination blocked' by each "
-                   "other forever and the run is not counted as a deadlock (reported)")
 def test_a_run_that_ends_stuck_is_not_reported_as_clean() -> None:
     """Either every drone arrives, or the run counts as a deadlock: two drones each holding
     in the other's destination will never move, and "blocked" must not hide that."""
