@@ -159,6 +159,7 @@ def planner_conflicts(
     stale_after_s: float,
     position_uncertainty_m: float = 0.0,
     silhouette: str = "bounding",
+    planning: int | None = None,
 ) -> list[set[int]]:
     """For each drone, the ids of the peers its straight path conflicts with over the horizon.
 
@@ -166,13 +167,14 @@ def planner_conflicts(
     ``horizon_samples + 1`` instants over ``horizon_s``, against each peer's predicted motion
     under two hypotheses (it keeps its reported velocity until its destination; it stops where
     it is). A stale peer's radius grows by the distance it could have flown since. A drone that
-    already overlaps a peer now counts that peer as a conflict too.
+    already overlaps a peer now counts that peer as a conflict too. ``planning`` limits the
+    answer to the first that many drones (each still against all the others).
     """
     margin = margin_px / fx_px
     base_r = drone_radius_m + position_uncertainty_m
     times = [k * horizon_s / horizon_samples for k in range(horizon_samples + 1)]
     out: list[set[int]] = []
-    for me in drones:
+    for me in drones[: len(drones) if planning is None else planning]:
         p, dest = me.position, me.destination
         to_go = tuple(dest[k] - p[k] for k in range(3))
         dist = math.sqrt(sum(c * c for c in to_go))

@@ -382,9 +382,8 @@ def test_bad_pose_is_refused_with_the_name(kwargs: dict[str, float], name: str) 
 
 @pytest.mark.parametrize("d_r", [0.0, -0.1, math.nan])
 def test_non_positive_drone_radius_is_refused(d_r: float) -> None:
-    """d_r <= 0 must be refused, naming the value: today check() calls (0, 5, 1) detectable
-    with d_r = 0 or -0.1 and project() returns a negative radius; d_r = NaN gives a misleading
-    "outside the field of view"."""
+    """d_r <= 0 or NaN is refused, naming the value (it once passed as detectable, with a
+    negative radius from project() and a misleading "outside the field of view" for NaN)."""
     with pytest.raises(CameraModelError, match="drone_radius_m"):
         SIM.check((0.0, 5.0, 1.0), d_r)
     with pytest.raises(CameraModelError, match="drone_radius_m"):

@@ -243,7 +243,7 @@ def test_unknown_shape_is_refused_with_the_allowed_ones() -> None:
 
 
 def test_a_non_finite_position_is_refused_not_called_clear() -> None:
-    """NaN gives a NaN clearance, and NaN <= 0 is False: the pair reads "no overlap"."""
+    """A NaN clearance compares False with 0, so unchecked it would read "no overlap"."""
     p = np.array([[0.0, 5.0, 1.0], [math.nan, 5.0, 1.0]])
     with pytest.raises(ValueError, match="nan"):
         overlap_matrix(p, SIM, 0.12)

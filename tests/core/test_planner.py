@@ -435,7 +435,7 @@ def test_simulated_flights_stay_detectable() -> None:
 
 def test_a_path_past_the_near_limit_still_arrives() -> None:
     """Start and destination are detectable, and so is a way round (over the top, or further
-    from the camera), yet the drone ends holding: its detours never change its depth."""
+    from the camera): a detour that kept its depth would hold here for ever."""
     drones = (DroneSpec(1, (-2.0, 1.5, 0.0), (2.0, 1.5, 0.0)),)
     run = simulate_run(Scenario(drones=drones, sim=SimSettings(max_time_s=30.0)).validate(), 0)
     assert run.arrived.all(), run.last_reasons
