@@ -351,15 +351,8 @@ def _plan_rows(
     own = swarm.pos[rows]
     own_ids = swarm.ids[rows]
     travel = params.speed_mps * params.horizon_s
-    y_low = own[:, 1] - travel
     w_own = w_all[rows]
-    rho_own = _radius(own, base_r, params)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        own_reach = np.where(
-            (y_low > 0.1 * own[:, 1]) & (_cos_edge(own, base_r) > 0.3),
-            travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low + 2.0 * rho_own * own[:, 1] / y_low,
-            np.inf,
-        )
+    own_reach, interior = _reach(own, w_own, travel, base_r, camera, params)
     du = w_own[:, None, 0] - w_all[None, :, 0]
     dv = w_own[:, None, 1] - w_all[None, :, 1]
     reach = own_reach[:, None] + peer_reach[None, :] + margin
@@ -403,7 +396,13 @@ def _plan_rows(
     overlap_now = any_per_row(ov_pair)
     conflict = any_per_row(conf_pair)
     detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
-    path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
+    path_inside = interior.copy()
+    if not interior.all():
+        # The second half of the time axis repeats the first: the own path is checked once.
+        edge = ~interior
+        path_inside[edge] = camera.detectable_mask(
+            own_paths[edge, :k_half], params.drone_radius_m, params.silhouette
+        ).all(1)
     range_ok = ~detectable_now | path_inside
     arrived = dist <= params.arrival_tolerance_m
 
@@ -578,6 +577,7 @@ def _plan_rows(
             w_peer,
             rho_peer,
             make_way_from,
+            interior,
         )
 
     results: list[tuple[Command, PlannerMemory]] = []
@@ -623,6 +623,61 @@ _RULES: tuple[Rule, ...] = tuple(Rule)
 _R = {r: i for i, r in enumerate(_RULES)}
 _PLAIN_REASONS = {r: Reason(r) for r in Rule}
 _FRESH = PlannerMemory()
+
+
+def _reach(
+    own: FloatArray,
+    w_own: FloatArray,
+    travel: float,
+    radius_m: float,
+    camera: Camera,
+    params: PlannerParams,
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """How far each drone's image can reach over the horizon, whatever it does.
+
+    For any point q within ``travel`` of p: ``|w(q) - w(p)| <= travel (1 + |w(p)|) / (y - travel)``,
+    and the image radius is at most ``d / ((y - travel) cos(theta + asin(travel / r) +
+    asin(d / (r - travel))))`` (depth, angle off-axis and angular size all at their worst).
+    Returns that reach (inf where the bound does not hold, e.g. too near the camera) and
+    ``interior``: rows that stay detectable whatever they do within the horizon, so their
+    candidate paths need no detectable-range test.
+    """
+    y = own[:, 1]
+    r = np.sqrt((own**2).sum(1))
+    y_low = y - travel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = (y_low > 1e-3) & (r > travel + radius_m)
+        if params.silhouette == "paper":
+            rho_max = radius_m / y_low
+        else:
+            theta = np.arccos(np.clip(y / r, -1.0, 1.0))
+            edge = (
+                theta
+                + np.arcsin(np.clip(travel / r, 0.0, 1.0))
+                + np.arcsin(np.clip(radius_m / (r - travel), 0.0, 1.0))
+            )
+            ok &= edge < math.pi / 2 - 1e-6
+            rho_max = radius_m / (y_low * np.cos(np.minimum(edge, math.pi / 2 - 1e-6)))
+        disp = travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low
+        reach = np.where(ok, disp + rho_max, np.inf)
+        (u_lo, u_hi), (v_lo, v_hi) = camera.intrinsics.u_bounds, camera.intrinsics.v_bounds
+        rng = camera.detectable
+        interior = (
+            ok
+            & (w_own[:, 0] - reach >= u_lo)
+            & (w_own[:, 0] + reach <= u_hi)
+            & (w_own[:, 1] - reach >= v_lo)
+            & (w_own[:, 1] + reach <= v_hi)
+            & (r - travel >= rng.r_min_m)
+            & (r + travel <= rng.r_max_m)
+            & (camera.height_above_ground(own) - travel > params.drone_radius_m)
+        )
+        if rng.min_diameter_px is not None:
+            interior &= (
+                2 * camera.intrinsics.fx_px * params.drone_radius_m / (y + travel)
+                >= rng.min_diameter_px
+            )
+    return np.asarray(reach, dtype=np.float64), np.asarray(interior, dtype=bool)
 
 
 def _lexmin_per_row(
@@ -698,6 +753,7 @@ def _detour_batch(
     w_peer: FloatArray,
     rho_peer: FloatArray,
     make_way_from: FloatArray,
+    interior: npt.NDArray[np.bool_],
 ) -> None:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
 
@@ -710,6 +766,7 @@ def _detour_batch(
     """
     speed = params.speed_mps
     nd = drows.size
+    k_half = t.size // 2
     p = own[drows]
     y = p[:, 1]
     w = p[:, [0, 2]] / y[:, None]
@@ -808,16 +865,22 @@ def _detour_batch(
             p[pending, None, None, :]
             + cand[pending[:, None], idx][:, :, None, :] * t[None, None, :, None]
         )
-        if detectable_now[drows[pending]].any():
-            ins = camera.detectable_mask(paths, params.drone_radius_m, params.silhouette).all(-1)
-            ins |= ~detectable_now[drows[pending]][:, None]
+        near_edge = detectable_now[drows[pending]] & ~interior[drows[pending]]
+        if near_edge.any():
+            ins = np.ones(idx.shape, dtype=bool)
+            ins[near_edge] = camera.detectable_mask(
+                paths[near_edge, :, :k_half], params.drone_radius_m, params.silhouette
+            ).all(-1)
             inside[pending[:, None], idx] = ins
         slot_p = np.full(nd, -1, dtype=np.int64)
         slot_p[pending] = np.arange(pending.size)
         mine = slot_p[dpr] >= 0
         if mine.any():
             a_rows = slot_p[dpr[mine]]
-            w_c, rho_c = _image(paths, base_r, params)  # once per candidate, not per pair
+            # Once per candidate, not per pair; the second half of the time axis repeats the first.
+            w_h, rho_h = _image(paths[:, :, :k_half], base_r, params)
+            w_c = np.concatenate([w_h, w_h], axis=2)
+            rho_c = np.concatenate([rho_h, rho_h], axis=2)
             g = _clearance(
                 w_c[a_rows],
                 rho_c[a_rows],
