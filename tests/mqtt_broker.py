@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import os
 import pwd
+import re
 import shutil
 import signal
 import socket
@@ -28,6 +29,7 @@ from typing import Any, Self
 import pytest
 
 _SEARCH = ("/usr/sbin", "/usr/local/sbin", "/sbin")
+_RUNNING = re.compile(rb"mosquitto version \S+ running")
 
 
 def mosquitto_binary() -> str:
@@ -116,18 +118,18 @@ class MosquittoBroker:
         lines += [f"log_type {kind}" for kind in self._log_types]
         self.config_path.write_text("\n".join(lines) + "\n" + self._body)
 
-    def start(self, timeout_s: float = 10.0) -> None:
+    def start(self, timeout_s: float = 10.0, *, port_wait_s: float = 5.0) -> None:
         """Start Mosquitto and return once it accepts connections.
 
         The first start may move to another free port if the one probed was taken meanwhile;
         every later start (after :meth:`stop` or :meth:`kill`) keeps the port, retrying while
-        the old socket is still being released.
+        the old socket is still being released, for up to ``port_wait_s``.
         """
         if self.running:
             raise RuntimeError(f"mosquitto is already running on port {self.port}")
         binary = mosquitto_binary()
-        attempts = 25
-        for attempt in range(attempts):
+        give_up_at = time.monotonic() + port_wait_s
+        while True:
             self._write_config()
             log_offset = self.log_path.stat().st_size if self.log_path.exists() else 0
             self._log_handle = self.log_path.open("ab")
@@ -145,7 +147,7 @@ class MosquittoBroker:
             with self.log_path.open("rb") as handle:
                 handle.seek(log_offset)
                 in_use = b"Address already in use" in handle.read()
-            if not in_use or attempt == attempts - 1:
+            if not in_use or time.monotonic() > give_up_at:
                 break
             if self._fixed_port:
                 time.sleep(0.2)  # wait for whoever holds the port to let it go
@@ -157,16 +159,16 @@ class MosquittoBroker:
         )
 
     def _wait_listening(self, timeout_s: float, log_offset: int) -> bool:
-        # Mosquitto's own word that it listens, then a connection: a connection alone could
-        # be accepted by some other program that holds the port.
-        opened = f"listen socket on port {self.port}.".encode()
+        # Mosquitto's own word that it runs (logged once every listener is open), then a
+        # connection: a connection alone could be accepted by another program holding the
+        # port, and "Opening ... listen socket" is logged before the bind that may fail.
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self._process is None or self._process.poll() is not None:
                 return False
             with self.log_path.open("rb") as handle:
                 handle.seek(log_offset)
-                said_so = opened in handle.read()
+                said_so = _RUNNING.search(handle.read()) is not None
             if said_so:
                 try:
                     with socket.create_connection((self.host, self.port), timeout=0.2):

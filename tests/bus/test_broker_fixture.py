@@ -39,7 +39,7 @@ def test_a_taken_port_on_restart_is_reported_with_the_log(tmp_path: Path) -> Non
         squatter.bind((broker.host, broker.port))
         squatter.listen()
         with pytest.raises(RuntimeError, match=f"did not start on 127.0.0.1:{broker.port}") as info:
-            broker.start(timeout_s=1.0)
+            broker.start(timeout_s=1.0, port_wait_s=0.5)
     assert "Address already in use" in str(info.value)
 
 
