@@ -8,14 +8,14 @@ BAUD     ?= 1000000UL
 SILENCE_TIMEOUT_MS ?= 1000
 CURRENT_BUDGET_MA  ?= 2000
 PORT     ?= /dev/ttyACM0
-BUILD    := build
+BUILD    ?= build
 
 CC       := avr-gcc
 OBJCOPY  := avr-objcopy
 SIZE     := avr-size
 CFLAGS   := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DBAUD=$(BAUD) \
             -DSILENCE_TIMEOUT_MS=$(SILENCE_TIMEOUT_MS) -DCURRENT_BUDGET_MA=$(CURRENT_BUDGET_MA) \
-            -Os -std=gnu99 -Wall -Wextra -Werror -ffunction-sections -fdata-sections
+            -O2 -std=gnu99 -Wall -Wextra -Werror -ffunction-sections -fdata-sections
 LDFLAGS  := -mmcu=$(MCU) -Wl,--gc-sections
 
 SRCS     := src/main.c src/ws2812.c

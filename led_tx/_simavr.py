@@ -153,7 +153,7 @@ class SimulatedUno:
                 self._proc.kill()
                 self._proc.wait()
         self._log.close()
-        summary = next(
+        summary: dict[str, Any] | None = next(
             (e for e in reversed(self.events()) if e.get("event") == "summary"), None
         )
         if summary is None:

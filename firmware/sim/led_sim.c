@@ -33,6 +33,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/inotify.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -68,6 +69,7 @@ static avr_io_read_t udr_read_orig;
 static void *udr_read_param;
 
 static int master = -1;
+static int inotify_fd = -1;
 static char slave_name[128];
 static const char *link_path;
 static int connected;
@@ -93,6 +95,8 @@ static long host_wait_ms;
 static long host_latency_us;
 static unsigned long long max_cycles;
 static int awaiting_host;
+static int break_chunk;
+static avr_cycle_count_t reply_end; /* cycle the last reply's delimiter is out on the wire */
 
 static unsigned long long n_injected, n_read, n_lost, n_lost_full, n_lost_rx_off,
     n_lost_output, n_bytes_in, n_bytes_out, n_resets, n_edges;
@@ -147,6 +151,8 @@ static uint8_t udr_read_wrap(struct avr_t *a, avr_io_addr_t addr, void *param)
     return v;
 }
 
+static avr_cycle_count_t cycles_per_byte(void);
+
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
@@ -156,6 +162,8 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
         outq[oq_len++] = (uint8_t)value;
     if ((value & 0xFF) == 0) {
         awaiting_host = 1;
+        break_chunk = 1; /* pause right here if we wait for the host */
+        reply_end = avr->cycle + cycles_per_byte();
         flush_edges();
     }
 }
@@ -194,6 +202,9 @@ static avr_cycle_count_t deliver(struct avr_t *a, avr_cycle_count_t when, void *
         why = in_output ? "register full during LED output" : "register full";
         n_lost_full++;
     }
+    if (getenv("LED_SIM_TRACE"))
+        event("{\"event\":\"deliver\",\"cycle\":%llu,\"byte\":%u,\"unread\":%llu,\"in_output\":%d,\"last_edge\":%llu}",
+              (unsigned long long)when, byte, unread, in_output, (unsigned long long)last_edge);
     if (in_output)
         n_lost_output++;
     if (why) {
@@ -219,7 +230,8 @@ static avr_cycle_count_t deliver(struct avr_t *a, avr_cycle_count_t when, void *
     return next_arrival;
 }
 
-static void queue_host_bytes(const uint8_t *buf, ssize_t n, avr_cycle_count_t extra)
+/* not_before: the host cannot answer before it has the reply (plus its turnaround). */
+static void queue_host_bytes(const uint8_t *buf, ssize_t n, avr_cycle_count_t not_before)
 {
     avr_cycle_count_t cpb = cycles_per_byte();
     for (ssize_t i = 0; i < n; i++) {
@@ -235,7 +247,8 @@ static void queue_host_bytes(const uint8_t *buf, ssize_t n, avr_cycle_count_t ex
     n_bytes_in += (unsigned long long)n;
     if (!delivering && hq_head != hq_tail) {
         /* the bridge starts the first byte now; it completes one frame time later */
-        avr_cycle_count_t first = avr->cycle + extra + cpb;
+        avr_cycle_count_t start = avr->cycle > not_before ? avr->cycle : not_before;
+        avr_cycle_count_t first = start + cpb;
         if (next_arrival + cpb > first)
             first = next_arrival + cpb;
         next_arrival = first;
@@ -271,6 +284,11 @@ static int make_pty(void)
     cfmakeraw(&t);
     tcsetattr(s, TCSANOW, &t);
     close(s);
+    /* Every open of the slave resets the UNO, even a close and reopen quicker than a poll of
+     * the master would notice: watch the device node for opens. */
+    inotify_fd = inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    if (inotify_fd < 0 || inotify_add_watch(inotify_fd, slave_name, IN_OPEN) < 0)
+        return -1;
     if (link_path) {
         unlink(link_path);
         if (symlink(slave_name, link_path))
@@ -287,6 +305,24 @@ static void service_pty(int timeout_ms)
     if (r < 0)
         return;
     int now_connected = !(p.revents & POLLHUP);
+    int opened = 0;
+    char evbuf[1024] __attribute__((aligned(8)));
+    ssize_t len;
+    while ((len = read(inotify_fd, evbuf, sizeof evbuf)) > 0) {
+        for (char *e = evbuf; e < evbuf + len;) {
+            struct inotify_event *ie = (struct inotify_event *)e;
+            if (ie->mask & IN_OPEN)
+                opened = 1;
+            e += sizeof *ie + ie->len;
+        }
+    }
+    if (opened && now_connected) {
+        connected = 1;
+        event("{\"event\":\"open\",\"cycle\":%llu}", (unsigned long long)avr->cycle);
+        reset_avr("port opened (DTR auto-reset)");
+        oq_len = 0;
+        return;
+    }
     if (now_connected != connected) {
         connected = now_connected;
         event("{\"event\":\"%s\",\"cycle\":%llu}", connected ? "open" : "close",
@@ -311,10 +347,10 @@ static void service_pty(int timeout_ms)
         uint8_t buf[4096];
         ssize_t n = read(master, buf, sizeof buf);
         if (n > 0) {
-            avr_cycle_count_t extra = 0;
+            avr_cycle_count_t not_before = 0;
             if (awaiting_host && host_wait_ms > 0)
-                extra = (avr_cycle_count_t)host_latency_us * 16;
-            queue_host_bytes(buf, n, extra);
+                not_before = reply_end + (avr_cycle_count_t)host_latency_us * 16;
+            queue_host_bytes(buf, n, not_before);
             awaiting_host = 0;
         }
     }
@@ -419,7 +455,9 @@ int main(int argc, char **argv)
     clock_gettime(CLOCK_MONOTONIC, &t0);
     int state = cpu_Running;
     while (!stop && state != cpu_Done && state != cpu_Crashed) {
-        for (int i = 0; i < 4000 && state != cpu_Done && state != cpu_Crashed; i++)
+        break_chunk = 0;
+        for (int i = 0; i < 4000 && !break_chunk && state != cpu_Done && state != cpu_Crashed;
+             i++)
             state = avr_run(avr);
         int wait = 0;
         if (awaiting_host && connected && host_wait_ms > 0 && hq_head == hq_tail) {

@@ -20,8 +20,9 @@
 #ifndef CURRENT_BUDGET_MA
 #define CURRENT_BUDGET_MA 2000
 #endif
-/* Estimated current of one colour channel at full brightness (WS2812B: about 20 mA). */
+/* Current model of led_tx/power.py: 20 mA per colour channel at 255, 1 mA quiescent per LED. */
 #define MA_PER_CHANNEL 20
+#define IDLE_MA_PER_LED 1
 
 /* WS2812B data on PD6 (Arduino digital pin 6). */
 #define LED_DDR DDRD

@@ -36,8 +36,13 @@
 #define LATCH_TICKS 72u
 
 #define FRAME_BYTES (3 * LED_COUNT)
-/* Sum of all channel values (0..255) that equals the current budget. */
-#define BUDGET_SUM ((uint32_t)CURRENT_BUDGET_MA * 255UL / MA_PER_CHANNEL)
+/* Largest sum of all channel values (0..255) within the current budget, after the LEDs'
+ * quiescent current: the same bound led_tx.power.cap_current keeps to. */
+#define BUDGET_SUM \
+    ((uint32_t)(CURRENT_BUDGET_MA - LED_COUNT * IDLE_MA_PER_LED) * 255UL / MA_PER_CHANNEL)
+#if CURRENT_BUDGET_MA <= LED_COUNT * IDLE_MA_PER_LED
+#error "CURRENT_BUDGET_MA must exceed the LEDs' quiescent current"
+#endif
 
 static uint8_t reset_flags __attribute__((section(".noinit")));
 
@@ -221,34 +226,107 @@ static uint8_t applied_byte(uint16_t s)
     return s >= 255 ? 255 : (uint8_t)s;
 }
 
-static void frame_full(uint8_t seq, const uint8_t *p, uint16_t n)
+/* Scale the frame buffer in place (only when brightness or the current cap dims it). */
+static void scale_frame(uint16_t s)
 {
-    uint32_t sum = 0;
-    uint16_t i;
-    if (n != FRAME_BYTES) {
-        send_nak(seq, NAK_LENGTH);
-        return;
-    }
-    for (i = 0; i < FRAME_BYTES; i++)
-        sum += p[i];
+    uint8_t *p = frame;
+    for (uint16_t n = FRAME_BYTES; n; n--, p++)
+        *p = scale8(*p, s);
+}
+
+static void frame_done(uint8_t seq, uint32_t sum)
+{
     uint16_t s = frame_scale(sum);
-    for (i = 0; i < FRAME_BYTES; i += 3) {
-        frame[i] = scale8(p[i + 1], s);     /* G */
-        frame[i + 1] = scale8(p[i], s);     /* R */
-        frame[i + 2] = scale8(p[i + 2], s); /* B */
-    }
+    if (s < 256)
+        scale_frame(s);
     show();
     dark = 0;
     stat_frames++;
     send_ack(seq, applied_byte(s));
 }
 
+static void frame_full(uint8_t seq, const uint8_t *p, uint16_t n)
+{
+    if (n != FRAME_BYTES) {
+        send_nak(seq, NAK_LENGTH);
+        return;
+    }
+    uint32_t sum = 0;
+    uint8_t *dst = frame;
+    for (uint8_t led = LED_COUNT; led; led--) {
+        uint8_t r = *p++, g = *p++, b = *p++;
+        *dst++ = g;
+        *dst++ = r;
+        *dst++ = b;
+        sum += (uint16_t)r + g + b;
+    }
+    frame_done(seq, sum);
+}
+
+/* One bit per LED, the OOK case: both colours live in registers, so a LED costs a test and
+ * three stores (about 15 cycles; a table lookup per LED costs four times that on the AVR). */
+static uint8_t expand1(const uint8_t *idx, const uint8_t *grb)
+{
+    uint8_t g0 = grb[0], r0 = grb[1], b0 = grb[2], g1 = grb[3], r1 = grb[4], b1 = grb[5];
+    uint8_t *dst = frame;
+    uint8_t ones = 0;
+    for (uint8_t k = LED_COUNT / 8; k; k--) {
+        uint8_t b = *idx++;
+        for (uint8_t j = 8; j; j--) {
+            if (b & 0x80) {
+                *dst++ = g1;
+                *dst++ = r1;
+                *dst++ = b1;
+                ones++;
+            } else {
+                *dst++ = g0;
+                *dst++ = r0;
+                *dst++ = b0;
+            }
+            b <<= 1;
+        }
+    }
+    return ones;
+}
+
+/* 2 or 4 bits per LED: palette lookup per LED. */
+static uint32_t expand_n(const uint8_t *idx, const uint8_t *grb, const uint16_t *weight,
+                         uint8_t bpl)
+{
+    uint32_t sum = 0;
+    uint8_t *dst = frame;
+    uint8_t left = 0, b = 0, v;
+    for (uint8_t led = LED_COUNT; led; led--) {
+        if (!left) {
+            b = *idx++;
+            left = 8;
+        }
+        if (bpl == 2) {
+            v = b >> 6;
+            b <<= 2;
+            left -= 2;
+        } else {
+            v = b >> 4;
+            b <<= 4;
+            left -= 4;
+        }
+        const uint8_t *c = grb + 3 * v;
+        *dst++ = c[0];
+        *dst++ = c[1];
+        *dst++ = c[2];
+        sum += weight[v];
+    }
+    return sum;
+}
+
+/* One pass: palette index of each LED (constant shifts only: the AVR shifts one bit per
+ * cycle), its GRB colour into the frame, and the channel sum for the current cap.
+ * LED_COUNT is a multiple of 8, so index bytes hold whole LEDs for every bpl. */
 static void frame_compact(uint8_t seq, const uint8_t *p, uint16_t n)
 {
-    uint8_t palette[16 * 3];
-    uint8_t counts[16];
+    uint8_t grb[16 * 3];
+    uint16_t weight[16];
     uint8_t bpl, colours, i;
-    uint16_t led, k;
     if (n < 1) {
         send_nak(seq, NAK_LENGTH);
         return;
@@ -265,46 +343,20 @@ static void frame_compact(uint8_t seq, const uint8_t *p, uint16_t n)
         send_nak(seq, NAK_LENGTH);
         return;
     }
-    uint8_t mask = (uint8_t)(colours - 1);
-    memset(counts, 0, sizeof counts);
-    uint8_t shift = 8;
-    k = 0;
-    for (led = 0; led < LED_COUNT; led++) {
-        shift -= bpl;
-        counts[(idx[k] >> shift) & mask]++;
-        if (shift == 0) {
-            shift = 8;
-            k++;
-        }
-    }
-    uint32_t sum = 0;
-    for (i = 0; i < colours; i++)
-        sum += (uint32_t)counts[i] * ((uint16_t)pal[3 * i] + pal[3 * i + 1] + pal[3 * i + 2]);
-    uint16_t s = frame_scale(sum);
     for (i = 0; i < colours; i++) {
-        palette[3 * i] = scale8(pal[3 * i + 1], s);     /* G */
-        palette[3 * i + 1] = scale8(pal[3 * i], s);     /* R */
-        palette[3 * i + 2] = scale8(pal[3 * i + 2], s); /* B */
+        grb[3 * i] = pal[3 * i + 1];
+        grb[3 * i + 1] = pal[3 * i];
+        grb[3 * i + 2] = pal[3 * i + 2];
+        weight[i] = (uint16_t)pal[3 * i] + pal[3 * i + 1] + pal[3 * i + 2];
     }
-    uint8_t *out = frame;
-    shift = 8;
-    k = 0;
-    for (led = 0; led < LED_COUNT; led++) {
-        shift -= bpl;
-        const uint8_t *c = palette + 3 * ((idx[k] >> shift) & mask);
-        out[0] = c[0];
-        out[1] = c[1];
-        out[2] = c[2];
-        out += 3;
-        if (shift == 0) {
-            shift = 8;
-            k++;
-        }
+    uint32_t sum;
+    if (bpl == 1) {
+        uint8_t ones = expand1(idx, grb);
+        sum = (uint32_t)ones * weight[1] + (uint32_t)(LED_COUNT - ones) * weight[0];
+    } else {
+        sum = expand_n(idx, grb, weight, bpl);
     }
-    show();
-    dark = 0;
-    stat_frames++;
-    send_ack(seq, applied_byte(s));
+    frame_done(seq, sum);
 }
 
 static void handle_packet(void)

@@ -1,0 +1,264 @@
+"""The real firmware ELF in simavr, driven through a pty by the real driver over pyserial.
+
+What the LEDs would show is decoded from the recorded data pin, every bit checked against the
+WS2812B datasheet timing; the harness flags every byte a real ATmega328P would have lost.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from led_tx import LedTransmitter, SerialLink, estimate_current_a
+from led_tx._simavr import CPU_HZ, LedFrame, SimulatedUno
+from led_tx.protocol import (
+    Ack,
+    Banner,
+    Nak,
+    NakReason,
+    PacketDecoder,
+    PacketType,
+    Reply,
+    ResetCause,
+    compact_payload,
+    encode_packet,
+    full_frame_payload,
+    parse_reply,
+)
+
+REPLY_TIMEOUT = 5.0  # wall seconds; generous for shared CI cores
+
+
+def _frames_since_open(uno: SimulatedUno) -> list[LedFrame]:
+    """Frames after the last reset (the open), without the firmware's all-off boot frame."""
+    resets = [e["cycle"] for e in uno.events() if e["event"] == "reset"]
+    frames = [f for f in uno.frames() if f.start_cycle > resets[-1]]
+    assert frames and not frames[0].rgb.any(), "firmware must start with all LEDs off"
+    return frames[1:]
+
+
+def _assert_clean(uno: SimulatedUno, frames: list[LedFrame]) -> None:
+    assert uno.lost_bytes() == [], "bytes a real UNO would have lost"
+    for f in frames:
+        assert f.violations == [], f.violations[:3]
+        assert f.rgb.shape == (144, 3)
+
+
+async def _raw(link: SerialLink, wire: bytes, dec: PacketDecoder) -> Reply:
+    await link.write(wire)
+    for _ in range(100):
+        data = await link.read(REPLY_TIMEOUT)
+        assert data, "no reply from the firmware"
+        pkts = dec.feed(data)
+        if pkts:
+            assert len(pkts) == 1
+            return parse_reply(pkts[0])
+    raise AssertionError("no complete reply")
+
+
+def _open(uno: SimulatedUno) -> LedTransmitter:
+    return LedTransmitter.open(uno.port, reply_timeout=REPLY_TIMEOUT, banner_timeout=REPLY_TIMEOUT)
+
+
+def _frame(seed: int, top: int = 60) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, top, (144, 3), dtype=np.uint8)
+
+
+async def test_banner_bytes_and_full_frames_round_trip(uno: SimulatedUno) -> None:
+    link = SerialLink(uno.port)
+    await link.open()
+    raw = b""
+    while raw.count(b"\x00") < 1:
+        raw += await link.read(REPLY_TIMEOUT)
+    banner = Banner(1, (1, 0), 144, ResetCause(0), 1000, 2000)
+    # byte for byte what led_tx.protocol encodes
+    assert raw == encode_packet(PacketType.BANNER, 0, banner.to_payload())
+    await link.close()
+
+    async with _open(uno) as tx:
+        sent = [_frame(i) for i in range(3)]
+        sent.append(np.full((144, 3), 255, dtype=np.uint8) * (np.arange(144) % 9 == 0)[:, None])
+        for f in sent:
+            ack = await tx.show(f, compact=False)
+            assert ack is not None
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [f.tobytes() for f in sent]
+
+
+@pytest.mark.parametrize("colours", [2, 4, 16])
+async def test_compact_frames_round_trip(uno: SimulatedUno, colours: int) -> None:
+    rng = np.random.default_rng(colours)
+    palette = [tuple(int(v) for v in rng.integers(0, 80, 3)) for _ in range(colours)]
+    sent = []
+    async with _open(uno) as tx:
+        for _ in range(3):
+            idx = rng.integers(0, colours, 144)
+            assert await tx.send_compact(idx, palette) is not None  # type: ignore[arg-type]
+            sent.append(np.asarray(palette, dtype=np.uint8)[idx])
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [s.tobytes() for s in sent]
+
+
+async def test_corrupt_packets_are_naked_and_leds_keep_the_last_good_frame(
+    uno: SimulatedUno,
+) -> None:
+    good = _frame(7)
+    async with _open(uno) as tx:
+        assert await tx.show(good, compact=False) is not None
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        dec = PacketDecoder()
+        wire = bytearray(encode_packet(PacketType.FULL_FRAME, 9, full_frame_payload(_frame(8))))
+        wire[100] ^= 0x10  # a line error in the middle of the pixel data
+        cases: list[tuple[bytes, NakReason]] = [
+            (bytes(wire), NakReason.CRC),
+            (encode_packet(PacketType.FULL_FRAME, 10, bytes(30)), NakReason.LENGTH),
+            (encode_packet(0x55, 11, b""), NakReason.UNKNOWN_TYPE),
+            (encode_packet(PacketType.COMPACT_FRAME, 12, b"\x03" + bytes(60)),
+             NakReason.BAD_VALUE),
+            (encode_packet(PacketType.TIMEOUT, 13, (5).to_bytes(2, "big")), NakReason.BAD_VALUE),
+            (b"\x05\x01\x02\x00", NakReason.FRAMING),  # COBS block cut short
+            (b"\xff" * 500 + b"\x00", NakReason.OVERFLOW),
+            (b"\x02\x01\x00", NakReason.LENGTH),
+        ]
+        for wire_bytes, reason in cases:
+            reply = await _raw(link, wire_bytes, dec)
+            assert isinstance(reply, Nak) and reply.reason == reason, (reason, reply)
+        assert dec.corrupt == 0
+        st = await tx.firmware_stats()
+        assert st.naks == len(cases) and st.frames_shown == 1
+        # and the link still works
+        again = _frame(9)
+        assert await tx.show(again, compact=False) is not None
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    # nothing was clocked out for the refused packets: the LEDs held the good frame until the
+    # next good one
+    assert [f.rgb.tobytes() for f in frames] == [good.tobytes(), again.tobytes()]
+
+
+async def test_a_burst_faster_than_the_leds_loses_nothing_and_tears_nothing(
+    uno: SimulatedUno,
+) -> None:
+    import asyncio
+
+    sent = [_frame(100 + i) for i in range(12)]
+    red = [np.zeros((144, 3), dtype=np.uint8) for _ in range(12)]
+    for i, r in enumerate(red):
+        r[i::12] = (255, 0, 0)
+    async with _open(uno) as tx:
+        # all at once: the driver keeps one packet in flight, the firmware latches each
+        acks = await asyncio.gather(*(tx.show(f) for f in [*sent, *red]))
+        assert all(isinstance(a, Ack) for a in acks)
+        assert tx.stats.naks == 0 and tx.stats.resends == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [f.tobytes() for f in [*sent, *red]]
+    gaps = np.diff([f.start_cycle for f in frames]) - (144 * 24 * 20)
+    assert gaps.min() >= 280e-6 * CPU_HZ  # every frame latched before the next began
+    summary = uno.stop()
+    assert summary["lost"] == 0 and summary["arrived_during_output"] == 0
+
+
+async def test_the_harness_flags_what_a_real_uno_would_lose(uno: SimulatedUno) -> None:
+    # a host ignoring the flow control: the second packet arrives while the first is shown
+    link = SerialLink(uno.port)
+    await link.open()
+    dec = PacketDecoder()
+    raw = b""
+    while not dec.feed(raw):
+        raw = await link.read(REPLY_TIMEOUT)
+    # full frames: the second one is still arriving when the first is clocked out
+    pkt = encode_packet(PacketType.FULL_FRAME, 1, full_frame_payload(_frame(1)))
+    await link.write(pkt * 3)
+    replies: list[Reply] = []
+    while len(replies) < 2:
+        data = await link.read(REPLY_TIMEOUT)
+        assert data
+        replies += [parse_reply(p) for p in dec.feed(data)]
+    await link.close()
+    lost = uno.lost_bytes()
+    assert lost, "bytes sent during the LED output must be flagged"
+    assert any("LED output" in e["why"] for e in lost)
+    assert any(isinstance(r, Nak) and r.reason == NakReason.OVERFLOW for r in replies)
+
+
+async def test_silence_turns_the_leds_off_after_the_timeout(uno: SimulatedUno) -> None:
+    async with _open(uno) as tx:
+        await tx.set_silence_timeout(30)
+        shown = _frame(3)
+        assert await tx.show(shown, compact=False) is not None
+        frames = uno.wait_frames(4)  # torn power-on frame, boot-off, shown, timeout-off
+        st = await tx.firmware_stats()
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert frames[0].rgb.tobytes() == shown.tobytes()
+    assert len(frames) >= 2 and not frames[1].rgb.any()
+    silence_ms = (frames[1].start_cycle - frames[0].end_cycle) / CPU_HZ * 1000
+    assert 30 <= silence_ms < 31  # Timer1 ticks are 4 us
+    assert st.timeouts == 1
+
+
+async def test_the_firmware_caps_the_current_itself(uno: SimulatedUno) -> None:
+    async with _open(uno) as tx:
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        white = np.full((144, 3), 255, dtype=np.uint8)
+        # bypass the host's cap: the firmware is the backstop
+        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 50,
+                                               full_frame_payload(white)), PacketDecoder())
+        assert isinstance(reply, Ack) and reply.applied_scale < 255
+        reply = await _raw(link, encode_packet(PacketType.COMPACT_FRAME, 51,
+                                               compact_payload(np.zeros(144, dtype=int),
+                                                               [(255, 255, 0)])), PacketDecoder())
+        assert isinstance(reply, Ack) and reply.applied_scale < 255
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert len(frames) == 2
+    for f in frames:
+        assert 1.8 < estimate_current_a(f.rgb) <= 2.0
+    assert frames[1].rgb[:, 2].max() == 0 and frames[1].rgb[:, 0].min() > 0
+
+
+async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
+    uno: SimulatedUno,
+) -> None:
+    async with _open(uno) as tx:
+        await tx.show(_frame(1))
+        await tx.link.close()  # as if unplugged: the next send fails and reconnects
+        after = _frame(2)
+        assert await tx.show(after, compact=False) is not None
+        assert tx.stats.reconnects == 1
+    assert sum(e["event"] == "reset" for e in uno.events()) == 2
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert frames[-1].rgb.tobytes() == after.tobytes()
+
+
+async def test_a_modulated_message_shown_frame_by_frame_decodes_back(uno: SimulatedUno) -> None:
+    from led_tx import CellLayout, Demodulator, Keying, Modulator, PanelLayout
+
+    layout = PanelLayout()
+    message = b"drone 3: x=12.5 y=40.0 z=8.0 CRUISE"
+    cases = [(CellLayout.PANELS, Keying.OOK), (CellLayout.LEDS, Keying.COLOUR)]
+    symbols_sent = 0
+    async with _open(uno) as tx:
+        for cells, keying in cases:
+            mod = Modulator(layout, cell_layout=cells, keying=keying)
+            symbols = mod.encode(message)
+            symbols_sent += len(symbols)
+            assert await tx.stream(symbols, rate_hz=1000.0) == len(symbols)
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert len(frames) == symbols_sent
+    start = 0
+    for (cells, keying), n in zip(cases, [symbols_sent - 0], strict=False):
+        del n
+        demod = Demodulator(layout, keying=keying, samples_per_symbol=1)
+        mod_len = len(Modulator(layout, cell_layout=cells, keying=keying).encode(message))
+        shown = frames[start:start + mod_len]
+        start += mod_len
+        got = demod.feed([layout.from_chain(f.rgb) for f in shown])
+        assert got == [message], (cells, keying, demod.stats)
