@@ -3,9 +3,10 @@ this machine, flying the paper's scenario at 20 Hz.
 
     .venv/bin/python benchmarks/swarm_loop.py --drones 8 --json out/swarm_loop_8.json
 
-Starts its own Mosquitto on a free loopback port, the built-in PX4-compatible simulator in this
-process (``sitl.SimSwarm``, on free UDP ports) and one real ``flight run`` process per drone
-(real MAVSDK, real MQTT). For N above 8 the paper's 6 m square is widened by sqrt(N / 8) so
+Starts its own Mosquitto on a free loopback port, the built-in PX4-compatible simulator in a
+process of its own (``sitl.SimSwarm``, on free UDP ports, noting when each setpoint reaches a
+vehicle), one listening peer process on the broker, and one real ``flight run`` process per
+drone (real MAVSDK, real MQTT). For N above 8 the paper's 6 m square is widened by sqrt(N / 8) so
 that N detectable, non-overlapping starts and destinations exist. Measured over the window
 from "every drone flies its plan" to "every drone holds at its destination" plus
 ``--hold-window`` seconds:
@@ -21,6 +22,8 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
   (this process, one more peer); the same machine's clock at both ends;
 * ``runner_cpu_percent``: CPU time of each runner process over the window, per cent of one
   core (median; max also given);
+* runners start one after another (each once the previous one's control loop runs), unless
+  ``--no-stagger``: N Python start-ups at once starve the drones already flying on 2 cores;
 * ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check).
 
 Targets (issue 3, section 6): 20 Hz with p99 gap <= 75 ms, state latency p99 <= 10 ms, each
@@ -80,6 +83,23 @@ def cpu_seconds(pid: int) -> float:
         return math.nan
     fields = stat[stat.rindex(")") + 2 :].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def last_phase(path: Path) -> str | None:
+    """The phase of a runner's last complete tick record (its log lines grow with the peers)."""
+    try:
+        with path.open("rb") as handle:
+            handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, handle.tell() - 65536))
+            lines = handle.read().decode(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines[1:] if len(lines) > 1 else lines):
+        with contextlib.suppress(ValueError):
+            record = json.loads(line)
+            if "phase" in record:
+                return str(record["phase"])
+    return None
 
 
 def pct(values: list[float] | np.ndarray, q: float) -> float:
@@ -144,57 +164,33 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     spawns = [Geodetic(*frame.ground_below(d.start, ground)) for d in drones]
     ports = free_udp_ports(2 * n)
     specs = [InstanceSpec(k, spawns[k], ports[2 * k], ports[2 * k + 1]) for k in range(n)]
-    swarm = SimSwarm(specs, ready_delay_s=1.0, seed=args.seed)
-    arrivals: list[list[float]] = [[] for _ in range(n)]
-    for k, v in enumerate(swarm.vehicles):
-        offer = v.model.offer_setpoint
-
-        def recording(*a: Any, _offer: Any = offer, _k: int = k) -> bool:
-            ok = bool(_offer(*a))
-            if ok:
-                arrivals[_k].append(time.time())
-            return ok
-
-        v.model.offer_setpoint = recording  # type: ignore[method-assign]
     broker = Broker()
     work = Path(tempfile.mkdtemp(prefix="swarm-loop-"))
     received: dict[tuple[int, int], float] = {}
     procs: list[asyncio.subprocess.Process] = []
-    truth: list[tuple[float, np.ndarray, list[str]]] = []
+    sim_spec = work / "sim.json"
+    sim_spec.write_text(json.dumps({
+        "specs": [[s.index, s.start.lat_deg, s.start.lon_deg, s.start.alt_amsl_m, s.local_port,
+                   s.remote_port] for s in specs],
+        "seed": args.seed, "truth": str(work / "truth.jsonl"),
+        "arrivals": str(work / "arrivals.json"),
+    }))  # fmt: skip
+    sim = None
+    sub = None
     try:
-        await swarm.start()
-
-        async def subscribe() -> None:
-            async with aiomqtt.Client(
-                "127.0.0.1", broker.port, max_queued_incoming_messages=0
-            ) as c:
-                await c.subscribe("vlc/default/drones/+/state", qos=0)
-                async for m in c.messages:
-                    now = time.time()
-                    if isinstance(m.payload, bytes) and m.payload and not m.retain:
-                        with contextlib.suppress(Exception):
-                            d = json.loads(m.payload)
-                            received[(int(d["id"]), int(d["seq"]))] = now
-
-        async def record() -> None:
-            while True:
-                t = swarm.truth()
-                truth.append(
-                    (
-                        time.time(),
-                        np.array(
-                            [
-                                frame.from_geodetic(v.lat_deg, v.lon_deg, v.alt_amsl_m)
-                                for v in t.vehicles
-                            ]
-                        ),
-                        [v.mode for v in t.vehicles],
-                    )
-                )
-                await asyncio.sleep(0.1)
-
-        sub = asyncio.create_task(subscribe())
-        rec = asyncio.create_task(record())
+        # The vehicles are a process of their own, as PX4 instances are.
+        sim = await asyncio.create_subprocess_exec(
+            sys.executable, str(Path(__file__).resolve()), "--simulate", str(sim_spec),
+            stdout=asyncio.subprocess.DEVNULL,
+        )  # fmt: skip
+        await asyncio.sleep(1.0)
+        # The listening peer is a process of its own, so that its receive times are not
+        # delayed by this process's simulator.
+        sub_path = work / "received.jsonl"
+        sub = await asyncio.create_subprocess_exec(
+            sys.executable, str(Path(__file__).resolve()), "--subscribe", str(broker.port),
+            str(sub_path), stdout=asyncio.subprocess.DEVNULL,
+        )  # fmt: skip
         env = dict(os.environ, PYTHONPATH=str(REPO))
         for k, d in enumerate(drones):
             argv = [
@@ -214,32 +210,38 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                     *argv, stdout=out, stderr=asyncio.subprocess.STDOUT, env=env, cwd=str(REPO)
                 )
             )
+            if args.stagger:
+                # One start-up at a time: a Python start-up takes a second of CPU, and N of
+                # them at once would starve the drones already flying (a real swarm does not
+                # boot on one machine). Next one once this one's control loop runs.
+                log = work / f"drone{d.drone_id}.jsonl"
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline and procs[-1].returncode is None:
+                    if log.exists() and log.stat().st_size > 0:
+                        break
+                    await asyncio.sleep(0.1)
             out.close()
 
         def phases() -> list[str | None]:
             out: list[str | None] = []
             for d in drones:
-                path = work / f"drone{d.drone_id}.jsonl"
-                try:
-                    with path.open("rb") as h:
-                        h.seek(0, os.SEEK_END)
-                        h.seek(max(0, h.tell() - 2000))
-                        tail = h.read().decode(errors="replace").splitlines()
-                    out.append(json.loads(tail[-2])["phase"] if len(tail) >= 2 else None)
-                except (OSError, ValueError, KeyError):
-                    out.append(None)
+                out.append(last_phase(work / f"drone{d.drone_id}.jsonl"))
             return out
 
         t_start = time.monotonic()
         while not all(p in ("fly", "hold") for p in phases()):
-            if time.monotonic() - t_start > args.timeout:
-                raise RuntimeError(f"not all runners flying after {args.timeout} s: {phases()}")
+            if time.monotonic() - t_start > args.timeout or any(
+                p.returncode is not None for p in procs
+            ):
+                break  # measure what there is; the exit codes say who gave up
             await asyncio.sleep(0.2)
         w0 = time.time()
         cpu0 = [cpu_seconds(p.pid) for p in procs]
         while not all(p == "hold" for p in phases()):
-            if time.monotonic() - t_start > args.timeout:
-                break
+            if time.monotonic() - t_start > args.timeout or any(
+                p.returncode is not None for p in procs
+            ):
+                break  # a runner gave up (its failsafe took over...): measure what there is
             await asyncio.sleep(0.2)
         await asyncio.sleep(args.hold_window)
         w1 = time.time()
@@ -248,19 +250,30 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
             with contextlib.suppress(ProcessLookupError):
                 p.send_signal(signal.SIGTERM)
         codes = [await asyncio.wait_for(p.wait(), 60) for p in procs]
-        sub.cancel()
-        rec.cancel()
-        for t in (sub, rec):
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
+        sub.send_signal(signal.SIGTERM)
+        await sub.wait()
+        sim.send_signal(signal.SIGTERM)
+        await sim.wait()
+        for line in sub_path.read_text().splitlines():
+            with contextlib.suppress(ValueError):
+                drone, seq, at = json.loads(line)
+                received[(drone, seq)] = at
     finally:
-        for p in procs:
+        for p in [*procs, *(x for x in (sim, sub) if x is not None)]:
             if p.returncode is None:
                 p.kill()
                 await p.wait()
-        await swarm.stop()
         broker.close()
 
+    sim_out = json.loads((work / "arrivals.json").read_text())
+    arrivals = sim_out["arrivals"]
+    truth = []
+    for line in (work / "truth.jsonl").read_text().splitlines():
+        with contextlib.suppress(ValueError):
+            smp = json.loads(line)
+            vs = sorted(smp["vehicles"], key=lambda v: v["sys_id"])
+            pos = np.array([frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs])
+            truth.append((smp["wall"], pos, [v["mode"] for v in vs]))
     rates, gaps = [], []
     for a in arrivals:
         ts = np.array([t for t in a if w0 <= t <= w1])
@@ -302,7 +315,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         "state_samples": len(latencies),
         "runner_cpu_percent": round(pct(cpu, 50), 2),
         "runner_cpu_max_percent": round(max(cpu), 2),
-        "simulator_late_ticks": swarm.late_ticks,
+        "simulator_late_ticks": sim_out["late_ticks"],
+        "simulator_ticks": sim_out["ticks"],
         "overlap_frames": int(overlap),
         "arrived": int(sum(arrived)),
         "exit_codes": codes,
@@ -318,14 +332,77 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
+async def simulate(spec_path: Path) -> None:
+    """The vehicles, in a process of their own; notes when each setpoint reaches a vehicle."""
+    spec = json.loads(spec_path.read_text())
+    specs = [InstanceSpec(k, Geodetic(lat, lon, alt), local, remote)
+             for k, lat, lon, alt, local, remote in spec["specs"]]  # fmt: skip
+    swarm = SimSwarm(specs, ready_delay_s=1.0, seed=spec["seed"], truth_path=Path(spec["truth"]),
+                     truth_hz=10.0)  # fmt: skip
+    arrivals: list[list[float]] = [[] for _ in specs]
+    for k, v in enumerate(swarm.vehicles):
+        offer = v.model.offer_setpoint
+
+        def recording(*a: Any, _offer: Any = offer, _k: int = k) -> bool:
+            ok = bool(_offer(*a))
+            if ok:
+                arrivals[_k].append(time.time())
+            return ok
+
+        v.model.offer_setpoint = recording  # type: ignore[method-assign]
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    await swarm.start()
+    await stop.wait()
+    await swarm.stop()
+    Path(spec["arrivals"]).write_text(
+        json.dumps({"arrivals": arrivals, "late_ticks": swarm.late_ticks, "ticks": swarm.ticks})
+    )
+
+
+async def subscriber(port: int, path: Path) -> None:
+    """One more peer on the broker: notes when each drone's state arrives."""
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    with path.open("w") as out:
+        async with aiomqtt.Client("127.0.0.1", port) as client:
+            await client.subscribe("vlc/default/drones/+/state", qos=0)
+
+            async def take() -> None:
+                async for m in client.messages:
+                    now = time.time()
+                    if isinstance(m.payload, bytes) and m.payload and not m.retain:
+                        with contextlib.suppress(ValueError, KeyError):
+                            d = json.loads(m.payload)
+                            out.write(json.dumps([int(d["id"]), int(d["seq"]), now]) + "\n")
+
+            task = asyncio.create_task(take())
+            await stop.wait()
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
 def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "--simulate":
+        asyncio.run(simulate(Path(sys.argv[2])))
+        return 0
+    if len(sys.argv) == 4 and sys.argv[1] == "--subscribe":
+        asyncio.run(subscriber(int(sys.argv[2]), Path(sys.argv[3])))
+        return 0
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--drones", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--hold-window", type=float, default=3.0, help="seconds measured after all hold (default 3)"
     )
-    p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--timeout", type=float, default=600.0)
+    p.add_argument(
+        "--no-stagger",
+        dest="stagger",
+        action="store_false",
+        help="start all runners at once (default: one after another)",
+    )
     p.add_argument("--json", type=Path, dest="json_path")
     args = p.parse_args()
     result = asyncio.run(run(args))
