@@ -9,7 +9,7 @@ APT_PACKAGES=(
     mosquitto                      # the MQTT broker the runners and the tests use
     gcc-avr avr-libc binutils-avr  # the Arduino UNO firmware toolchain
     simavr libsimavr-dev libsimavr2 libsimavrparts1 libelf-dev pkg-config  # the AVR emulator
-    make gcc
+    make gcc openssl               # openssl: the TLS broker test makes its own certificates
 )
 
 missing=()
