@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from flight.scenario import (
-    DEFAULT_GEODETIC,
     GeodeticPose,
     Scenario,
     ScenarioError,
@@ -281,7 +280,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 __all__ = [
-    "DEFAULT_GEODETIC",
     "add_demo_parser",
     "add_run_parser",
     "build_runner_config",

@@ -302,8 +302,8 @@ class MissionRunner:
             self._tick_task = asyncio.create_task(self._control_loop(), name="control-loop")
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
-            self._phase = _Phase.TAKEOFF
             await v.arm()
+            self._phase = _Phase.TAKEOFF
             await v.takeoff(takeoff_alt, cfg.takeoff_timeout_s)
             await v.start_offboard()
             self._phase = _Phase.FLY

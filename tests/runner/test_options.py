@@ -1,0 +1,111 @@
+"""``flight run``'s options: everything is checked before anything connects, and the runner
+flies with at least the margins a wandering, noisy vehicle needs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from flight import cli
+from flight._run_cli import build_runner_config, parse_camera
+from flight.planner import PlannerParams
+from flight.runner import FLIGHT_MARGINS, RunnerConfig, flight_params
+from flight.scenario import DEFAULT_GEODETIC, ScenarioError
+
+
+def args(*argv: str) -> argparse.Namespace:
+    return cli.build_parser().parse_args(["run", *argv])
+
+
+def test_the_users_example_is_a_valid_flight_with_the_defaults() -> None:
+    config, broker, url = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4"))
+    assert config.destination == (3.0, 5.0, 4.0)
+    assert config.pose == DEFAULT_GEODETIC
+    assert config.rate_hz == 20.0 and config.on_arrival == "hold"
+    assert url == "udpin://0.0.0.0:14540"
+    assert broker.url == "mqtt://127.0.0.1:1883"
+    assert config.params.control_period_s == pytest.approx(0.05)
+
+
+def test_drone_n_listens_where_px4_instance_n_minus_1_sends() -> None:
+    assert build_runner_config(args("--drone-id", "3", "--dest", "3,5,4"))[2] == (
+        "udpin://0.0.0.0:14542"
+    )
+    assert build_runner_config(args("--drone-id", "12", "--dest", "3,5,4"))[2] == (
+        "udpout://127.0.0.1:14591"
+    )
+
+
+@pytest.mark.parametrize(
+    ("dest", "says"),
+    [
+        ("3,5", "three numbers"),
+        ("3,five,4", "three numbers"),
+        ("nan,5,4", "nan"),
+        ("0,-5,4", "behind the camera"),
+        ("3,60,4", "outside the detectable range"),
+    ],
+)
+def test_a_bad_destination_is_refused_naming_the_value(dest: str, says: str) -> None:
+    with pytest.raises(ScenarioError, match=says) as info:
+        build_runner_config(args("--drone-id", "1", f"--dest={dest}"))
+    assert dest.split(",")[0] in str(info.value)
+
+
+def test_flight_margins_are_a_floor_over_the_scenarios_planner() -> None:
+    params = flight_params(PlannerParams(), 20.0)
+    for name, floor in FLIGHT_MARGINS.items():
+        assert getattr(params, name) == floor
+    wider = flight_params(PlannerParams(position_uncertainty_m=0.5, margin_px=9.0), 40.0, 2.0)
+    assert wider.position_uncertainty_m == 0.5 and wider.margin_px == 9.0
+    assert wider.control_period_s == pytest.approx(0.025) and wider.speed_mps == 2.0
+
+
+def test_camera_pose_parsing() -> None:
+    pose = parse_camera("47.4,8.5,489,30,10")
+    assert (pose.lat_deg, pose.heading_deg, pose.pitch_deg) == (47.4, 30.0, 10.0)
+    with pytest.raises(ScenarioError, match="LAT,LON,ALT,HEADING"):
+        parse_camera("47.4,8.5,489")
+    with pytest.raises(ScenarioError, match="latitude"):
+        parse_camera("147.4,8.5,489,0")
+
+
+def test_a_pitched_camera_pose_tilts_the_camera_model_too() -> None:
+    config, _, _ = build_runner_config(
+        args("--drone-id", "1", "--dest", "0,8,2", "--camera", "47.4,8.5,489,0,10")
+    )
+    assert config.camera.pose.pitch_deg == 10.0 and config.pose.pitch_deg == 10.0
+
+
+def test_the_destination_may_come_from_the_scenario(tmp_path: Path) -> None:
+    toml = tmp_path / "s.toml"
+    toml.write_text("[[drones]]\nid = 2\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 9.0, 3.0]\n")
+    config, _, _ = build_runner_config(args("--drone-id", "2", "--scenario", str(toml)))
+    assert config.destination == (1.0, 9.0, 3.0)
+    with pytest.raises(ScenarioError, match="no destination"):
+        build_runner_config(args("--drone-id", "3", "--scenario", str(toml)))
+
+
+def test_bad_broker_options_are_refused_before_connecting(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="scheme"):
+        build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--broker", "http://x"))
+    with pytest.raises(ScenarioError, match="password"):
+        build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--broker",
+                                 "mqtt://u:secret@host:1883"))  # fmt: skip
+
+
+def test_runner_config_refuses_rates_px4_would_not_accept() -> None:
+    base = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4"))[0]
+    for rate in (2.0, 0.5, float("nan"), 500.0):
+        with pytest.raises(ValueError, match="rate"):
+            RunnerConfig(**{**base.__dict__, "rate_hz": rate}).validate()
+
+
+def test_cli_exit_code_2_and_message_for_a_refused_destination(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert cli.main(["run", "--drone-id", "1", "--dest", "0,-5,4"]) == 2
+    err = capsys.readouterr().err
+    assert "refused" in err and "behind the camera" in err and "-5" in err
