@@ -133,6 +133,16 @@ def test_the_paper_policy_brings_every_drone_home_over_30_seeds() -> None:
     assert summary["destination_blocked"] == 0
 
 
+@pytest.mark.xfail(strict=True, reason="bug: seed 262 (drones 3, 7 at t = 4.85 s) and seed 779 "
+                   "(drones 4, 7 and 3, 7 from t = 2.7 s) overlap in the image (reported)")
+@pytest.mark.parametrize("seed", [262, 779])
+def test_seeds_found_by_the_quality_benchmark_have_no_overlap(seed: int) -> None:
+    """benchmarks/paper_quality.py --seeds 1000 found these; kept here as regressions."""
+    run = simulate_run(BASE, seed, record=False)
+    assert run.overlap_frames == 0
+    assert run.arrived.all()
+
+
 # The drones of seed 13 of the default scenario, fixed here so the case outlives changes to
 # the random draw.
 SEED_13 = (
