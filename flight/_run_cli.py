@@ -136,6 +136,12 @@ def add_run_parser(sub: Any) -> None:
         help="seconds to reach the broker (default 10)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="also show MAVSDK's own log (its debug and info lines)",
+    )
 
 
 def add_demo_parser(sub: Any) -> None:
@@ -245,6 +251,17 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
     return config, broker, url
 
 
+def _quiet_mavsdk() -> None:
+    """Keep MAVSDK's debug and info lines (one per heartbeat found, status text...) off the
+    operator's terminal; its warnings and errors still show."""
+    import mavsdk
+
+    def handle(level: Any, message: str, file: str | None, line: int) -> bool:
+        return bool(level < mavsdk.LogLevel.WARN)  # True: swallowed
+
+    mavsdk.log_subscribe(handle)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from flight.bus import MqttStateBus
     from flight.vehicle import MavsdkVehicle
@@ -256,11 +273,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.WARNING, format=f"{prog}: %(message)s")
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format=f"{prog}: %(message)s")  # fmt: skip
+    if not args.verbose:
+        _quiet_mavsdk()
 
     def say(text: str) -> None:
         if not args.quiet:
-            print(f"{prog}: {text}", file=sys.stderr, flush=True)
+            print(f"flight run: {text}", file=sys.stderr, flush=True)  # text names the drone
 
     async def main() -> int:
         from flight.runner import MissionRunner
@@ -270,10 +290,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         bus = MqttStateBus.from_config(config.drone_id, broker)
-        say(f"vehicle {url}, broker {broker.url}, destination {config.destination}")
+        say(
+            f"drone {config.drone_id}: vehicle {url}, broker {broker.url}, destination "
+            f"{config.destination}"
+        )
         outcome = await MissionRunner(config, vehicle, bus, say=say).run(stop)
         stream = sys.stdout if outcome.code == 0 else sys.stderr
-        print(f"{prog}: {outcome.message}", file=stream, flush=True)
+        print(f"flight run: {outcome.message}", file=stream, flush=True)
         return int(outcome.code)
 
     return asyncio.run(main())

@@ -393,7 +393,7 @@ class MissionRunner:
             _Phase.HOLD,
         ):
             await self._make_safe()
-        return Outcome(exc.code, str(exc))
+        return Outcome(exc.code, f"drone {self.config.drone_id}: {exc}")
 
     async def _stop_requested(self) -> Outcome:
         cfg = self.config
