@@ -73,6 +73,7 @@ static int inotify_fd = -1;
 static char slave_name[128];
 static const char *link_path;
 static int connected;
+static int hup_grace;
 static volatile sig_atomic_t stop;
 
 static uint8_t hostq[HOST_QUEUE];
@@ -92,6 +93,7 @@ static int have_edge;
 
 static int rx_depth = 1;
 static long host_wait_ms;
+static long boot_delay_ms = 100;
 static long host_latency_us;
 static unsigned long long max_cycles;
 static int awaiting_host;
@@ -316,21 +318,27 @@ static void service_pty(int timeout_ms)
             e += sizeof *ie + ie->len;
         }
     }
-    if (opened && now_connected) {
+    /* Resets follow the opens inotify reports (exactly one per open); POLLHUP only says
+     * whether a host has the port open, to drop output nobody reads. */
+    if (hup_grace)
+        hup_grace--;
+    if (opened) {
         connected = 1;
+        hup_grace = 100; /* the open may not have cleared POLLHUP yet */
         event("{\"event\":\"open\",\"cycle\":%llu}", (unsigned long long)avr->cycle);
         reset_avr("port opened (DTR auto-reset)");
+        /* The real board sits in its bootloader for about a second after the reset; pyserial
+         * flushes its input at the end of open(), so a banner sent at once could be flushed.
+         * Hold the emulated board (wall time only) until the host has finished opening. */
+        usleep((useconds_t)boot_delay_ms * 1000);
+        tcflush(master, TCOFLUSH);
         oq_len = 0;
         return;
     }
-    if (now_connected != connected) {
+    if (now_connected != connected && !hup_grace) {
         connected = now_connected;
-        event("{\"event\":\"%s\",\"cycle\":%llu}", connected ? "open" : "close",
-              (unsigned long long)avr->cycle);
-        if (connected)
-            reset_avr("port opened (DTR auto-reset)");
-        oq_len = 0;
-        return;
+        if (!connected)
+            event("{\"event\":\"close\",\"cycle\":%llu}", (unsigned long long)avr->cycle);
     }
     if (!connected) {
         oq_len = 0; /* nobody listens: the bridge drops it */
@@ -361,7 +369,7 @@ static void usage(void)
     fprintf(stderr,
             "usage: led_sim --elf FW.elf --pty-link PATH [--edges FILE] [--events FILE]\n"
             "               [--rx-depth N] [--host-wait-ms N] [--host-latency-us N]\n"
-            "               [--max-cycles N]\n");
+            "               [--boot-delay-ms N] [--max-cycles N]\n");
     exit(2);
 }
 
@@ -385,6 +393,8 @@ int main(int argc, char **argv)
             rx_depth = atoi(v);
         else if (!strcmp(a, "--host-wait-ms"))
             host_wait_ms = atol(v);
+        else if (!strcmp(a, "--boot-delay-ms"))
+            boot_delay_ms = atol(v);
         else if (!strcmp(a, "--host-latency-us"))
             host_latency_us = atol(v);
         else if (!strcmp(a, "--max-cycles"))
@@ -465,6 +475,9 @@ int main(int argc, char **argv)
                 service_pty(0);
             wait = (int)host_wait_ms;
         }
+        /* a frame is complete once the line has been low for the latch time: let readers see it */
+        if (edge_n && avr->cycle - last_edge > 4480)
+            flush_edges();
         service_pty(wait);
         if (wait)
             awaiting_host = 0;

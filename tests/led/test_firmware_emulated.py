@@ -6,6 +6,10 @@ WS2812B datasheet timing; the harness flags every byte a real ATmega328P would h
 
 from __future__ import annotations
 
+import asyncio
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -142,8 +146,6 @@ async def test_corrupt_packets_are_naked_and_leds_keep_the_last_good_frame(
 async def test_a_burst_faster_than_the_leds_loses_nothing_and_tears_nothing(
     uno: SimulatedUno,
 ) -> None:
-    import asyncio
-
     sent = [_frame(100 + i) for i in range(12)]
     red = [np.zeros((144, 3), dtype=np.uint8) for _ in range(12)]
     for i, r in enumerate(red):
@@ -190,7 +192,10 @@ async def test_silence_turns_the_leds_off_after_the_timeout(uno: SimulatedUno) -
         await tx.set_silence_timeout(30)
         shown = _frame(3)
         assert await tx.show(shown, compact=False) is not None
-        frames = uno.wait_frames(4)  # torn power-on frame, boot-off, shown, timeout-off
+        for _ in range(500):  # wall time is not the test's clock: wait for the off frame
+            if len(_frames_since_open(uno)) >= 2:
+                break
+            await asyncio.sleep(0.01)
         st = await tx.firmware_stats()
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
@@ -231,7 +236,7 @@ async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
         after = _frame(2)
         assert await tx.show(after, compact=False) is not None
         assert tx.stats.reconnects == 1
-    assert sum(e["event"] == "reset" for e in uno.events()) == 2
+    assert sum(e["event"] == "reset" for e in uno.events()) == 2, uno.events()
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
     assert frames[-1].rgb.tobytes() == after.tobytes()
@@ -243,22 +248,44 @@ async def test_a_modulated_message_shown_frame_by_frame_decodes_back(uno: Simula
     layout = PanelLayout()
     message = b"drone 3: x=12.5 y=40.0 z=8.0 CRUISE"
     cases = [(CellLayout.PANELS, Keying.OOK), (CellLayout.LEDS, Keying.COLOUR)]
-    symbols_sent = 0
+    counts = []
     async with _open(uno) as tx:
         for cells, keying in cases:
-            mod = Modulator(layout, cell_layout=cells, keying=keying)
-            symbols = mod.encode(message)
-            symbols_sent += len(symbols)
+            symbols = Modulator(layout, cell_layout=cells, keying=keying).encode(message)
+            counts.append(len(symbols))
             assert await tx.stream(symbols, rate_hz=1000.0) == len(symbols)
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
-    assert len(frames) == symbols_sent
+    assert len(frames) == sum(counts)
     start = 0
-    for (cells, keying), n in zip(cases, [symbols_sent - 0], strict=False):
-        del n
+    for (_, keying), n in zip(cases, counts, strict=True):
         demod = Demodulator(layout, keying=keying, samples_per_symbol=1)
-        mod_len = len(Modulator(layout, cell_layout=cells, keying=keying).encode(message))
-        shown = frames[start:start + mod_len]
-        start += mod_len
-        got = demod.feed([layout.from_chain(f.rgb) for f in shown])
-        assert got == [message], (cells, keying, demod.stats)
+        got = demod.feed([layout.from_chain(f.rgb) for f in frames[start:start + n]])
+        start += n
+        assert got == [message], (keying, demod.stats)
+
+
+def test_led_tx_send_streams_a_file_that_decodes_back(uno: SimulatedUno, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from led_tx import Demodulator, Keying, PanelLayout
+
+    payload = bytes(range(256)) + b"the end"  # two messages of the CLI's 256-byte chunks
+    src = tmp_path / "data.bin"
+    src.write_bytes(payload)
+    proc = subprocess.run(
+        [sys.executable, "-m", "led_tx.cli", "--json", "send", str(src), "--port", uno.port,
+         "--cells", "leds", "--keying", "colour", "--rate", "500", "--camera-fps", "1000",
+         "--keep"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["frames_acked"] == report["symbols"] and report["naks"] == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    layout = PanelLayout()
+    demod = Demodulator(layout, keying=Keying.COLOUR, samples_per_symbol=1)
+    got = demod.feed([layout.from_chain(f.rgb) for f in frames])
+    assert b"".join(got) == payload
