@@ -1,0 +1,314 @@
+"""The edge-server receiver: detect, track, crop, sample the LEDs, decode (pure: frames in).
+
+Per camera frame (``(H, W, 3)`` uint8 BGR, from a file or the synthetic camera):
+
+1. check the frame (type, dtype, shape, the stream's size); a bad one is refused, counted in
+   :attr:`ReceiverStats.refused` by reason, and never reaches the decoders;
+2. detect the drones (:class:`edge.Detector`) and track them (:class:`edge.Tracker`), so each
+   drone keeps one decoder across frames;
+3. for each confirmed track, crop its panel: a square at the body's centre whose size is the
+   physical ``panel width / body diameter`` ratio times the body's measured diameter;
+4. sample the cells at the finest grid the crop resolves (LEDs, panels, or the whole array),
+   a cell being on per colour channel above the threshold its pilots give (on pilot and off
+   pilot of the multi-cell layouts), or ``contrast`` above the body's black level;
+5. align symbols with the frame counter: a frame missing from the stream (refused, or a gap in
+   the indices) is filled with the track's previous sample so the WHOLE layout's run lengths
+   keep their timing; the multi-cell layouts align by the symbol counter in their pilots
+   (the led_tx Demodulator drops repeats and counts misses);
+6. decode with the track's :class:`led_tx.Demodulator`, which returns only messages whose
+   CRC-32 is good and counts everything it drops.
+
+The panels are taken as seen upright (a level camera, panels mounted facing it); a receiver
+for rotated mounts would run :func:`led_tx.find_orientation` on a track's first samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from edge._detect import BlobDetector, Detection, Detector, panel_ratio
+from edge._render import DEFAULT_DRONE_RADIUS_M
+from edge._track import Track, Tracker, TrackLost
+from led_tx import CellLayout, Demodulator, Keying, PanelLayout, cells_to_grid
+from led_tx.modulation import DemodStats, symbol_map
+
+BgrFrame = npt.NDArray[np.uint8]
+Grid = npt.NDArray[np.uint8]
+
+
+@dataclass
+class ReceiverStats:
+    """What the receiver saw; every refused frame is counted by reason."""
+
+    frames: int = 0
+    refused: Counter[str] = field(default_factory=Counter)
+    empty_frames: int = 0  # accepted frames with no confirmed drone (not an error)
+    detections: int = 0
+    filled_frames: int = 0  # samples repeated for frames missing from the stream
+    messages: int = 0
+
+    @property
+    def refused_frames(self) -> int:
+        return sum(self.refused.values())
+
+
+@dataclass
+class TrackReport:
+    """One drone track: the messages it received and its decoder's statistics."""
+
+    track_id: int
+    first_frame: int
+    last_frame: int
+    messages: list[tuple[int, bytes]] = field(default_factory=list)  # (frame, payload)
+    demod: DemodStats = field(default_factory=DemodStats)
+    samples: int = 0
+    lost: TrackLost | None = None
+
+    @property
+    def good_bits(self) -> int:
+        return 8 * sum(len(p) for _, p in self.messages)
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """The outcome of one frame: refused or not, drones followed, messages completed."""
+
+    index: int
+    refused: str | None
+    detections: tuple[Detection, ...] = ()
+    tracks: tuple[Track, ...] = ()
+    messages: tuple[tuple[int, bytes], ...] = ()  # (track id, payload)
+    grids: dict[int, Grid] = field(default_factory=dict)  # track id -> sampled LED grid
+
+
+_CENTRE: npt.NDArray[np.float64] = np.array([0.5])
+
+
+class FrameError(ValueError):
+    """A frame the receiver refuses (wrong type, dtype or size)."""
+
+
+@dataclass
+class _TrackState:
+    report: TrackReport
+    demod: Demodulator
+    last_index: int
+    last_grid: Grid
+
+
+class Receiver:
+    """Decodes every drone's panel in a stream of frames; see the module docstring.
+
+    Args:
+        frame_size: (width, height) the frames must have; None: the first accepted frame
+            fixes it.
+        detector: finds drones per frame (default :class:`BlobDetector`).
+        tracker: follows them (default :class:`Tracker`).
+        layout: the drones' panel layout.
+        keying: the keying the transmitters use (led_tx configuration shared with them).
+        samples_per_symbol: camera frames per symbol (60 fps / 30 symbols/s = 2).
+        drone_radius_m: the drone's radius ``d_r`` (fixes the panel's size in the body).
+        contrast: grey levels above the body's black level for a channel to be on, where no
+            pilot gives a threshold.
+    """
+
+    def __init__(
+        self,
+        frame_size: tuple[int, int] | None = None,
+        detector: Detector | None = None,
+        tracker: Tracker | None = None,
+        layout: PanelLayout | None = None,
+        keying: Keying = Keying.OOK,
+        samples_per_symbol: float = 2.0,
+        drone_radius_m: float = DEFAULT_DRONE_RADIUS_M,
+        contrast: float = 60.0,
+    ) -> None:
+        if frame_size is not None and not (
+            len(frame_size) == 2 and all(isinstance(v, int) and v > 0 for v in frame_size)
+        ):
+            raise ValueError(
+                f"frame_size must be (width, height) in pixels > 0, got {frame_size!r}"
+            )
+        self.frame_size = frame_size
+        self.layout = layout if layout is not None else PanelLayout()
+        self.detector = (
+            detector if detector is not None else BlobDetector(self.layout, drone_radius_m)
+        )
+        self.tracker = tracker if tracker is not None else Tracker()
+        self.keying = Keying(keying)
+        self.samples_per_symbol = samples_per_symbol
+        self.contrast = float(contrast)
+        self.stats = ReceiverStats()
+        self._ratio = panel_ratio(self.layout, drone_radius_m)
+        self._states: dict[int, _TrackState] = {}
+        self._ended: list[TrackReport] = []
+        self._next_index = 0
+        self._lost_seen = 0
+        lay = self.layout
+        self._panel_map = symbol_map(CellLayout.PANELS, lay)
+        self._led_map = symbol_map(CellLayout.LEDS, lay)
+        n = lay.panel_size
+        step = lay.panel_width_m + lay.panel_gap_m
+        cols, rows = np.arange(lay.cols), np.arange(lay.rows)
+        # LED and panel centres as fractions of the array's width and height.
+        self._led_u: npt.NDArray[np.float64] = (
+            np.asarray((cols // n) * step + (cols % n + 0.5) * lay.led_pitch_m) / lay.width_m
+        )
+        self._led_v: npt.NDArray[np.float64] = (
+            np.asarray((rows // n) * step + (rows % n + 0.5) * lay.led_pitch_m) / lay.height_m
+        )
+        self._panel_u: npt.NDArray[np.float64] = (
+            np.asarray(np.arange(lay.panel_cols) * step + lay.panel_width_m / 2) / lay.width_m
+        )
+        self._panel_v: npt.NDArray[np.float64] = (
+            np.asarray(np.arange(lay.panel_rows) * step + lay.panel_width_m / 2) / lay.height_m
+        )
+
+    # -- frames -----------------------------------------------------------------------------
+
+    def _check(self, frame: object, index: int) -> str | None:
+        if not isinstance(frame, np.ndarray):
+            return f"frame {index} is a {type(frame).__name__}, not a numpy image"
+        if frame.dtype != np.uint8:
+            return f"frame {index} has dtype {frame.dtype}, a uint8 BGR image is needed"
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            return f"frame {index} has shape {frame.shape}, (height, width, 3) BGR is needed"
+        h, w = frame.shape[:2]
+        if self.frame_size is not None and (w, h) != self.frame_size:
+            fw, fh = self.frame_size
+            return f"frame {index} is {w}x{h}, the stream's frames are {fw}x{fh}"
+        return None
+
+    def process(self, frame: object, index: int | None = None) -> FrameResult:
+        """Run one frame; ``index`` is its frame number (default: the next one).
+
+        Never raises on a bad frame: it is refused and counted (see :attr:`stats`).
+        """
+        idx = self._next_index if index is None else int(index)
+        self._next_index = idx + 1
+        self.stats.frames += 1
+        why = self._check(frame, idx)
+        if why is not None:
+            self.stats.refused[why.split(" ", 2)[2].split(",")[0]] += 1
+            return FrameResult(idx, why)
+        assert isinstance(frame, np.ndarray)
+        if self.frame_size is None:
+            self.frame_size = (frame.shape[1], frame.shape[0])
+        img: BgrFrame = frame
+        detections = self.detector.detect(img)
+        self.stats.detections += len(detections)
+        tracks = self.tracker.update(detections, idx)
+        self._end_lost()
+        if not tracks:
+            self.stats.empty_frames += 1
+        messages: list[tuple[int, bytes]] = []
+        grids: dict[int, Grid] = {}
+        for tr in tracks:
+            centre = tr.centre_px if tr.detected else tr.predicted(idx - tr.last_seen)
+            grid = self.sample(img, centre, tr.radius_px)
+            grids[tr.track_id] = grid
+            st = self._states.get(tr.track_id)
+            if st is None:
+                demod = Demodulator(self.layout, self.keying, self.samples_per_symbol)
+                st = _TrackState(
+                    TrackReport(tr.track_id, idx, idx, demod=demod.stats), demod, idx, grid
+                )
+                self._states[tr.track_id] = st
+            elif idx - st.last_index > 1:
+                gap = idx - st.last_index - 1
+                self.stats.filled_frames += gap
+                self._feed(st, [st.last_grid] * gap, idx, messages, tr.track_id)
+            self._feed(st, [grid], idx, messages, tr.track_id)
+            st.last_index, st.last_grid = idx, grid
+            st.report.last_frame = idx
+        return FrameResult(idx, None, tuple(detections), tuple(tracks), tuple(messages), grids)
+
+    def _feed(
+        self,
+        st: _TrackState,
+        grids: list[Grid],
+        idx: int,
+        out: list[tuple[int, bytes]],
+        track_id: int,
+    ) -> None:
+        st.report.samples += len(grids)
+        for payload in st.demod.feed(grids):
+            st.report.messages.append((idx, payload))
+            out.append((track_id, payload))
+            self.stats.messages += 1
+
+    def _end_lost(self) -> None:
+        for lost in self.tracker.lost[self._lost_seen :]:
+            st = self._states.pop(lost.track_id, None)
+            if st is not None:
+                st.report.lost = lost
+                self._ended.append(st.report)
+        self._lost_seen = len(self.tracker.lost)
+
+    def reports(self) -> list[TrackReport]:
+        """Every track that decoded something or was sampled: ended ones first, then live."""
+        return self._ended + [st.report for st in self._states.values()]
+
+    # -- sampling ---------------------------------------------------------------------------
+
+    def sample(self, frame: BgrFrame, centre: tuple[float, float], radius_px: float) -> Grid:
+        """The LED grid (rows, cols, 3) uint8 RGB, 0 or 255 per channel, of the panel of a
+        drone whose body is centred at ``centre`` with ``radius_px``."""
+        lay = self.layout
+        h, w = frame.shape[:2]
+        cx, cy = centre
+        pw, ph = 2 * radius_px * self._ratio[0], 2 * radius_px * self._ratio[1]
+        x0, y0 = cx - pw / 2, cy - ph / 2
+        r = max(radius_px, 1.0)
+        bx0, bx1 = max(int(cx - r), 0), min(int(math.ceil(cx + r)), w)
+        by0, by1 = max(int(cy - r), 0), min(int(math.ceil(cy + r)), h)
+        if bx1 <= bx0 or by1 <= by0:
+            return np.zeros((lay.rows, lay.cols, 3), dtype=np.uint8)
+        black = frame[by0:by1, bx0:bx1].reshape(-1, 3).min(axis=0).astype(np.float64)
+        led_px = pw * lay.led_pitch_m / lay.width_m
+        panel_px = pw * lay.panel_width_m / lay.width_m
+        if led_px >= 2.5:
+            us, vs, win, smap = self._led_u, self._led_v, 0.3 * led_px, self._led_map
+        elif panel_px >= 2.0:
+            us, vs, win, smap = self._panel_u, self._panel_v, 0.3 * panel_px, self._panel_map
+        else:
+            us, vs, win, smap = _CENTRE, _CENTRE, 0.5 * max(pw, 1.0), None
+        values = np.empty((len(vs), len(us), 3), dtype=np.float64)
+        for i, v in enumerate(vs.tolist()):
+            row = y0 + v * ph
+            r0, r1 = _window(row, win, h)
+            for j, u in enumerate(us.tolist()):
+                col = x0 + u * pw
+                c0, c1 = _window(col, win, w)
+                if r1 <= r0 or c1 <= c0:
+                    values[i, j] = black
+                    continue
+                patch = frame[r0:r1, c0:c1].reshape(-1, 3)
+                values[i, j] = patch.max(axis=0) if smap is None else patch.mean(axis=0)
+        thr = black + self.contrast
+        if smap is not None:
+            on = values[smap.pilots_on[0]]
+            off = values[smap.pilots_off[0]]
+            clear = on - off >= self.contrast
+            thr = np.where(clear, 0.5 * (on + off), thr)
+        cells = np.where(values > thr, 255, 0).astype(np.uint8)[..., ::-1]  # BGR to RGB
+        return cells_to_grid(np.ascontiguousarray(cells), lay)
+
+
+def _window(centre: float, half: float, size: int) -> tuple[int, int]:
+    """Pixels whose centres lie within ``half`` of ``centre``, at least the nearest one.
+
+    Pixel ``i`` spans ``[i, i + 1)``: a window wider than the panel would take in the sky
+    around a distant drone and read it as a lit LED.
+    """
+    lo = math.ceil(centre - half - 0.5)
+    hi = math.floor(centre + half - 0.5) + 1
+    if hi <= lo:
+        lo = math.floor(centre)
+        hi = lo + 1
+    return max(lo, 0), min(hi, size)
