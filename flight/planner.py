@@ -241,8 +241,15 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
+    """The look-ahead instants: now, one control period ahead, then evenly to the horizon.
+
+    The instant one control period ahead is where the drone will really be at the next step:
+    checking it at every step leaves no gap between the evenly spaced samples (0.25 s apart,
+    18 px of image motion at 1 m/s and 8 m) through which a crossing could slip.
+    """
     k = np.arange(params.horizon_samples + 1, dtype=np.float64)
-    return np.asarray(k * (params.horizon_s / params.horizon_samples), dtype=np.float64)
+    even = k * (params.horizon_s / params.horizon_samples)
+    return np.asarray(np.insert(even, 1, params.control_period_s), dtype=np.float64)
 
 
 def _predict(pos: FloatArray, vel: FloatArray, dest: FloatArray, t: FloatArray) -> FloatArray:
@@ -338,7 +345,6 @@ def _plan_rows(
         axis=1,
     )  # (N, 2K, 3)
     t = np.concatenate([t_single, t_single])
-    dt_sample = params.horizon_s / params.horizon_samples
 
     # Broad phase: a peer is a neighbour of a planning drone if their images could come
     # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
@@ -507,7 +513,8 @@ def _plan_rows(
         todo &= ~make_way
 
         yield_pair = conf_pair & ((nearer_pair & moving_pair) | stale_pair)
-        soon_pair = first_k * dt_sample <= params.wait_horizon_s + 1e-12
+        t_first = np.append(t_single, np.inf)[first_k.astype(np.int64)]
+        soon_pair = t_first <= params.wait_horizon_s + 1e-12
         wait_pair = yield_pair & soon_pair & todo[pr]
         has_wait = any_per_row(wait_pair)
         ws_eff = np.where(np.isnan(wait_started), now, wait_started)

@@ -243,7 +243,7 @@ def _plan_one(
     rule = Rule.DETECTABLE_RANGE
     if conflicting.any():
         conf_ids = swarm.ids[peers_conf]
-        conf_t = first_t[conflicting] * (params.horizon_s / params.horizon_samples)
+        conf_t = np.append(_sample_times(params), np.inf)[first_t[conflicting].astype(np.int64)]
         nearer = _nearer(float(p[1]), own_id, swarm.pos[peers_conf, 1], conf_ids,
                          params.tie_epsilon_m)
         moving = ~swarm.stationary[peers_conf]

@@ -133,8 +133,6 @@ def test_the_paper_policy_brings_every_drone_home_over_30_seeds() -> None:
     assert summary["destination_blocked"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="bug: seed 262 (drones 3, 7 at t = 4.85 s) and seed 779 "
-                   "(drones 4, 7 and 3, 7 from t = 2.7 s) overlap in the image (reported)")
 @pytest.mark.parametrize("seed", [262, 779])
 def test_seeds_found_by_the_quality_benchmark_have_no_overlap(seed: int) -> None:
     """benchmarks/paper_quality.py --seeds 1000 found these; kept here as regressions."""
