@@ -1,0 +1,174 @@
+"""Measurements the paper did not make: BER and goodput against distance, and of a flown run.
+
+Everything runs the synthetic camera and the receiver frame by frame; received payloads are
+attributed to the drone that sent them by content (each payload starts with the drone id and
+is otherwise random, so a match is exact), so a track switching drones cannot inflate a count.
+
+* **goodput**: payload bits of messages received with a good CRC, per second of video.
+* **BER**: channel bit errors of the sampled cells against the cells shown, on frames whose
+  exposure saw a single symbol, before framing (the CRC hides what it drops).
+* **detection rate**: (drone, frame) pairs in view with a confirmed track on the drone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from edge._pipeline import Receiver
+from edge._render import Renderer, RenderSettings
+from edge._transmit import PanelTransmitter
+from flight.camera import Camera
+from led_tx import CellLayout, Keying, Modulator, PanelLayout, bit_rates, choose_cell_layout
+from led_tx.modulation import cell_shape
+
+PAPER_RECOGNITION = {10: 93.2, 20: 91.8, 30: 98.3, 40: 95.6, 50: 99.6, 60: 97.8, 70: 99.3, 80: 97.2}
+"""The paper's Table "Recognition rate" (percent, YOLOv3 on 100 test images per distance)."""
+
+
+@dataclass
+class DroneTally:
+    drone_id: int
+    frames_in_view: int = 0
+    frames_detected: int = 0
+    bits_compared: int = 0
+    bit_errors: int = 0
+    good_bits: int = 0
+    messages_received: int = 0
+    messages_sent: int = 0
+    sent_bits: int = 0
+
+    @property
+    def detection_rate(self) -> float:
+        return self.frames_detected / self.frames_in_view if self.frames_in_view else 0.0
+
+    @property
+    def ber(self) -> float:
+        return self.bit_errors / self.bits_compared if self.bits_compared else math.nan
+
+
+def _cell_bits(
+    grid: npt.NDArray[np.uint8], cl: CellLayout, layout: PanelLayout, keying: Keying
+) -> npt.NDArray[np.bool_]:
+    r, c = cell_shape(cl, layout)
+    bh, bw = layout.rows // r, layout.cols // c
+    centres = grid[bh // 2 :: bh, bw // 2 :: bw]
+    on = centres > 16
+    if keying is Keying.OOK:
+        return np.asarray(on.any(axis=-1))
+    return np.asarray(on)
+
+
+def run_scene(
+    camera: Camera,
+    positions: npt.NDArray[np.float64],  # (T, N, 3) per frame
+    transmitters: list[PanelTransmitter],
+    keying: Keying,
+    settings: RenderSettings | None = None,
+    receiver: Receiver | None = None,
+) -> list[DroneTally]:
+    """Render ``positions`` frame by frame, receive, and tally each drone."""
+    settings = settings if settings is not None else RenderSettings()
+    renderer = Renderer(camera, settings=settings)
+    rx = receiver if receiver is not None else Receiver(keying=keying)
+    layout = renderer.layout
+    tallies = [DroneTally(tx.drone_id) for tx in transmitters]
+    by_payload: dict[bytes, int] = {}
+    frames = positions.shape[0]
+    fps = settings.fps
+    for k in range(frames):
+        vel = (positions[min(k + 1, frames - 1)] - positions[max(k - 1, 0)]) * fps / 2
+        frame = renderer.render(k, positions[k], transmitters, velocities_mps=vel)
+        result = rx.process(frame.image, k)
+        t0 = frame.time_s
+        for i, truth in enumerate(frame.drones):
+            tally = next(t for t in tallies if t.drone_id == truth.drone_id)
+            if not truth.in_view:
+                continue
+            tally.frames_in_view += 1
+            near = [
+                tr
+                for tr in result.tracks
+                if math.dist(tr.centre_px, truth.centre_px) <= max(truth.body_radius_px, 1.5)
+            ]
+            if not near:
+                continue
+            tally.frames_detected += 1
+            tx = transmitters[i]
+            if tx.symbol_index(t0) != tx.symbol_index(t0 + settings.exposure_s) or not tx.sent:
+                continue  # exposure saw two symbols: no single truth to compare with
+            cl = tx.sent[-1].cell_layout if tx.symbol_index(t0) >= 0 else CellLayout.WHOLE
+            sent_msg = next(
+                (m for m in tx.sent if m.first_symbol <= tx.symbol_index(t0) < m.end_symbol), None
+            )
+            if sent_msg is not None:
+                cl = sent_msg.cell_layout
+            want = _cell_bits(truth.leds, cl, layout, keying)
+            got = _cell_bits(result.grids[near[0].track_id], cl, layout, keying)
+            tally.bits_compared += want.size
+            tally.bit_errors += int((want != got).sum())
+        for _, payload in result.messages:
+            by_payload[payload] = by_payload.get(payload, 0) + 1
+    end = frames / fps
+    for tally, tx in zip(tallies, transmitters, strict=True):
+        sent = tx.sent_by(end)
+        tally.messages_sent = len(sent)
+        tally.sent_bits = 8 * sum(len(m.payload) for m in sent)
+        got = [m for m in sent if m.payload in by_payload]
+        tally.messages_received = len(got)
+        tally.good_bits = 8 * sum(len(m.payload) for m in got)
+    return tallies
+
+
+def distance_table(
+    distances: tuple[float, ...] = (10, 20, 30, 40, 50, 60, 70, 80),
+    keying: Keying = Keying.COLOUR,
+    seconds: float = 10.0,
+    message_bytes: int = 16,
+    camera: Camera | None = None,
+    seed: int = 0,
+) -> list[dict[str, object]]:
+    """One hovering drone per distance (side by side, in the sky): layout, goodput, BER."""
+    camera = camera if camera is not None else Camera.poc()
+    layout = PanelLayout()
+    n = len(distances)
+    us = np.linspace(-0.35, 0.35, n) if n > 1 else np.zeros(1)
+    pos = np.array([[u * d, d, 0.15 * d] for u, d in zip(us, distances, strict=True)])
+    frames = int(round(seconds * 60))
+    positions = np.repeat(pos[None], frames, axis=0)
+    txs = []
+    for i, d in enumerate(distances):
+        cl = choose_cell_layout(d, camera.intrinsics.fx_px, layout)
+        txs.append(
+            PanelTransmitter(
+                i + 1, Modulator(layout, cl, keying), message_bytes=message_bytes, seed=seed + i
+            )
+        )
+    tallies = run_scene(camera, positions, txs, keying, RenderSettings(seed=seed, street_lights=4))
+    rates = {(r.cell_layout, r.keying): r for r in bit_rates(layout, message_bytes=message_bytes)}
+    rows: list[dict[str, object]] = []
+    for d, tx, t in zip(distances, txs, tallies, strict=True):
+        rate = rates[(tx.modulator.cell_layout, keying)]
+        goodput = t.good_bits / seconds
+        rows.append(
+            {
+                "distance_m": float(d),
+                "cell_layout": tx.modulator.cell_layout.value,
+                "keying": keying.value,
+                "raw_ceiling_bps": rate.raw_bps,
+                "net_bps": rate.net_bps,
+                "goodput_bps": goodput,
+                "goodput_over_raw": goodput / rate.raw_bps,
+                "goodput_over_net": goodput / rate.net_bps,
+                "ber": t.ber,
+                "bits_compared": t.bits_compared,
+                "messages_sent": t.messages_sent,
+                "messages_received": t.messages_received,
+                "detection_rate": t.detection_rate,
+                "paper_recognition_pct": PAPER_RECOGNITION.get(int(d)),
+            }
+        )
+    return rows

@@ -1,0 +1,79 @@
+"""The receiver end to end on rendered frames of modulated panels (priority 2 of issue 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edge import Receiver
+from edge._measure import distance_table, run_scene
+from flight.camera import Camera
+from led_tx import Keying
+from tests.edge.conftest import sky_positions, transmitters
+
+
+@pytest.mark.parametrize("keying", [Keying.OOK, Keying.COLOUR])
+def test_bits_sent_are_bits_received_at_10_m_panels(poc: Camera, keying: Keying) -> None:
+    distances = (10.0, 12.0)
+    frames = 240
+    positions = np.repeat(sky_positions(distances)[None], frames, axis=0)
+    txs = transmitters(distances, poc, keying, message_bytes=8)
+    rx = Receiver(keying=keying)
+    tallies = run_scene(poc, positions, txs, keying, receiver=rx)
+    for tally, tx in zip(tallies, txs, strict=True):
+        assert tx.modulator.cell_layout.value == "panels"
+        assert tally.messages_sent >= 2
+        assert tally.messages_received == tally.messages_sent
+        assert tally.bit_errors == 0 and tally.bits_compared > 0
+    # Every payload received came out of one of the transmitters, byte for byte.
+    sent = {m.payload for tx in txs for m in tx.sent}
+    got = [p for rep in rx.reports() for _, p in rep.messages]
+    assert got and all(p in sent for p in got)
+    assert all(rep.demod.crc_failures == 0 for rep in rx.reports())
+
+
+def test_whole_array_decodes_at_80_m(poc: Camera) -> None:
+    rows = distance_table((40.0, 80.0), Keying.COLOUR, seconds=3.0, message_bytes=4, camera=poc)
+    for row in rows:
+        assert row["cell_layout"] == "whole"
+        assert row["messages_sent"] >= 1
+        assert row["messages_received"] == row["messages_sent"]
+        assert row["ber"] == 0.0
+        assert row["goodput_bps"] > 0
+
+
+def test_corrupt_frames_are_refused_counted_and_decoding_goes_on(poc: Camera) -> None:
+    distances = (10.0,)
+    frames = 150
+    positions = np.repeat(sky_positions(distances)[None], frames, axis=0)
+    txs = transmitters(distances, poc, Keying.OOK, message_bytes=4)
+    from edge import Renderer, RenderSettings
+
+    r = Renderer(poc, settings=RenderSettings(seed=9))
+    rx = Receiver()
+    bad = {
+        20: None,
+        30: np.zeros((1080, 1920, 3), dtype=np.float32),
+        40: np.zeros((480, 640, 3), dtype=np.uint8),
+        50: np.zeros((1080, 1920), dtype=np.uint8),
+    }
+    refusals = {}
+    for k in range(frames):
+        frame = bad.get(k, r.render(k, positions[k], txs).image)
+        result = rx.process(frame, k)
+        if k in bad:
+            refusals[k] = result.refused
+    assert refusals[20] == "frame 20 is a NoneType, not a numpy image"
+    assert refusals[30] == "frame 30 has dtype float32, a uint8 BGR image is needed"
+    assert refusals[40] == "frame 40 is 640x480, the stream's frames are 1920x1080"
+    assert refusals[50] is not None and "(height, width, 3)" in refusals[50]
+    assert rx.stats.refused_frames == 4
+    assert rx.stats.filled_frames == 4  # each refused frame's sample repeated for its track
+    received = [p for rep in rx.reports() for _, p in rep.messages]
+    sent = {m.payload for m in txs[0].sent}
+    assert len(received) >= 2 and all(p in sent for p in received)
+
+
+def test_bad_receiver_configuration_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"frame_size must be \(width, height\)"):
+        Receiver(frame_size=(0, 10))
