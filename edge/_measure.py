@@ -117,9 +117,9 @@ def run_scene(
         sent = tx.sent_by(end)
         tally.messages_sent = len(sent)
         tally.sent_bits = 8 * sum(len(m.payload) for m in sent)
-        got = [m for m in sent if m.payload in by_payload]
-        tally.messages_received = len(got)
-        tally.good_bits = 8 * sum(len(m.payload) for m in got)
+        delivered = [m for m in sent if m.payload in by_payload]
+        tally.messages_received = len(delivered)
+        tally.good_bits = 8 * sum(len(m.payload) for m in delivered)
     return tallies
 
 
