@@ -22,6 +22,8 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
   (this process, one more peer); the same machine's clock at both ends;
 * ``runner_cpu_percent``: CPU time of each runner process over the window, per cent of one
   core (median; max also given);
+* the vehicles run ``--per-sim`` (default 4) to a simulator process: one process for many
+  vehicles falls behind its own sockets under load and then flies PX4's offboard-loss failsafe;
 * runners start one after another (each once the previous one's control loop runs), unless
   ``--no-stagger``: N Python start-ups at once starve the drones already flying on 2 cores;
 * ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check).
@@ -168,21 +170,24 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="swarm-loop-"))
     received: dict[tuple[int, int], float] = {}
     procs: list[asyncio.subprocess.Process] = []
-    sim_spec = work / "sim.json"
-    sim_spec.write_text(json.dumps({
-        "specs": [[s.index, s.start.lat_deg, s.start.lon_deg, s.start.alt_amsl_m, s.local_port,
-                   s.remote_port] for s in specs],
-        "seed": args.seed, "truth": str(work / "truth.jsonl"),
-        "arrivals": str(work / "arrivals.json"),
-    }))  # fmt: skip
-    sim = None
+    groups = [specs[i : i + args.per_sim] for i in range(0, n, args.per_sim)]
+    sims: list[asyncio.subprocess.Process] = []
     sub = None
     try:
-        # The vehicles are a process of their own, as PX4 instances are.
-        sim = await asyncio.create_subprocess_exec(
-            sys.executable, str(Path(__file__).resolve()), "--simulate", str(sim_spec),
-            stdout=asyncio.subprocess.DEVNULL,
-        )  # fmt: skip
+        # The vehicles run in processes of their own (PX4 instances are one process each;
+        # --per-sim vehicles share one here).
+        for g, group in enumerate(groups):
+            spec_path = work / f"sim{g}.json"
+            spec_path.write_text(json.dumps({
+                "specs": [[s.index, s.start.lat_deg, s.start.lon_deg, s.start.alt_amsl_m,
+                           s.local_port, s.remote_port] for s in group],
+                "seed": args.seed + g, "truth": str(work / f"truth{g}.jsonl"),
+                "arrivals": str(work / f"arrivals{g}.json"),
+            }))  # fmt: skip
+            sims.append(await asyncio.create_subprocess_exec(
+                sys.executable, str(Path(__file__).resolve()), "--simulate", str(spec_path),
+                stdout=asyncio.subprocess.DEVNULL,
+            ))  # fmt: skip
         await asyncio.sleep(1.0)
         # The listening peer is a process of its own, so that its receive times are not
         # delayed by this process's simulator.
@@ -252,28 +257,44 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         codes = [await asyncio.wait_for(p.wait(), 60) for p in procs]
         sub.send_signal(signal.SIGTERM)
         await sub.wait()
-        sim.send_signal(signal.SIGTERM)
-        await sim.wait()
+        for sim in sims:
+            sim.send_signal(signal.SIGTERM)
+        for sim in sims:
+            await sim.wait()
         for line in sub_path.read_text().splitlines():
             with contextlib.suppress(ValueError):
                 drone, seq, at = json.loads(line)
                 received[(drone, seq)] = at
     finally:
-        for p in [*procs, *(x for x in (sim, sub) if x is not None)]:
+        for p in [*procs, *sims, *([sub] if sub is not None else [])]:
             if p.returncode is None:
                 p.kill()
                 await p.wait()
         broker.close()
 
-    sim_out = json.loads((work / "arrivals.json").read_text())
-    arrivals = sim_out["arrivals"]
+    arrivals: list[list[float]] = []
+    late_ticks = sim_ticks = 0
+    series = []  # per simulator process: (walls (T,), positions (T, k, 3))
+    for g in range(len(groups)):
+        out = json.loads((work / f"arrivals{g}.json").read_text())
+        arrivals += out["arrivals"]
+        late_ticks += out["late_ticks"]
+        sim_ticks += out["ticks"]
+        walls, positions = [], []
+        for line in (work / f"truth{g}.jsonl").read_text().splitlines():
+            with contextlib.suppress(ValueError):
+                smp = json.loads(line)
+                vs = sorted(smp["vehicles"], key=lambda v: v["sys_id"])
+                walls.append(smp["wall"])
+                positions.append([frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs])
+        series.append((np.array(walls), np.array(positions)))
+    # One timeline (the first process's samples); the others' nearest sample at each time.
     truth = []
-    for line in (work / "truth.jsonl").read_text().splitlines():
-        with contextlib.suppress(ValueError):
-            smp = json.loads(line)
-            vs = sorted(smp["vehicles"], key=lambda v: v["sys_id"])
-            pos = np.array([frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs])
-            truth.append((smp["wall"], pos, [v["mode"] for v in vs]))
+    for i, t in enumerate(series[0][0]):
+        rows = [series[0][1][i]]
+        for walls, positions in series[1:]:
+            rows.append(positions[int(np.argmin(np.abs(walls - t)))])
+        truth.append((float(t), np.vstack(rows), []))
     rates, gaps = [], []
     for a in arrivals:
         ts = np.array([t for t in a if w0 <= t <= w1])
@@ -315,8 +336,9 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         "state_samples": len(latencies),
         "runner_cpu_percent": round(pct(cpu, 50), 2),
         "runner_cpu_max_percent": round(max(cpu), 2),
-        "simulator_late_ticks": sim_out["late_ticks"],
-        "simulator_ticks": sim_out["ticks"],
+        "simulator_processes": len(groups),
+        "simulator_late_ticks": late_ticks,
+        "simulator_ticks": sim_ticks,
         "overlap_frames": int(overlap),
         "arrived": int(sum(arrived)),
         "exit_codes": codes,
@@ -397,6 +419,7 @@ def main() -> int:
         "--hold-window", type=float, default=3.0, help="seconds measured after all hold (default 3)"
     )
     p.add_argument("--timeout", type=float, default=600.0)
+    p.add_argument("--per-sim", type=int, default=4, help="vehicles per simulator process (4)")
     p.add_argument(
         "--no-stagger",
         dest="stagger",
