@@ -15,6 +15,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 from flight.scenario import Scenario, ScenarioError, load_scenario
 from flight.sim import POLICIES, Evaluation, evaluate, simulate_run
@@ -23,7 +24,7 @@ from flight.sim import POLICIES, Evaluation, evaluate, simulate_run
 class Progress:
     """A progress bar on stderr, shown only once the work has taken more than a moment."""
 
-    def __init__(self, label: str, stream: object = None) -> None:
+    def __init__(self, label: str, stream: TextIO | None = None) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
@@ -37,7 +38,7 @@ class Progress:
         filled = int(width * done / max(total, 1))
         bar = "#" * filled + "." * (width - filled)
         end = "\n" if done >= total else ""
-        print(f"\r{self.label} [{bar}] {done}/{total}", end=end, file=self.stream, flush=True)  # type: ignore[call-overload]
+        print(f"\r{self.label} [{bar}] {done}/{total}", end=end, file=self.stream, flush=True)
 
 
 def _positive_int(text: str) -> int:

@@ -384,7 +384,7 @@ def _plan_rows(
     w_path, rho_path = _image(own_paths, base_r, params)
     g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
     hit = g_path <= 0.0
-    conf_pair = hit.any(1)
+    conf_pair: npt.NDArray[np.bool_] = np.asarray(hit.any(1), dtype=bool)
     first_k = np.minimum(
         np.where(hit[:, :k_half].any(1), np.argmax(hit[:, :k_half], axis=1), k_half),
         np.where(hit[:, k_half:].any(1), np.argmax(hit[:, k_half:], axis=1), k_half),
@@ -450,10 +450,10 @@ def _plan_rows(
         mode[rows_hold], rule[rows_hold] = _M[Mode.HOLD], _R[Rule.STARTUP_OVERLAP]
         mode[rows_apart], rule[rows_apart] = _M[Mode.DETOUR], _R[Rule.STARTUP_OVERLAP]
         opp_pair[overlap_now] = deepest[overlap_now]
-        for k in np.nonzero(rows_hold)[0]:
-            detail[k] = "farther drone holds"
-        for k in np.nonzero(rows_apart)[0]:
-            detail[k] = "nearer drone moves apart"
+        for i in np.nonzero(rows_hold)[0].tolist():
+            detail[i] = "farther drone holds"
+        for i in np.nonzero(rows_apart)[0].tolist():
+            detail[i] = "nearer drone moves apart"
         mem_kind[overlap_now] = 2
         sel = ov_pair & rows_apart[pr]
         away = _away_per_row(own, swarm.pos, pr, pc, sel, n_rows)
@@ -507,8 +507,8 @@ def _plan_rows(
         mode[held], rule[held] = _M[Mode.HOLD], _R[Rule.DESTINATION_BLOCKED]
         opp_pair[held] = blocker[held]
         mem_kind[held] = 2
-        for k in np.nonzero(held)[0]:
-            detail[k] = "destination lies in its no-entry area"
+        for i in np.nonzero(held)[0].tolist():
+            detail[i] = "destination lies in its no-entry area"
         todo &= ~held
         todo &= ~make_way
 
@@ -548,8 +548,8 @@ def _plan_rows(
         mode[r_ahead], rule[r_ahead] = _M[Mode.CRUISE], _R[Rule.PATH_CLEAR]
         opp_pair[r_ahead] = opp_all[r_ahead]
         vel[r_ahead] = v_straight[r_ahead]
-        for k in np.nonzero(r_ahead)[0]:
-            detail[k] = "the nearer drone detours ahead"
+        for i in np.nonzero(r_ahead)[0].tolist():
+            detail[i] = "the nearer drone detours ahead"
         r_range = rest & (around < 0) & ~range_ok
         rule[r_range], opp_pair[r_range] = _R[Rule.DETECTABLE_RANGE], opp_all[r_range]
         detour_rows = (todo & (mode < 0)) | make_way

@@ -88,7 +88,7 @@ def write_plots(
     if added.size:
         ax.hist(
             added,
-            bins=np.linspace(0, max(3.0, float(added.max())), 31),
+            bins=np.linspace(0, max(3.0, float(added.max())), 31).tolist(),
             color="tab:blue",
             edgecolor="white",
             label=f"this run (n = {added.size})",
@@ -112,7 +112,7 @@ def write_plots(
     if waits.size:
         ax.hist(
             waits,
-            bins=np.linspace(0, max(3.0, float(waits.max())), 31),
+            bins=np.linspace(0, max(3.0, float(waits.max())), 31).tolist(),
             color="tab:green",
             edgecolor="white",
             label=f"this run (n = {waits.size})",

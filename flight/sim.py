@@ -11,14 +11,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
 from flight._state import DroneState, Mode
 from flight.overlap import overlap_matrix
-from flight.planner import Command, PlannerMemory, Reason, Rule, plan_swarm
+from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_swarm
 from flight.scenario import DroneSpec, Scenario, ScenarioError, random_drones
 
 Policy = Literal["paper", "straight"]
@@ -190,9 +190,7 @@ def _genuinely_blocked(cmds: list[Command], modes: list[Mode], ids: list[int]) -
     return out
 
 
-def _with_period(params, dt):  # type: ignore[no-untyped-def]
-    from dataclasses import replace
-
+def _with_period(params: PlannerParams, dt: float) -> PlannerParams:
     return replace(params, control_period_s=dt).validate()
 
 
