@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import re
@@ -52,6 +53,7 @@ class MavsdkVehicle(VehicleLink):
         self._action: Any = None
         self._offboard: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._system: Any = None
         self._yaw_deg = 0.0
         self._closed = False
 
@@ -99,6 +101,7 @@ class MavsdkVehicle(VehicleLink):
             )
         found_id = await system.get_system_id()
         self.system_id = found_id
+        self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
@@ -217,14 +220,24 @@ class MavsdkVehicle(VehicleLink):
         await self._destroy()
 
     async def _destroy(self) -> None:
-        loop = asyncio.get_running_loop()
+        # On the event loop's own thread, on purpose: MAVSDK aborts the process when a System
+        # handle is released (by the garbage collector, on this thread) while another thread
+        # runs Mavsdk.destroy. Closing blocks the loop once, for a few milliseconds.
         plugins = [p for p in (self._offboard, self._action, self._telemetry) if p is not None]
         self._offboard = self._action = self._telemetry = None
         for plugin in plugins:
-            await loop.run_in_executor(None, plugin.destroy)
+            plugin.destroy()
+        if self._system is not None:
+            system, self._system = self._system, None
+            system._system.destroy()
         if self._mavsdk is not None:
             mavsdk, self._mavsdk = self._mavsdk, None
-            await loop.run_in_executor(None, mavsdk.destroy)
+            gc.collect()  # stray System wrappers go now, not in the middle of destroy()
+            started = time.monotonic()
+            mavsdk.destroy()
+            log.debug(
+                "MAVSDK instance for %s destroyed in %.3f s", self.url, time.monotonic() - started
+            )
 
     # -- actions -----------------------------------------------------------------------------
 

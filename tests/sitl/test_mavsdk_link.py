@@ -19,7 +19,7 @@ from flight.vehicle import (
     VehicleRefused,
     default_connection_url,
 )
-from sitl import SimSwarm, build_specs, client_url
+from sitl import NoiseSpec, SimSwarm, build_specs, client_url
 from tests.sitl._helpers import (
     free_port_block,
     free_udp_ports,
@@ -78,13 +78,14 @@ async def test_connect_reports_health_and_home(flight: Factory) -> None:
     assert home.alt_amsl_m == pytest.approx(start.alt_amsl_m, abs=0.01)
     assert link.health.global_position_ok and link.health.home_position_ok
     assert link.position is not None
-    assert link.position.lat_deg == pytest.approx(start.lat_deg, abs=1e-6)
+    # The estimate errs by ~5 cm (1 deg of latitude is 111 km): well inside half a metre.
+    assert link.position.lat_deg == pytest.approx(start.lat_deg, abs=5e-6)
     assert link.flight_mode == "HOLD"
     assert not link.armed and not link.in_air
 
 
 async def test_arm_and_take_off_to_altitude(flight: Factory) -> None:
-    swarm, link = await airborne(flight, 4.0, noise=None)
+    swarm, link = await airborne(flight, 4.0, noise=NoiseSpec.off())
     truth = swarm.vehicles[0].truth()
     assert truth.armed
     assert truth.alt_amsl_m - swarm.vehicles[0].spec.start.alt_amsl_m == pytest.approx(4.0, abs=0.5)
@@ -151,7 +152,7 @@ async def test_mavsdk_refuses_offboard_before_any_setpoint(flight: Factory) -> N
 
 
 async def test_position_setpoint_is_flown(flight: Factory) -> None:
-    swarm, link = await airborne(flight, noise=None)
+    swarm, link = await airborne(flight, noise=NoiseSpec.off())
     await link.start_offboard()
     for _ in range(100):
         await link.set_position_ned(3.0, 2.0, -5.0)
@@ -280,9 +281,9 @@ async def test_instances_from_ten_on_share_a_port_and_are_reached_by_udpout() ->
             await link.connect(timeout_s=10.0)
         await asyncio.gather(*(link.wait_ready(10.0) for link in links))
         await links[1].arm()
-        await asyncio.sleep(0.5)
         assert [v.truth().armed for v in swarm.vehicles] == [False, True]
-        assert links[1].armed and not links[0].armed
+        await links[1].wait_until(lambda: links[1].armed, 5.0)  # seen at its next heartbeat
+        assert not links[0].armed
     finally:
         for link in links:
             await link.close()
