@@ -10,13 +10,14 @@ conflict test (straight path sampled over the horizon against each peer's two pr
 motions, disk test of eq. 9 with margin). The oracle only detects conflicts; the planner also
 decides and searches detours, so the speedup understates the gap.
 
-The swarm keeps the paper's 3-D density: 8 drones in a 6 m x 6 m x 4 m box (x in [-3, 3] m,
-y in [6.5, 12.5] m, heights 3 m to 7 m) becomes a box scaled by (N / 8)^(1/3) in every
-direction, starting 6.5 m in front of the camera. As in ``flight simulate``, starts and
-destinations are redrawn until detectable and until no two overlap in the image; the default
-camera's detectable range is widened to 2 m to 100 m so the larger boxes fit. The image gets
-more crowded as N grows (deeper boxes put more drones on each line of sight): the "modes"
-column shows how many drones cruise, detour or wait in the timed tick.
+How the paper's 8-drone scenario grows to N (``--geometry``): ``image`` (the default) scales
+the paper's box and the camera's range by sqrt(N / 8) in every direction, so the camera sees
+the same picture with more, smaller drones and each drone has as many image neighbours as in
+the paper; ``volume`` keeps the paper's 3-D density, a box scaled by (N / 8)^(1/3) from 6.5 m
+in front of the camera, where the image gets more crowded as N grows (deeper boxes put more
+drones on each line of sight). As in ``flight simulate``, starts and destinations are redrawn
+until detectable and until no two overlap in the image. The "modes" column shows how many
+drones cruise, detour or wait in the timed tick.
 
 Medians over ``--repeats`` ticks (fewer, but at least 3, where one tick takes long) for the
 planner and ``--oracle-repeats`` for the oracle (1 above ``--oracle-full-max``).
@@ -39,6 +40,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -59,11 +61,32 @@ CAMERA = Camera(detectable=DetectableRange.explicit(2.0, 100.0))
 PARAMS = PlannerParams().validate()
 
 
-def random_swarm(n: int, rng: np.random.Generator) -> list[DroneState]:
-    """N drones at the paper's density, cruising toward random destinations."""
-    s = (n / 8) ** (1 / 3)
-    lo = np.array([-3.0 * s, 6.5, 3.0 - CAMERA.pose.height_m])
-    hi = np.array([3.0 * s, 6.5 + 6.0 * s, 3.0 + 4.0 * s - CAMERA.pose.height_m])
+def camera_for(n: int, geometry: str) -> Camera:
+    if geometry == "image":
+        s = math.sqrt(n / 8)
+        return Camera(detectable=DetectableRange.explicit(2.0 * s, 40.0 * s))
+    return CAMERA
+
+
+def random_swarm(n: int, rng: np.random.Generator, geometry: str = "image") -> list[DroneState]:
+    """N drones cruising toward random destinations, as crowded as the paper's 8.
+
+    ``image``: the paper's box (and the camera's range) scaled by sqrt(N / 8) in every
+    direction. Image positions keep their distribution while each drone's image shrinks by
+    that factor, so each drone has as many image neighbours as in the paper's scenario: the
+    same picture with more, smaller drones. ``volume``: the paper's 3-D density, a box
+    scaled by (N / 8)^(1/3) from 6.5 m in front of the camera; the image gets more crowded as
+    N grows (deeper boxes put more drones on each line of sight).
+    """
+    cam = camera_for(n, geometry)
+    if geometry == "image":
+        s = math.sqrt(n / 8)
+        lo = np.array([-3.0 * s, 6.5 * s, 3.0 * s - cam.pose.height_m])
+        hi = np.array([3.0 * s, 12.5 * s, 7.0 * s - cam.pose.height_m])
+    else:
+        s = (n / 8) ** (1 / 3)
+        lo = np.array([-3.0 * s, 6.5, 3.0 - cam.pose.height_m])
+        hi = np.array([3.0 * s, 6.5 + 6.0 * s, 3.0 + 4.0 * s - cam.pose.height_m])
 
     margin = 2 * PARAMS.margin_px / CAMERA.intrinsics.fx_px
 
@@ -74,7 +97,7 @@ def random_swarm(n: int, rng: np.random.Generator) -> list[DroneState]:
         rho = np.empty(0)
         while len(pts) < k:
             p = rng.uniform(lo, hi)
-            if not CAMERA.detectable_mask(p[None], PARAMS.drone_radius_m, PARAMS.silhouette)[0]:
+            if not cam.detectable_mask(p[None], PARAMS.drone_radius_m, PARAMS.silhouette)[0]:
                 continue
             w = p[[0, 2]] / p[1]
             r = float(image_radius(p, PARAMS.drone_radius_m, PARAMS.silhouette))
@@ -98,17 +121,19 @@ def _vec(a: np.ndarray) -> Vec3:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-def time_vectorised(states: list[DroneState], repeats: int) -> tuple[float, dict[str, int]]:
+def time_vectorised(
+    states: list[DroneState], repeats: int, cam: Camera
+) -> tuple[float, dict[str, int]]:
     memories = [PlannerMemory()] * len(states)
     t0 = time.perf_counter()
-    out = plan_swarm(states, CAMERA, PARAMS, memories, 0.0)  # warm-up
+    out = plan_swarm(states, cam, PARAMS, memories, 0.0)  # warm-up
     first = time.perf_counter() - t0
     # Large swarms: keep this N to about 10 s, but never fewer than 3 ticks.
     repeats = max(3, min(repeats, int(10.0 / max(first, 1e-9))))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        plan_swarm(states, CAMERA, PARAMS, memories, 0.0)
+        plan_swarm(states, cam, PARAMS, memories, 0.0)
         times.append(time.perf_counter() - t0)
     modes: dict[str, int] = {}
     for cmd, _ in out:
@@ -160,6 +185,12 @@ def main(argv: list[str] | None = None) -> int:
         help="planning drones the oracle times above --oracle-full-max",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--geometry",
+        choices=("image", "volume"),
+        default="image",
+        help="how the paper's scenario grows with N (see the module docstring; default image)",
+    )
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args(argv)
     if any(n < 2 for n in args.drones) or args.repeats < 1 or args.oracle_repeats < 1:
@@ -179,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"{'drones':>7} {'vectorised ms':>14} {'oracle ms':>12} {'speedup':>8}  modes")
     for n in args.drones:
-        states = random_swarm(n, rng)
-        v, modes = time_vectorised(states, args.repeats)
+        states = random_swarm(n, rng, args.geometry)
+        v, modes = time_vectorised(states, args.repeats, camera_for(n, args.geometry))
         reps = args.oracle_repeats if n <= args.oracle_full_max else 1
         o, rows = time_oracle(states, reps, None if n <= args.oracle_full_max else args.oracle_rows)
         drones.append(n)
@@ -201,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         "modes": modes_seen,
         "repeats": {"vectorised": args.repeats, "oracle": args.oracle_repeats},
         "seed": args.seed,
+        "geometry": args.geometry,
         "cpu": pinned,
         "machine": platform.machine(),
         "python": platform.python_version(),

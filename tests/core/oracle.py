@@ -173,6 +173,7 @@ def planner_conflicts(
     margin = margin_px / fx_px
     base_r = drone_radius_m + position_uncertainty_m
     times = [k * horizon_s / horizon_samples for k in range(horizon_samples + 1)]
+    times.insert(1, control_period_s)  # the planner also looks one control period ahead
     out: list[set[int]] = []
     for me in drones[: len(drones) if planning is None else planning]:
         p, dest = me.position, me.destination
