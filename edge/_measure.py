@@ -13,7 +13,7 @@ is otherwise random, so a match is exact), so a track switching drones cannot in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,13 @@ class DroneTally:
     messages_received: int = 0
     messages_sent: int = 0
     sent_bits: int = 0
+    overlap_frames: int = 0  # frames in view whose body overlapped another drone's image
+    bins: dict[int, list[float]] = field(default_factory=dict)
+    """Per 10 m distance bin: [frames in view, frames detected, bits compared, bit errors,
+    good bits]."""
+
+    def bin(self, distance_m: float) -> list[float]:
+        return self.bins.setdefault(int(distance_m // 10) * 10, [0, 0, 0, 0, 0])
 
     @property
     def detection_rate(self) -> float:
@@ -76,7 +83,7 @@ def run_scene(
     rx = receiver if receiver is not None else Receiver(keying=keying)
     layout = renderer.layout
     tallies = [DroneTally(tx.drone_id) for tx in transmitters]
-    by_payload: dict[bytes, int] = {}
+    by_payload: dict[bytes, int] = {}  # payload -> frame it was first received
     frames = positions.shape[0]
     fps = settings.fps
     for k in range(frames):
@@ -89,6 +96,15 @@ def run_scene(
             if not truth.in_view:
                 continue
             tally.frames_in_view += 1
+            b = tally.bin(truth.distance_m)
+            b[0] += 1
+            if any(
+                o.drone_id != truth.drone_id
+                and math.dist(o.centre_px, truth.centre_px)
+                < o.body_radius_px + truth.body_radius_px
+                for o in frame.drones
+            ):
+                tally.overlap_frames += 1
             near = [
                 tr
                 for tr in result.tracks
@@ -97,6 +113,7 @@ def run_scene(
             if not near:
                 continue
             tally.frames_detected += 1
+            b[1] += 1
             tx = transmitters[i]
             if tx.symbol_index(t0) != tx.symbol_index(t0 + settings.exposure_s) or not tx.sent:
                 continue  # exposure saw two symbols: no single truth to compare with
@@ -108,10 +125,20 @@ def run_scene(
                 cl = sent_msg.cell_layout
             want = _cell_bits(truth.leds, cl, layout, keying)
             got = _cell_bits(result.grids[near[0].track_id], cl, layout, keying)
+            errors = int((want != got).sum())
             tally.bits_compared += want.size
-            tally.bit_errors += int((want != got).sum())
+            tally.bit_errors += errors
+            b[2] += want.size
+            b[3] += errors
         for _, payload in result.messages:
-            by_payload[payload] = by_payload.get(payload, 0) + 1
+            if payload in by_payload:
+                continue
+            by_payload[payload] = k
+            by_id = {t.drone_id: t for t in frame.drones}
+            for tx, tally in zip(transmitters, tallies, strict=True):
+                owner = by_id.get(tx.drone_id)
+                if owner is not None and any(m.payload == payload for m in tx.sent):
+                    tally.bin(owner.distance_m)[4] += 8 * len(payload)
     end = frames / fps
     for tally, tx in zip(tallies, transmitters, strict=True):
         sent = tx.sent_by(end)

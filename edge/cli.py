@@ -1,0 +1,208 @@
+"""``edge``: decode a video of drones, or measure what the positioning is worth in data.
+
+``edge decode VIDEO`` reads a video file with OpenCV and prints, per drone track, the
+messages received (good CRC) and the decoder's statistics. ``edge simulate`` flies a scenario
+with the positioning policy and the straight baseline (``flight.sim``) or replays ``flight
+run --log`` files, films it with the synthetic camera and receives it: ``--json`` writes the
+metrics, ``--plots`` the figures. Exit codes: 0 done, 2 bad input (the message says why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from edge._pipeline import Receiver
+from edge._simulate import (
+    ReplayError,
+    positions_from_logs,
+    receive_trajectories,
+    replay_frames,
+    simulate,
+    summarise,
+)
+from edge._video import VideoError, VideoSource
+from flight.camera import Camera
+from flight.scenario import Scenario, ScenarioError, load_scenario
+from flight.sim import POLICIES, Policy
+from led_tx import Keying
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"size {text!r} must be WIDTHxHEIGHT in pixels, e.g. 1920x1080"
+        ) from None
+    if w < 32 or h < 32:
+        raise argparse.ArgumentTypeError(f"size {text!r} must be at least 32x32 pixels")
+    return w, h
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        counts = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"drone counts {text!r} must be whole numbers separated by commas, e.g. 2,4,8"
+        ) from None
+    if not counts or any(c < 1 or c > 32 for c in counts):
+        raise argparse.ArgumentTypeError(f"drone counts {text!r} must each be in 1..32")
+    return counts
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="edge", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("decode", help="decode the drones' LED panels in a video file")
+    d.add_argument("video", type=Path)
+    d.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
+    d.add_argument(
+        "--size",
+        type=_size,
+        default=None,
+        help="frame size the camera model expects (refuse others); default: the video's",
+    )
+    d.add_argument("--max-frames", type=int, default=None)
+    d.add_argument("--json", type=Path, dest="json_path", help="write the tracks as JSON here")
+    s = sub.add_parser("simulate", help="film a simulated run and measure the data received")
+    s.add_argument("--scenario", type=Path, default=None, help="scenario TOML (default: PoC)")
+    s.add_argument("--drones", type=_counts, default=[2, 4, 8], help="drone counts, e.g. 2,4,8")
+    s.add_argument("--policy", choices=[*POLICIES, "both"], default="both")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
+    s.add_argument("--size", type=_size, default=None, help="render at WxH (default: camera's)")
+    s.add_argument("--hold", type=float, default=2.0, help="seconds filmed after the run ends")
+    s.add_argument("--max-time", type=float, default=None, help="end each flight after S s")
+    s.add_argument(
+        "--log", type=Path, nargs="+", default=None, help="replay flight run --log files instead"
+    )
+    s.add_argument("--json", type=Path, dest="json_path")
+    s.add_argument("--plots", type=Path, default=None, help="write the figures into this folder")
+    return parser
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    source = VideoSource(args.video, expected_size=args.size)
+    rx = Receiver(frame_size=source.size, keying=Keying(args.keying))
+    print(
+        f"{args.video}: {source.size[0]}x{source.size[1]}, {source.fps:g} fps, codec "
+        f"{source.fourcc}, {source.frame_count} frames"
+    )
+    for index, frame in source.frames():
+        if args.max_frames is not None and index >= args.max_frames:
+            break
+        rx.process(frame, index)
+    reports = rx.reports()
+    for rep in reports:
+        st = rep.demod
+        print(
+            f"track {rep.track_id}: frames {rep.first_frame}..{rep.last_frame}, "
+            f"{len(rep.messages)} messages ({rep.good_bits} bits), symbols {st.symbols}, "
+            f"CRC failures {st.crc_failures}, bad headers {st.bad_headers}, frames lost "
+            f"{st.frames_lost}, missed symbols {st.missed_symbols}, torn {st.torn_samples}"
+        )
+        for frame_no, payload in rep.messages:
+            print(f"  frame {frame_no}: {payload.hex()}")
+        if rep.lost is not None:
+            print(f"  {rep.lost}")
+    stats = rx.stats
+    print(
+        f"{stats.frames} frames, {stats.refused_frames} refused, {source.failed_frames} did not "
+        f"decode, {stats.empty_frames} without a drone, {len(reports)} tracks, "
+        f"{stats.messages} messages"
+    )
+    for reason, count in stats.refused.items():
+        print(f"  refused {count}: {reason}")
+    if args.json_path:
+        out = {
+            "video": str(args.video),
+            "frames": stats.frames,
+            "refused": dict(stats.refused),
+            "undecodable_frames": source.failed_frames,
+            "empty_frames": stats.empty_frames,
+            "tracks": [
+                {
+                    "track_id": r.track_id,
+                    "first_frame": r.first_frame,
+                    "last_frame": r.last_frame,
+                    "messages": [{"frame": f, "payload_hex": p.hex()} for f, p in r.messages],
+                    "lost": str(r.lost) if r.lost else None,
+                    "demod": vars(r.demod),
+                }
+                for r in reports
+            ],
+        }
+        _write_json(args.json_path, out)
+    return 0
+
+
+def _write_json(path: Path, data: object) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    print(f"metrics written to {path}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario) if args.scenario else _poc_scenario()
+    if args.max_time is not None:
+        sim = dataclasses.replace(scenario.sim, max_time_s=args.max_time)
+        scenario = dataclasses.replace(scenario, sim=sim)
+    keying = Keying(args.keying)
+    if args.log:
+        times, positions, ids = positions_from_logs(args.log)
+        frames = replay_frames(times, positions, 60.0, args.hold)
+        tallies = receive_trajectories(scenario.camera, frames, ids, keying, args.size)
+        runs = [summarise(tallies, frames.shape[0], 60.0, "flown (log replay)")]
+    else:
+        policies: list[Policy] = list(POLICIES) if args.policy == "both" else [args.policy]
+        runs = simulate(
+            scenario,
+            args.drones,
+            policies,
+            args.seed,
+            keying,
+            args.size,
+            args.hold,
+            progress=lambda line: print(line, flush=True),
+        )
+    main = dict(runs[0])
+    main["runs"] = runs
+    main["camera"] = scenario.camera.name
+    main["keying"] = keying.value
+    if args.json_path:
+        _write_json(args.json_path, main)
+    if args.plots:
+        from edge._plots import write_plots
+
+        paths = write_plots(runs, args.plots)
+        print(f"{len(paths)} figures written to {args.plots}/")
+    return 0
+
+
+def _poc_scenario() -> Scenario:
+    here = Path(__file__).resolve().parent.parent / "scenarios" / "poc.toml"
+    if here.is_file():
+        return load_scenario(here)
+    return Scenario(camera=Camera.poc())
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "decode":
+            return cmd_decode(args)
+        return cmd_simulate(args)
+    except (VideoError, ReplayError, ScenarioError, ValueError) as e:
+        print(f"edge {args.command}: {e}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["build_parser", "main"]
+
+if __name__ == "__main__":
+    sys.exit(main())

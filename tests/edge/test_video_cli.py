@@ -1,0 +1,118 @@
+"""``edge decode VIDEO`` on a file written with OpenCV, its bad inputs, and ``edge simulate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from edge import Renderer, RenderSettings
+from edge.cli import main
+from flight.camera import Camera
+from led_tx import Keying
+from tests.edge.conftest import sky_positions, transmitters
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, set[bytes]]:
+    """An MJPG .avi of two drones at 10 and 12 m sending OOK messages, 1920x1080 at 60 fps."""
+    poc = Camera.poc()
+    path = tmp_path_factory.mktemp("video") / "drones.avi"
+    distances = (10.0, 12.0)
+    txs = transmitters(distances, poc, Keying.OOK, message_bytes=6)
+    r = Renderer(poc, settings=RenderSettings(seed=4))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+    assert writer.isOpened()
+    pos = sky_positions(distances)
+    for k in range(200):
+        writer.write(r.render(k, pos, txs).image)
+    writer.release()
+    sent = {m.payload for tx in txs for m in tx.sent_by(200 / 60)}
+    return path, sent
+
+
+def test_decode_prints_each_tracks_messages(
+    video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, sent = video
+    out_json = tmp_path / "tracks.json"
+    assert main(["decode", str(path), "--keying", "ook", "--json", str(out_json)]) == 0
+    text = capsys.readouterr().out
+    assert "1920x1080, 60 fps, codec MJPG, 200 frames" in text
+    data = json.loads(out_json.read_text())
+    got = {bytes.fromhex(m["payload_hex"]) for t in data["tracks"] for m in t["messages"]}
+    assert len(data["tracks"]) == 2
+    assert got == sent  # every message shown in full was received through the codec
+    for payload in sent:
+        assert payload.hex() in text
+    assert data["refused"] == {} and data["frames"] == 200
+
+
+def test_video_that_cannot_be_opened(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["decode", str(tmp_path / "missing.avi")]) == 2
+    assert "not found" in capsys.readouterr().err
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\x00\x01not a video" * 100)
+    assert main(["decode", str(junk)]) == 2
+    assert "cannot open video" in capsys.readouterr().err
+
+
+def test_unknown_codec_is_named(
+    video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "unknown_codec.avi"
+    bad.write_bytes(video[0].read_bytes().replace(b"MJPG", b"QQZZ"))
+    assert main(["decode", str(bad)]) == 2
+    assert "its codec 'QQZZ' is not one this OpenCV build can decode" in capsys.readouterr().err
+
+
+def test_frames_of_the_wrong_size(
+    video: tuple[Path, set[bytes]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["decode", str(video[0]), "--size", "1280x720"]) == 2
+    err = capsys.readouterr().err
+    assert "has 1920x1080 frames, the camera model expects 1280x720" in err
+
+
+def test_corrupt_frames_in_a_file_do_not_crash(
+    video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = bytearray(video[0].read_bytes())
+    rng = np.random.default_rng(0)
+    # Scribble over a few JPEG frames in the middle of the file.
+    for at in rng.integers(len(data) // 3, 2 * len(data) // 3, 6).tolist():
+        data[at : at + 3000] = rng.integers(0, 256, 3000, dtype=np.uint8).tobytes()
+    bad = tmp_path / "corrupt.avi"
+    bad.write_bytes(bytes(data))
+    out_json = tmp_path / "c.json"
+    assert main(["decode", str(bad), "--keying", "ook", "--json", str(out_json)]) == 0
+    result = json.loads(out_json.read_text())
+    got = {bytes.fromhex(m["payload_hex"]) for t in result["tracks"] for m in t["messages"]}
+    assert got <= video[1] and got  # what decodes is right; the scribbles cost the rest
+
+
+def test_simulate_writes_the_metrics_and_figures(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "sim.json"
+    plots = tmp_path / "plots"
+    args = ["simulate", "--drones", "2", "--size", "640x360", "--hold", "0.5", "--max-time", "4"]
+    assert main([*args, "--json", str(out), "--plots", str(plots)]) == 0
+    data = json.loads(out.read_text())
+    for key in ("detection_rate", "ber", "goodput_bps_per_drone", "frames", "drones", "policy"):
+        assert key in data
+    assert data["drones"] == 2 and data["policy"] == "paper"
+    assert {r["policy"] for r in data["runs"]} == {"paper", "straight"}
+    assert data["per_distance"] and all("distance_m" in r for r in data["per_distance"])
+    assert data["messages_received"] > 0
+    assert sorted(p.name for p in plots.iterdir()) == ["goodput_vs_drones.png", "overlap_cost.png"]
+
+
+def test_simulate_refuses_bad_counts(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["simulate", "--drones", "two"])
+    assert "must be whole numbers separated by commas" in capsys.readouterr().err
