@@ -12,7 +12,9 @@
  *    data is being clocked out with interrupts off.
  *  - uart_pty always creates the fixed link /tmp/simavr-uart0; this bridge creates the link the
  *    caller names, so parallel runs do not collide.
- *  - Opening the pty resets the emulated UNO, like the DTR auto-reset of the real board.
+ *  - Opening the pty resets the emulated UNO, like the DTR auto-reset of the real board (every
+ *    open, watched with inotify), and holds it for --boot-delay-ms of wall time as the
+ *    bootloader would, so that pyserial's input flush at the end of open() cannot eat the banner.
  *
  * Outputs:
  *  --edges FILE   little-endian uint64 records: (cycle << 1) | level of the LED pin (PD6)
