@@ -164,6 +164,9 @@ class BlobDetector(Detector):
             return None
         border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])
         bg = float(np.median(border))
+        crop = frame[cy0:cy1, cx0:cx1]
+        ring = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])
+        sky = np.median(ring, axis=0)  # per channel, what surrounds the drone
         body = float(g.min())
         if bg - body < p.dark_contrast:
             return None
@@ -176,7 +179,7 @@ class BlobDetector(Detector):
         dist = np.hypot(cents[1:, 0] - mid[0], cents[1:, 1] - mid[1])
         best: Detection | None = None
         for j in (np.argsort(dist) + 1)[:3].tolist():
-            det = self._body(frame, labels == j, cx0, cy0, bg, body)
+            det = self._body(frame, labels == j, cx0, cy0, bg, body, sky)
             if det is not None and (best is None or det.score > best.score):
                 best = det
         return best
@@ -189,6 +192,7 @@ class BlobDetector(Detector):
         oy: int,
         bg: float,
         body: float,
+        sky: npt.NDArray[np.float64],
     ) -> Detection | None:
         p = self.params
         comp = component.astype(np.uint8)
@@ -215,9 +219,15 @@ class BlobDetector(Detector):
         hgt, wid = frame.shape[:2]
         px0, px1 = max(int(col - half_w), 0), min(int(math.ceil(col + half_w)), wid)
         py0, py1 = max(int(row - half_h), 0), min(int(math.ceil(row + half_h)), hgt)
-        lit = bool(
-            px1 > px0 and py1 > py0 and frame[py0:py1, px0:px1].max() - body > p.bright_contrast
-        )
+        lit = False
+        if px1 > px0 and py1 > py0:
+            panel = frame[py0:py1, px0:px1].reshape(-1, 3).astype(np.float64)
+            # Brighter than the body and, in some colour, than the surroundings: a sky pixel
+            # caught in the panel square of a tiny body is not a lit LED.
+            lit = bool(
+                (panel.max() - body > p.bright_contrast)
+                and (panel - sky > p.bright_contrast / 2).any()
+            )
         score = fill * min(1.0, (bg - body) / 100.0)
         return Detection((col, row), radius, lit, score)
 

@@ -124,3 +124,17 @@ def test_a_track_that_loses_its_drone_says_so(poc: Camera, renderer: Renderer) -
     (lost,) = tracker.lost
     assert lost.confirmed and lost.last_seen == 9 and lost.frame == 15
     assert str(lost).startswith("track 1 lost its drone at frame 15: not detected since frame 9")
+
+
+def test_eight_drones_with_street_lights_give_eight_tracks(poc: Camera) -> None:
+    """No lamp, pole or tree-line corner becomes a track, and no drone is followed twice."""
+    distances = tuple(float(d) for d in np.linspace(10, 80, 8))
+    r = Renderer(poc, settings=RenderSettings(seed=0, street_lights=4))
+    pos = sky_positions(distances)
+    txs = transmitters(distances, poc)
+    rx = Receiver()
+    for k in range(70):
+        rx.process(r.render(k, pos, txs).image, k)
+    assert len([t for t in rx.tracker.tracks if t.confirmed]) == 8
+    assert [lost for lost in rx.tracker.lost if lost.confirmed] == []
+    assert len(rx.reports()) == 8
