@@ -36,6 +36,8 @@
 #define LATCH_TICKS 72u
 
 #define FRAME_BYTES (3 * LED_COUNT)
+/* Line quiet for this long after lost bytes: the packet is over (2 ms, 200 bytes at 1 Mbaud). */
+#define RX_IDLE_TICKS 500u
 /* Largest sum of all channel values (0..255) within the current budget, after the LEDs'
  * quiescent current: the same bound led_tx.power.cap_current keeps to. */
 #define BUDGET_SUM \
@@ -502,15 +504,25 @@ int main(void)
     sei();
     send_banner();
 
+    uint32_t last_rx_ticks = 0;
     for (;;) {
         wdt_reset();
+        uint8_t got = 0;
         while (rx_tail != rx_head) {
             uint8_t c = rx_ring[rx_tail];
             rx_tail++;
+            got = 1;
             if (rx_byte(c))
                 handle_packet();
         }
         tick_update();
+        if (got)
+            last_rx_ticks = ticks;
+        /* Bytes were dropped (ring overflow, UART overrun) and the line has gone quiet without
+         * a delimiter, which may have been among them: answer the packet now instead of
+         * waiting for a delimiter that will never come. */
+        else if (rx_errors && (uint32_t)(ticks - last_rx_ticks) >= RX_IDLE_TICKS)
+            handle_packet();
         if (!dark && (uint32_t)(ticks - last_frame_ticks) >= timeout_ticks) {
             show_off();
             stat_timeouts++;

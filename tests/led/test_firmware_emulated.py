@@ -180,11 +180,25 @@ async def test_the_harness_flags_what_a_real_uno_would_lose(uno: SimulatedUno) -
         data = await link.read(REPLY_TIMEOUT)
         assert data
         replies += [parse_reply(p) for p in dec.feed(data)]
-    await link.close()
     lost = uno.lost_bytes()
     assert lost, "bytes sent during the LED output must be flagged"
     assert any("LED output" in e["why"] for e in lost)
     assert any(isinstance(r, Nak) and r.reason == NakReason.OVERFLOW for r in replies)
+
+    # bytes lost and the delimiter never comes: the firmware answers once the line is quiet
+    # instead of hanging, and the link recovers
+    dec = PacketDecoder()
+    while await link.read(0.2):
+        pass  # the rest of the replies to the burst above
+    await link.write(pkt + pkt[:-1])
+    replies = []
+    while len(replies) < 2:
+        data = await link.read(REPLY_TIMEOUT)
+        assert data, replies
+        replies += [parse_reply(p) for p in dec.feed(data)]
+    assert isinstance(replies[0], Ack)
+    assert isinstance(replies[1], Nak) and replies[1].reason == NakReason.OVERFLOW
+    await link.close()
 
 
 async def test_silence_turns_the_leds_off_after_the_timeout(uno: SimulatedUno) -> None:
