@@ -303,3 +303,41 @@ def test_led_tx_send_streams_a_file_that_decodes_back(uno: SimulatedUno, tmp_pat
     demod = Demodulator(layout, keying=Keying.COLOUR, samples_per_symbol=1)
     got = demod.feed([layout.from_chain(f.rgb) for f in frames])
     assert b"".join(got) == payload
+
+
+def _wave(bits: list[int], t0h: int = 6, t1h: int = 13, period: int = 20,
+          gap_after: dict[int, int] | None = None) -> np.ndarray:
+    """A pin record of the given bits (cycles at 16 MHz), then a latch."""
+    out, t = [], 1000
+    for i, b in enumerate(bits):
+        out += [(t << 1) | 1, ((t + (t1h if b else t0h)) << 1)]
+        t += period + (gap_after or {}).get(i, 0)
+    return np.array(out, dtype=np.uint64)
+
+
+def test_the_waveform_decoder_reads_grb_msb_first() -> None:
+    from led_tx._simavr import decode_ws2812
+
+    grb = [0x12, 0xAB, 0x00]
+    bits = [(byte >> (7 - k)) & 1 for byte in grb for k in range(8)]
+    (frame,) = decode_ws2812(_wave(bits))
+    assert frame.violations == []
+    assert frame.rgb.tolist() == [[0xAB, 0x12, 0x00]]
+
+
+def test_the_waveform_decoder_flags_timing_outside_the_datasheet() -> None:
+    from led_tx._simavr import decode_ws2812
+
+    bits = [1, 0] * 12
+    # T0H of 10 cycles = 625 ns: neither 400+-150 nor 800+-150 ns
+    (frame,) = decode_ws2812(_wave(bits, t0h=10))
+    assert any("neither T0H nor T1H" in v.what for v in frame.violations)
+    # a 40 cycle (2.5 us) period is outside 1.25+-0.6 us
+    (frame,) = decode_ws2812(_wave(bits, period=40))
+    assert any("bit period" in v.what for v in frame.violations)
+    # 60 us low inside a frame: an older WS2812 latches there
+    (frame,) = decode_ws2812(_wave(bits, gap_after={11: 960}))
+    assert any("torn frame" in v.what for v in frame.violations)
+    # 23 bits is not a whole LED
+    (frame,) = decode_ws2812(_wave(bits[:23]))
+    assert any("not a whole number" in v.what for v in frame.violations)
