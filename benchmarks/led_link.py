@@ -100,16 +100,16 @@ def main() -> int:
         type=int,
         choices=(500_000, 1_000_000),
         help="build and measure the firmware at this baud rate instead of the "
-        "default build (into firmware/build-<baud>)",
+        "default build (into firmware/build/baud-<baud>)",
     )
     args = ap.parse_args()
     make_args = []
     if args.baud:
-        make_args = [f"BAUD={args.baud}", f"BUILD=build-{args.baud}"]
+        make_args = [f"BAUD={args.baud}", f"BUILD=build/baud-{args.baud}"]
     elf, sim = build_firmware(make_args)
     if args.baud:
-        elf = FIRMWARE_DIR / f"build-{args.baud}" / "led_fw.elf"
-        sim = FIRMWARE_DIR / f"build-{args.baud}" / "led_sim"
+        elf = FIRMWARE_DIR / "build" / f"baud-{args.baud}" / "led_fw.elf"
+        sim = FIRMWARE_DIR / "build" / f"baud-{args.baud}" / "led_sim"
     compact = _measure(elf, sim, _compact_frames(args.frames), True, args.host_latency_us)
     full = _measure(elf, sim, _full_frames(args.frames), False, args.host_latency_us)
     limit_fps = 1.0 / LIMIT_S

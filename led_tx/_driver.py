@@ -265,7 +265,7 @@ class LedTransmitter:
                 if isinstance(reply, Nak):
                     # one packet in flight: any NAK is about it, even if its seq was corrupted
                     return reply
-                if reply.__class__ is FirmwareStats or getattr(reply, "seq", None) == seq:
+                if isinstance(reply, FirmwareStats) or reply.seq == seq:
                     return reply
                 self.stats.stale_replies += 1
             left = deadline - loop.time()
