@@ -108,6 +108,7 @@ class SimulatedUno:
         rx_depth: int = 1,
         host_wait_ms: int = 0,
         host_latency_us: int = 0,
+        corrupt_every: int = 0,
     ) -> None:
         self._elf = elf
         self._sim = sim
@@ -120,6 +121,7 @@ class SimulatedUno:
             "--rx-depth", str(rx_depth),
             "--host-wait-ms", str(host_wait_ms),
             "--host-latency-us", str(host_latency_us),
+            "--corrupt-every", str(corrupt_every),
         ]
         self._proc: subprocess.Popen[str] | None = None
         self.summary: dict[str, Any] | None = None

@@ -16,6 +16,8 @@
  *    open, watched with inotify), and holds it for --boot-delay-ms of wall time as the
  *    bootloader would, so that pyserial's input flush at the end of open() cannot eat the banner.
  *
+ * --corrupt-every N models line noise: bit 4 of every Nth host byte is flipped on the wire.
+ *
  * Outputs:
  *  --edges FILE   little-endian uint64 records: (cycle << 1) | level of the LED pin (PD6)
  *  --events FILE  one JSON object per line: ready, open, close, reset, lost, summary
@@ -96,6 +98,8 @@ static int have_edge;
 static int rx_depth = 1;
 static long host_wait_ms;
 static long boot_delay_ms = 100;
+static unsigned long long corrupt_every; /* line noise: flip a bit in every Nth host byte */
+static unsigned long long n_delivered_total, n_corrupted;
 static long host_latency_us;
 static unsigned long long max_cycles;
 static int awaiting_host;
@@ -195,6 +199,11 @@ static avr_cycle_count_t deliver(struct avr_t *a, avr_cycle_count_t when, void *
     }
     uint8_t byte = hostq[hq_tail % HOST_QUEUE];
     hq_tail++;
+    n_delivered_total++;
+    if (corrupt_every && n_delivered_total % corrupt_every == 0) {
+        byte ^= 0x10;
+        n_corrupted++;
+    }
     int rxen = avr->data[R_UCSR0B] & (1 << 4);
     unsigned long long unread = uart_fifo_get_read_size(&uart->input);
     int in_output = have_edge && (avr->cycle - last_edge) < OUTPUT_GAP_CYCLES;
@@ -371,7 +380,7 @@ static void usage(void)
     fprintf(stderr,
             "usage: led_sim --elf FW.elf --pty-link PATH [--edges FILE] [--events FILE]\n"
             "               [--rx-depth N] [--host-wait-ms N] [--host-latency-us N]\n"
-            "               [--boot-delay-ms N] [--max-cycles N]\n");
+            "               [--boot-delay-ms N] [--corrupt-every N] [--max-cycles N]\n");
     exit(2);
 }
 
@@ -395,6 +404,8 @@ int main(int argc, char **argv)
             rx_depth = atoi(v);
         else if (!strcmp(a, "--host-wait-ms"))
             host_wait_ms = atol(v);
+        else if (!strcmp(a, "--corrupt-every"))
+            corrupt_every = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--boot-delay-ms"))
             boot_delay_ms = atol(v);
         else if (!strcmp(a, "--host-latency-us"))
@@ -492,9 +503,9 @@ int main(int argc, char **argv)
     event("{\"event\":\"summary\",\"cycles\":%llu,\"wall_s\":%.3f,\"bytes_in\":%llu,"
           "\"bytes_out\":%llu,\"delivered\":%llu,\"lost\":%llu,\"lost_register_full\":%llu,"
           "\"lost_receiver_off\":%llu,\"arrived_during_output\":%llu,\"resets\":%llu,"
-          "\"edges\":%llu,\"state\":%d}",
+          "\"edges\":%llu,\"corrupted\":%llu,\"state\":%d}",
           (unsigned long long)avr->cycle, wall, n_bytes_in, n_bytes_out, n_injected, n_lost,
-          n_lost_full, n_lost_rx_off, n_lost_output, n_resets, n_edges, state);
+          n_lost_full, n_lost_rx_off, n_lost_output, n_resets, n_edges, n_corrupted, state);
     if (link_path)
         unlink(link_path);
     if (edges_f)

@@ -164,6 +164,33 @@ async def test_a_burst_faster_than_the_leds_loses_nothing_and_tears_nothing(
     assert summary["lost"] == 0 and summary["arrived_during_output"] == 0
 
 
+async def test_line_noise_is_naked_counted_and_resent_and_never_shown(
+    firmware: tuple[Path, Path], tmp_path: Path
+) -> None:
+    elf, sim = firmware
+    sent = [_frame(200 + i) for i in range(8)]
+    for i in range(24):
+        f = np.zeros((144, 3), dtype=np.uint8)
+        f[(np.arange(144) * 7 + i) % 24 < 8] = (200, 0, 0)  # a third lit: within 2 A
+        sent.append(f)
+    with SimulatedUno(elf, sim, workdir=tmp_path, corrupt_every=613) as uno:
+        async with LedTransmitter.open(uno.port, reply_timeout=0.5, max_resends=8,
+                                       banner_timeout=REPLY_TIMEOUT) as tx:
+            for f in sent:
+                assert await tx.show(f) is not None
+            stats = tx.stats
+        frames = _frames_since_open(uno)
+    assert uno.summary is not None and uno.summary["corrupted"] >= 5
+    assert stats.naks + stats.timeouts >= 3 and stats.resends >= 3
+    assert stats.frames_skipped == 0
+    for f in frames:
+        assert f.violations == []
+    # a resend answered twice may show a frame twice in a row; nothing else is shown
+    shown = [f.rgb.tobytes() for f in frames]
+    dedup = [b for i, b in enumerate(shown) if i == 0 or b != shown[i - 1]]
+    assert dedup == [f.tobytes() for f in sent]
+
+
 async def test_the_harness_flags_what_a_real_uno_would_lose(uno: SimulatedUno) -> None:
     # a host ignoring the flow control: the second packet arrives while the first is shown
     link = SerialLink(uno.port)
