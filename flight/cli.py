@@ -162,9 +162,31 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# Options whose value may start with a minus sign (a coordinate): argparse would take
+# "--dest -3,6,3" for an unknown option, so such values are glued on as "--dest=-3,6,3".
+_SIGNED_VALUE_OPTIONS = ("--dest", "--camera")
+
+
+def _glue_signed_values(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in _SIGNED_VALUE_OPTIONS:
+            value = next(it, None)
+            if value is None:
+                out.append(arg)
+            elif value.startswith("-") and value[1:2].isdigit() or value.startswith("-."):
+                out.append(f"{arg}={value}")
+            else:
+                out.extend([arg, value])
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_glue_signed_values(sys.argv[1:] if argv is None else argv))
     try:
         if args.command == "simulate":
             return cmd_simulate(args)

@@ -103,7 +103,8 @@ def write_plots(
     ax.set_xlabel("increase in moving distance [m] (drones that detoured)")
     ax.set_ylabel("drones")
     ax.set_title("Increase in moving distance (paper Fig. 6)")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     fig.tight_layout()
     written.append(_save(fig, out / "added_distance.png"))
 
@@ -127,7 +128,8 @@ def write_plots(
     ax.set_xlabel("wait time [s] (drones that waited)")
     ax.set_ylabel("drones")
     ax.set_title("Wait time (paper Fig. 7)")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     fig.tight_layout()
     written.append(_save(fig, out / "wait_time.png"))
 
