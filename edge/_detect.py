@@ -73,7 +73,7 @@ class BlobParams:
     dark_contrast: float = 40.0
     bright_contrast: float = 60.0
     min_radius_px: float = 1.0
-    max_radius_px: float = 40.0
+    max_radius_px: float = 64.0
     min_fill: float = 0.5
     max_candidates: int = 64
 

@@ -83,7 +83,8 @@ def run_scene(
     rx = receiver if receiver is not None else Receiver(keying=keying)
     layout = renderer.layout
     tallies = [DroneTally(tx.drone_id) for tx in transmitters]
-    by_payload: dict[bytes, int] = {}  # payload -> frame it was first received
+    # payload -> each drone's distance when it was first received
+    by_payload: dict[bytes, dict[int, float]] = {}
     frames = positions.shape[0]
     fps = settings.fps
     for k in range(frames):
@@ -130,15 +131,9 @@ def run_scene(
             tally.bit_errors += errors
             b[2] += want.size
             b[3] += errors
+        distances = {t.drone_id: t.distance_m for t in frame.drones}
         for _, payload in result.messages:
-            if payload in by_payload:
-                continue
-            by_payload[payload] = k
-            by_id = {t.drone_id: t for t in frame.drones}
-            for tx, tally in zip(transmitters, tallies, strict=True):
-                owner = by_id.get(tx.drone_id)
-                if owner is not None and any(m.payload == payload for m in tx.sent):
-                    tally.bin(owner.distance_m)[4] += 8 * len(payload)
+            by_payload.setdefault(payload, distances)
     end = frames / fps
     for tally, tx in zip(tallies, transmitters, strict=True):
         sent = tx.sent_by(end)
@@ -147,6 +142,8 @@ def run_scene(
         delivered = [m for m in sent if m.payload in by_payload]
         tally.messages_received = len(delivered)
         tally.good_bits = 8 * sum(len(m.payload) for m in delivered)
+        for m in delivered:
+            tally.bin(by_payload[m.payload].get(tx.drone_id, 0.0))[4] += 8 * len(m.payload)
     return tallies
 
 

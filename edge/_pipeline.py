@@ -89,10 +89,6 @@ class FrameResult:
 _CENTRE: npt.NDArray[np.float64] = np.array([0.5])
 
 
-class FrameError(ValueError):
-    """A frame the receiver refuses (wrong type, dtype or size)."""
-
-
 @dataclass
 class _TrackState:
     report: TrackReport

@@ -77,3 +77,17 @@ def test_corrupt_frames_are_refused_counted_and_decoding_goes_on(poc: Camera) ->
 def test_bad_receiver_configuration_is_refused() -> None:
     with pytest.raises(ValueError, match=r"frame_size must be \(width, height\)"):
         Receiver(frame_size=(0, 10))
+
+
+@pytest.mark.parametrize("keying", [Keying.OOK, Keying.COLOUR])
+def test_single_leds_decode_at_3_m(poc: Camera, keying: Keying) -> None:
+    """Closer than 3.7 m the PoC camera resolves single LEDs: 12x12 cells."""
+    distances = (3.0,)
+    frames = 90
+    positions = np.repeat(sky_positions(distances)[None], frames, axis=0)
+    txs = transmitters(distances, poc, keying, message_bytes=16)
+    assert txs[0].modulator.cell_layout.value == "leds"
+    (tally,) = run_scene(poc, positions, txs, keying)
+    assert tally.messages_sent >= 10
+    assert tally.messages_received == tally.messages_sent
+    assert tally.bit_errors == 0 and tally.bits_compared > 0
