@@ -183,8 +183,8 @@ async def test_line_noise_is_naked_counted_and_resent_and_never_shown(
     assert uno.summary is not None and uno.summary["corrupted"] >= 5
     assert stats.naks + stats.timeouts >= 3 and stats.resends >= 3
     assert stats.frames_skipped == 0
-    for f in frames:
-        assert f.violations == []
+    for fr in frames:
+        assert fr.violations == []
     # a resend answered twice may show a frame twice in a row; nothing else is shown
     shown = [f.rgb.tobytes() for f in frames]
     dedup = [b for i, b in enumerate(shown) if i == 0 or b != shown[i - 1]]
