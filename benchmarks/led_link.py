@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from led_tx import LedTransmitter  # noqa: E402
-from led_tx._simavr import CPU_HZ, FIRMWARE_DIR, LedFrame, SimulatedUno, build_firmware  # noqa: E402
+from led_tx._simavr import CPU_HZ, LedFrame, SimulatedUno, build_firmware  # noqa: E402
 from led_tx.protocol import FIRMWARE_LED_COUNT  # noqa: E402
 
 LIMIT_S = FIRMWARE_LED_COUNT * 24 * 1.25e-6 + 280e-6
@@ -103,13 +103,10 @@ def main() -> int:
         "default build (into firmware/build/baud-<baud>)",
     )
     args = ap.parse_args()
-    make_args = []
     if args.baud:
-        make_args = [f"BAUD={args.baud}", f"BUILD=build/baud-{args.baud}"]
-    elf, sim = build_firmware(make_args)
-    if args.baud:
-        elf = FIRMWARE_DIR / "build" / f"baud-{args.baud}" / "led_fw.elf"
-        sim = FIRMWARE_DIR / "build" / f"baud-{args.baud}" / "led_sim"
+        elf, sim = build_firmware([f"BAUD={args.baud}"], build_dir=f"build/baud-{args.baud}")
+    else:
+        elf, sim = build_firmware()
     compact = _measure(elf, sim, _compact_frames(args.frames), True, args.host_latency_us)
     full = _measure(elf, sim, _full_frames(args.frames), False, args.host_latency_us)
     limit_fps = 1.0 / LIMIT_S

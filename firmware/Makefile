@@ -16,6 +16,10 @@ SIZE     := avr-size
 CFLAGS   := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DBAUD=$(BAUD) \
             -DSILENCE_TIMEOUT_MS=$(SILENCE_TIMEOUT_MS) -DCURRENT_BUDGET_MA=$(CURRENT_BUDGET_MA) \
             -O2 -std=gnu99 -Wall -Wextra -Werror -ffunction-sections -fdata-sections
+# TEST_HOOKS=1 adds a packet that hangs the firmware, for the watchdog test; never flash it.
+ifeq ($(TEST_HOOKS),1)
+CFLAGS   += -DTEST_HOOKS
+endif
 LDFLAGS  := -mmcu=$(MCU) -Wl,--gc-sections
 
 SRCS     := src/main.c src/ws2812.c

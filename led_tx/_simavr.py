@@ -69,8 +69,12 @@ class LedFrame:
         return self.start_cycle / CPU_HZ
 
 
-def build_firmware(extra_make_args: list[str] | None = None) -> tuple[Path, Path]:
+def build_firmware(
+    extra_make_args: list[str] | None = None, build_dir: str = "build"
+) -> tuple[Path, Path]:
     """Run ``make -C firmware`` and return (firmware ELF, harness binary).
+
+    ``build_dir`` (relative to firmware/) keeps variants built with other settings apart.
 
     Raises RuntimeError naming what is missing when the AVR toolchain or simavr is absent.
     """
@@ -81,15 +85,15 @@ def build_firmware(extra_make_args: list[str] | None = None) -> tuple[Path, Path
         if shutil.which(tool) is None:
             raise RuntimeError(f"{tool} not found: install the Debian package {package} "
                                "(scripts/setup.sh installs all of them)")
-    cmd = ["make", "-s", "-C", str(FIRMWARE_DIR), *(extra_make_args or [])]
+    cmd = ["make", "-s", "-C", str(FIRMWARE_DIR), f"BUILD={build_dir}", *(extra_make_args or [])]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise RuntimeError(
             f"{' '.join(cmd)} failed (needs gcc-avr avr-libc simavr libsimavr-dev libelf-dev):\n"
             f"{proc.stdout}{proc.stderr}"
         )
-    elf = FIRMWARE_DIR / "build" / "led_fw.elf"
-    sim = FIRMWARE_DIR / "build" / "led_sim"
+    elf = FIRMWARE_DIR / build_dir / "led_fw.elf"
+    sim = FIRMWARE_DIR / build_dir / "led_sim"
     return elf, sim
 
 

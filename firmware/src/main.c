@@ -450,6 +450,11 @@ static void handle_packet(void)
         }
         send_stats(seq);
         break;
+#ifdef TEST_HOOKS
+    case 0x7E: /* test builds only: stop kicking the watchdog */
+        for (;;)
+            ;
+#endif
     default:
         send_nak(seq, NAK_UNKNOWN_TYPE);
         break;

@@ -23,6 +23,15 @@ def firmware() -> tuple[Path, Path]:
         pytest.fail(str(exc))
 
 
+@pytest.fixture(scope="session")
+def firmware_test_hooks(firmware: tuple[Path, Path]) -> tuple[Path, Path]:
+    """The firmware built with TEST_HOOKS=1 (a packet that hangs it, for the watchdog)."""
+    try:
+        return build_firmware(["TEST_HOOKS=1"], build_dir="build/test-hooks")
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+
+
 @pytest.fixture
 def uno(firmware: tuple[Path, Path], tmp_path: Path) -> Iterator[SimulatedUno]:
     """The firmware running in simavr behind its own pty in tmp_path."""

@@ -368,3 +368,26 @@ def test_the_waveform_decoder_flags_timing_outside_the_datasheet() -> None:
     # 23 bits is not a whole LED
     (frame,) = decode_ws2812(_wave(bits[:23]))
     assert any("not a whole number" in v.what for v in frame.violations)
+
+
+async def test_a_hung_firmware_is_reset_by_the_watchdog_and_turns_the_leds_off(
+    firmware_test_hooks: tuple[Path, Path], tmp_path: Path
+) -> None:
+    elf, sim = firmware_test_hooks
+    with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
+        async with _open(uno) as tx:
+            lit = _frame(11)
+            assert await tx.show(lit, compact=False) is not None
+            link = tx.link
+            assert isinstance(link, SerialLink)
+            # packet 0x7E exists only in TEST_HOOKS builds: the main loop stops kicking the dog
+            reply = await _raw(link, encode_packet(0x7E, 1, b""), PacketDecoder())
+            assert isinstance(reply, Banner), reply
+            assert reply.reset_cause & ResetCause.WATCHDOG
+            # and the board works again
+            assert await tx.show(lit, compact=False) is not None
+        frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.any() for f in frames] == [True, False, True]  # lit, off at reboot, lit
+    hung_ms = (frames[1].start_cycle - frames[0].end_cycle) / CPU_HZ * 1000
+    assert 200 < hung_ms < 400  # WDTO_250MS, give or take the watchdog oscillator
