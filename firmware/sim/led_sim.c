@@ -17,6 +17,7 @@
  *    bootloader would, so that pyserial's input flush at the end of open() cannot eat the banner.
  *
  * --corrupt-every N models line noise: bit 4 of every Nth host byte is flipped on the wire.
+ * LED_SIM_TRACE=1 in the environment logs every delivered byte to the events file.
  *
  * Outputs:
  *  --edges FILE   little-endian uint64 records: (cycle << 1) | level of the LED pin (PD6)
