@@ -40,7 +40,14 @@ async def flight() -> AsyncIterator[Factory]:
 
     async def make(count: int = 1, **kwargs: object) -> tuple[SimSwarm, list[MavsdkVehicle]]:
         specs = specs_on_free_ports(count)
-        opts: dict[str, object] = {"speed": SPEED, "ready_delay_s": 0.5, **kwargs}
+        # A starved MAVSDK thread on a loaded 2-core machine must not look like a lost link:
+        # tests that are not about setpoint loss allow 3 s (PX4's default is 1 s).
+        opts: dict[str, object] = {
+            "speed": SPEED,
+            "ready_delay_s": 0.5,
+            "params": {"COM_OF_LOSS_T": 3.0},
+            **kwargs,
+        }
         swarm = await started_swarm(specs, **opts)
         swarms.append(swarm)
         made = []
@@ -162,7 +169,7 @@ async def test_position_setpoint_is_flown(flight: Factory) -> None:
 
 
 async def test_setpoint_loss_is_a_failsafe_takeover(flight: Factory) -> None:
-    swarm, link = await airborne(flight)
+    swarm, link = await airborne(flight, params={})  # PX4's COM_OF_LOSS_T of 1 s
     await link.start_offboard()
     noticed: list[str] = []
     link.on_failsafe(lambda ev: noticed.append(ev.flight_mode))
