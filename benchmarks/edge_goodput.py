@@ -13,7 +13,9 @@ camera films them at 60 fps for ``--seconds`` and the receiver decodes them. Per
 * goodput (payload bits of messages received with a good CRC per second), and its ratio to
   both; BER of the sampled cells against the cells shown (errors / bits compared; with no
   error, the 95 % upper bound is 3 / bits compared);
-* the detection rate beside the paper's recognition rate (YOLOv3, 100 test images).
+* the detection rate beside the paper's recognition rate (YOLOv3, 100 test images), here and
+  in a harder scene (:func:`edge._measure.detection_table`: random bearings and heights, the
+  far drones against the tree line, flying, six street lights).
 
 Targets of the issue: goodput >= 70 % of the layout's raw ceiling, BER < 1e-4, at every
 distance. The raw-ceiling target cannot be met by led_tx's modulation by construction (its
@@ -32,7 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from edge._measure import distance_table  # noqa: E402
+from edge._measure import detection_table, distance_table  # noqa: E402
 from led_tx import Keying  # noqa: E402
 
 
@@ -41,6 +43,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--message-bytes", type=int, default=16)
     ap.add_argument("--keying", choices=["ook", "colour", "both"], default="both")
+    ap.add_argument("--detection-frames", type=int, default=60)
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     keyings = [Keying.OOK, Keying.COLOUR] if args.keying == "both" else [Keying(args.keying)]
@@ -74,6 +77,21 @@ def main() -> int:
                 f" {r['paper_recognition_pct']:5.1f} %"
             )
         out[keying.value] = rows
+    rows = detection_table(frames=args.detection_frames)
+    print(
+        f"\ndetection, harder scene: 4 drones per distance at random bearings and heights 3-15 m"
+        f" (far ones against the tree line), flying 2 m/s, 6 street lights, "
+        f"{args.detection_frames} frames"
+    )
+    print(" dist  drone-frames  detected  false/frame (lit)  paper")
+    for r in rows:
+        print(
+            f"{r['distance_m']:4.0f} m {r['drone_frames']:>12} "
+            f"{100 * float(r['detection_rate'] or 0):8.1f} % "  # type: ignore[arg-type]
+            f"{r['false_per_frame']:8.2f} ({r['false_lit_per_frame']:.2f})"
+            f"   {r['paper_recognition_pct']:5.1f} %"
+        )
+    out["detection"] = rows
     if args.json_path:
         args.json_path.parent.mkdir(parents=True, exist_ok=True)
         args.json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")

@@ -196,3 +196,83 @@ def distance_table(
             }
         )
     return rows
+
+
+def detection_table(
+    distances: tuple[float, ...] = (10, 20, 30, 40, 50, 60, 70, 80),
+    frames: int = 30,
+    drones: int = 4,
+    heights_m: tuple[float, float] = (3.0, 15.0),
+    speed_mps: float = 2.0,
+    camera: Camera | None = None,
+    seed: int = 0,
+) -> list[dict[str, object]]:
+    """Per distance: the share of (drone, frame) pairs the detector finds, one frame at a time.
+
+    Harder than :func:`distance_table`'s hovering drones in the sky: ``drones`` drones per
+    distance at random bearings across the image and random heights above ground (so the far
+    ones are seen against the tree line), flying at ``speed_mps`` in random directions, with
+    six street lights, panels sending colour-keyed messages. Detections farther than the
+    body's radius (at least 1.5 px) from every drone are counted as false; only the lit ones
+    among them can start a confirmed track (``false_lit_per_frame``).
+    """
+    from edge._detect import BlobDetector
+
+    camera = camera if camera is not None else Camera.poc()
+    rng = np.random.default_rng(seed)
+    layout = PanelLayout()
+    detector = BlobDetector(layout)
+    u_lo, u_hi = camera.intrinsics.u_bounds
+    rows: list[dict[str, object]] = []
+    for d in distances:
+        renderer = Renderer(camera, layout, RenderSettings(seed=seed + int(d), street_lights=6))
+        xs = rng.uniform(0.85 * u_lo, 0.85 * u_hi, drones) * d
+        v_lo, v_hi = camera.intrinsics.v_bounds
+        # Heights within the band, and within the view (what 0.85 of the half height shows).
+        z_lo = max(heights_m[0] - camera.pose.height_m, 0.85 * v_lo * d)
+        z_hi = max(min(heights_m[1] - camera.pose.height_m, 0.85 * v_hi * d), z_lo)
+        zs = rng.uniform(z_lo, z_hi, drones)
+        ys = np.sqrt(np.maximum(d * d - xs * xs - zs * zs, 1.0))
+        start = np.stack([xs, ys, zs], axis=1)
+        heading = rng.uniform(0, 2 * np.pi, drones)
+        vel = (
+            np.stack([np.cos(heading), 0.3 * np.sin(heading), np.sin(heading)], axis=1) * speed_mps
+        )
+        cl = choose_cell_layout(float(d), camera.intrinsics.fx_px, layout)
+        txs = [
+            PanelTransmitter(i + 1, Modulator(layout, cl, Keying.COLOUR), seed=seed + i)
+            for i in range(drones)
+        ]
+        seen = in_view = false = false_lit = 0
+        against_trees = 0
+        for k in range(frames):
+            pos = start + vel * k / renderer.settings.fps
+            frame = renderer.render(k, pos, txs, velocities_mps=vel)
+            found = detector.detect(frame.image)
+            horizon = camera.intrinsics.cy
+            for truth in frame.drones:
+                if not truth.in_view:
+                    continue
+                in_view += 1
+                against_trees += truth.centre_px[1] > horizon - 0.06 * camera.intrinsics.fy
+                r = max(truth.body_radius_px, 1.5)
+                seen += any(math.dist(f.centre_px, truth.centre_px) <= r for f in found)
+            for f in found:
+                if not any(
+                    math.dist(f.centre_px, t.centre_px) <= max(t.body_radius_px, 1.5)
+                    for t in frame.drones
+                ):
+                    false += 1
+                    false_lit += f.lit
+        rows.append(
+            {
+                "distance_m": float(d),
+                "drone_frames": in_view,
+                "detection_rate": seen / in_view if in_view else None,
+                "false_per_frame": false / frames,
+                "false_lit_per_frame": false_lit / frames,
+                "share_near_tree_line": against_trees / in_view if in_view else None,
+                "paper_recognition_pct": PAPER_RECOGNITION.get(int(d)),
+            }
+        )
+    return rows

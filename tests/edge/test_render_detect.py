@@ -138,3 +138,14 @@ def test_eight_drones_with_street_lights_give_eight_tracks(poc: Camera) -> None:
     assert len([t for t in rx.tracker.tracks if t.confirmed]) == 8
     assert [lost for lost in rx.tracker.lost if lost.confirmed] == []
     assert len(rx.reports()) == 8
+
+
+def test_harder_scene_detects_most_drones_and_no_lit_false_ones() -> None:
+    """Random bearings and heights (far drones against the tree line), flying, 6 street lights."""
+    from edge._measure import detection_table
+
+    rows = detection_table(distances=(20.0, 50.0, 80.0), frames=10, drones=3, seed=2)
+    for row in rows:
+        assert row["drone_frames"] == 30
+        assert float(row["detection_rate"]) >= 0.6, row  # type: ignore[arg-type]
+        assert row["false_lit_per_frame"] == 0.0, row
