@@ -98,7 +98,7 @@ def main() -> int:
     ap.add_argument(
         "--baud",
         type=int,
-        choices=(500_000, 1_000_000),
+        choices=(500_000, 1_000_000, 2_000_000),
         help="build and measure the firmware at this baud rate instead of the "
         "default build (into firmware/build/baud-<baud>)",
     )

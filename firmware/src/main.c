@@ -14,6 +14,7 @@
 #include <avr/wdt.h>
 #include <stdint.h>
 #include <string.h>
+#include <avr/pgmspace.h>
 #include <util/crc16.h>
 
 #include "config.h"
@@ -58,26 +59,61 @@ void early_init(void)
     wdt_disable();
 }
 
-static volatile uint8_t rx_ring[256];
-static volatile uint8_t rx_head;
-static uint8_t rx_tail;
+/* Not static: the assembler interrupt below refers to them by name. */
+volatile uint8_t rx_ring[256] __attribute__((used));
+volatile uint8_t rx_head __attribute__((used));
+volatile uint8_t rx_tail __attribute__((used));
 /* UART status bits (DOR0, FE0) seen, or 0x80 when the ring overflowed; cleared per packet. */
-static volatile uint8_t rx_errors;
+volatile uint8_t rx_errors __attribute__((used));
 
-ISR(USART_RX_vect)
+/* Store one received byte in the ring. In assembler because it runs for every byte: about 55
+ * cycles with the interrupt response, where gcc's C saves ten registers and takes 72; at
+ * 2 Mbaud a byte lasts 80 cycles and the main loop needs the rest. The slot at rx_head is
+ * always free (the ring is full at head + 1 == tail), so the byte is stored before the check. */
+ISR(USART_RX_vect, ISR_NAKED)
 {
-    uint8_t status = UCSR0A; /* must be read before UDR0 */
-    uint8_t c = UDR0;
-    uint8_t h = rx_head;
-    uint8_t next = (uint8_t)(h + 1);
-    if (status & ((1 << DOR0) | (1 << FE0)))
-        rx_errors |= status & ((1 << DOR0) | (1 << FE0));
-    if (next == rx_tail) {
-        rx_errors |= 0x80;
-    } else {
-        rx_ring[h] = c;
-        rx_head = next;
-    }
+    __asm__ __volatile__(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "push r25\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r25, %[ucsra]\n\t"
+        "andi r25, %[errmask]\n\t"
+        "breq 1f\n\t"
+        "lds r24, rx_errors\n\t"
+        "or r24, r25\n\t"
+        "sts rx_errors, r24\n\t"
+        "1:\n\t"
+        "lds r24, %[udr]\n\t"
+        "lds r30, rx_head\n\t"
+        "mov r25, r30\n\t"
+        "ldi r31, 0\n\t"
+        "subi r30, lo8(-(rx_ring))\n\t"
+        "sbci r31, hi8(-(rx_ring))\n\t"
+        "st Z, r24\n\t"
+        "inc r25\n\t"
+        "lds r24, rx_tail\n\t"
+        "cp r25, r24\n\t"
+        "breq 3f\n\t"
+        "sts rx_head, r25\n\t"
+        "2:\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r25\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n\t"
+        "3:\n\t"
+        "lds r24, rx_errors\n\t"
+        "ori r24, 0x80\n\t"
+        "sts rx_errors, r24\n\t"
+        "rjmp 2b\n\t"
+        :
+        : [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+          [errmask] "M"((1 << DOR0) | (1 << FE0)));
 }
 
 static uint8_t pkt[MAX_PACKET_BYTES];
@@ -461,11 +497,27 @@ static void handle_packet(void)
     }
 }
 
+/* CRC-16/XMODEM by table (512 bytes of flash): a third fewer cycles per received byte than
+ * the bitwise _crc_xmodem_update, which the receive path at 2 Mbaud needs. */
+static const uint16_t crc_table[256] PROGMEM = {
+#define C1(x) (uint16_t)(((x) & 0x8000) ? (((x) << 1) ^ 0x1021) : ((x) << 1))
+#define C8(x) C1(C1(C1(C1(C1(C1(C1(C1((uint16_t)(x) << 8))))))))
+#define R4(b) C8(b), C8(b + 1), C8(b + 2), C8(b + 3)
+#define R16(b) R4(b), R4(b + 4), R4(b + 8), R4(b + 12)
+    R16(0), R16(16), R16(32), R16(48), R16(64), R16(80), R16(96), R16(112),
+    R16(128), R16(144), R16(160), R16(176), R16(192), R16(208), R16(224), R16(240),
+};
+
+static inline uint16_t crc_update(uint16_t crc, uint8_t c)
+{
+    return (uint16_t)(crc << 8) ^ pgm_read_word(&crc_table[(uint8_t)(crc >> 8) ^ c]);
+}
+
 static inline void emit(uint8_t c)
 {
     if (pkt_len < MAX_PACKET_BYTES) {
         pkt[pkt_len++] = c;
-        pkt_crc = _crc_xmodem_update(pkt_crc, c);
+        pkt_crc = crc_update(pkt_crc, c);
     } else
         pkt_overflow = 1;
 }
