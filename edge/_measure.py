@@ -41,6 +41,8 @@ class DroneTally:
     messages_sent: int = 0
     sent_bits: int = 0
     overlap_frames: int = 0  # frames in view whose body overlapped another drone's image
+    seconds: float = 0.0  # of video filmed
+    run: int = 0  # which run (seed) of a pooled measurement
     bins: dict[int, list[float]] = field(default_factory=dict)
     """Per 10 m distance bin: [frames in view, frames detected, bits compared, bit errors,
     good bits]."""
@@ -136,6 +138,7 @@ def run_scene(
             by_payload.setdefault(payload, distances)
     end = frames / fps
     for tally, tx in zip(tallies, transmitters, strict=True):
+        tally.seconds = end
         sent = tx.sent_by(end)
         tally.messages_sent = len(sent)
         tally.sent_bits = 8 * sum(len(m.payload) for m in sent)

@@ -141,9 +141,10 @@ def receive_trajectories(
     return run_scene(render_cam, positions, txs, keying, RenderSettings(seed=seed))
 
 
-def summarise(tallies: list[DroneTally], frames: int, fps: float, policy: str) -> dict[str, object]:
-    """The ``edge simulate`` metrics of one run (or several tallies pooled)."""
-    seconds = frames / fps
+def summarise(tallies: list[DroneTally], fps: float, policy: str) -> dict[str, object]:
+    """The ``edge simulate`` metrics of one run, or of several runs' tallies pooled."""
+    drone_seconds = sum(t.seconds for t in tallies)
+    frames = int(round(sum(t.seconds for t in {t.run: t for t in tallies}.values()) * fps))
     in_view = sum(t.frames_in_view for t in tallies)
     compared = sum(t.bits_compared for t in tallies)
     bins: dict[int, list[float]] = {}
@@ -164,19 +165,23 @@ def summarise(tallies: list[DroneTally], frames: int, fps: float, policy: str) -
     ]
     return {
         "policy": policy,
-        "drones": len(tallies),
+        "drones": len({t.drone_id for t in tallies}),
+        "runs": len({t.run for t in tallies}),
         "frames": frames,
-        "seconds": seconds,
+        "seconds": frames / fps,
         "detection_rate": sum(t.frames_detected for t in tallies) / in_view if in_view else None,
         "ber": sum(t.bit_errors for t in tallies) / compared if compared else None,
-        "goodput_bps_per_drone": sum(t.good_bits for t in tallies) / seconds / len(tallies),
+        "goodput_bps_per_drone": (
+            sum(t.good_bits for t in tallies) / drone_seconds if drone_seconds else 0.0
+        ),
         "messages_sent": sum(t.messages_sent for t in tallies),
         "messages_received": sum(t.messages_received for t in tallies),
         "overlap_fraction": sum(t.overlap_frames for t in tallies) / in_view if in_view else 0.0,
         "per_drone": [
             {
+                "run": t.run,
                 "drone_id": t.drone_id,
-                "goodput_bps": t.good_bits / seconds,
+                "goodput_bps": t.good_bits / t.seconds if t.seconds else 0.0,
                 "messages_sent": t.messages_sent,
                 "messages_received": t.messages_received,
                 "detection_rate": t.detection_rate,
@@ -197,26 +202,38 @@ def simulate(
     size: tuple[int, int] | None = None,
     hold_s: float = 2.0,
     message_bytes: int = 8,
+    runs: int = 1,
     progress: Callable[[str], None] | None = None,
 ) -> list[dict[str, object]]:
-    """Fly, film and receive ``scenario`` for each drone count and policy; one summary each."""
+    """Fly, film and receive ``scenario`` for each drone count and policy, ``runs`` seeds
+    from ``seed`` each (the same draws of starts and destinations for both policies); one
+    pooled summary per drone count and policy."""
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs!r}")
     out = []
     for n in drone_counts:
         sc = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim, drones=n))
         for policy in policies:
-            run = simulate_run(sc, seed, policy)
-            positions = replay_frames(run.times, run.positions, 60.0, hold_s)
-            ids = [d.drone_id for d in run.drones]
-            tallies = receive_trajectories(
-                sc.camera, positions, ids, keying, size, message_bytes, seed
-            )
-            summary = summarise(tallies, positions.shape[0], 60.0, policy)
-            summary["overlap_steps_planner"] = run.overlap_frames
+            pooled: list[DroneTally] = []
+            planner_overlaps = 0
+            for run_seed in range(seed, seed + runs):
+                run = simulate_run(sc, run_seed, policy)
+                positions = replay_frames(run.times, run.positions, 60.0, hold_s)
+                ids = [d.drone_id for d in run.drones]
+                tallies = receive_trajectories(
+                    sc.camera, positions, ids, keying, size, message_bytes, run_seed
+                )
+                for t in tallies:
+                    t.run = run_seed
+                pooled.extend(tallies)
+                planner_overlaps += run.overlap_frames
+            summary = summarise(pooled, 60.0, policy)
+            summary["overlap_steps_planner"] = planner_overlaps
             out.append(summary)
             if progress is not None:
                 progress(
-                    f"{n} drones, {policy}: {summary['goodput_bps_per_drone']:.1f} bit/s per "
-                    f"drone, detection {summary['detection_rate']:.3f}, overlap "
-                    f"{summary['overlap_fraction']:.3f}"
+                    f"{n} drones, {policy}, {runs} runs: "
+                    f"{summary['goodput_bps_per_drone']:.1f} bit/s per drone, detection "
+                    f"{summary['detection_rate']:.3f}, overlap {summary['overlap_fraction']:.3f}"
                 )
     return out

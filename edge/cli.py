@@ -74,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drones", type=_counts, default=[2, 4, 8], help="drone counts, e.g. 2,4,8")
     s.add_argument("--policy", choices=[*POLICIES, "both"], default="both")
     s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--runs", type=int, default=1, help="seeds per drone count and policy")
     s.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
     s.add_argument("--size", type=_size, default=None, help="render at WxH (default: camera's)")
     s.add_argument("--hold", type=float, default=2.0, help="seconds filmed after the run ends")
@@ -157,7 +158,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         times, positions, ids = positions_from_logs(args.log)
         frames = replay_frames(times, positions, 60.0, args.hold)
         tallies = receive_trajectories(scenario.camera, frames, ids, keying, args.size)
-        runs = [summarise(tallies, frames.shape[0], 60.0, "flown (log replay)")]
+        runs = [summarise(tallies, 60.0, "flown (log replay)")]
     else:
         policies: list[Policy] = list(POLICIES) if args.policy == "both" else [args.policy]
         runs = simulate(
@@ -168,10 +169,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             keying,
             args.size,
             args.hold,
+            runs=args.runs,
             progress=lambda line: print(line, flush=True),
         )
     main = dict(runs[0])
-    main["runs"] = runs
+    main["all"] = runs
     main["camera"] = scenario.camera.name
     main["keying"] = keying.value
     if args.json_path:

@@ -106,7 +106,7 @@ def test_simulate_writes_the_metrics_and_figures(
     for key in ("detection_rate", "ber", "goodput_bps_per_drone", "frames", "drones", "policy"):
         assert key in data
     assert data["drones"] == 2 and data["policy"] == "paper"
-    assert {r["policy"] for r in data["runs"]} == {"paper", "straight"}
+    assert {r["policy"] for r in data["all"]} == {"paper", "straight"}
     assert data["per_distance"] and all("distance_m" in r for r in data["per_distance"])
     assert data["messages_received"] > 0
     assert sorted(p.name for p in plots.iterdir()) == ["goodput_vs_drones.png", "overlap_cost.png"]
