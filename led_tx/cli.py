@@ -24,9 +24,11 @@ import numpy.typing as npt
 from led_tx._driver import LedTransmitter, LedTxError, SendPolicy
 from led_tx._link import LinkError
 from led_tx._ports import find_ports
+from led_tx._serial_link import SerialLink
 from led_tx.layout import PanelLayout
 from led_tx.modulation import CellLayout, Keying, Modulator
 from led_tx.power import DEFAULT_BUDGET_A
+from led_tx.protocol import BAUD_RATE
 
 __all__ = ["main"]
 
@@ -81,7 +83,7 @@ def pattern_frames(name: str, layout: PanelLayout | None = None) -> Iterator[npt
 
 def _tx(args: argparse.Namespace) -> LedTransmitter:
     return LedTransmitter.open(
-        _resolve_port(args.port),
+        SerialLink(_resolve_port(args.port), args.baud),
         policy=SendPolicy(args.policy),
         budget_a=args.budget,
         banner_timeout=args.banner_timeout,
@@ -157,6 +159,8 @@ def _parser() -> argparse.ArgumentParser:
 
     def link_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--port", default="auto", help="serial port (default: auto-detect)")
+        p.add_argument("--baud", type=int, default=BAUD_RATE,
+                       help=f"must match the firmware build (default {BAUD_RATE})")
         p.add_argument("--policy", choices=[s.value for s in SendPolicy], default="resend",
                        help="what to do with a NAKed frame (default resend)")
         p.add_argument("--budget", type=float, default=DEFAULT_BUDGET_A,
