@@ -144,16 +144,16 @@ class BlobDetector(Detector):
         order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
         for j in order[: p.max_candidates].tolist():
             x, y, bw, bh = (int(v) for v in stats[j, :4])
-            if max(bw, bh) * f > 2 * p.max_radius_px + 4 * f or max(bw, bh) > 2 * min(bw, bh) + 2:
-                continue  # larger than any drone or not round: poles, tree edges
-            det = self._verify(frame, gray, x * f, y * f, (x + bw) * f, (y + bh) * f)
-            if det is not None:
-                found.append(det)
+            if max(bw, bh) * f > 4 * p.max_radius_px + 4 * f or max(bw, bh) > 3 * min(bw, bh) + 2:
+                # Larger than a few drones, or a line: poles, tree edges. Two or three drones
+                # close together in the image shrink to one candidate; they are split below.
+                continue
+            found.extend(self._verify(frame, gray, x * f, y * f, (x + bw) * f, (y + bh) * f))
         return _suppress(found)
 
     def _verify(
         self, frame: BgrFrame, gray: BgrFrame, x0: int, y0: int, x1: int, y1: int
-    ) -> Detection | None:
+    ) -> list[Detection]:
         p = self.params
         h, w = gray.shape
         pad = max(4, (max(x1 - x0, y1 - y0)) // 2 + 2)
@@ -161,7 +161,7 @@ class BlobDetector(Detector):
         cx1, cy1 = min(x1 + pad, w), min(y1 + pad, h)
         g = gray[cy0:cy1, cx0:cx1]
         if g.size < 9:
-            return None
+            return []
         border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])
         bg = float(np.median(border))
         crop = frame[cy0:cy1, cx0:cx1]
@@ -169,20 +169,24 @@ class BlobDetector(Detector):
         sky = np.median(ring, axis=0)  # per channel, what surrounds the drone
         body = float(g.min())
         if bg - body < p.dark_contrast:
-            return None
+            return []
         # Cut near the body's level, not half-way to the sky: trees stay outside the body.
         dark = (g < min(0.5 * (bg + body), body + 50.0)).astype(np.uint8)
         n, labels, stats, cents = cv2.connectedComponentsWithStats(dark, connectivity=8)
-        if n < 2:
-            return None
-        mid = np.array([(x0 + x1) / 2 - cx0, (y0 + y1) / 2 - cy0])
-        dist = np.hypot(cents[1:, 0] - mid[0], cents[1:, 1] - mid[1])
-        best: Detection | None = None
-        for j in (np.argsort(dist) + 1)[:3].tolist():
+        out: list[Detection] = []
+        # Every dark body whose centre lies in the candidate's box: a candidate may hold
+        # several drones close together; bodies of neighbours reaching into the crop belong
+        # to their own candidates.
+        for j in range(1, min(n, 1 + p.max_candidates)):
+            cx, cy = cents[j]
+            if not (x0 - cx0 - 1 <= cx <= x1 - cx0 + 1 and y0 - cy0 - 1 <= cy <= y1 - cy0 + 1):
+                continue
+            if stats[j, cv2.CC_STAT_AREA] < 2:
+                continue
             det = self._body(frame, labels == j, cx0, cy0, bg, body, sky)
-            if det is not None and (best is None or det.score > best.score):
-                best = det
-        return best
+            if det is not None:
+                out.append(det)
+        return out
 
     def _body(
         self,

@@ -149,3 +149,19 @@ def test_harder_scene_detects_most_drones_and_no_lit_false_ones() -> None:
         assert row["drone_frames"] == 30
         assert float(row["detection_rate"]) >= 0.6, row  # type: ignore[arg-type]
         assert row["false_lit_per_frame"] == 0.0, row
+
+
+@pytest.mark.parametrize("gap_radii", [2.3, 3.0, 5.0])
+def test_drones_close_together_but_apart_are_both_found(poc: Camera, gap_radii: float) -> None:
+    """Close drones shrink to one candidate at the detector's scale; each body is still found."""
+    d = 40.0
+    radius_m = 0.12
+    a = np.array([0.0, d, 0.15 * d])
+    b = a + np.array([gap_radii * radius_m, 0.0, 0.5 * radius_m])
+    r = Renderer(poc, settings=RenderSettings(seed=6))
+    txs = transmitters((d, d), poc)
+    frame = r.render(3, np.stack([a, b]), txs)
+    found = BlobDetector().detect(frame.image)
+    for truth in frame.drones:
+        assert any(_matched(f.centre_px, truth.centre_px, truth.body_radius_px) for f in found)
+    assert len(found) == 2
