@@ -56,12 +56,15 @@ def replay_frames(
     return out
 
 
-def positions_from_logs(paths: Sequence[Path]) -> tuple[FloatArray, FloatArray, list[int]]:
+def positions_from_logs(
+    paths: Sequence[Path],
+) -> tuple[FloatArray, FloatArray, list[int], int]:
     """Trajectories from ``flight run --log`` files (docs/runner.md): one drone per file or
-    several; ticks of the ``fly``/``hold`` phases, by the ``mono`` clock, resampled on the
-    first drone's ticks. Returns (times, positions (T, N, 3), drone ids).
+    several; ticks of the ``fly``/``hold`` phases with a position, by the ``mono`` clock,
+    resampled every 50 ms. Returns (times, positions (T, N, 3), drone ids, malformed lines).
 
-    Malformed lines are skipped (counted in the error if nothing usable remains).
+    Malformed lines (not JSON, or a tick without drone, mono or a 3-number position) are
+    skipped and counted; other phases and the summary line are not data and are ignored.
     """
     series: dict[int, list[tuple[float, list[float]]]] = {}
     bad = 0
@@ -72,10 +75,16 @@ def positions_from_logs(paths: Sequence[Path]) -> tuple[FloatArray, FloatArray, 
             raise ReplayError(f"cannot read log {str(path)!r}: {e.strerror}") from None
         for line in text.splitlines():
             try:
+                if not line.strip():
+                    continue
                 rec = json.loads(line)
                 if rec.get("kind") == "summary" or rec.get("phase") not in ("fly", "hold"):
                     continue
+                if rec.get("own") is None:
+                    continue  # the runner had no position at that tick
                 pos = [float(v) for v in rec["own"]["pos"]]
+                if not all(math.isfinite(v) for v in pos):
+                    raise ValueError
                 if len(pos) != 3:
                     raise ValueError
                 series.setdefault(int(rec["drone"]), []).append((float(rec["mono"]), pos))
@@ -97,7 +106,7 @@ def positions_from_logs(paths: Sequence[Path]) -> tuple[FloatArray, FloatArray, 
         pp = np.array([b for _, b in ticks])
         for c in range(3):
             out[:, j, c] = np.interp(grid, tt, pp[:, c])
-    return grid, out, ids
+    return grid, out, ids, bad
 
 
 def _layout_by_distance(
@@ -122,12 +131,12 @@ def receive_trajectories(
 ) -> list[DroneTally]:
     """Render (F, N, 3) positions at 60 fps, every drone sending messages, and receive them.
 
-    Each drone's transmitter picks the cell layout for its distance before each message
-    (the focal length of the full camera: the modulator does not know the receiver's size).
+    Each drone's transmitter picks the cell layout for its distance before each message,
+    with the focal length of the camera filming (at ``size``): what that camera resolves.
     """
     layout = PanelLayout()
-    focal = camera.intrinsics.fx_px
     render_cam = camera_at(camera, *size) if size is not None else camera
+    focal = render_cam.intrinsics.fx_px
     txs = [
         PanelTransmitter(
             drone_id,

@@ -155,7 +155,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, sim=sim)
     keying = Keying(args.keying)
     if args.log:
-        times, positions, ids = positions_from_logs(args.log)
+        times, positions, ids, skipped = positions_from_logs(args.log)
+        print(
+            f"replaying drones {ids} over {times[-1] - times[0]:.1f} s from {len(args.log)} "
+            f"log(s); {skipped} malformed lines skipped"
+        )
         frames = replay_frames(times, positions, 60.0, args.hold)
         tallies = receive_trajectories(scenario.camera, frames, ids, keying, args.size)
         runs = [summarise(tallies, 60.0, "flown (log replay)")]

@@ -116,3 +116,63 @@ def test_simulate_refuses_bad_counts(capsys: pytest.CaptureFixture[str]) -> None
     with pytest.raises(SystemExit):
         main(["simulate", "--drones", "two"])
     assert "must be whole numbers separated by commas" in capsys.readouterr().err
+
+
+def _write_log(path: Path, drone: int, x0: float, lines_before: list[str]) -> None:
+    """A ``flight run --log`` file (docs/runner.md): ticks at 10 Hz, then the summary."""
+    out = list(lines_before)
+    out.append(
+        json.dumps(
+            {
+                "t": 0.0,
+                "mono": 99.9,
+                "drone": drone,
+                "phase": "takeoff",
+                "own": {"seq": 0, "pos": [x0, 12.0, 1.0], "vel": [0, 0, 0]},
+            }
+        )
+    )
+    for k in range(40):
+        t = 100.0 + k / 10
+        out.append(
+            json.dumps(
+                {
+                    "t": t,
+                    "mono": t,
+                    "drone": drone,
+                    "phase": "fly" if k < 30 else "hold",
+                    "mode": "CRUISE",
+                    "own": {"seq": k, "pos": [x0 + 0.05 * k, 12.0, 1.8], "vel": [0.5, 0, 0]},
+                    "peers": [],
+                }
+            )
+        )
+    out.append(json.dumps({"kind": "summary", "exit_code": 0, "arrived": True}))
+    path.write_text("\n".join(out) + "\n", encoding="utf-8")
+
+
+def test_simulate_replays_flight_run_logs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    a, b = tmp_path / "drone1.jsonl", tmp_path / "drone2.jsonl"
+    _write_log(a, 1, -2.0, ["not json", '{"drone": 1, "phase": "fly", "own": {"pos": [1, 2]}}'])
+    _write_log(b, 2, 1.0, [])
+    out = tmp_path / "replay.json"
+    assert main(["simulate", "--log", str(a), str(b), "--hold", "0.5", "--json", str(out)]) == 0
+    assert "replaying drones [1, 2] over 3.9 s from 2 log(s); 2 malformed lines skipped" in (
+        capsys.readouterr().out
+    )
+    data = json.loads(out.read_text())
+    assert data["drones"] == 2 and data["policy"] == "flown (log replay)"
+    assert data["messages_received"] == data["messages_sent"] > 0
+
+
+def test_simulate_refuses_a_log_without_positions(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "empty.jsonl"
+    bad.write_text('garbage\n{"kind": "summary"}\n', encoding="utf-8")
+    assert main(["simulate", "--log", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "no fly/hold ticks with a position" in err
+    assert "(1 malformed lines skipped)" in err
