@@ -87,6 +87,7 @@ class FrameResult:
 
 
 _CENTRE: npt.NDArray[np.float64] = np.array([0.5])
+_MAX_FILL = 32
 
 
 @dataclass
@@ -167,17 +168,27 @@ class Receiver:
 
     # -- frames -----------------------------------------------------------------------------
 
-    def _check(self, frame: object, index: int) -> str | None:
+    def _check(self, frame: object, index: int) -> tuple[str, str] | None:
+        """(reason counted in stats.refused, message) for a frame to refuse, else None."""
         if not isinstance(frame, np.ndarray):
-            return f"frame {index} is a {type(frame).__name__}, not a numpy image"
+            return "not an image", f"frame {index} is a {type(frame).__name__}, not a numpy image"
         if frame.dtype != np.uint8:
-            return f"frame {index} has dtype {frame.dtype}, a uint8 BGR image is needed"
+            return (
+                "not uint8",
+                f"frame {index} has dtype {frame.dtype}, a uint8 BGR image is needed",
+            )
         if frame.ndim != 3 or frame.shape[2] != 3:
-            return f"frame {index} has shape {frame.shape}, (height, width, 3) BGR is needed"
+            return (
+                "not (height, width, 3)",
+                f"frame {index} has shape {frame.shape}, (height, width, 3) BGR is needed",
+            )
         h, w = frame.shape[:2]
         if self.frame_size is not None and (w, h) != self.frame_size:
             fw, fh = self.frame_size
-            return f"frame {index} is {w}x{h}, the stream's frames are {fw}x{fh}"
+            return (
+                f"{w}x{h}, not {fw}x{fh}",
+                f"frame {index} is {w}x{h}, the stream's frames are {fw}x{fh}",
+            )
         return None
 
     def process(self, frame: object, index: int | None = None) -> FrameResult:
@@ -188,10 +199,10 @@ class Receiver:
         idx = self._next_index if index is None else int(index)
         self._next_index = idx + 1
         self.stats.frames += 1
-        why = self._check(frame, idx)
-        if why is not None:
-            self.stats.refused[why.split(" ", 2)[2].split(",")[0]] += 1
-            return FrameResult(idx, why)
+        refused = self._check(frame, idx)
+        if refused is not None:
+            self.stats.refused[refused[0]] += 1
+            return FrameResult(idx, refused[1])
         assert isinstance(frame, np.ndarray)
         if self.frame_size is None:
             self.frame_size = (frame.shape[1], frame.shape[0])
@@ -216,7 +227,8 @@ class Receiver:
                 )
                 self._states[tr.track_id] = st
             elif idx - st.last_index > 1:
-                gap = idx - st.last_index - 1
+                # Past _MAX_FILL frames the WHOLE decoder has gone idle anyway (8 symbols).
+                gap = min(idx - st.last_index - 1, _MAX_FILL)
                 self.stats.filled_frames += gap
                 self._feed(st, [st.last_grid] * gap, idx, messages, tr.track_id)
             self._feed(st, [grid], idx, messages, tr.track_id)

@@ -68,6 +68,12 @@ def test_corrupt_frames_are_refused_counted_and_decoding_goes_on(poc: Camera) ->
     assert refusals[40] == "frame 40 is 640x480, the stream's frames are 1920x1080"
     assert refusals[50] is not None and "(height, width, 3)" in refusals[50]
     assert rx.stats.refused_frames == 4
+    assert dict(rx.stats.refused) == {
+        "not an image": 1,
+        "not uint8": 1,
+        "640x480, not 1920x1080": 1,
+        "not (height, width, 3)": 1,
+    }
     assert rx.stats.filled_frames == 4  # each refused frame's sample repeated for its track
     received = [p for rep in rx.reports() for _, p in rep.messages]
     sent = {m.payload for m in txs[0].sent}
