@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="frame size the camera model expects (refuse others); default: the video's",
     )
     d.add_argument("--max-frames", type=int, default=None)
+    d.add_argument(
+        "--symbol-rate", type=float, default=30.0, help="the panels' symbols per second (30)"
+    )
     d.add_argument("--json", type=Path, dest="json_path", help="write the tracks as JSON here")
     s = sub.add_parser("simulate", help="film a simulated run and measure the data received")
     s.add_argument("--scenario", type=Path, default=None, help="scenario TOML (default: PoC)")
@@ -89,7 +92,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_decode(args: argparse.Namespace) -> int:
     source = VideoSource(args.video, expected_size=args.size)
-    rx = Receiver(frame_size=source.size, keying=Keying(args.keying))
+    fps = source.fps if source.fps > 0 else 60.0
+    if not args.symbol_rate > 0 or fps < 2 * args.symbol_rate:
+        source.close()
+        raise VideoError(
+            f"video {str(args.video)!r} runs at {fps:g} fps: it must sample each of the "
+            f"{args.symbol_rate:g} symbols/s at least twice, so at least "
+            f"{2 * args.symbol_rate:g} fps (the paper's camera films at 60)"
+        )
+    rx = Receiver(
+        frame_size=source.size,
+        keying=Keying(args.keying),
+        samples_per_symbol=fps / args.symbol_rate,
+    )
     print(
         f"{args.video}: {source.size[0]}x{source.size[1]}, {source.fps:g} fps, codec "
         f"{source.fourcc}, {source.frame_count} frames"

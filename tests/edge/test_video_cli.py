@@ -176,3 +176,17 @@ def test_simulate_refuses_a_log_without_positions(
     err = capsys.readouterr().err
     assert "no fly/hold ticks with a position" in err
     assert "(1 malformed lines skipped)" in err
+
+
+def test_a_video_too_slow_for_the_symbol_rate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    slow = tmp_path / "slow.avi"
+    writer = cv2.VideoWriter(str(slow), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (320, 180))
+    for k in range(5):
+        writer.write(np.full((180, 320, 3), 40 * k, dtype=np.uint8))
+    writer.release()
+    assert main(["decode", str(slow)]) == 2
+    assert "runs at 25 fps: it must sample each of the 30 symbols/s at least twice" in (
+        capsys.readouterr().err
+    )
