@@ -72,6 +72,14 @@ def add_run_parser(sub: Any) -> None:
         "SITL instance N-1 sends)",
     )
     p.add_argument(
+        "--system-id",
+        type=int,
+        metavar="ID",
+        help="MAVLink system id of this drone's autopilot (default: the drone id on the "
+        "default SITL port, where PX4 instance N-1 has MAV_SYS_ID N; any autopilot with "
+        "--connect, as a companion computer sees only its own)",
+    )
+    p.add_argument(
         "--broker",
         default=DEFAULT_BROKER,
         metavar="URL",
@@ -269,7 +277,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     prog = f"flight run [drone {args.drone_id}]"
     try:
         config, broker, url = build_runner_config(args)
-        vehicle = MavsdkVehicle(url, system_id=None)
+        system_id = args.system_id
+        if system_id is None and args.connect is None:
+            system_id = args.drone_id
+        if system_id is not None and not 1 <= system_id <= 255:
+            raise ValueError(
+                f"--system-id must be a MAVLink system id in [1, 255], got {system_id}"
+            )
+        vehicle = MavsdkVehicle(url, system_id=system_id)
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2

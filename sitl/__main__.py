@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sitl import launch
+from sitl._model import Geodetic
 from sitl._px4 import PX4_DIR_ENV, Px4NotFound
 from sitl.vehicle_sim import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE, parse_start
 
@@ -24,7 +25,14 @@ def _parser() -> argparse.ArgumentParser:
         "sim", help="run the built-in simulator in the foreground (see sim --help)", add_help=False
     )
     up = sub.add_parser("up", help="start N vehicles in the background and wait until ready")
-    up.add_argument("--drones", type=int, required=True, help="number of vehicles (1 to 64)")
+    up.add_argument("--drones", type=int, help="number of vehicles (1 to 64)")
+    up.add_argument(
+        "--scenario",
+        type=Path,
+        help="scenario TOML: each vehicle spawns on the ground below a drone's start (the "
+        "scenario's fixed drones, or random ones drawn from --seed as flight simulate does)",
+    )
+    up.add_argument("--seed", type=int, default=0, help="with --scenario: seed of random drones")
     up.add_argument(
         "--px4-dir",
         default=None,
@@ -88,8 +96,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
+def _scenario_starts(path: Path, seed: int, drones: int | None) -> list[Geodetic]:
+    """Spawn points below a scenario's drones (the entry point may use flight; sitl's modules
+    below it do not)."""
+    import numpy as np
+
+    from flight.frames import CameraFrame
+    from flight.scenario import ScenarioError, load_scenario, random_drones
+
+    try:
+        scenario = load_scenario(path)
+        specs = scenario.drones or random_drones(
+            scenario, drones or scenario.sim.drones, np.random.default_rng(seed)
+        )
+    except ScenarioError as exc:
+        raise ValueError(str(exc)) from None
+    if drones is not None and drones != len(specs):
+        raise ValueError(
+            f"--drones {drones} contradicts the scenario's {len(specs)} drones; give one of them"
+        )
+    frame = CameraFrame(scenario.geodetic)
+    ground = scenario.geodetic.alt_amsl_m - scenario.camera.pose.height_m
+    return [Geodetic(*frame.ground_below(d.start, ground)) for d in specs]
+
+
 def _up(args: argparse.Namespace) -> int:
-    starts = [parse_start(s) for s in args.starts] if args.starts else None
+    if args.scenario is not None and args.starts:
+        raise ValueError("give --scenario or --starts, not both")
+    if args.scenario is not None:
+        spawn = _scenario_starts(args.scenario, args.seed, args.drones)
+        args.drones = len(spawn)
+        starts: list[Geodetic] | None = spawn
+    else:
+        if args.drones is None:
+            raise ValueError("give --drones N (or --scenario FILE)")
+        starts = [parse_start(s) for s in args.starts] if args.starts else None
     px4_dir = args.px4_dir if args.px4_dir is not None else os.environ.get(PX4_DIR_ENV) or None
     if px4_dir is not None:
         if args.truth is not None:

@@ -322,9 +322,9 @@ class SimSwarm:
         last = loop.time()
         next_tick = last + period
         while True:
-            delay = next_tick - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
+            # Always yield, even when a tick overran: the vehicles' sockets are read by
+            # other tasks of this loop, and a loop that never awaits stops reading them.
+            await asyncio.sleep(max(next_tick - loop.time(), 0.0))
             now = loop.time()
             if now - next_tick > period:
                 self.late_ticks += 1
