@@ -183,6 +183,8 @@ class Receiver:
                 f"frame {index} has shape {frame.shape}, (height, width, 3) BGR is needed",
             )
         h, w = frame.shape[:2]
+        if h < 16 or w < 16:
+            return "smaller than 16x16", f"frame {index} is {w}x{h}, at least 16x16 is needed"
         if self.frame_size is not None and (w, h) != self.frame_size:
             fw, fh = self.frame_size
             return (
@@ -206,8 +208,13 @@ class Receiver:
         assert isinstance(frame, np.ndarray)
         if self.frame_size is None:
             self.frame_size = (frame.shape[1], frame.shape[0])
-        img: BgrFrame = frame
-        detections = self.detector.detect(img)
+        img: BgrFrame = np.ascontiguousarray(frame)  # OpenCV refuses strided views
+        try:
+            detections = self.detector.detect(img)
+        except Exception as e:
+            # A plugged-in detector (an ONNX model) failing on one frame costs that frame only.
+            self.stats.refused["detector failed"] += 1
+            return FrameResult(idx, f"frame {idx}: the detector failed: {e}")
         self.stats.detections += len(detections)
         tracks = self.tracker.update(detections, idx)
         self._end_lost()

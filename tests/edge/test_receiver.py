@@ -97,3 +97,19 @@ def test_single_leds_decode_at_3_m(poc: Camera, keying: Keying) -> None:
     assert tally.messages_sent >= 10
     assert tally.messages_received == tally.messages_sent
     assert tally.bit_errors == 0 and tally.bits_compared > 0
+
+
+def test_tiny_and_strided_frames(poc: Camera) -> None:
+    from edge import Renderer, RenderSettings
+
+    rx = Receiver()
+    tiny = rx.process(np.zeros((4, 4, 3), dtype=np.uint8), 0)
+    assert tiny.refused == "frame 0 is 4x4, at least 16x16 is needed"
+    frame = Renderer(poc, settings=RenderSettings(seed=1)).render(
+        0, sky_positions((10.0,)), transmitters((10.0,), poc)
+    )
+    wide = np.zeros((1080, 3840, 3), dtype=np.uint8)
+    wide[:, ::2] = frame.image
+    result = rx.process(wide[:, ::2], 1)  # a strided view, as slicing gives
+    assert result.refused is None and len(result.detections) == 1
+    assert dict(rx.stats.refused) == {"smaller than 16x16": 1}
