@@ -113,3 +113,27 @@ def test_tiny_and_strided_frames(poc: Camera) -> None:
     result = rx.process(wide[:, ::2], 1)  # a strided view, as slicing gives
     assert result.refused is None and len(result.detections) == 1
     assert dict(rx.stats.refused) == {"smaller than 16x16": 1}
+
+
+def test_a_detector_failing_on_one_frame_costs_that_frame_only(poc: Camera) -> None:
+    from edge import BlobDetector, Detection, Renderer, RenderSettings
+
+    class FailsOnFrame3(BlobDetector):
+        """A plugged-in detector that raises once, as a model might on an odd input."""
+
+        calls = 0
+
+        def detect(self, frame: np.ndarray) -> list[Detection]:
+            self.calls += 1
+            if self.calls == 3:
+                raise RuntimeError("model output has 0 rows")
+            return super().detect(frame)
+
+    r = Renderer(poc, settings=RenderSettings(seed=1))
+    pos, txs = sky_positions((10.0,)), transmitters((10.0,), poc)
+    rx = Receiver(detector=FailsOnFrame3())
+    results = [rx.process(r.render(k, pos, txs).image, k) for k in range(6)]
+    assert results[2].refused == "frame 2: the detector failed: model output has 0 rows"
+    assert all(res.refused is None for i, res in enumerate(results) if i != 2)
+    assert dict(rx.stats.refused) == {"detector failed": 1}
+    assert len(results[5].tracks) == 1
