@@ -12,6 +12,7 @@ from edge._pipeline import FrameResult, Receiver, ReceiverStats, TrackReport
 from edge._render import DroneTruth, RenderedFrame, Renderer, RenderSettings, StreetLight, camera_at
 from edge._track import Track, Tracker, TrackLost
 from edge._transmit import PanelTransmitter, SentMessage
+from edge._video import VideoError, VideoSource
 
 __all__ = [
     "BlobDetector",
@@ -34,5 +35,7 @@ __all__ = [
     "TrackLost",
     "TrackReport",
     "Tracker",
+    "VideoError",
+    "VideoSource",
     "camera_at",
 ]

@@ -56,7 +56,10 @@ def _counts(text: str) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="edge", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="edge",
+        description="Decode a video of drones, or measure what the positioning is worth in data.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("decode", help="decode the drones' LED panels in a video file")
     d.add_argument("video", type=Path)
