@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from flight._led import check_led_source
 from flight.scenario import (
     GeodeticPose,
     Scenario,
@@ -70,6 +71,18 @@ def add_run_parser(sub: Any) -> None:
         metavar="URL",
         help="MAVSDK connection URL (default udpin://0.0.0.0:<14540+N-1>, where PX4 "
         "SITL instance N-1 sends)",
+    )
+    p.add_argument(
+        "--led-port",
+        metavar="PORT",
+        help="serial port of the LED controller (Arduino UNO): stream data as VLC symbols "
+        "while flying; a missing or failing controller is reported, never stops the flight",
+    )
+    p.add_argument(
+        "--led-data",
+        metavar="FILE|telemetry",
+        help="what the LEDs send: a file's bytes, over and over, or 'telemetry' (the drone's "
+        "own state once a second; the default with --led-port)",
     )
     p.add_argument(
         "--system-id",
@@ -238,6 +251,14 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
     except BrokerConfigError as exc:
         raise ScenarioError(str(exc)) from None
     url = args.connect or default_connection_url(args.drone_id)
+    led_data: str | Path = "telemetry"
+    if args.led_data is not None:
+        if args.led_port is None:
+            raise ScenarioError("--led-data needs --led-port (the LED controller's serial port)")
+        try:
+            led_data = check_led_source(args.led_data)
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
     config = RunnerConfig(
         drone_id=args.drone_id,
         destination=dest,
@@ -251,6 +272,8 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         connect_timeout_s=args.connect_timeout,
         broker_timeout_s=args.broker_timeout,
         log_path=args.log,
+        led_port=args.led_port,
+        led_data=led_data,
     )
     try:
         config.validate()

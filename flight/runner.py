@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
+from flight._led import LedBeacon, stop_beacon
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight.bus import BrokerUnavailable, StateBus
 from flight.camera import Camera
@@ -150,6 +151,10 @@ class RunnerConfig:
     max_home_distance_m: float = 1000.0
     """Refuse to fly a vehicle farther than this from the camera (a wrong --camera pose)."""
     log_path: Path | None = None
+    led_port: str | None = None
+    """Serial port of the LED controller; None: no LEDs."""
+    led_data: str | Path = "telemetry"
+    """What the LEDs send: a file's bytes, or "telemetry" (the drone's own state)."""
 
     def validate(self) -> RunnerConfig:
         if not (math.isfinite(self.rate_hz) and 2.0 < self.rate_hz <= 100.0):
@@ -248,6 +253,9 @@ class MissionRunner:
         self._waiting_fresh = False
         self._log: JsonLinesLog | None = None
         self._tick_task: asyncio.Task[None] | None = None
+        self._last_own: DroneState | None = None
+        self.led: LedBeacon | None = None
+        self._led_task: asyncio.Task[None] | None = None
         self.ticks = 0
         self.setpoints_sent = 0
         self.hover_ticks = 0
@@ -262,6 +270,12 @@ class MissionRunner:
         outcome = Outcome(ExitCode.VEHICLE_ERROR, "the runner ended unexpectedly")
         try:
             await self.bus.start()
+            if self.config.led_port is not None:
+                self.led = LedBeacon(
+                    self.config.led_port, self.config.led_data, self.config.camera,
+                    lambda: self._last_own,
+                )  # fmt: skip
+                self._led_task = asyncio.create_task(self.led.run(), name="led")
             mission = asyncio.create_task(self._mission(), name="mission")
             stopper = asyncio.create_task(stop.wait(), name="stop")
             try:
@@ -445,6 +459,7 @@ class MissionRunner:
         self._mode = Mode.LANDED
 
     async def _shutdown(self, outcome: Outcome) -> None:
+        await stop_beacon(self._led_task)
         task = self._tick_task
         if task is not None:
             task.cancel()
@@ -470,6 +485,7 @@ class MissionRunner:
                     "hover_ticks": self.hover_ticks,
                     "late_ticks": self.late_ticks,
                     "bus": self.bus.stats.as_dict(),
+                    "led": None if self.led is None else self.led.stats.as_dict(),
                 }
             )
             await self._log.close()
@@ -534,6 +550,8 @@ class MissionRunner:
         self.ticks += 1
         phase = self._phase
         own = self._own_state(now)
+        if own is not None:
+            self._last_own = own
         published_at: float | None = None
         if own is not None and phase != _Phase.GROUND:
             published_at = self._wall()

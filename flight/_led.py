@@ -1,0 +1,161 @@
+"""The drone's LED panels while it flies: ``flight run --led-port P [--led-data FILE]``.
+
+Streams data as VLC symbols through :class:`led_tx.LedTransmitter`: the bytes of a file, in
+messages, over and over, or (``telemetry``) the drone's own state once a second. Before each
+message the cell layout is chosen from the drone's distance to the camera and the camera's
+focal length (:func:`led_tx.modulation.choose_cell_layout`), so the receiver can resolve
+every cell; the layout is signalled in-band.
+
+The flight never depends on the LEDs: a controller that is missing, unplugged or answering
+wrongly is reported and retried with backoff, and never stops or delays the control loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flight._state import DroneState
+from flight.camera import Camera
+
+_log = logging.getLogger("flight.led")
+
+TELEMETRY = "telemetry"
+MESSAGE_BYTES = 48  # one message: about 1.3 s of PANELS colour, 13 s of WHOLE on-off
+
+
+@dataclass
+class LedStats:
+    messages: int = 0
+    symbols: int = 0
+    layouts: dict[str, int] = field(default_factory=dict)
+    errors: int = 0
+    last_error: str | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "messages": self.messages,
+            "symbols": self.symbols,
+            "layouts": dict(self.layouts),
+            "errors": self.errors,
+            "last_error": self.last_error,
+        }
+
+
+def check_led_source(source: str) -> str | Path:
+    """``telemetry`` or a readable, non-empty file; raises ValueError saying which it is not."""
+    if source == TELEMETRY:
+        return TELEMETRY
+    path = Path(source)
+    try:
+        size = path.stat().st_size
+        with path.open("rb"):
+            pass
+    except OSError as exc:
+        raise ValueError(
+            f"--led-data {source!r}: cannot read it ({exc.strerror}); give a file or '{TELEMETRY}'"
+        ) from None
+    if size == 0:
+        raise ValueError(f"--led-data {source!r} is empty: nothing to send")
+    return path
+
+
+class LedBeacon:
+    """Sends data on the LED panels until cancelled."""
+
+    def __init__(
+        self,
+        port: str,
+        source: str | Path,
+        camera: Camera,
+        own_state: Callable[[], DroneState | None],
+        *,
+        retry_s: float = 2.0,
+    ) -> None:
+        self.port = port
+        self.source = source
+        self.camera = camera
+        self.own_state = own_state
+        self.retry_s = retry_s
+        self.stats = LedStats()
+
+    def _chunks(self) -> list[bytes]:
+        assert isinstance(self.source, Path)
+        data = self.source.read_bytes()
+        return [data[i : i + MESSAGE_BYTES] for i in range(0, len(data), MESSAGE_BYTES)]
+
+    def _telemetry(self) -> bytes:
+        state = self.own_state()
+        if state is None:
+            return json.dumps({"id": None}).encode()
+        body = {
+            "id": state.drone_id,
+            "t": round(state.stamp, 2),
+            "p": [round(c, 2) for c in state.position],
+            "m": state.mode.value[:2],
+        }
+        return json.dumps(body, separators=(",", ":")).encode()[:MESSAGE_BYTES]
+
+    def _layout(self) -> object:
+        from led_tx.modulation import CellLayout, choose_cell_layout
+
+        state = self.own_state()
+        if state is None:
+            return CellLayout.WHOLE  # unknown distance: the layout every distance resolves
+        x, y, z = state.position
+        distance = (x * x + y * y + z * z) ** 0.5
+        from led_tx.layout import PanelLayout
+
+        return choose_cell_layout(distance, self.camera.intrinsics.fx_px, PanelLayout())
+
+    async def run(self) -> None:
+        from led_tx import LedTransmitter
+        from led_tx.modulation import Modulator
+
+        chunks = self._chunks() if isinstance(self.source, Path) else []
+        index = 0
+        while True:
+            try:
+                async with LedTransmitter.open(self.port) as tx:
+                    modulator = Modulator()
+                    while self.own_state() is None:
+                        # No position yet, so no distance to choose the cells by: wait rather
+                        # than start a slow whole-panel message the drone will outfly.
+                        await asyncio.sleep(0.2)
+                    while True:
+                        if chunks:
+                            payload = chunks[index % len(chunks)]
+                            index += 1
+                        else:
+                            payload = self._telemetry()
+                        layout = self._layout()
+                        modulator.cell_layout = layout  # type: ignore[assignment]
+                        symbols = modulator.encode(payload)
+                        await tx.stream(symbols, rate_hz=modulator.symbol_rate_hz)
+                        self.stats.messages += 1
+                        self.stats.symbols += len(symbols)
+                        name = getattr(layout, "value", str(layout))
+                        self.stats.layouts[name] = self.stats.layouts.get(name, 0) + 1
+                        if not chunks:
+                            await asyncio.sleep(1.0)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # the LEDs must never take the flight down
+                self.stats.errors += 1
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                if self.stats.errors == 1 or self.stats.errors % 10 == 0:
+                    _log.warning("LED panels on %s: %s; retrying", self.port, self.stats.last_error)
+                await asyncio.sleep(self.retry_s)
+
+
+async def stop_beacon(task: asyncio.Task[None] | None) -> None:
+    if task is None:
+        return
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        await task

@@ -1,0 +1,61 @@
+"""``flight run --led-port``: the drone streams data on its LED panels while it flies.
+
+The real runner flies the built-in vehicle through real MAVSDK and Mosquitto while the real
+firmware runs in simavr behind a pty; the LED frames the emulated UNO clocked out decode back
+to the file's bytes, and a controller that is not there never stops the flight.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from led_tx import Demodulator, Keying, PanelLayout
+from led_tx._simavr import SimulatedUno
+from tests.flight_sitl._harness import Field, distance
+from tests.mqtt_broker import MosquittoBroker
+
+pytestmark = pytest.mark.slow
+
+START = (0.0, 5.0, 2.0)
+DEST = (2.0, 5.0, 3.0)
+
+
+async def test_a_flying_drone_streams_a_file_that_decodes_back(
+    uno: SimulatedUno, mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    payload = b"status report from drone 1: all systems nominal. " * 2  # 100 bytes: 3 messages
+    data = tmp_path / "report.txt"
+    data.write_bytes(payload)
+    async with Field(mosquitto, tmp_path, [START], backend="builtin") as field:
+        runner = await field.start_runner(
+            1, DEST, "--hold-for", "10", "--led-port", uno.port, "--led-data", str(data)
+        )
+        code = await runner.wait(120)
+        assert code == 0, runner.output()
+        assert distance(field.position(1), DEST) < 0.5
+    led = runner.summary()["led"]
+    assert led["errors"] == 0 and led["messages"] >= 3, led
+    frames = uno.frames()
+    assert frames and not uno.lost_bytes()
+    assert all(not f.violations for f in frames)
+    layout = PanelLayout()
+    demod = Demodulator(layout, keying=Keying.OOK, samples_per_symbol=1)
+    got = demod.feed([layout.from_chain(f.rgb) for f in frames])
+    chunks = [payload[i : i + 48] for i in range(0, len(payload), 48)]
+    assert got[:3] == chunks, demod.stats
+
+
+async def test_a_missing_led_controller_never_stops_the_flight(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START], backend="builtin") as field:
+        runner = await field.start_runner(
+            1, DEST, "--hold-for", "1", "--led-port", str(tmp_path / "no-such-port")
+        )
+        code = await runner.wait(90)
+        assert code == 0, runner.output()
+        assert distance(field.position(1), DEST) < 0.5
+    led = runner.summary()["led"]
+    assert led["messages"] == 0 and led["errors"] >= 1 and "no-such-port" in led["last_error"]
