@@ -61,21 +61,9 @@ from flight.overlap import overlap_matrix  # noqa: E402
 from flight.runner import flight_params  # noqa: E402
 from flight.scenario import DEFAULT_GEODETIC, Area, Scenario, random_drones  # noqa: E402
 from sitl import Geodetic, InstanceSpec, SimSwarm  # noqa: E402
+from tests.sitl._helpers import free_udp_ports  # noqa: E402
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_udp_ports(count: int) -> list[int]:
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def cpu_seconds(pid: int) -> float:

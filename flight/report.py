@@ -84,54 +84,24 @@ def write_plots(
     written: list[Path] = []
 
     added = np.asarray(summary["added_distance_m"], dtype=float)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    if added.size:
-        ax.hist(
-            added,
-            bins=np.linspace(0, max(3.0, float(added.max())), 31).tolist(),
-            color="tab:blue",
-            edgecolor="white",
-            label=f"this run (n = {added.size})",
+    share = float(np.mean(added < 1.0)) if added.size else 0.0
+    written.append(
+        _paper_histogram(
+            added, out / "added_distance.png", "tab:blue",
+            f"1 m: {100 * share:.0f} % below (paper: about 50 %)",
+            "increase in moving distance [m] (drones that detoured)",
+            "Increase in moving distance (paper Fig. 6)",
         )
-        share = float(np.mean(added < 1.0))
-        ax.axvline(
-            1.0,
-            color="tab:red",
-            ls="--",
-            label=f"1 m: {100 * share:.0f} % below (paper: about 50 %)",
-        )
-    ax.set_xlabel("increase in moving distance [m] (drones that detoured)")
-    ax.set_ylabel("drones")
-    ax.set_title("Increase in moving distance (paper Fig. 6)")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend()
-    fig.tight_layout()
-    written.append(_save(fig, out / "added_distance.png"))
-
+    )  # fmt: skip
     waits = np.asarray(summary["wait_time_s"], dtype=float)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    if waits.size:
-        ax.hist(
-            waits,
-            bins=np.linspace(0, max(3.0, float(waits.max())), 31).tolist(),
-            color="tab:green",
-            edgecolor="white",
-            label=f"this run (n = {waits.size})",
+    share = float(np.mean(waits <= 1.0 + 1e-9)) if waits.size else 0.0
+    written.append(
+        _paper_histogram(
+            waits, out / "wait_time.png", "tab:green",
+            f"1 s: {100 * share:.0f} % within (paper: most cases)",
+            "wait time [s] (drones that waited)", "Wait time (paper Fig. 7)",
         )
-        share = float(np.mean(waits <= 1.0 + 1e-9))
-        ax.axvline(
-            1.0,
-            color="tab:red",
-            ls="--",
-            label=f"1 s: {100 * share:.0f} % within (paper: most cases)",
-        )
-    ax.set_xlabel("wait time [s] (drones that waited)")
-    ax.set_ylabel("drones")
-    ax.set_title("Wait time (paper Fig. 7)")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend()
-    fig.tight_layout()
-    written.append(_save(fig, out / "wait_time.png"))
+    )  # fmt: skip
 
     run = example or (evaluation.runs[0] if evaluation.runs else None)
     if run is not None and run.positions.shape[0] > 1:
@@ -190,6 +160,27 @@ def write_plots(
         fig.tight_layout()
         written.append(_save(fig, out / "overlap_frames.png"))
     return written
+
+
+def _paper_histogram(
+    values: np.ndarray, path: Path, colour: str, level: str, xlabel: str, title: str
+) -> Path:
+    """One of the paper's two distributions, with its reported level (at 1) marked."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if values.size:
+        bins = np.linspace(0, max(3.0, float(values.max())), 31).tolist()
+        ax.hist(values, bins=bins, color=colour, edgecolor="white",
+                label=f"this run (n = {values.size})")  # fmt: skip
+        ax.axvline(1.0, color="tab:red", ls="--", label=level)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("drones")
+    ax.set_title(title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def _save(fig: object, path: Path) -> Path:

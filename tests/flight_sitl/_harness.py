@@ -19,7 +19,6 @@ import json
 import math
 import os
 import signal
-import socket
 import sys
 import time
 from collections.abc import Sequence
@@ -37,6 +36,7 @@ from flight.overlap import overlap_matrix, separation_matrix
 from flight.scenario import GeodeticPose
 from sitl import Geodetic, InstanceSpec, SimSwarm
 from tests.mqtt_broker import MosquittoBroker
+from tests.sitl._helpers import free_udp_ports
 
 # PX4's default SITL home; the camera's optical centre stands 1 m above that ground.
 GROUND_ALT_M = 488.0
@@ -44,19 +44,6 @@ POSE = GeodeticPose(47.397742, 8.545594, GROUND_ALT_M + 1.0, heading_deg=30.0)
 CAMERA = Camera.simulation()
 DRONE_RADIUS_M = 0.12
 REPO = Path(__file__).resolve().parents[2]
-
-
-def free_udp_ports(count: int) -> list[int]:
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 @dataclass

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,28 +12,9 @@ from pathlib import Path
 import pytest
 
 from tests.flight_sitl._harness import REPO
+from tests.sitl._helpers import free_port_block
 
 pytestmark = pytest.mark.slow
-
-
-def _free_block(count: int) -> int:
-    """A base port with ``count`` consecutive free UDP ports (the demo numbers vehicles like
-    PX4 from a base; the tests must not take PX4's own ports)."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000, 50)
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
 
 
 def test_demo_flies_the_paper_scenario_and_writes_a_ground_truth_report(
@@ -49,8 +28,8 @@ def test_demo_flies_the_paper_scenario_and_writes_a_ground_truth_report(
         argv += ["--px4-dir", env["PX4_DIR"]]
     else:
         env.pop("PX4_DIR", None)
-        argv += ["--ready-delay", "1", "--remote-port-base", str(_free_block(3)),
-                 "--local-port-base", str(_free_block(3))]  # fmt: skip
+        argv += ["--ready-delay", "1", "--remote-port-base", str(free_port_block(3)),
+                 "--local-port-base", str(free_port_block(3))]  # fmt: skip
     proc = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "overlap frames" in proc.stdout

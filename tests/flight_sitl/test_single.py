@@ -15,8 +15,9 @@ from pathlib import Path
 import aiomqtt
 import pytest
 
-from tests.flight_sitl._harness import Field, distance, free_udp_ports, modes_flown
+from tests.flight_sitl._harness import Field, distance, modes_flown
 from tests.mqtt_broker import MosquittoBroker, free_port
+from tests.sitl._helpers import free_udp_ports
 
 pytestmark = pytest.mark.slow
 
