@@ -10,6 +10,12 @@ Bits are sent most significant bit first. A frame is::
 
 The header check rejects a false sync found inside noise or payload before its length field
 is believed: without it one bogus length of 60000 bytes would swallow every message behind it.
+
+A damaged sync word would otherwise lose its frame without a trace (the header and the CRCs
+are only checked once a sync is found). Between frames the transmitter sends only 0 bits (the
+WHOLE preamble and OOK trailing bit, zero padding to whole multi-cell symbols) and every frame
+starts with the sync word, whose first bit is 1. So at a frame boundary, a 1 bit that does not
+begin a sync word is a frame whose sync was damaged, and it is counted in ``frames_lost``.
 """
 
 from __future__ import annotations
@@ -96,6 +102,10 @@ class FrameParser:
         self._total: int | None = None
         self._expect: tuple[int, int] | None = None
         self._last_seq: int | None = None
+        # At a frame boundary: the next 1 bit must begin a sync word (see the module doc).
+        # Off after a frame broken half-way or a bad header, whose remaining bits are already
+        # accounted for, until the next frame ends or the caller says a new frame starts.
+        self._armed = True
         self.stats = stats
 
     def expect(self, layout_id: int, keying_id: int) -> None:
@@ -106,10 +116,17 @@ class FrameParser:
         """A sync word has been seen and its frame is still arriving."""
         return self._total is not None or self._buf.startswith(_SYNC_PATTERN)
 
-    def abandon(self) -> None:
-        """Drop everything buffered (the stream broke); a frame in progress counts as lost."""
+    def abandon(self, at_boundary: bool = False) -> None:
+        """Drop everything buffered (the stream broke); a frame in progress counts as lost.
+
+        ``at_boundary``: the next bits start a new frame (a change of layout, an idle
+        transmitter), so a damaged sync word in them is counted.
+        """
         if self.in_frame:
             self.stats.frames_lost += 1
+            self._armed = False
+        if at_boundary:
+            self._armed = True
         self._buf.clear()
         self._total = None
 
@@ -118,6 +135,14 @@ class FrameParser:
         out: list[Frame] = []
         while True:
             if self._total is None:
+                one = self._buf.find(1)
+                if (
+                    self._armed
+                    and 0 <= one <= len(self._buf) - SYNC_BITS
+                    and not self._buf.startswith(_SYNC_PATTERN, one)
+                ):
+                    self.stats.frames_lost += 1  # a frame whose sync word arrived damaged
+                    self._armed = False
                 at = self._buf.find(_SYNC_PATTERN)
                 if at < 0:
                     # Keep a tail that may be the start of a sync word split across pushes.
@@ -136,6 +161,7 @@ class FrameParser:
                     or (self._expect is not None and ids != self._expect)
                 ):
                     self.stats.bad_headers += 1
+                    self._armed = False
                     del self._buf[:1]
                     continue
                 length = (header[3] << 8) | header[4]
@@ -145,6 +171,7 @@ class FrameParser:
             raw = np.packbits(np.frombuffer(self._buf[: self._total], dtype=np.uint8)).tobytes()
             del self._buf[: self._total]
             self._total = None
+            self._armed = True
             header = raw[2 : 2 + HEADER_BYTES]
             payload = raw[_HEAD_BITS // 8 : -4]
             if binascii.crc32(header + payload) != int.from_bytes(raw[-4:], "big"):

@@ -66,7 +66,10 @@ layout change, so a receiver follows a change from one symbol to the next. A WHO
 change torn by a rolling shutter (lit rows above dark ones) can pass for a multi-cell grid for
 one sample, so the demodulator believes a change from WHOLE to a multi-cell layout only once a
 second grid confirms it, and the modulator shows the first symbol after a change of layout
-for two symbol periods so that there always is one. Torn multi-cell grids never pass for
+for two symbol periods so that there always is one. The tear guard cannot vouch for the first
+grid (a tear from the WHOLE colour fills the guard's corner either way), so it is read only if
+the confirming grid is identical; otherwise the confirming grid is read and the first one is
+counted (torn, or missed). Torn multi-cell grids never pass for
 another layout (their static pilots), so the other changes are immediate. Grids a WHOLE
 receiver cannot classify count towards the run in progress, as a threshold would assign a
 blurred exposure.
@@ -503,17 +506,22 @@ class DemodStats(ParserStats):
         crc_failures: complete frames whose CRC-32 failed; never returned.
         bad_headers: sync words whose header failed its CRC-16 or announced another cell
             layout or keying than the symbols carry.
-        frames_lost: frames abandoned half-way (missed symbol, timing error, layout change).
+        frames_lost: frames abandoned half-way (missed symbol, timing error, layout change),
+            or whose sync word arrived damaged (a 1 bit between frames that does not begin
+            a sync word).
         seq_gaps: messages missing between two received ones, by sequence number.
         samples: grids fed.
         symbols: distinct symbols read (multi-cell: new counter values).
         repeated_symbols: grids showing a symbol already read (same counter), dropped. At two
             camera frames per symbol about half of all samples are repeats.
         missed_symbols: symbols missing by the counter (multi-cell) or by an even-weight
-            colour change (WHOLE colour).
+            colour change (WHOLE colour); also the first multi-cell grid after WHOLE when
+            no second sample of its symbol confirmed it (it was not read).
         timing_errors: WHOLE runs of a length no symbol sequence gives (missed or repeated).
         torn_samples: grids whose tear guard equals the clock: captured while the LEDs
-            changed symbol (rolling shutter); skipped.
+            changed symbol (rolling shutter); skipped. Also the first multi-cell grid after
+            WHOLE when the grid after it shows its counter with other cells (a tear from the
+            WHOLE symbol, which the guard cannot catch).
         unrecognised_samples: grids matching no cell layout's pilots; skipped.
         layout_changes: cell layout changes followed.
     """
@@ -598,7 +606,7 @@ class Demodulator:
                 pending, self._pending = self._pending, None
                 if found is not None and found[0] is pending[0]:
                     self._change(pending[0])
-                    out.extend(self._decode(*pending))
+                    out.extend(self._confirm(pending, found))
                 else:
                     self._unrecognised()
             if found is None:
@@ -625,6 +633,30 @@ class Demodulator:
         if bits is None or not len(bits):
             return []
         return [f.payload for f in self._parser.push(bits)]
+
+    def _confirm(self, pending: _Found, found: _Found) -> list[bytes]:
+        """Settle the grid that announced a change from WHOLE, now that ``found`` confirms it.
+
+        The tear guard cannot vouch for that grid: its predecessor was a WHOLE symbol, whose
+        one colour fills the guard's corner lit or dark whatever the clock shows, so a capture
+        torn between the last WHOLE symbol and the first multi-cell one passes the guard with
+        some data cells still showing the WHOLE colour. Only the grid after it can be trusted
+        (its predecessor is of its own layout), and the Modulator shows the first symbol after
+        a change of layout twice, so that grid normally shows the same symbol. The pending
+        grid is therefore read only if it equals the confirming one (which then counts as a
+        repeat); otherwise it is dropped, as a tear if it carries the confirming grid's
+        counter, else as a missed symbol (a symbol the receiver could not verify), so that
+        a frame starting in it is not lost without a count.
+        """
+        if (pending[2] == found[2]).all():
+            return self._decode(*pending)
+        smap = self._maps[found[0]]
+        counted = _counter_of(pending[2], smap)
+        if counted is not None and counted == _counter_of(found[2], smap):
+            self.stats.torn_samples += 1
+        else:
+            self.stats.missed_symbols += 1
+        return []
 
     def _unrecognised(self) -> None:
         self.stats.unrecognised_samples += 1
@@ -654,18 +686,17 @@ class Demodulator:
     def _change(self, cl: CellLayout) -> None:
         if self._layout is not None:
             self.stats.layout_changes += 1
-        self._parser.abandon()
+        self._parser.abandon(at_boundary=True)
         self._parser.expect(_LAYOUT_ID[cl], _KEYING_ID[self.keying])
         self._layout = cl
         self._counter = None
         self._reset_whole()
 
     def _multi(self, smap: SymbolMap, cells: npt.NDArray[np.uint8]) -> Bits | None:
-        clock = int(cells[smap.clock] != 0)
-        if clock == int(cells[smap.guard] != 0):
+        counter = _counter_of(cells, smap)
+        if counter is None:
             self.stats.torn_samples += 1
             return None
-        counter = (int(cells[smap.counter_hi] != 0) << 1) | clock
         if self._counter is not None:
             step = (counter - self._counter) & 3
             if step == 0:
@@ -730,7 +761,7 @@ class Demodulator:
         self._idle = True
         if self._parser.in_frame:
             self.stats.timing_errors += 1
-        self._parser.abandon()
+        self._parser.abandon(at_boundary=True)
 
 
 def _led_states(sample: Grid, threshold: int) -> npt.NDArray[np.uint8]:
@@ -751,6 +782,14 @@ def _cells_of(
     if not (blocks == cells[:, None, :, None]).all():
         return None
     return cells
+
+
+def _counter_of(cells: npt.NDArray[np.uint8], smap: SymbolMap) -> int | None:
+    """The symbol counter of a multi-cell grid, or None if its guard shows it torn."""
+    clock = int(cells[smap.clock] != 0)
+    if clock == int(cells[smap.guard] != 0):
+        return None
+    return (int(cells[smap.counter_hi] != 0) << 1) | clock
 
 
 def _pilots_ok(cells: npt.NDArray[np.uint8], smap: SymbolMap) -> bool:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from led_tx.layout import ChainOrder, PanelLayout
@@ -348,6 +348,45 @@ def test_grids_torn_between_two_symbols_are_dropped(
     assert s.crc_failures == 0 and s.missed_symbols == 0
 
 
+def test_a_whole_symbol_torn_into_the_first_panels_symbol_is_not_read_as_data() -> None:
+    """The guard cannot catch a tear from WHOLE: its lit colour fills the guard's corner while
+    the first PANELS symbol's clock is off. The torn grid must not stand in for that symbol."""
+    for i in range(20):
+        mod = Modulator(cell_layout=CellLayout.WHOLE, keying=Keying.COLOUR)
+        first = b"%d" % i
+        whole = mod.encode(first)
+        if mod._whole_state:  # ends on a lit colour
+            break
+    mod.cell_layout = CellLayout.PANELS
+    panels = mod.encode(b"after")
+    samples = [g for s in whole + panels for g in (s, s)]
+    k = 2 * len(whole)
+    samples[k] = _tear(whole[-1], panels[0], True, 4)  # top panel row still the WHOLE colour
+    demod = Demodulator(keying=Keying.COLOUR, samples_per_symbol=2)
+    assert demod.feed(held(samples)) == [first, b"after"]
+    assert demod.stats.torn_samples == 1
+
+
+@pytest.mark.parametrize(("cell_layout", "keying"), ALL)
+def test_a_damaged_sync_word_is_counted(cell_layout: CellLayout, keying: Keying) -> None:
+    """No header or CRC is checked before a sync is found; the parser counts a 1 bit between
+    frames that does not begin one, since the transmitter sends only 0 bits there."""
+    from led_tx._mod_framing import FrameParser, ParserStats, frame_bits
+
+    bits = frame_bits(0, 0, 0, b"x")
+    bits[3] ^= 1  # inside the sync word
+    stats = ParserStats()
+    parser = FrameParser(stats)
+    assert parser.push(np.concatenate([np.zeros(8, np.uint8), bits, frame_bits(0, 0, 1, b"y")]))
+    assert stats.frames_lost == 1 and stats.messages == 1
+    # A clean stream through a camera counts nothing.
+    mod = Modulator(cell_layout=cell_layout, keying=keying)
+    symbols = mod.encode(b"one") + mod.encode(b"two")
+    demod = Demodulator(keying=keying, samples_per_symbol=2)
+    assert demod.feed(camera(held(symbols), 0.3, 0.002)) == [b"one", b"two"]
+    assert demod.stats.frames_lost == 0
+
+
 @pytest.mark.parametrize("keying", list(Keying))
 @settings(max_examples=10, deadline=None)
 @given(phase=st.floats(0, 0.999), at=st.integers(1, 11))
@@ -401,6 +440,21 @@ def test_pilots_resolve_every_rotation_and_mirror(
     seed=st.integers(0, 2**32 - 1),
     p_tear=st.floats(0, 0.5),
     p_drop=st.floats(0, 0.02),
+)
+# Found with colour keying: the last WHOLE symbol torn into the first PANELS one passed the
+# tear guard (the WHOLE colour lit the guard's corner) and was read as the first symbol.
+@example(
+    plan=[
+        (CellLayout.WHOLE, b"\x00"),
+        (CellLayout.WHOLE, b"\x00"),
+        (CellLayout.WHOLE, b"\x00\x00\x00\x04"),
+        (CellLayout.PANELS, b"\x00"),
+    ],
+    phase=0.0,
+    drift=0.0,
+    seed=195002,
+    p_tear=0.375,
+    p_drop=0.0,
 )
 def test_a_rough_camera_never_yields_a_wrong_message_nor_loses_one_silently(
     keying: Keying,
