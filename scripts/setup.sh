@@ -12,6 +12,12 @@ APT_PACKAGES=(
     make gcc openssl               # openssl: the TLS broker test makes its own certificates
 )
 
+PYTHON=${PYTHON:-python3}
+# Debian's own Python needs python3-venv for "python3 -m venv" (ensurepip is split off there).
+if ! "$PYTHON" -c "import ensurepip" >/dev/null 2>&1; then
+    APT_PACKAGES+=(python3-venv)
+fi
+
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -24,7 +30,6 @@ if [ ${#missing[@]} -gt 0 ]; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
 
-PYTHON=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
