@@ -46,6 +46,7 @@ or the simulator calls :func:`plan_swarm` for all drones (they share :func:`_pla
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -241,15 +242,22 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
+    return _sample_times_cached(params.horizon_s, params.horizon_samples, params.control_period_s)
+
+
+@functools.lru_cache(maxsize=64)
+def _sample_times_cached(horizon_s: float, samples: int, period_s: float) -> FloatArray:
     """The look-ahead instants: now, one control period ahead, then evenly to the horizon.
 
     The instant one control period ahead is where the drone will really be at the next step:
     checking it at every step leaves no gap between the evenly spaced samples (0.25 s apart,
     18 px of image motion at 1 m/s and 8 m) through which a crossing could slip.
     """
-    k = np.arange(params.horizon_samples + 1, dtype=np.float64)
-    even = k * (params.horizon_s / params.horizon_samples)
-    return np.asarray(np.insert(even, 1, params.control_period_s), dtype=np.float64)
+    k = np.arange(samples + 1, dtype=np.float64)
+    even = k * (horizon_s / samples)
+    out = np.asarray(np.insert(even, 1, period_s), dtype=np.float64)
+    out.flags.writeable = False  # shared by every call: nobody may change it
+    return out
 
 
 def _predict(pos: FloatArray, vel: FloatArray, dest: FloatArray, t: FloatArray) -> FloatArray:
@@ -349,11 +357,9 @@ def _plan_rows(
     # Broad phase: a peer is a neighbour of a planning drone if their images could come
     # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
     # picks. Only neighbours can conflict, so the rest is left out of every later test.
-    w_all = swarm.pos[:, [0, 2]] / np.maximum(swarm.pos[:, 1:2], 1e-6)
-    w_paths = peer_paths[..., [0, 2]] / np.maximum(peer_paths[..., 1:2], 1e-6)
-    peer_reach = np.sqrt(((w_paths - w_all[:, None, :]) ** 2).sum(-1)).max(1) + _radius(
-        peer_paths, peer_r[:, None], params
-    ).max(1)
+    w_peer, rho_peer = _image(peer_paths, peer_r[:, None], params)  # (N, 2K, 2), (N, 2K)
+    w_all = w_peer[:, 0]  # the first sample is now
+    peer_reach = np.sqrt(((w_peer - w_all[:, None, :]) ** 2).sum(-1)).max(1) + rho_peer.max(1)
     own = swarm.pos[rows]
     own_ids = swarm.ids[rows]
     travel = params.speed_mps * params.horizon_s
@@ -379,9 +385,8 @@ def _plan_rows(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
     own_paths = _predict(own, v_straight, dest, t)  # (R, 2K, 3)
-    g_now = _gap(own[pr], swarm.pos[pc], base_r, peer_r[pc], params, margin)
-    w_peer, rho_peer = _image(peer_paths, peer_r[:, None], params)  # (N, 2K, 2), (N, 2K)
     w_path, rho_path = _image(own_paths, base_r, params)
+    g_now = _clearance(w_path[pr, 0], rho_path[pr, 0], w_peer[pc, 0], rho_peer[pc, 0], margin)
     g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
     hit = g_path <= 0.0
     conf_pair: npt.NDArray[np.bool_] = np.asarray(hit.any(1), dtype=bool)
@@ -401,7 +406,12 @@ def _plan_rows(
 
     overlap_now = any_per_row(ov_pair)
     conflict = any_per_row(conf_pair)
-    detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
+    # A drone whose whole reach is inside the detectable region is detectable now, too.
+    detectable_now = interior.copy()
+    if not interior.all():
+        detectable_now[~interior] = camera.detectable_mask(
+            own[~interior], params.drone_radius_m, params.silhouette
+        )
     path_inside = interior.copy()
     if not interior.all():
         # The second half of the time axis repeats the first: the own path is checked once.
