@@ -84,7 +84,8 @@ def add_parser(sub: Any) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _mosquitto() -> str:
+def find_mosquitto() -> str:
+    """Path of Debian's ``mosquitto`` (on PATH or in /usr/sbin); ScenarioError naming the fix."""
     found = shutil.which("mosquitto")
     if found:
         return found
@@ -102,7 +103,7 @@ class EmbeddedBroker:
     """Debian's ``mosquitto`` on a free loopback port, anonymous, with a temporary config."""
 
     def __init__(self, log_path: Path) -> None:
-        self.binary = _mosquitto()
+        self.binary = find_mosquitto()
         self.log_path = log_path
         self._dir = tempfile.TemporaryDirectory(prefix="flight-demo-mqtt-")
         self.port = 0

@@ -16,7 +16,6 @@ import contextlib
 import os
 import pwd
 import re
-import shutil
 import signal
 import socket
 import subprocess
@@ -28,23 +27,19 @@ from typing import Any, Self
 
 import pytest
 
-_SEARCH = ("/usr/sbin", "/usr/local/sbin", "/sbin")
+from flight._demo import find_mosquitto
+from flight.scenario import ScenarioError
+
 _RUNNING = re.compile(rb"mosquitto version \S+ running")
 
 
 def mosquitto_binary() -> str:
-    """Path of the ``mosquitto`` executable; RuntimeError naming the fix when there is none."""
-    found = shutil.which("mosquitto")
-    if found:
-        return found
-    for folder in _SEARCH:
-        candidate = Path(folder, "mosquitto")
-        if candidate.is_file() and os.access(candidate, os.X_OK):
-            return str(candidate)
-    raise RuntimeError(
-        "the Mosquitto broker is not installed (no 'mosquitto' on PATH nor in /usr/sbin); "
-        "install it with: apt-get install mosquitto (scripts/setup.sh does)"
-    )
+    """Path of the ``mosquitto`` executable, found as ``flight demo`` finds it; RuntimeError
+    naming the fix when there is none."""
+    try:
+        return find_mosquitto()
+    except ScenarioError as exc:
+        raise RuntimeError(f"{exc} (scripts/setup.sh installs it)") from None
 
 
 def free_port(host: str = "127.0.0.1") -> int:
