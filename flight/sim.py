@@ -79,6 +79,7 @@ def simulate_run(
     # The planner's look-ahead steps in control periods of the simulator.
     params = _with_period(params, dt)
     ids = [d.drone_id for d in drones]
+    index = {i: k for k, i in enumerate(ids)}  # drone id -> row
     pos = np.array([d.start for d in drones], dtype=np.float64)
     dest = np.array([d.destination for d in drones], dtype=np.float64)
     vel = np.zeros((n, 3))
@@ -148,9 +149,9 @@ def simulate_run(
             mode_log.append(list(modes))
             overlap_log.append(ov)
             times.append(t)
-        if (arrived | _genuinely_blocked(cmds, modes, ids)).all():
+        if (arrived | _genuinely_blocked(cmds, modes, index)).all():
             break
-    blocked = _genuinely_blocked(last_cmds, modes, ids) & ~arrived
+    blocked = _genuinely_blocked(last_cmds, modes, index) & ~arrived
     # Against the straight line to where the drone actually stopped: a drone that arrives
     # stops within the arrival tolerance of its destination, on whichever side it came from.
     straight = np.linalg.norm(pos - np.array([d.start for d in drones]), axis=1)
@@ -178,12 +179,13 @@ def simulate_run(
     )
 
 
-def _genuinely_blocked(cmds: list[Command], modes: list[Mode], ids: list[int]) -> np.ndarray:
+def _genuinely_blocked(
+    cmds: list[Command], modes: list[Mode], index: dict[int, int]
+) -> np.ndarray:
     """Drones holding because their destination lies in the no-entry area of a drone that has
     arrived and will stay: reported as blocked, not as a deadlock. A drone held up by one that
     is only holding or waiting is not blocked: if the run ends that way, it is a deadlock."""
-    index = {i: k for k, i in enumerate(ids)}
-    out = np.zeros(len(ids), dtype=bool)
+    out = np.zeros(len(modes), dtype=bool)
     for k, c in enumerate(cmds):
         if c.reason.rule == Rule.DESTINATION_BLOCKED and c.reason.opponent in index:
             out[k] = modes[index[c.reason.opponent]] == Mode.ARRIVED
