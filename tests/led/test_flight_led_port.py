@@ -7,6 +7,8 @@ to the file's bytes, and a controller that is not there never stops the flight.
 
 from __future__ import annotations
 
+import asyncio
+import signal
 from pathlib import Path
 
 import pytest
@@ -28,23 +30,33 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
     payload = b"status report from drone 1: all systems nominal. " * 2  # 100 bytes: 3 messages
     data = tmp_path / "report.txt"
     data.write_bytes(payload)
+    chunks = [payload[i : i + 48] for i in range(0, len(payload), 48)]
+    layout = PanelLayout()
+
+    def decoded() -> tuple[list[bytes], object]:
+        demod = Demodulator(layout, keying=Keying.OOK, samples_per_symbol=1)
+        return demod.feed([layout.from_chain(f.rgb) for f in uno.frames()]), demod.stats
+
     async with Field(mosquitto, tmp_path, [START], backend="builtin") as field:
-        runner = await field.start_runner(
-            1, DEST, "--hold-for", "10", "--led-port", uno.port, "--led-data", str(data)
-        )
-        code = await runner.wait(120)
+        # Holds until stopped: the test stops it once the panels have shown the whole file
+        # (on a loaded machine the emulated UNO runs slower than a real one).
+        runner = await field.start_runner(1, DEST, "--led-port", uno.port, "--led-data", str(data))
+        deadline = asyncio.get_running_loop().time() + 150
+        got, stats = decoded()
+        while got[:3] != chunks and asyncio.get_running_loop().time() < deadline:
+            assert runner.process.returncode is None, runner.output()
+            await asyncio.sleep(1.0)
+            got, stats = decoded()
+        runner.signal(signal.SIGINT)
+        code = await runner.wait(60)
         assert code == 0, runner.output()
         assert distance(field.position(1), DEST) < 0.5
+    assert got[:3] == chunks, stats
     led = runner.summary()["led"]
     assert led["errors"] == 0 and led["messages"] >= 3, led
     frames = uno.frames()
     assert frames and not uno.lost_bytes()
     assert all(not f.violations for f in frames)
-    layout = PanelLayout()
-    demod = Demodulator(layout, keying=Keying.OOK, samples_per_symbol=1)
-    got = demod.feed([layout.from_chain(f.rgb) for f in frames])
-    chunks = [payload[i : i + 48] for i in range(0, len(payload), 48)]
-    assert got[:3] == chunks, demod.stats
 
 
 async def test_a_missing_led_controller_never_stops_the_flight(
