@@ -22,12 +22,17 @@ drones cruise, detour or wait in the timed tick.
 Medians over ``--repeats`` ticks (fewer, but at least 3, where one tick takes long) for the
 planner and ``--oracle-repeats`` for the oracle (1 above ``--oracle-full-max``).
 The process is pinned to one core with BLAS threads at 1, so the figure is one core's.
+``vectorised_ms`` is the planner as installed (with its C kernels, ``flight/_kernels.c``);
+``numpy_only_ms`` is the same planner with the numpy code alone
+(``flight.planner.use_kernels("numpy")``), timed tick by tick interleaved with it in the
+same run. The two give identical results (checked here before timing).
 For N above ``--oracle-full-max`` (256) the oracle is timed on ``--oracle-rows`` planning
 drones, each against all N - 1 peers, and scaled by N / rows (its cost is exactly linear in
 the planning drones); the JSON says so in ``oracle_rows``.
 
 The JSON file holds ``{"drones": [...], "vectorised_ms": [...], "oracle_ms": [...],
-"speedup": [...]}`` plus ``oracle_rows``, ``repeats`` and the machine.
+"speedup": [...]}`` plus ``numpy_only_ms``, ``kernels``, ``oracle_rows``, ``repeats`` and the
+machine.
 """
 
 from __future__ import annotations
@@ -54,7 +59,13 @@ import numpy as np  # noqa: E402
 
 from flight import DroneState, Mode, Vec3  # noqa: E402
 from flight.camera import Camera, DetectableRange, image_radius  # noqa: E402
-from flight.planner import PlannerMemory, PlannerParams, plan_swarm  # noqa: E402
+from flight.planner import (  # noqa: E402
+    PlannerMemory,
+    PlannerParams,
+    kernels_backend,
+    plan_swarm,
+    use_kernels,
+)
 from tests.core.oracle import ScalarDrone, planner_conflicts  # noqa: E402
 
 CAMERA = Camera(detectable=DetectableRange.explicit(2.0, 100.0))
@@ -123,22 +134,33 @@ def _vec(a: np.ndarray) -> Vec3:
 
 def time_vectorised(
     states: list[DroneState], repeats: int, cam: Camera
-) -> tuple[float, dict[str, int]]:
+) -> tuple[float, float | None, dict[str, int]]:
+    """Median ms of one ``plan_swarm`` tick with the C kernels and, interleaved tick by tick
+    in the same run, with the numpy code alone (None where the C kernels are not built)."""
     memories = [PlannerMemory()] * len(states)
+    backends = ["c", "numpy"] if kernels_backend() == "c" else ["numpy"]
     t0 = time.perf_counter()
     out = plan_swarm(states, cam, PARAMS, memories, 0.0)  # warm-up
     first = time.perf_counter() - t0
+    for b in backends:  # the two give the same result; warm both up
+        use_kernels(b)
+        assert plan_swarm(states, cam, PARAMS, memories, 0.0) == out
     # Large swarms: keep this N to about 10 s, but never fewer than 3 ticks.
-    repeats = max(3, min(repeats, int(10.0 / max(first, 1e-9))))
-    times = []
+    repeats = max(3, min(repeats, int(10.0 / max(first * len(backends), 1e-9))))
+    times: dict[str, list[float]] = {b: [] for b in backends}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        plan_swarm(states, cam, PARAMS, memories, 0.0)
-        times.append(time.perf_counter() - t0)
+        for b in backends:
+            use_kernels(b)
+            t0 = time.perf_counter()
+            plan_swarm(states, cam, PARAMS, memories, 0.0)
+            times[b].append(time.perf_counter() - t0)
+    use_kernels(backends[0])
     modes: dict[str, int] = {}
     for cmd, _ in out:
         modes[cmd.mode.value] = modes.get(cmd.mode.value, 0) + 1
-    return statistics.median(times) * 1e3, modes
+    main_ms = statistics.median(times[backends[0]]) * 1e3
+    numpy_ms = statistics.median(times["numpy"]) * 1e3 if len(backends) == 2 else None
+    return main_ms, numpy_ms, modes
 
 
 def time_oracle(states: list[DroneState], repeats: int, rows: int | None) -> tuple[float, int]:
@@ -204,28 +226,40 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     result: dict[str, list[float] | list[int] | object] = {}
     drones, vec_ms, orc_ms, speedup, rows_used, modes_seen = [], [], [], [], [], []
+    np_ms: list[float | None] = []
+    backend = kernels_backend()
     print(
         f"planner tick, one core (cpu {pinned}), {platform.python_implementation()} "
-        f"{platform.python_version()}, numpy {np.__version__}"
+        f"{platform.python_version()}, numpy {np.__version__}; planner kernels: {backend}"
     )
-    print(f"{'drones':>7} {'vectorised ms':>14} {'oracle ms':>12} {'speedup':>8}  modes")
+    print(
+        f"{'drones':>7} {'vectorised ms':>14} {'numpy-only ms':>14} {'oracle ms':>12} "
+        f"{'speedup':>8}  modes"
+    )
     for n in args.drones:
         states = random_swarm(n, rng, args.geometry)
-        v, modes = time_vectorised(states, args.repeats, camera_for(n, args.geometry))
+        v, v_np, modes = time_vectorised(states, args.repeats, camera_for(n, args.geometry))
         reps = args.oracle_repeats if n <= args.oracle_full_max else 1
         o, rows = time_oracle(states, reps, None if n <= args.oracle_full_max else args.oracle_rows)
         drones.append(n)
         vec_ms.append(round(v, 4))
+        np_ms.append(None if v_np is None else round(v_np, 4))
         orc_ms.append(round(o, 3))
         speedup.append(round(o / v, 1))
         rows_used.append(rows)
         modes_seen.append(modes)
         note = "" if rows == n else f" (oracle on {rows} drones, scaled)"
         mode_text = ", ".join(f"{k} {c}" for k, c in sorted(modes.items()))
-        print(f"{n:>7} {v:>14.3f} {o:>12.1f} {o / v:>8.1f}  {mode_text}{note}", flush=True)
+        np_text = "-" if v_np is None else f"{v_np:.3f}"
+        print(
+            f"{n:>7} {v:>14.3f} {np_text:>14} {o:>12.1f} {o / v:>8.1f}  {mode_text}{note}",
+            flush=True,
+        )
     result = {
         "drones": drones,
         "vectorised_ms": vec_ms,
+        "numpy_only_ms": np_ms,
+        "kernels": backend,
         "oracle_ms": orc_ms,
         "speedup": speedup,
         "oracle_rows": rows_used,

@@ -48,8 +48,11 @@ from __future__ import annotations
 import enum
 import functools
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from itertools import chain
+from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +62,8 @@ from flight.camera import SILHOUETTE_MODELS, Camera, FloatArray, SilhouetteModel
 
 # Peers in these modes are not going to move on their own soon.
 _STATIONARY_MODES = frozenset({Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LANDED})
+_MODE_INDEX = {m: i for i, m in enumerate(Mode)}
+_STATIONARY_BY_INDEX = np.array([m in _STATIONARY_MODES for m in Mode], dtype=bool)
 
 
 class PlannerConfigError(ValueError):
@@ -217,17 +222,29 @@ class _Swarm:
 
 def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     n = len(states)
+    # Flat arrays straight from the states: per-field list comprehensions and arrays of
+    # tuples cost more than the planning itself for large swarms.
+    try:
+        flat = np.fromiter(
+            chain.from_iterable(s.position + s.velocity + s.destination for s in states),
+            dtype=np.float64,
+            count=9 * n,
+        )
+    except (TypeError, ValueError):  # not all tuples (lists, arrays): the general way
+        flat = np.array(
+            [(*s.position, *s.velocity, *s.destination) for s in states], dtype=np.float64
+        )
+    table = flat.reshape(n, 9)
     ids = np.fromiter((s.drone_id for s in states), dtype=np.int64, count=n)
-    pos = np.array([s.position for s in states], dtype=np.float64).reshape(n, 3)
-    vel = np.array([s.velocity for s in states], dtype=np.float64).reshape(n, 3)
-    dest = np.array([s.destination for s in states], dtype=np.float64).reshape(n, 3)
-    modes = [s.mode for s in states]
-    offline = np.array([not s.online for s in states], dtype=bool)
-    stationary = np.array([m in _STATIONARY_MODES for m in modes], dtype=bool) | offline
-    vel = np.where(stationary[:, None], 0.0, vel)
-    ignore = np.array([m == Mode.LANDED for m in modes], dtype=bool)
-    arrived = np.array([m == Mode.ARRIVED for m in modes], dtype=bool)
-    holding = np.array([m == Mode.HOLD for m in modes], dtype=bool)
+    code = np.fromiter((_MODE_INDEX[s.mode] for s in states), dtype=np.int64, count=n)
+    offline = ~np.fromiter((bool(s.online) for s in states), dtype=bool, count=n)
+    pos = table[:, 0:3]
+    dest = table[:, 6:9]
+    stationary = _STATIONARY_BY_INDEX[code] | offline
+    vel = np.where(stationary[:, None], 0.0, table[:, 3:6])
+    ignore = code == _MODE_INDEX[Mode.LANDED]
+    arrived = code == _MODE_INDEX[Mode.ARRIVED]
+    holding = code == _MODE_INDEX[Mode.HOLD]
     age = np.asarray(ages, np.float64)
     # A state that is not finite cannot be placed: it is parked far behind the camera, out of
     # every test, and every drone that sees it holds (safety first, see _plan_rows).
@@ -262,12 +279,33 @@ def _sample_times_cached(horizon_s: float, samples: int, period_s: float) -> Flo
 
 def _predict(pos: FloatArray, vel: FloatArray, dest: FloatArray, t: FloatArray) -> FloatArray:
     """Positions (..., K, 3) along straight motion that stops at the destination."""
-    speed = np.sqrt(np.einsum("...i,...i->...", vel, vel))
-    remaining = np.sqrt(np.einsum("...i,...i->...", dest - pos, dest - pos))
+    if _C is not None and pos.ndim == 2 and t.ndim == 1:
+        m, k = pos.shape[0], t.size
+        out = np.empty((m, k, 3))
+        _C.predict(
+            m,
+            k,
+            np.ascontiguousarray(pos, dtype=np.float64),
+            np.ascontiguousarray(vel, dtype=np.float64),
+            np.ascontiguousarray(dest, dtype=np.float64),
+            np.ascontiguousarray(t, dtype=np.float64),
+            out,
+        )
+        return out
+    speed = np.sqrt(_dot3(vel, vel))
+    to_go = dest - pos
+    remaining = np.sqrt(_dot3(to_go, to_go))
     with np.errstate(divide="ignore", invalid="ignore"):
         t_stop = np.where(speed > 0, remaining / speed, 0.0)
     tt = np.minimum(t[None, :] if pos.ndim == 2 else t, t_stop[..., None])
     return np.asarray(pos[..., None, :] + vel[..., None, :] * tt[..., None], dtype=np.float64)
+
+
+def _dot3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Dot products over the last axis (3), summed in a fixed order (as the C kernels do)."""
+    return np.asarray(
+        a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2], dtype=np.float64
+    )
 
 
 def _gap(
@@ -292,9 +330,35 @@ def _image(
     p: FloatArray, radius_m: FloatArray | float, params: PlannerParams
 ) -> tuple[FloatArray, FloatArray]:
     """Normalised image centres (..., 2) and radii (...) of drones at ``p`` (..., 3)."""
+    radii = _radii_for_kernel(p, radius_m)
+    if radii is not None and _C is not None:
+        m = p.size // 3
+        w = np.empty(p.shape[:-1] + (2,))
+        rho = np.empty(p.shape[:-1])
+        _C.images(
+            m, radii.size, np.ascontiguousarray(p, dtype=np.float64), radii,
+            params.silhouette == "paper", w, rho,
+        )
+        return w, rho
     y = np.maximum(p[..., 1], 1e-6)
     w = np.stack([p[..., 0] / y, p[..., 2] / y], axis=-1)
     return w, _radius(p, radius_m, params)
+
+
+def _radii_for_kernel(p: FloatArray, radius_m: FloatArray | float) -> FloatArray | None:
+    """The radii as the C kernel takes them (one per leading index of ``p``, or one for all),
+    or None where their shape does not fit that pattern (numpy then broadcasts)."""
+    if _C is None or p.ndim < 1 or p.shape[-1] != 3 or p.size == 0:
+        return None
+    r = np.asarray(radius_m, dtype=np.float64)
+    if r.ndim > p.ndim - 1:  # numpy would broadcast it against the points' shape
+        return None
+    shape = r.shape
+    while shape and shape[-1] == 1:
+        shape = shape[:-1]
+    if p.shape[: len(shape)] != shape:
+        return None
+    return np.ascontiguousarray(r.reshape(-1))
 
 
 def _clearance(
@@ -308,6 +372,9 @@ def _clearance(
 
 def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) -> FloatArray:
     """Normalised image radius (the camera's silhouette model) with per-drone sphere radii."""
+    radii = _radii_for_kernel(p, radius_m)
+    if radii is not None and _C is not None:
+        return _image(p, radius_m, params)[1]
     y = np.maximum(p[..., 1], 1e-6)
     r = np.asarray(radius_m, dtype=np.float64)
     if params.silhouette == "paper":
@@ -345,38 +412,27 @@ def _plan_rows(
     # or it stops where it is. A peer may change its mind at any tick (it plans too), and a
     # path must be clear under both for this drone to take it.
     k_half = t_single.size
-    peer_paths = np.concatenate(
-        [
-            _predict(swarm.pos, swarm.vel, swarm.dest, t_single),
-            np.repeat(swarm.pos[:, None, :], k_half, 1),
-        ],
-        axis=1,
-    )  # (N, 2K, 3)
+    moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
+    peer_paths = np.concatenate([moving, np.repeat(swarm.pos[:, None, :], k_half, 1)], axis=1)
     t = np.concatenate([t_single, t_single])
 
     # Broad phase: a peer is a neighbour of a planning drone if their images could come
     # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
     # picks. Only neighbours can conflict, so the rest is left out of every later test.
-    w_peer, rho_peer = _image(peer_paths, peer_r[:, None], params)  # (N, 2K, 2), (N, 2K)
+    # Images along both hypotheses (N, 2K, 2) and (N, 2K); a stopped peer's is computed once.
+    w_move, rho_move = _image(moving, peer_r[:, None], params)
+    w_stop, rho_stop = _image(swarm.pos, peer_r, params)
+    w_peer = np.concatenate([w_move, np.repeat(w_stop[:, None, :], k_half, 1)], axis=1)
+    rho_peer = np.concatenate([rho_move, np.repeat(rho_stop[:, None], k_half, 1)], axis=1)
     w_all = w_peer[:, 0]  # the first sample is now
-    peer_reach = np.sqrt(((w_peer - w_all[:, None, :]) ** 2).sum(-1)).max(1) + rho_peer.max(1)
+    # (The stopped hypothesis adds no displacement and repeats the radius now.)
+    peer_reach = np.sqrt(((w_move - w_all[:, None, :]) ** 2).sum(-1)).max(1) + rho_move.max(1)
     own = swarm.pos[rows]
     own_ids = swarm.ids[rows]
     travel = params.speed_mps * params.horizon_s
     w_own = w_all[rows]
     own_reach, interior = _reach(own, w_own, travel, base_r, camera, params)
-    du = w_own[:, None, 0] - w_all[None, :, 0]
-    dv = w_own[:, None, 1] - w_all[None, :, 1]
-    reach = own_reach[:, None] + peer_reach[None, :] + margin
-    neighbour = du * du + dv * dv <= reach * reach
-    neighbour &= ~swarm.ignore[None, :]
-    neighbour[np.arange(n_rows), rows] = False
-    pr, pc = np.nonzero(neighbour)
-    order = np.lexsort((swarm.ids[pc], pr))  # pairs by row, then by the peer's drone id
-    pr, pc = pr[order], pc[order]
-    p_ids = swarm.ids[pc]
-
-    # Every drone's straight line and its clearance to each neighbour, now and ahead.
+    # Every drone's straight line, checked against each neighbour now and ahead.
     dest = swarm.dest[rows]
     to_go = dest - own
     dist = np.sqrt((to_go**2).sum(1))
@@ -384,16 +440,14 @@ def _plan_rows(
     v_straight = np.where(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
-    own_paths = _predict(own, v_straight, dest, t)  # (R, 2K, 3)
-    w_path, rho_path = _image(own_paths, base_r, params)
-    g_now = _clearance(w_path[pr, 0], rho_path[pr, 0], w_peer[pc, 0], rho_peer[pc, 0], margin)
-    g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
-    hit = g_path <= 0.0
-    conf_pair: npt.NDArray[np.bool_] = np.asarray(hit.any(1), dtype=bool)
-    first_k = np.minimum(
-        np.where(hit[:, :k_half].any(1), np.argmax(hit[:, :k_half], axis=1), k_half),
-        np.where(hit[:, k_half:].any(1), np.argmax(hit[:, k_half:], axis=1), k_half),
-    ).astype(np.float64)
+    own_paths = _predict(own, v_straight, dest, t_single)  # (R, K, 3); the same for both halves
+    w_half, rho_half = _image(own_paths, base_r, params)
+    w_path = np.concatenate([w_half, w_half], axis=1)
+    rho_path = np.concatenate([rho_half, rho_half], axis=1)
+    pr, pc, g_now, conf_pair, first_k = _scan_pairs(
+        rows, swarm, w_peer, rho_peer, peer_reach, own_reach, w_path, rho_path, margin, k_half
+    )
+    p_ids = swarm.ids[pc]
     ov_pair = g_now <= 0.0
     y_r, y_c = own[pr, 1], swarm.pos[pc, 1]
     eps = params.tie_epsilon_m
@@ -408,17 +462,13 @@ def _plan_rows(
     conflict = any_per_row(conf_pair)
     # A drone whose whole reach is inside the detectable region is detectable now, too.
     detectable_now = interior.copy()
-    if not interior.all():
-        detectable_now[~interior] = camera.detectable_mask(
-            own[~interior], params.drone_radius_m, params.silhouette
-        )
     path_inside = interior.copy()
     if not interior.all():
-        # The second half of the time axis repeats the first: the own path is checked once.
+        # The path's first sample is the position now (exactly: t = 0).
         edge = ~interior
-        path_inside[edge] = camera.detectable_mask(
-            own_paths[edge, :k_half], params.drone_radius_m, params.silhouette
-        ).all(1)
+        along = camera.detectable_mask(own_paths[edge], params.drone_radius_m, params.silhouette)
+        detectable_now[edge] = along[:, 0]
+        path_inside[edge] = along.all(1)
     range_ok = ~detectable_now | path_inside
     arrived = dist <= params.arrival_tolerance_m
 
@@ -432,6 +482,7 @@ def _plan_rows(
         [np.nan if m.wait_started is None else m.wait_started for m in memories]
     )
     forced_mem = np.array([m.forced_detour for m in memories], dtype=bool)
+    ws_eff = np.where(np.isnan(wait_started), now, wait_started)
     # New memory: 0 reset, 1 keep with wait_started set, 2 keep (wait cleared), 3 detour.
     mem_kind = np.zeros(n_rows, dtype=np.int64)
 
@@ -527,7 +578,6 @@ def _plan_rows(
         soon_pair = t_first <= params.wait_horizon_s + 1e-12
         wait_pair = yield_pair & soon_pair & todo[pr]
         has_wait = any_per_row(wait_pair)
-        ws_eff = np.where(np.isnan(wait_started), now, wait_started)
         timeout = params.wait_timeout_s * (1 + 0.15 * (own_ids % 5))
         # forced detour (the wait timed out before) goes on
         f_rows = todo & forced_mem
@@ -597,39 +647,52 @@ def _plan_rows(
             interior,
         )
 
+    # Plain Python values once for all rows: per-row numpy scalar access is slow.
+    if pc.size:
+        opp_id = np.where(opp_pair >= 0, p_ids[np.maximum(opp_pair, 0)], -1)
+    else:
+        opp_id = np.full(n_rows, -1, dtype=np.int64)
+    opp_id = np.where(opp_override >= 0, opp_override, opp_id)
     results: list[tuple[Command, PlannerMemory]] = []
-    for k in range(n_rows):
-        if opp_override[k] >= 0:
-            opponent: int | None = int(opp_override[k])
-        else:
-            opponent = int(p_ids[opp_pair[k]]) if opp_pair[k] >= 0 else None
-        r = _RULES[rule[k]]
+    for k, (vx, vy, vz), m_k, r_k, o_k, kind, forced_k, side_k, ws_k in zip(
+        range(n_rows),
+        vel.tolist(),
+        mode.tolist(),
+        rule.tolist(),
+        opp_id.tolist(),
+        mem_kind.tolist(),
+        forced_out.tolist(),
+        side_out.tolist(),
+        ws_eff.tolist(),
+        strict=True,
+    ):
+        opponent: int | None = o_k if o_k >= 0 else None
+        r = _RULES[r_k]
         reason = (
             _PLAIN_REASONS[r]
             if opponent is None and not detail[k]
             else Reason(r, opponent, detail[k])
         )
-        command = Command(
-            (float(vel[k, 0]), float(vel[k, 1]), float(vel[k, 2])), _MODES[mode[k]], reason
-        )
+        command = Command((vx, vy, vz), _MODES[m_k], reason)
         memory = memories[k]
-        kind = mem_kind[k]
         if kind == 0:
             new_memory = _FRESH
         elif kind == 1:
-            new_memory = replace(memory, wait_started=float(ws_eff[k]))
+            new_memory = replace(memory, wait_started=ws_k)
         elif kind == 2:
-            new_memory = replace(memory, wait_started=None)
+            new_memory = (
+                memory if memory.wait_started is None else replace(memory, wait_started=None)
+            )
         elif kind == 3:  # a detour with a free direction
-            new_memory = PlannerMemory(None, bool(forced_out[k]), int(side_out[k]), opponent)
+            new_memory = PlannerMemory(None, forced_k, side_k, opponent)
         elif kind == 4:  # nowhere free: hover
             new_memory = replace(
                 memory,
-                forced_detour=bool(forced_out[k]),
+                forced_detour=forced_k,
                 wait_started=memory.wait_started or None,
             )
         else:  # escape
-            new_memory = replace(memory, forced_detour=bool(forced_out[k]))
+            new_memory = replace(memory, forced_detour=forced_k)
         results.append((command, new_memory))
     return results
 
@@ -783,7 +846,6 @@ def _detour_batch(
     """
     speed = params.speed_mps
     nd = drows.size
-    k_half = t.size // 2
     p = own[drows]
     y = p[:, 1]
     w = p[:, [0, 2]] / y[:, None]
@@ -826,17 +888,28 @@ def _detour_batch(
     v_y = v_straight[drows, 1]
     s_img = np.hypot(*((v_straight[drows][:, [0, 2]] - w * v_y[:, None]) / y[:, None]).T)
     img_speed = np.maximum(s_img, params.min_detour_speed_fraction * speed / y)
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (D, A, 2)
+    cos_a, sin_a = np.cos(angles), np.sin(angles)  # image directions (D, A)
     # Keeping the depth motion around no-entry areas (the paper); to stay detectable the drone
     # may also move away from or toward the camera.
     depth = params.min_detour_speed_fraction * speed
-    cands = []
-    for vy in (v_y, np.zeros(nd), np.full(nd, depth), np.full(nd, -depth)):
-        v_xz = (y * img_speed)[:, None, None] * dirs + w[:, None, :] * vy[:, None, None]
-        c = np.stack([v_xz[..., 0], np.broadcast_to(vy[:, None], v_xz.shape[:2]), v_xz[..., 1]], -1)
-        s = np.sqrt((c * c).sum(-1))
-        cands.append(c * np.where(s > speed, speed / np.maximum(s, 1e-12), 1.0)[..., None])
-    cand = np.concatenate(cands, axis=1)  # (D, C, 3)
+    # Four groups of candidates by depth speed, (D, 4, A) at once, component by component.
+    vy = np.stack([v_y, np.zeros(nd), np.full(nd, depth), np.full(nd, -depth)], axis=1)[
+        :, :, None
+    ]
+    a_img = y * img_speed
+    if _C is not None:
+        cand = np.empty((nd, 4 * n_a, 3))
+        _C.detour_candidates(
+            nd, 4, n_a, a_img, np.ascontiguousarray(w), np.ascontiguousarray(vy[:, :, 0]),
+            cos_a, sin_a, float(speed), cand,
+        )
+    else:
+        cx = a_img[:, None, None] * cos_a[:, None, :] + w[:, None, None, 0] * vy
+        cz = a_img[:, None, None] * sin_a[:, None, :] + w[:, None, None, 1] * vy
+        cy = np.broadcast_to(vy, cx.shape)
+        s = np.sqrt(cx * cx + cy * cy + cz * cz)
+        scale = np.where(s > speed, speed / np.maximum(s, 1e-12), 1.0)
+        cand = np.stack([cx * scale, cy * scale, cz * scale], axis=-1).reshape(nd, 4 * n_a, 3)
     n_c = cand.shape[1]
     valid = np.concatenate(
         [tangent_ok[:, None], tangent_ok[:, None], np.ones((nd, n_dir), bool)], 1
@@ -845,8 +918,7 @@ def _detour_batch(
     valid = np.concatenate([valid, valid, valid & for_range, valid & for_range], axis=1)
     # Cost: turn away from the goal direction, a penalty for leaving the committed side, and a
     # little for dropping the depth motion.
-    all_angles = np.concatenate([angles] * 4, axis=1)
-    dev = np.angle(np.exp(1j * (all_angles - base[:, None])))
+    dev = np.tile(np.angle(np.exp(1j * (angles - base[:, None]))), (1, 4))
     side = np.sign(dev)
     group = np.arange(n_c) // n_a
     cost = np.abs(dev) + 0.05 * (group >= 1)[None, :] + 0.1 * (group >= 2)[None, :]
@@ -865,58 +937,12 @@ def _detour_batch(
     slot[drows] = np.arange(nd)
     in_d = slot[pr] >= 0
     dpr, dpc = slot[pr[in_d]], pc[in_d]  # sorted by detour row (pairs were sorted by row)
-    worst = np.full((nd, n_c), np.inf)
-    evaluated = np.zeros((nd, n_c), dtype=bool)
-    inside = np.ones((nd, n_c), dtype=bool)
     ranked = np.argsort(cost, axis=1, kind="stable")
-    chosen = np.full(nd, -1, dtype=np.int64)
-    n_finite = int(np.isfinite(cost).sum(1).max())
-    for lo, hi in ((0, 8), (8, 24), (24, n_finite)):
-        if lo >= hi:
-            break
-        pending = np.nonzero(chosen < 0)[0]
-        if pending.size == 0:
-            break
-        idx = ranked[pending, lo:hi]  # (Pn, B)
-        paths = (
-            p[pending, None, None, :]
-            + cand[pending[:, None], idx][:, :, None, :] * t[None, None, :, None]
-        )
-        near_edge = detectable_now[drows[pending]] & ~interior[drows[pending]]
-        if near_edge.any():
-            ins = np.ones(idx.shape, dtype=bool)
-            ins[near_edge] = camera.detectable_mask(
-                paths[near_edge, :, :k_half], params.drone_radius_m, params.silhouette
-            ).all(-1)
-            inside[pending[:, None], idx] = ins
-        slot_p = np.full(nd, -1, dtype=np.int64)
-        slot_p[pending] = np.arange(pending.size)
-        mine = slot_p[dpr] >= 0
-        if mine.any():
-            a_rows = slot_p[dpr[mine]]
-            # Once per candidate, not per pair; the second half of the time axis repeats the first.
-            w_h, rho_h = _image(paths[:, :, :k_half], base_r, params)
-            w_c = np.concatenate([w_h, w_h], axis=2)
-            rho_c = np.concatenate([rho_h, rho_h], axis=2)
-            g = _clearance(
-                w_c[a_rows],
-                rho_c[a_rows],
-                w_peer[dpc[mine]][:, None],
-                rho_peer[dpc[mine]][:, None],
-                margin,
-            ).min(-1)  # (Pm, B)
-            starts = np.nonzero(np.r_[True, a_rows[1:] != a_rows[:-1]])[0]
-            mins = np.minimum.reduceat(g, starts, axis=0)
-            wb = np.full((pending.size, idx.shape[1]), np.inf)
-            wb[a_rows[starts]] = mins
-        else:
-            wb = np.full((pending.size, idx.shape[1]), np.inf)
-        worst[pending[:, None], idx] = wb
-        evaluated[pending[:, None], idx] = True
-        ok = (wb > 0.0) & inside[pending[:, None], idx] & np.isfinite(cost[pending[:, None], idx])
-        first = np.where(ok.any(1), np.argmax(ok, axis=1), -1)
-        got = first >= 0
-        chosen[pending[got]] = idx[got, first[got]]
+    near_edge = detectable_now[drows] & ~interior[drows]
+    chosen, worst = _search_detours(
+        p, cand, cost, ranked, near_edge, dpr, dpc, w_peer, rho_peer, t, base_r, margin,
+        camera, params,
+    )
 
     rows_ok = chosen >= 0
     k_rows = drows[rows_ok]
@@ -955,6 +981,247 @@ def _detour_batch(
             mode[k], rule[k] = _M[Mode.DETOUR], _R[Rule.ESCAPE]
             vel[k] = cand[i, j]
             mem_kind[k] = 5
+
+
+# --------------------------------------------------------------------------------------------
+# The two hot loops, in numpy and in C (flight/_kernels.c). Both compute every value with the
+# same operations in the same order, so they agree bit for bit (tests/core/test_kernels.py);
+# C adds early exit. The C module is built on install; without it numpy does the work.
+# --------------------------------------------------------------------------------------------
+
+KERNELS_ENV = "FLIGHT_PLANNER_KERNELS"
+
+
+def _load_kernels() -> ModuleType | None:
+    choice = os.environ.get(KERNELS_ENV, "auto")
+    if choice not in ("auto", "c", "numpy"):
+        raise PlannerConfigError(f"{KERNELS_ENV} must be auto, c or numpy, got {choice!r}")
+    if choice == "numpy":
+        return None
+    try:
+        from flight import _kernels  # type: ignore[attr-defined]
+    except ImportError as exc:
+        if choice == "c":
+            raise ImportError(
+                f"{KERNELS_ENV}=c but the planner's C kernels are not built ({exc}); "
+                "reinstall the package with a C compiler (pip install -e .)"
+            ) from exc
+        return None
+    return _kernels  # type: ignore[no-any-return]
+
+
+_C: ModuleType | None = _load_kernels()
+
+
+def kernels_backend() -> str:
+    """Which implementation of the planner's hot loops runs: ``"c"`` or ``"numpy"``."""
+    return "numpy" if _C is None else "c"
+
+
+def use_kernels(backend: str) -> None:
+    """Switch the hot loops' implementation (``"c"`` or ``"numpy"``); for tests and benchmarks.
+    Both give identical results."""
+    global _C
+    if backend == "numpy":
+        _C = None
+    elif backend == "c":
+        from flight import _kernels  # type: ignore[attr-defined]
+
+        _C = _kernels
+    else:
+        raise ValueError(f"backend must be 'c' or 'numpy', got {backend!r}")
+
+
+_PairScan = tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    FloatArray,
+    npt.NDArray[np.bool_],
+    FloatArray,
+]
+
+
+def _scan_pairs(
+    rows: npt.NDArray[np.int64],
+    swarm: _Swarm,
+    w_peer: FloatArray,
+    rho_peer: FloatArray,
+    peer_reach: FloatArray,
+    own_reach: FloatArray,
+    w_path: FloatArray,
+    rho_path: FloatArray,
+    margin: float,
+    k_half: int,
+) -> _PairScan:
+    """The broad phase and each neighbour pair's straight-path test.
+
+    Returns the pairs (row, peer column) sorted by row, then by the peer's drone id; per pair
+    the clearance now, whether the straight path conflicts within the horizon under either
+    hypothesis, and the first conflicting sample (``k_half`` if none).
+    """
+    if _C is not None:
+        n_rows = rows.size
+        col_order = np.argsort(swarm.ids, kind="stable")
+        rows64 = np.ascontiguousarray(rows, dtype=np.int64)
+        args = (
+            rows64,
+            col_order,
+            swarm.ids.size,
+            np.ascontiguousarray(w_peer),
+            np.ascontiguousarray(rho_peer),
+            np.ascontiguousarray(peer_reach),
+            np.ascontiguousarray(own_reach),
+            np.ascontiguousarray(swarm.ignore),
+            np.ascontiguousarray(w_path),
+            np.ascontiguousarray(rho_path),
+            float(margin),
+            int(k_half),
+        )
+        cap = 16 * n_rows + 64
+        while True:
+            out = (
+                np.empty(cap, np.int64),
+                np.empty(cap, np.int64),
+                np.empty(cap),
+                np.empty(cap, np.bool_),
+                np.empty(cap),
+            )
+            count = _C.pair_scan(*args, cap, *out)
+            if count <= cap:
+                return (out[0][:count], out[1][:count], out[2][:count], out[3][:count],
+                        out[4][:count])
+            cap = count
+
+    n_rows = rows.size
+    w_all = w_peer[:, 0]
+    w_own = w_all[rows]
+    du = w_own[:, None, 0] - w_all[None, :, 0]
+    dv = w_own[:, None, 1] - w_all[None, :, 1]
+    reach = own_reach[:, None] + peer_reach[None, :] + margin
+    neighbour = du * du + dv * dv <= reach * reach
+    neighbour &= ~swarm.ignore[None, :]
+    neighbour[np.arange(n_rows), rows] = False
+    pr, pc = np.nonzero(neighbour)
+    order = np.lexsort((swarm.ids[pc], pr))  # pairs by row, then by the peer's drone id
+    pr, pc = pr[order], pc[order]
+    g_now = _clearance(w_path[pr, 0], rho_path[pr, 0], w_peer[pc, 0], rho_peer[pc, 0], margin)
+    g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
+    hit = g_path <= 0.0
+    conf_pair: npt.NDArray[np.bool_] = np.asarray(hit.any(1), dtype=bool)
+    first_k = np.minimum(
+        np.where(hit[:, :k_half].any(1), np.argmax(hit[:, :k_half], axis=1), k_half),
+        np.where(hit[:, k_half:].any(1), np.argmax(hit[:, k_half:], axis=1), k_half),
+    ).astype(np.float64)
+    return pr.astype(np.int64), pc.astype(np.int64), g_now, conf_pair, first_k
+
+
+def _search_detours(
+    p: FloatArray,
+    cand: FloatArray,
+    cost: FloatArray,
+    ranked: npt.NDArray[np.int64],
+    near_edge: npt.NDArray[np.bool_],
+    dpr: npt.NDArray[np.int64],
+    dpc: npt.NDArray[np.int64],
+    w_peer: FloatArray,
+    rho_peer: FloatArray,
+    t: FloatArray,
+    base_r: float,
+    margin: float,
+    camera: Camera,
+    params: PlannerParams,
+) -> tuple[npt.NDArray[np.int64], FloatArray]:
+    """Per detouring drone, the cheapest candidate (in ``ranked`` order) with a finite cost,
+    inside the detectable region where the drone is near its edge (``near_edge``), whose path
+    keeps clear of every neighbour (pairs ``dpr``, ``dpc``, grouped by detour row) under both
+    hypotheses; -1 where none is. ``worst`` is each candidate's worst clearance, valid in the
+    rows with no choice (for the escape rule)."""
+    nd, n_c = cost.shape
+    k_half = t.size // 2
+    if _C is not None:
+        inside = np.ones((nd, n_c), dtype=np.bool_)
+        # Only candidates that can be chosen (finite cost) of drones near the edge of the range.
+        test = near_edge[:, None] & np.isfinite(cost)
+        if test.any():
+            i_row, i_cand = np.nonzero(test)
+            paths = p[i_row, None, :] + cand[i_row, i_cand][:, None, :] * t[None, :k_half, None]
+            inside[i_row, i_cand] = camera.detectable_mask(
+                paths, params.drone_radius_m, params.silhouette
+            ).all(-1)
+        row_start = np.searchsorted(dpr, np.arange(nd + 1)).astype(np.int64)
+        chosen = np.empty(nd, np.int64)
+        worst = np.full((nd, n_c), np.inf)
+        _C.detour_search(
+            nd,
+            n_c,
+            w_peer.shape[0],
+            np.ascontiguousarray(p),
+            np.ascontiguousarray(cand),
+            np.ascontiguousarray(ranked, dtype=np.int64),
+            np.ascontiguousarray(cost),
+            inside,
+            row_start,
+            np.ascontiguousarray(dpc, dtype=np.int64),
+            np.ascontiguousarray(w_peer),
+            np.ascontiguousarray(rho_peer),
+            np.ascontiguousarray(t),
+            k_half,
+            float(base_r),
+            params.silhouette == "paper",
+            float(margin),
+            chosen,
+            worst,
+        )
+        return chosen, worst
+
+    # numpy: candidates a block at a time, cheapest first (the same choice as one by one).
+    worst = np.full((nd, n_c), np.inf)
+    inside = np.ones((nd, n_c), dtype=bool)
+    chosen = np.full(nd, -1, dtype=np.int64)
+    n_finite = int(np.isfinite(cost).sum(1).max())
+    for lo, hi in ((0, 8), (8, 24), (24, n_finite)):
+        if lo >= hi:
+            break
+        pending = np.nonzero(chosen < 0)[0]
+        if pending.size == 0:
+            break
+        idx = ranked[pending, lo:hi]  # (Pn, B)
+        paths = (
+            p[pending, None, None, :]
+            + cand[pending[:, None], idx][:, :, None, :] * t[None, None, :, None]
+        )
+        edge = near_edge[pending]
+        if edge.any():
+            ins = np.ones(idx.shape, dtype=bool)
+            ins[edge] = camera.detectable_mask(
+                paths[edge, :, :k_half], params.drone_radius_m, params.silhouette
+            ).all(-1)
+            inside[pending[:, None], idx] = ins
+        slot_p = np.full(nd, -1, dtype=np.int64)
+        slot_p[pending] = np.arange(pending.size)
+        mine = slot_p[dpr] >= 0
+        wb = np.full((pending.size, idx.shape[1]), np.inf)
+        if mine.any():
+            a_rows = slot_p[dpr[mine]]
+            # Once per candidate, not per pair; the second half of the time axis repeats the first.
+            w_h, rho_h = _image(paths[:, :, :k_half], base_r, params)
+            w_c = np.concatenate([w_h, w_h], axis=2)
+            rho_c = np.concatenate([rho_h, rho_h], axis=2)
+            g = _clearance(
+                w_c[a_rows],
+                rho_c[a_rows],
+                w_peer[dpc[mine]][:, None],
+                rho_peer[dpc[mine]][:, None],
+                margin,
+            ).min(-1)  # (Pm, B)
+            starts = np.nonzero(np.r_[True, a_rows[1:] != a_rows[:-1]])[0]
+            wb[a_rows[starts]] = np.minimum.reduceat(g, starts, axis=0)
+        worst[pending[:, None], idx] = wb
+        ok = (wb > 0.0) & inside[pending[:, None], idx] & np.isfinite(cost[pending[:, None], idx])
+        first = np.where(ok.any(1), np.argmax(ok, axis=1), -1)
+        got = first >= 0
+        chosen[pending[got]] = idx[got, first[got]]
+    return chosen, worst
 
 
 def _limit_rows(v: FloatArray, limit: float) -> FloatArray:

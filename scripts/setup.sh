@@ -9,13 +9,18 @@ APT_PACKAGES=(
     mosquitto                      # the MQTT broker the runners and the tests use
     gcc-avr avr-libc binutils-avr  # the Arduino UNO firmware toolchain
     simavr libsimavr-dev libsimavr2 libsimavrparts1 libelf-dev pkg-config  # the AVR emulator
-    make gcc openssl               # openssl: the TLS broker test makes its own certificates
+    make gcc libc6-dev openssl     # gcc: the planner's C kernels; openssl: the TLS broker test
 )
 
 PYTHON=${PYTHON:-python3}
 # Debian's own Python needs python3-venv for "python3 -m venv" (ensurepip is split off there).
 if ! "$PYTHON" -c "import ensurepip" >/dev/null 2>&1; then
     APT_PACKAGES+=(python3-venv)
+fi
+# The planner's C kernels (flight/_kernels.c) build against Python's headers; Debian's own
+# Python ships them in python3-dev.
+if [ ! -f "$("$PYTHON" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')/Python.h" ]; then
+    APT_PACKAGES+=(python3-dev)
 fi
 
 missing=()

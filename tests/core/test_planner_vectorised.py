@@ -14,14 +14,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flight import DroneState, Mode, Peer
+from flight import DroneState, Peer
 from flight.camera import Camera
 from flight.planner import PlannerMemory, PlannerParams, plan_step, plan_swarm
 from flight.scenario import Scenario
 from flight.sim import simulate_run
 from tests.core.planner_reference import plan_swarm_reference
-
-MODES = [Mode.CRUISE, Mode.DETOUR, Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LANDED]
+from tests.core.swarms import random_swarm
 
 
 def _same(a, b):  # type: ignore[no-untyped-def]
@@ -34,33 +33,9 @@ def _same(a, b):  # type: ignore[no-untyped-def]
     )
 
 
-def _random_swarm(seed: int) -> tuple[list[DroneState], list[float], list[PlannerMemory]]:
-    rng = np.random.default_rng(seed)
-    n = int(rng.integers(2, 24))
-    pos = np.c_[rng.uniform(-2, 2, n), rng.uniform(6.5, 9, n), rng.uniform(2, 5, n)]
-    dest = np.c_[rng.uniform(-2, 2, n), rng.uniform(6.5, 9, n), rng.uniform(2, 5, n)]
-    vel = rng.normal(0, 0.6, (n, 3))
-    states = [
-        DroneState(k + 1, 0, 0.0, tuple(pos[k]), tuple(vel[k]), tuple(dest[k]),
-                   MODES[int(rng.integers(0, len(MODES)))], online=bool(rng.random() > 0.1))
-        for k in range(n)
-    ]
-    ages = [float(a) for a in rng.choice([0.0, 0.1, 0.7, 3.0], n)]
-    memories = [
-        PlannerMemory(
-            wait_started=float(rng.uniform(-5, 2)) if rng.random() < 0.5 else None,
-            forced_detour=bool(rng.random() < 0.2),
-            detour_side=int(rng.integers(-1, 2)),
-            detour_opponent=int(rng.integers(1, n + 1)),
-        )
-        for _ in range(n)
-    ]
-    return states, ages, memories
-
-
 @pytest.mark.parametrize("seed", range(60))
 def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
-    states, ages, memories = _random_swarm(seed)
+    states, ages, memories = random_swarm(seed)
     cam, params = Camera.simulation(), PlannerParams()
     fast = plan_swarm(states, cam, params, memories, 2.0, ages)
     slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
@@ -78,7 +53,8 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> No
         pos = run.positions[ti]
         vel = (run.positions[ti + 1] - pos) / run.dt_s
         states = [
-            DroneState(d.drone_id, ti, 0.0, tuple(pos[k]), tuple(vel[k]), d.destination, run.modes[ti][k])
+            DroneState(d.drone_id, ti, 0.0, tuple(pos[k]), tuple(vel[k]), d.destination,
+                       run.modes[ti][k])
             for k, d in enumerate(run.drones)
         ]
         memories = [PlannerMemory(wait_started=0.0 if k % 3 == 0 else None,
@@ -93,7 +69,7 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> No
 
 @pytest.mark.parametrize("seed", range(30))
 def test_plan_step_gives_the_bits_of_plan_swarm_in_any_peer_order(seed: int) -> None:
-    states, _, memories = _random_swarm(1000 + seed)
+    states, _, memories = random_swarm(1000 + seed)
     ages = [0.0] * len(states)  # one clock for all, as the simulator has
     cam, params = Camera.simulation(), PlannerParams()
     swarm = plan_swarm(states, cam, params, memories, 2.0, ages)
