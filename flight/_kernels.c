@@ -152,7 +152,12 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
                 for (Py_ssize_t s = 0; s < k2; s++) {
                     const double du = wp[2 * s] - wc[2 * s];
                     const double dv = wp[2 * s + 1] - wc[2 * s + 1];
-                    const double g = sqrt(du * du + dv * dv) - ((rp[s] + rc[s]) + margin);
+                    const double d2 = du * du + dv * dv;
+                    const double reach_s = (rp[s] + rc[s]) + margin;
+                    /* Surely clear (sqrt is monotonic and correctly rounded, so this can only
+                     * skip samples the exact test also finds clear): no square root. */
+                    if (s > 0 && d2 > reach_s * reach_s * (1.0 + 1e-12)) continue;
+                    const double g = sqrt(d2) - reach_s;
                     if (s == 0) g0 = g;
                     if (g <= 0.0) {
                         any = 1;
@@ -340,7 +345,10 @@ static double candidate_clearance(const double *p, const double *c, const double
             const Py_ssize_t so = s < k_half ? s : s - k_half;
             const double du = ou[so] - wc[2 * s];
             const double dv = ov[so] - wc[2 * s + 1];
-            const double g = sqrt(du * du + dv * dv) - ((orho[so] + rc[s]) + margin);
+            const double d2 = du * du + dv * dv;
+            const double reach_s = (orho[so] + rc[s]) + margin;
+            if (stop_at_touch && d2 > reach_s * reach_s * (1.0 + 1e-12)) continue; /* clear */
+            const double g = sqrt(d2) - reach_s;
             if (!(g > 0.0) && stop_at_touch) return g;
             if (g != g)
                 nan = 1;

@@ -314,22 +314,25 @@ class Camera:
     ) -> npt.NDArray[np.bool_]:
         """Vectorised :meth:`check`: True where a position satisfies every constraint."""
         p = np.asarray(positions, dtype=np.float64)
-        y = p[..., 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ok = np.isfinite(p).all(axis=-1) & (y > 0)
-            r = np.linalg.norm(p, axis=-1)
-            ok &= (r >= self.detectable.r_min_m) & (r <= self.detectable.r_max_m)
-            safe = np.where(ok[..., None], p, np.array([0.0, 1.0, 0.0]))
-            uv = self.normalised(safe)
-            rho = image_radius(safe, drone_radius_m, model)
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        rng = self.detectable
+        # The planner asks this for every candidate path near the edge of the range, so it
+        # works on the components directly; values of positions already refused (not finite,
+        # behind the camera, out of range) are computed but never count.
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            r = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm, summed in its order
+            # A coordinate that is not finite makes r NaN or inf, which no finite r_max admits.
+            ok = (y > 0) & (r >= rng.r_min_m) & (r <= rng.r_max_m)
+            if not math.isfinite(rng.r_max_m):
+                ok &= np.isfinite(p).all(axis=-1)
+            rho = image_radius(p, drone_radius_m, model)
+            u, v = x / y, z / y
             (u_lo, u_hi), (v_lo, v_hi) = self.intrinsics.u_bounds, self.intrinsics.v_bounds
-            ok &= (uv[..., 0] - rho >= u_lo) & (uv[..., 0] + rho <= u_hi)
-            ok &= (uv[..., 1] - rho >= v_lo) & (uv[..., 1] + rho <= v_hi)
-            if self.detectable.min_diameter_px is not None:
-                ok &= 2 * self.intrinsics.fx_px * drone_radius_m / safe[..., 1] >= (
-                    self.detectable.min_diameter_px
-                )
-            ok &= self.height_above_ground(safe) > drone_radius_m
+            ok &= (u - rho >= u_lo) & (u + rho <= u_hi)
+            ok &= (v - rho >= v_lo) & (v + rho <= v_hi)
+            if rng.min_diameter_px is not None:
+                ok &= 2 * self.intrinsics.fx_px * drone_radius_m / y >= rng.min_diameter_px
+            ok &= self.height_above_ground(p) > drone_radius_m
         return np.asarray(ok, dtype=np.bool_)
 
     def check(

@@ -653,38 +653,40 @@ def _plan_rows(
     else:
         opp_id = np.full(n_rows, -1, dtype=np.int64)
     opp_id = np.where(opp_override >= 0, opp_override, opp_id)
-    results: list[tuple[Command, PlannerMemory]] = []
-    for k, (vx, vy, vz), m_k, r_k, o_k, kind, forced_k, side_k, ws_k in zip(
-        range(n_rows),
-        vel.tolist(),
-        mode.tolist(),
-        rule.tolist(),
-        opp_id.tolist(),
-        mem_kind.tolist(),
-        forced_out.tolist(),
-        side_out.tolist(),
-        ws_eff.tolist(),
-        strict=True,
-    ):
+    vels, modes_l, rules_l = vel.tolist(), mode.tolist(), rule.tolist()
+    # Most drones cruise with a plain reason and a fresh memory: built in one pass.
+    results: list[tuple[Command, PlannerMemory]] = [
+        (Command((v[0], v[1], v[2]), _MODES[m_k], _PLAIN_BY_INDEX[r_k]), _FRESH)
+        for v, m_k, r_k in zip(vels, modes_l, rules_l, strict=True)
+    ]
+    special = (opp_id >= 0) | (mem_kind != 0)
+    if any(detail):
+        special |= np.array([bool(d) for d in detail])
+    opp_l, kind_l, forced_l, side_l = (
+        opp_id.tolist(), mem_kind.tolist(), forced_out.tolist(), side_out.tolist()
+    )
+    for k in np.nonzero(special)[0].tolist():
+        o_k, kind, forced_k = opp_l[k], kind_l[k], forced_l[k]
         opponent: int | None = o_k if o_k >= 0 else None
-        r = _RULES[r_k]
+        r = _RULES[rules_l[k]]
         reason = (
             _PLAIN_REASONS[r]
             if opponent is None and not detail[k]
             else Reason(r, opponent, detail[k])
         )
-        command = Command((vx, vy, vz), _MODES[m_k], reason)
+        v = vels[k]
+        command = Command((v[0], v[1], v[2]), _MODES[modes_l[k]], reason)
         memory = memories[k]
         if kind == 0:
             new_memory = _FRESH
         elif kind == 1:
-            new_memory = replace(memory, wait_started=ws_k)
+            new_memory = replace(memory, wait_started=float(ws_eff[k]))
         elif kind == 2:
             new_memory = (
                 memory if memory.wait_started is None else replace(memory, wait_started=None)
             )
         elif kind == 3:  # a detour with a free direction
-            new_memory = PlannerMemory(None, forced_k, side_k, opponent)
+            new_memory = PlannerMemory(None, forced_k, side_l[k], opponent)
         elif kind == 4:  # nowhere free: hover
             new_memory = replace(
                 memory,
@@ -693,7 +695,7 @@ def _plan_rows(
             )
         else:  # escape
             new_memory = replace(memory, forced_detour=forced_k)
-        results.append((command, new_memory))
+        results[k] = (command, new_memory)
     return results
 
 
@@ -702,6 +704,7 @@ _M = {m: i for i, m in enumerate(_MODES)}
 _RULES: tuple[Rule, ...] = tuple(Rule)
 _R = {r: i for i, r in enumerate(_RULES)}
 _PLAIN_REASONS = {r: Reason(r) for r in Rule}
+_PLAIN_BY_INDEX = tuple(_PLAIN_REASONS[r] for r in _RULES)
 _FRESH = PlannerMemory()
 
 
