@@ -41,6 +41,9 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
 The step is a pure function of its inputs: the same own state, peers, camera, parameters,
 memory and time give bit-identical outputs, whether one drone's runner calls :func:`plan_step`
 or the simulator calls :func:`plan_swarm` for all drones (they share :func:`_plan_rows`).
+The hot loops run in C where ``flight._kernels`` is built (``flight/_kernels.c``: the same
+arithmetic in the same order, so the same bits as the numpy code here; see
+:func:`kernels_backend`).
 """
 
 from __future__ import annotations
