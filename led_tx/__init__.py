@@ -1,7 +1,8 @@
 """Host side of the drone LED transmitter: LED frames, serial link to the Arduino UNO.
 
-Pure core: :mod:`led_tx.layout` (panels to chain), :mod:`led_tx.modulation` (data to LED
-symbols and back), :mod:`led_tx.power` (current cap), :mod:`led_tx.protocol` (serial packets).
+Pure core: :mod:`led_tx.layout` (panels to chain), :mod:`led_tx.modulation` and
+:mod:`led_tx.nrz` (data to LED symbols and back: two modulations, chosen with
+:class:`Modulation`), :mod:`led_tx.power` (current cap), :mod:`led_tx.protocol` (serial packets).
 I/O: :class:`LedTransmitter` over a :class:`LedLink` (:class:`SerialLink` for the real board or
 the emulator's pty, :class:`VirtualLink` in-process for tests).
 """
@@ -24,6 +25,8 @@ from led_tx.modulation import (
     choose_cell_layout,
     find_orientation,
 )
+from led_tx.modulations import Modulation, make_demodulator, make_modulator, modulation_of
+from led_tx.nrz import NrzDemodulator, NrzModulator, NrzStats, nrz_bit_rates
 from led_tx.power import DEFAULT_BUDGET_A, CapResult, cap_current, estimate_current_a
 from led_tx.protocol import (
     BAUD_RATE,
@@ -55,9 +58,13 @@ __all__ = [
     "LedTxError",
     "LinkClosedError",
     "LinkError",
+    "Modulation",
     "Modulator",
     "Nak",
     "NakReason",
+    "NrzDemodulator",
+    "NrzModulator",
+    "NrzStats",
     "PanelLayout",
     "PortInfo",
     "ProtocolMismatchError",
@@ -73,4 +80,8 @@ __all__ = [
     "estimate_current_a",
     "find_orientation",
     "find_ports",
+    "make_demodulator",
+    "make_modulator",
+    "modulation_of",
+    "nrz_bit_rates",
 ]
