@@ -5,14 +5,18 @@ attributed to the drone that sent them by content (each payload starts with the 
 is otherwise random, so a match is exact), so a track switching drones cannot inflate a count.
 
 * **goodput**: payload bits of messages received with a good CRC, per second of video.
-* **BER**: channel bit errors of the sampled cells against the cells shown, on frames whose
-  exposure saw a single symbol, before framing (the CRC hides what it drops).
+* **BER**: with the pilot modulation, channel bit errors of the sampled cells against the
+  cells shown, on frames whose exposure saw a single symbol, before framing (the CRC hides
+  what it drops). With the NRZ modulation, errors of the symbols the decoder *read* (the
+  sample its timing recovery chose) against the symbol on the panel at that sample's
+  mid-exposure, so a timing error counts too; every read symbol is compared.
 * **detection rate**: (drone, frame) pairs in view with a confirmed track on the drone.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +26,17 @@ from edge._pipeline import Receiver
 from edge._render import Renderer, RenderSettings
 from edge._transmit import PanelTransmitter
 from flight.camera import Camera
-from led_tx import CellLayout, Keying, Modulator, PanelLayout, bit_rates, choose_cell_layout
+from led_tx import (
+    CellLayout,
+    Keying,
+    Modulation,
+    PanelLayout,
+    bit_rates,
+    choose_cell_layout,
+    make_modulator,
+    modulation_of,
+    nrz_bit_rates,
+)
 from led_tx.modulation import cell_shape
 
 PAPER_RECOGNITION = {10: 93.2, 20: 91.8, 30: 98.3, 40: 95.6, 50: 99.6, 60: 97.8, 70: 99.3, 80: 97.2}
@@ -42,6 +56,10 @@ class DroneTally:
     sent_bits: int = 0
     overlap_frames: int = 0  # frames in view whose body overlapped another drone's image
     seconds: float = 0.0  # of video filmed
+    steady_bits: int = 0  # payload bits delivered of the messages counted for the steady rate
+    steady_seconds: float = 0.0  # the time those messages took to show
+    steady_sent: int = 0
+    steady_received: int = 0
     run: int = 0  # which run (seed) of a pooled measurement
     bins: dict[int, list[float]] = field(default_factory=dict)
     """Per 10 m distance bin: [frames in view, frames detected, bits compared, bit errors,
@@ -82,7 +100,17 @@ def run_scene(
     """Render ``positions`` frame by frame, receive, and tally each drone."""
     settings = settings if settings is not None else RenderSettings()
     renderer = Renderer(camera, settings=settings)
-    rx = receiver if receiver is not None else Receiver(keying=keying)
+    modulation = modulation_of(transmitters[0].modulator) if transmitters else Modulation.PILOT
+    nrz = modulation is Modulation.NRZ
+    rx = (
+        receiver
+        if receiver is not None
+        else Receiver(keying=keying, modulation=modulation, record_symbols=nrz)
+    )
+    if nrz:
+        rx.record_symbols = True
+    # (track id, frame) -> (transmitter index, distance): whose symbols a track read then
+    owner: dict[tuple[int, int], tuple[int, float]] = {}
     layout = renderer.layout
     tallies = [DroneTally(tx.drone_id) for tx in transmitters]
     # payload -> each drone's distance when it was first received
@@ -118,6 +146,9 @@ def run_scene(
             tally.frames_detected += 1
             b[1] += 1
             tx = transmitters[i]
+            if nrz:
+                owner[(near[0].track_id, k)] = (i, truth.distance_m)
+                continue
             if tx.symbol_index(t0) != tx.symbol_index(t0 + settings.exposure_s) or not tx.sent:
                 continue  # exposure saw two symbols: no single truth to compare with
             cl = tx.sent[-1].cell_layout if tx.symbol_index(t0) >= 0 else CellLayout.WHOLE
@@ -133,13 +164,16 @@ def run_scene(
             tally.bit_errors += errors
             b[2] += want.size
             b[3] += errors
+        if nrz:
+            _compare_reads(rx, owner, transmitters, tallies, fps, settings, layout, keying)
         distances = {t.drone_id: t.distance_m for t in frame.drones}
         for _, payload in result.messages:
             by_payload.setdefault(payload, distances)
     end = frames / fps
     for tally, tx in zip(tallies, transmitters, strict=True):
         tally.seconds = end
-        sent = tx.sent_by(end)
+        # Messages shown whole within the video (a transmitter may start before it).
+        sent = [m for m in tx.sent_by(end) if tx.symbol_index(0.0) <= m.first_symbol]
         tally.messages_sent = len(sent)
         tally.sent_bits = 8 * sum(len(m.payload) for m in sent)
         delivered = [m for m in sent if m.payload in by_payload]
@@ -147,7 +181,61 @@ def run_scene(
         tally.good_bits = 8 * sum(len(m.payload) for m in delivered)
         for m in delivered:
             tally.bin(by_payload[m.payload].get(tx.drone_id, 0.0))[4] += 8 * len(m.payload)
+        # Steady rate: the messages shown after a warm-up (track confirmation, timing
+        # acquisition) that had ended a decoding delay before the video's end, over the time
+        # they took: not biased by a long message cut by either end of the video.
+        rate = tx.symbol_rate_hz
+        steady = [
+            m
+            for m in tx.sent
+            if tx.start_s + m.first_symbol / rate >= STEADY_WARMUP_S
+            and tx.start_s + m.end_symbol / rate <= end - STEADY_LATENCY_S
+        ]
+        if steady:
+            tally.steady_seconds = (steady[-1].end_symbol - steady[0].first_symbol) / rate
+            tally.steady_sent = len(steady)
+            ok = [m for m in steady if m.payload in by_payload]
+            tally.steady_received = len(ok)
+            tally.steady_bits = 8 * sum(len(m.payload) for m in ok)
     return tallies
+
+
+STEADY_WARMUP_S = 0.5
+STEADY_LATENCY_S = 0.5
+
+
+def _compare_reads(
+    rx: Receiver,
+    owner: dict[tuple[int, int], tuple[int, float]],
+    transmitters: list[PanelTransmitter],
+    tallies: list[DroneTally],
+    fps: float,
+    settings: RenderSettings,
+    layout: PanelLayout,
+    keying: Keying,
+) -> None:
+    """Bit errors of the symbols the NRZ decoders read against the symbols shown then."""
+    for track_id, k, grid in rx.symbol_log:
+        found = owner.get((track_id, k))
+        if found is None:
+            continue  # a track on no drone at that frame
+        i, distance = found
+        tx, tally = transmitters[i], tallies[i]
+        t_mid = k / fps + settings.exposure_s / 2
+        j = tx.symbol_index(t_mid)
+        msg = next((m for m in tx.sent if m.first_symbol <= j < m.end_symbol), None)
+        if j < 0 or msg is None:
+            continue
+        truth = tx.grid_at(t_mid)
+        want = _cell_bits(truth, msg.cell_layout, layout, keying)
+        got = _cell_bits(grid, msg.cell_layout, layout, keying)
+        errors = int((want != got).sum())
+        tally.bits_compared += want.size
+        tally.bit_errors += errors
+        b = tally.bin(distance)
+        b[2] += want.size
+        b[3] += errors
+    rx.symbol_log.clear()
 
 
 def distance_table(
@@ -157,47 +245,122 @@ def distance_table(
     message_bytes: int = 16,
     camera: Camera | None = None,
     seed: int = 0,
+    modulation: Modulation = Modulation.PILOT,
+    drones_per_distance: int = 1,
+    clock_ppm: float = 0.0,
+    progress: Callable[[str], None] | None = None,
 ) -> list[dict[str, object]]:
-    """One hovering drone per distance (side by side, in the sky): layout, goodput, BER."""
+    """Hovering drones in the sky: layout, goodput, BER per distance.
+
+    With ``drones_per_distance`` 1, one scene holds one drone per distance side by side (the
+    original measurement). With more, each distance is its own scene of that many drones in
+    two rows across the sky, all at that distance (more compared bits per second of video),
+    each with its own random start (phase within a symbol, and place in its message stream)
+    and a symbol clock ``clock_ppm`` x U(-1, 1) off the camera's.
+    """
     camera = camera if camera is not None else Camera.poc()
     layout = PanelLayout()
-    n = len(distances)
-    us = np.linspace(-0.35, 0.35, n) if n > 1 else np.zeros(1)
-    pos = np.array([[u * d, d, 0.15 * d] for u, d in zip(us, distances, strict=True)])
     frames = int(round(seconds * 60))
-    positions = np.repeat(pos[None], frames, axis=0)
-    txs = []
-    for i, d in enumerate(distances):
+    rng = np.random.default_rng(seed)
+    if modulation is Modulation.NRZ:
+        rates = {
+            (r.cell_layout, r.keying): (r.raw_bps, r.net_bps)
+            for r in nrz_bit_rates(layout, message_bytes=message_bytes)
+        }
+    else:
+        rates = {
+            (r.cell_layout, r.keying): (r.raw_bps, r.net_bps)
+            for r in bit_rates(layout, message_bytes=message_bytes)
+        }
+
+    def transmitter(drone_id: int, d: float, start_s: float, ppm: float) -> PanelTransmitter:
         cl = choose_cell_layout(d, camera.intrinsics.fx_px, layout)
-        txs.append(
-            PanelTransmitter(
-                i + 1, Modulator(layout, cl, keying), message_bytes=message_bytes, seed=seed + i
-            )
+        return PanelTransmitter(
+            drone_id,
+            make_modulator(modulation, layout, cl, keying),
+            message_bytes=message_bytes,
+            seed=seed + drone_id,
+            start_s=start_s,
+            clock_ppm=ppm,
         )
-    tallies = run_scene(camera, positions, txs, keying, RenderSettings(seed=seed, street_lights=4))
-    rates = {(r.cell_layout, r.keying): r for r in bit_rates(layout, message_bytes=message_bytes)}
+
+    scenes: list[tuple[list[float], npt.NDArray[np.float64], list[PanelTransmitter]]] = []
+    if drones_per_distance == 1:
+        n = len(distances)
+        us = np.linspace(-0.35, 0.35, n) if n > 1 else np.zeros(1)
+        pos = np.array([[u * d, d, 0.15 * d] for u, d in zip(us, distances, strict=True)])
+        txs = [transmitter(i + 1, d, 0.0, 0.0) for i, d in enumerate(distances)]
+        scenes.append((list(distances), pos, txs))
+    else:
+        per_row = -(-drones_per_distance // 2)
+        for d in distances:
+            pts = []
+            for j in range(drones_per_distance):
+                line, col = divmod(j, per_row)
+                u = (col - (per_row - 1) / 2) * (1.1 / max(per_row - 1, 1))
+                v = 0.1 + 0.1 * line
+                x, z = u * d / math.hypot(1, u), v * d / math.hypot(1, v)
+                pts.append([x, math.sqrt(max(d * d - x * x - z * z, 1.0)), z])
+            txs = []
+            for j in range(drones_per_distance):
+                start = -float(rng.uniform(0, 12.0))  # mid-stream when the video starts
+                ppm = clock_ppm * float(rng.uniform(-1, 1))
+                txs.append(transmitter(j + 1, d, start, ppm))
+            scenes.append(([float(d)] * drones_per_distance, np.array(pts), txs))
     rows: list[dict[str, object]] = []
-    for d, tx, t in zip(distances, txs, tallies, strict=True):
-        rate = rates[(tx.modulator.cell_layout, keying)]
-        goodput = t.good_bits / seconds
-        rows.append(
-            {
-                "distance_m": float(d),
-                "cell_layout": tx.modulator.cell_layout.value,
+    for dists, pos, txs in scenes:
+        positions = np.repeat(pos[None], frames, axis=0)
+        tallies = run_scene(
+            camera, positions, txs, keying, RenderSettings(seed=seed, street_lights=4)
+        )
+        groups: dict[float, list[tuple[PanelTransmitter, DroneTally]]] = {}
+        for d, tx, t in zip(dists, txs, tallies, strict=True):
+            groups.setdefault(float(d), []).append((tx, t))
+        for d, members in groups.items():
+            cl = members[0][0].modulator.cell_layout
+            raw, net = rates[(cl, keying)]
+            good = sum(t.good_bits for _, t in members)
+            compared = sum(t.bits_compared for _, t in members)
+            errors = sum(t.bit_errors for _, t in members)
+            steady_s = sum(t.steady_seconds for _, t in members)
+            steady_bits = sum(t.steady_bits for _, t in members)
+            goodput = good / seconds / len(members)
+            steady = steady_bits / steady_s if steady_s else math.nan
+            row: dict[str, object] = {
+                "distance_m": d,
+                "drones": len(members),
+                "modulation": modulation.value,
+                "cell_layout": CellLayout(cl).value,
                 "keying": keying.value,
-                "raw_ceiling_bps": rate.raw_bps,
-                "net_bps": rate.net_bps,
+                "message_bytes": message_bytes,
+                "raw_ceiling_bps": raw,
+                "net_bps": net,
                 "goodput_bps": goodput,
-                "goodput_over_raw": goodput / rate.raw_bps,
-                "goodput_over_net": goodput / rate.net_bps,
-                "ber": t.ber,
-                "bits_compared": t.bits_compared,
-                "messages_sent": t.messages_sent,
-                "messages_received": t.messages_received,
-                "detection_rate": t.detection_rate,
+                "goodput_over_raw": goodput / raw,
+                "goodput_over_net": goodput / net,
+                "steady_goodput_bps": steady,
+                "steady_over_raw": steady / raw,
+                "steady_over_net": steady / net,
+                "steady_messages_sent": sum(t.steady_sent for _, t in members),
+                "steady_messages_received": sum(t.steady_received for _, t in members),
+                "ber": errors / compared if compared else math.nan,
+                "bit_errors": errors,
+                "bits_compared": compared,
+                "messages_sent": sum(t.messages_sent for _, t in members),
+                "messages_received": sum(t.messages_received for _, t in members),
+                "detection_rate": (
+                    sum(t.frames_detected for _, t in members)
+                    / max(sum(t.frames_in_view for _, t in members), 1)
+                ),
                 "paper_recognition_pct": PAPER_RECOGNITION.get(int(d)),
             }
-        )
+            rows.append(row)
+            if progress is not None:
+                progress(
+                    f"{d:.0f} m: {row['steady_over_raw']:.2f} of raw, "
+                    f"{errors} errors in {compared} bits"
+                )
+    rows.sort(key=lambda r: float(r["distance_m"]))  # type: ignore[arg-type]
     return rows
 
 
@@ -243,7 +406,9 @@ def detection_table(
         )
         cl = choose_cell_layout(float(d), camera.intrinsics.fx_px, layout)
         txs = [
-            PanelTransmitter(i + 1, Modulator(layout, cl, Keying.COLOUR), seed=seed + i)
+            PanelTransmitter(
+                i + 1, make_modulator(Modulation.PILOT, layout, cl, Keying.COLOUR), seed=seed + i
+            )
             for i in range(drones)
         ]
         seen = in_view = false = false_lit = 0

@@ -11,12 +11,14 @@ Per camera frame (``(H, W, 3)`` uint8 BGR, from a file or the synthetic camera):
 4. sample the cells at the finest grid the crop resolves (LEDs, panels, or the whole array),
    a cell being on per colour channel above the threshold its pilots give (on pilot and off
    pilot of the multi-cell layouts), or ``contrast`` above the body's black level;
-5. align symbols with the frame counter: a frame missing from the stream (refused, or a gap in
-   the indices) is filled with the track's previous sample so the WHOLE layout's run lengths
-   keep their timing; the multi-cell layouts align by the symbol counter in their pilots
-   (the led_tx Demodulator drops repeats and counts misses);
-6. decode with the track's :class:`led_tx.Demodulator`, which returns only messages whose
-   CRC-32 is good and counts everything it drops.
+5. align symbols: with the pilot modulation, a frame missing from the stream (refused, or a
+   gap in the indices) is filled with the track's previous sample so the WHOLE layout's run
+   lengths keep their timing, and the multi-cell layouts align by the symbol counter in their
+   pilots (the led_tx Demodulator drops repeats and counts misses); with the NRZ modulation
+   the missing frames are fed as None and the decoder recovers the symbol timing itself;
+6. decode with the track's demodulator (:class:`led_tx.Demodulator` or
+   :class:`led_tx.NrzDemodulator`), which returns only messages whose CRC-32 is good and
+   counts everything it drops.
 
 The panels are taken as seen upright (a level camera, panels mounted facing it); a receiver
 for rotated mounts would run :func:`led_tx.find_orientation` on a track's first samples.
@@ -34,8 +36,9 @@ import numpy.typing as npt
 from edge._detect import BlobDetector, Detection, Detector, panel_ratio
 from edge._render import DEFAULT_DRONE_RADIUS_M
 from edge._track import Track, Tracker, TrackLost
-from led_tx import CellLayout, Demodulator, Keying, PanelLayout, cells_to_grid
+from led_tx import CellLayout, Keying, Modulation, PanelLayout, cells_to_grid, make_demodulator
 from led_tx.modulation import DemodStats, symbol_map
+from led_tx.modulations import AnyDemodulator
 
 BgrFrame = npt.NDArray[np.uint8]
 Grid = npt.NDArray[np.uint8]
@@ -90,10 +93,13 @@ _CENTRE: npt.NDArray[np.float64] = np.array([0.5])
 _MAX_FILL = 32
 
 
+_MAX_GAP_NRZ = 256  # frames of a gap the NRZ decoder is told about one by one
+
+
 @dataclass
 class _TrackState:
     report: TrackReport
-    demod: Demodulator
+    demod: AnyDemodulator
     last_index: int
     last_grid: Grid
 
@@ -111,7 +117,11 @@ class Receiver:
         samples_per_symbol: camera frames per symbol (60 fps / 30 symbols/s = 2).
         drone_radius_m: the drone's radius ``d_r`` (fixes the panel's size in the body).
         contrast: grey levels above the body's black level for a channel to be on, where no
-            pilot gives a threshold.
+            pilot gives a threshold (always, with the NRZ modulation: it has no pilots).
+        modulation: the transmitters' modulation (led_tx configuration shared with them):
+            ``PILOT`` (pilots and counter) or ``NRZ`` (timing recovered from transitions).
+        record_symbols: keep ``(track id, frame index, grid)`` of every symbol the NRZ
+            decoders read in :attr:`symbol_log` (for bit error rates); drain it as you go.
     """
 
     def __init__(
@@ -124,6 +134,8 @@ class Receiver:
         samples_per_symbol: float = 2.0,
         drone_radius_m: float = DEFAULT_DRONE_RADIUS_M,
         contrast: float = 60.0,
+        modulation: Modulation = Modulation.PILOT,
+        record_symbols: bool = False,
     ) -> None:
         if frame_size is not None and not (
             len(frame_size) == 2 and all(isinstance(v, int) and v > 0 for v in frame_size)
@@ -140,6 +152,9 @@ class Receiver:
         self.keying = Keying(keying)
         self.samples_per_symbol = samples_per_symbol
         self.contrast = float(contrast)
+        self.modulation = Modulation(modulation)
+        self.record_symbols = record_symbols
+        self.symbol_log: list[tuple[int, int, Grid]] = []
         self.stats = ReceiverStats()
         self._ratio = panel_ratio(self.layout, drone_radius_m)
         self._states: dict[int, _TrackState] = {}
@@ -228,11 +243,16 @@ class Receiver:
             grids[tr.track_id] = grid
             st = self._states.get(tr.track_id)
             if st is None:
-                demod = Demodulator(self.layout, self.keying, self.samples_per_symbol)
+                demod = self._demodulator(tr.track_id, idx)
                 st = _TrackState(
                     TrackReport(tr.track_id, idx, idx, demod=demod.stats), demod, idx, grid
                 )
                 self._states[tr.track_id] = st
+            elif idx - st.last_index > 1 and self.modulation is Modulation.NRZ:
+                # The NRZ decoder keeps its timing through frames it is told are missing.
+                gap = min(idx - st.last_index - 1, _MAX_GAP_NRZ)
+                self.stats.filled_frames += gap
+                self._feed(st, [None] * gap, idx, messages, tr.track_id)
             elif idx - st.last_index > 1:
                 # Past _MAX_FILL frames the WHOLE decoder has gone idle anyway (8 symbols).
                 gap = min(idx - st.last_index - 1, _MAX_FILL)
@@ -243,16 +263,31 @@ class Receiver:
             st.report.last_frame = idx
         return FrameResult(idx, None, tuple(detections), tuple(tracks), tuple(messages), grids)
 
+    def _demodulator(self, track_id: int, first_frame: int) -> AnyDemodulator:
+        if self.modulation is Modulation.PILOT:
+            return make_demodulator(
+                self.modulation, self.layout, self.keying, self.samples_per_symbol
+            )
+        log = self.symbol_log
+
+        def record(sample: int, grid: Grid) -> None:
+            if self.record_symbols:
+                log.append((track_id, first_frame + sample, grid))
+
+        return make_demodulator(
+            self.modulation, self.layout, self.keying, self.samples_per_symbol, on_symbol=record
+        )
+
     def _feed(
         self,
         st: _TrackState,
-        grids: list[Grid],
+        grids: list[Grid | None],
         idx: int,
         out: list[tuple[int, bytes]],
         track_id: int,
     ) -> None:
         st.report.samples += len(grids)
-        for payload in st.demod.feed(grids):
+        for payload in st.demod.feed(grids):  # type: ignore[arg-type]
             st.report.messages.append((idx, payload))
             out.append((track_id, payload))
             self.stats.messages += 1
@@ -306,7 +341,7 @@ class Receiver:
                 patch = frame[r0:r1, c0:c1].reshape(-1, 3)
                 values[i, j] = patch.max(axis=0) if smap is None else patch.mean(axis=0)
         thr = black + self.contrast
-        if smap is not None:
+        if smap is not None and self.modulation is Modulation.PILOT:
             on = values[smap.pilots_on[0]]
             off = values[smap.pilots_off[0]]
             clear = on - off >= self.contrast

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from led_tx import CellLayout, Modulator
+from led_tx import CellLayout
+from led_tx.modulations import AnyModulator
 
 Grid = npt.NDArray[np.uint8]
 FloatGrid = npt.NDArray[np.float64]
@@ -47,16 +48,19 @@ class PanelTransmitter:
         message_bytes: payload size.
         seed: random payloads.
         start_s: when the first symbol appears.
+        clock_ppm: the panel's symbol clock runs this many parts per million fast (negative:
+            slow) against the camera's: the two are not locked.
     """
 
     def __init__(
         self,
         drone_id: int,
-        modulator: Modulator,
+        modulator: AnyModulator,
         layout_for: Callable[[float], CellLayout] | None = None,
         message_bytes: int = 16,
         seed: int = 0,
         start_s: float = 0.0,
+        clock_ppm: float = 0.0,
     ) -> None:
         if not 2 <= message_bytes <= 4096:
             raise ValueError(f"message_bytes must be in 2..4096, got {message_bytes!r}")
@@ -65,7 +69,10 @@ class PanelTransmitter:
         self.layout_for = layout_for
         self.message_bytes = message_bytes
         self.start_s = float(start_s)
-        self.symbol_rate_hz = modulator.symbol_rate_hz
+        if not abs(clock_ppm) < 1e5:
+            raise ValueError(f"clock_ppm must be within +-100000, got {clock_ppm!r}")
+        self.clock_ppm = float(clock_ppm)
+        self.symbol_rate_hz = modulator.symbol_rate_hz * (1 + self.clock_ppm * 1e-6)
         self.sent: list[SentMessage] = []
         self._rng = np.random.default_rng(seed)
         self._symbols: list[Grid] = []
