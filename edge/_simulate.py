@@ -25,7 +25,7 @@ from edge._transmit import PanelTransmitter
 from flight.camera import Camera
 from flight.scenario import Scenario
 from flight.sim import POLICIES, Policy, simulate_run
-from led_tx import CellLayout, Keying, Modulator, PanelLayout, choose_cell_layout
+from led_tx import CellLayout, Keying, Modulation, PanelLayout, choose_cell_layout, make_modulator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -128,6 +128,7 @@ def receive_trajectories(
     size: tuple[int, int] | None = None,
     message_bytes: int = 8,
     seed: int = 0,
+    modulation: Modulation = Modulation.NRZ,
 ) -> list[DroneTally]:
     """Render (F, N, 3) positions at 60 fps, every drone sending messages, and receive them.
 
@@ -140,7 +141,7 @@ def receive_trajectories(
     txs = [
         PanelTransmitter(
             drone_id,
-            Modulator(layout, CellLayout.WHOLE, keying),
+            make_modulator(modulation, layout, CellLayout.WHOLE, keying),
             _layout_by_distance(positions, 60.0, i, focal, layout),
             message_bytes=message_bytes,
             seed=seed * 1000 + i,
@@ -213,6 +214,7 @@ def simulate(
     message_bytes: int = 8,
     runs: int = 1,
     progress: Callable[[str], None] | None = None,
+    modulation: Modulation = Modulation.NRZ,
 ) -> list[dict[str, object]]:
     """Fly, film and receive ``scenario`` for each drone count and policy, ``runs`` seeds
     from ``seed`` each (the same draws of starts and destinations for both policies); one
@@ -230,7 +232,7 @@ def simulate(
                 positions = replay_frames(run.times, run.positions, 60.0, hold_s)
                 ids = [d.drone_id for d in run.drones]
                 tallies = receive_trajectories(
-                    sc.camera, positions, ids, keying, size, message_bytes, run_seed
+                    sc.camera, positions, ids, keying, size, message_bytes, run_seed, modulation
                 )
                 for t in tallies:
                     t.run = run_seed

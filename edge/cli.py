@@ -28,7 +28,7 @@ from edge._video import VideoError, VideoSource
 from flight.camera import Camera
 from flight.scenario import Scenario, ScenarioError, load_scenario
 from flight.sim import POLICIES, Policy
-from led_tx import Keying
+from led_tx import Keying, Modulation
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -65,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("video", type=Path)
     d.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
     d.add_argument(
+        "--modulation",
+        choices=[m.value for m in Modulation],
+        default=Modulation.NRZ.value,
+        help="the panels' modulation: nrz (default) or pilot (issue 4's, pilots and counter)",
+    )
+    d.add_argument(
         "--size",
         type=_size,
         default=None,
@@ -82,6 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--runs", type=int, default=1, help="seeds per drone count and policy")
     s.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
+    s.add_argument(
+        "--modulation",
+        choices=[m.value for m in Modulation],
+        default=Modulation.NRZ.value,
+        help="the panels' modulation: nrz (default) or pilot (issue 4's, pilots and counter)",
+    )
+    s.add_argument("--message-bytes", type=int, default=8, help="payload per message (8)")
     s.add_argument("--size", type=_size, default=None, help="render at WxH (default: camera's)")
     s.add_argument("--hold", type=float, default=2.0, help="seconds filmed after the run ends")
     s.add_argument("--max-time", type=float, default=None, help="end each flight after S s")
@@ -107,6 +120,7 @@ def cmd_decode(args: argparse.Namespace) -> int:
         frame_size=source.size,
         keying=Keying(args.keying),
         samples_per_symbol=fps / args.symbol_rate,
+        modulation=Modulation(args.modulation),
     )
     print(
         f"{args.video}: {source.size[0]}x{source.size[1]}, {source.fps:g} fps, codec "
@@ -179,7 +193,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"log(s); {skipped} malformed lines skipped"
         )
         frames = replay_frames(times, positions, 60.0, args.hold)
-        tallies = receive_trajectories(scenario.camera, frames, ids, keying, args.size)
+        tallies = receive_trajectories(
+            scenario.camera,
+            frames,
+            ids,
+            keying,
+            args.size,
+            args.message_bytes,
+            modulation=Modulation(args.modulation),
+        )
         runs = [summarise(tallies, 60.0, "flown (log replay)")]
     else:
         policies: list[Policy] = list(POLICIES) if args.policy == "both" else [args.policy]
@@ -191,13 +213,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             keying,
             args.size,
             args.hold,
+            message_bytes=args.message_bytes,
             runs=args.runs,
             progress=lambda line: print(line, flush=True),
+            modulation=Modulation(args.modulation),
         )
     main = dict(runs[0])
     main["all"] = runs
     main["camera"] = scenario.camera.name
     main["keying"] = keying.value
+    main["modulation"] = args.modulation
+    main["message_bytes"] = args.message_bytes
     if args.json_path:
         _write_json(args.json_path, main)
     if args.plots:

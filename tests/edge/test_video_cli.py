@@ -35,12 +35,15 @@ def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, set[bytes]]:
     return path, sent
 
 
+PILOT_OOK = ["--keying", "ook", "--modulation", "pilot"]  # what the conftest panels send
+
+
 def test_decode_prints_each_tracks_messages(
     video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, sent = video
     out_json = tmp_path / "tracks.json"
-    assert main(["decode", str(path), "--keying", "ook", "--json", str(out_json)]) == 0
+    assert main(["decode", str(path), *PILOT_OOK, "--json", str(out_json)]) == 0
     text = capsys.readouterr().out
     assert "1920x1080, 60 fps, codec MJPG, 200 frames" in text
     data = json.loads(out_json.read_text())
@@ -89,7 +92,7 @@ def test_corrupt_frames_in_a_file_do_not_crash(
     bad = tmp_path / "corrupt.avi"
     bad.write_bytes(bytes(data))
     out_json = tmp_path / "c.json"
-    assert main(["decode", str(bad), "--keying", "ook", "--json", str(out_json)]) == 0
+    assert main(["decode", str(bad), *PILOT_OOK, "--json", str(out_json)]) == 0
     result = json.loads(out_json.read_text())
     got = {bytes.fromhex(m["payload_hex"]) for t in result["tracks"] for m in t["messages"]}
     assert got <= video[1] and got  # what decodes is right; the scribbles cost the rest
@@ -164,7 +167,10 @@ def test_simulate_replays_flight_run_logs(
     )
     data = json.loads(out.read_text())
     assert data["drones"] == 2 and data["policy"] == "flown (log replay)"
-    assert data["messages_received"] == data["messages_sent"] > 0
+    # NRZ (the default): a drone's first message starts with the video, before its track is
+    # confirmed and the receiver has the symbol timing; every later one arrives.
+    assert data["modulation"] == "nrz"
+    assert data["messages_sent"] - 2 <= data["messages_received"] <= data["messages_sent"]
 
 
 def test_simulate_refuses_a_log_without_positions(
