@@ -3,11 +3,12 @@
     .venv/bin/python benchmarks/receiver.py --json out/receiver.json
 
 Renders ``--frames`` frames of ``--drones`` drones (PoC camera, 1920x1080 by default, drones
-from 10 m to 80 m in the sky, panels sending colour-keyed messages, street lights in view)
-first, then times :meth:`edge.Receiver.process` alone on them (detection, tracking, sampling,
-decoding), one frame after the other on one core, as a camera would deliver them. Prints and
-writes ``fps``, ``ms_per_frame_p50`` and ``ms_per_frame_p99``; the issue's target is 60 fps or
-more for 8 drones at 1920x1080 on this 2-core machine.
+from 10 m to 80 m in the sky, panels sending colour-keyed messages with ``--modulation``,
+default nrz, street lights in view) first, then times :meth:`edge.Receiver.process` alone on
+them (detection, tracking, sampling, decoding), one frame after the other on one core, as a
+camera would deliver them. Prints and writes ``fps``, ``ms_per_frame_p50`` and
+``ms_per_frame_p99``; the issue's target is 60 fps or more for 8 drones at 1920x1080 on this
+2-core machine.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from edge import PanelTransmitter, Receiver, Renderer, RenderSettings, camera_at  # noqa: E402
 from flight.camera import Camera  # noqa: E402
-from led_tx import Keying, Modulator, PanelLayout, choose_cell_layout  # noqa: E402
+from led_tx import Keying, Modulation, PanelLayout, choose_cell_layout, make_modulator  # noqa: E402
 
 
 def main() -> int:
@@ -33,6 +34,7 @@ def main() -> int:
     ap.add_argument("--drones", type=int, default=8)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--size", default="1920x1080")
+    ap.add_argument("--modulation", choices=[m.value for m in Modulation], default="nrz")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
@@ -45,14 +47,19 @@ def main() -> int:
     txs = [
         PanelTransmitter(
             i + 1,
-            Modulator(layout, choose_cell_layout(d, poc.intrinsics.fx_px, layout), Keying.COLOUR),
+            make_modulator(
+                args.modulation,
+                layout,
+                choose_cell_layout(d, poc.intrinsics.fx_px, layout),
+                Keying.COLOUR,
+            ),
             seed=i,
         )
         for i, d in enumerate(distances)
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
     frames = [renderer.render(k, pos, txs).image for k in range(args.frames)]
-    rx = Receiver(keying=Keying.COLOUR)
+    rx = Receiver(keying=Keying.COLOUR, modulation=Modulation(args.modulation))
     times = []
     for k, frame in enumerate(frames):
         t0 = time.perf_counter()
@@ -62,6 +69,7 @@ def main() -> int:
     result = {
         "frame_size": [w, h],
         "drones": args.drones,
+        "modulation": args.modulation,
         "frames": args.frames,
         "fps": float(1000 / ms.mean()),
         "ms_per_frame_mean": float(ms.mean()),
