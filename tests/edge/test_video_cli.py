@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from edge import Renderer, RenderSettings
+from edge import PanelTransmitter, Renderer, RenderSettings
 from edge.cli import main
 from flight.camera import Camera
-from led_tx import Keying
+from led_tx import CellLayout, Keying, NrzModulator
 from tests.edge.conftest import sky_positions, transmitters
 
 
@@ -79,6 +79,51 @@ def test_frames_of_the_wrong_size(
     assert main(["decode", str(video[0]), "--size", "1280x720"]) == 2
     err = capsys.readouterr().err
     assert "has 1920x1080 frames, the camera model expects 1280x720" in err
+
+
+def test_decode_reads_the_nrz_modulation_through_the_codec(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The default modulation, on-off keyed: drones at 10 and 12 m (panels), their clocks off
+    the camera's, filmed into an MJPG file and decoded. (Colour keying at 10 m loses frames
+    to the codec's chroma subsampling, which smears colours across 4 px panels: counted as
+    CRC failures and bad headers, see docs/edge.md.)"""
+    poc = Camera.poc()
+    path = tmp_path / "nrz.avi"
+    distances = (10.0, 12.0)
+    layouts = (CellLayout.PANELS, CellLayout.PANELS)
+    txs = [
+        PanelTransmitter(
+            i + 1,
+            NrzModulator(cell_layout=cl, keying=Keying.OOK),
+            message_bytes=4,
+            seed=i,
+            start_s=-0.2,  # already sending when the camera starts
+            clock_ppm=(150.0, -150.0)[i],
+        )
+        for i, cl in enumerate(layouts)
+    ]
+    r = Renderer(poc, settings=RenderSettings(seed=4))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+    pos = sky_positions(distances)
+    for k in range(240):
+        writer.write(r.render(k, pos, txs).image)
+    writer.release()
+    out_json = tmp_path / "nrz.json"
+    assert main(["decode", str(path), "--keying", "ook", "--json", str(out_json)]) == 0
+    data = json.loads(out_json.read_text())
+    got = {bytes.fromhex(m["payload_hex"]) for t in data["tracks"] for m in t["messages"]}
+    # Every message begun after the tracks were confirmed and the timing locked on (0.5 s),
+    # and ended half a second (the decoding delay) before the video did.
+    sent = {
+        m.payload
+        for tx in txs
+        for m in tx.sent_by(240 / 60 - 0.5)
+        if m.first_symbol >= tx.symbol_index(0.5)
+    }
+    assert {p[0] for p in sent} == {1, 2}
+    assert sent <= got <= {m.payload for tx in txs for m in tx.sent}
 
 
 def test_corrupt_frames_in_a_file_do_not_crash(
