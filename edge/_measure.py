@@ -4,7 +4,10 @@ Everything runs the synthetic camera and the receiver frame by frame; received p
 attributed to the drone that sent them by content (each payload starts with the drone id and
 is otherwise random, so a match is exact), so a track switching drones cannot inflate a count.
 
-* **goodput**: payload bits of messages received with a good CRC, per second of video.
+* **goodput**: payload bits of messages received with a good CRC, per second of video; and
+  a steady goodput (``DroneTally.steady_*``) over the messages shown whole between a warm-up
+  and a decoding delay before the end, per second they took (long messages cut by either end
+  of the video are not a loss of the link).
 * **BER**: with the pilot modulation, channel bit errors of the sampled cells against the
   cells shown, on frames whose exposure saw a single symbol, before framing (the CRC hides
   what it drops). With the NRZ modulation, errors of the symbols the decoder *read* (the
