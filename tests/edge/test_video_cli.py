@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from edge import Renderer, RenderSettings
+from edge import PanelTransmitter, Renderer, RenderSettings
 from edge.cli import main
 from flight.camera import Camera
-from led_tx import Keying
+from led_tx import CellLayout, Keying, NrzModulator
 from tests.edge.conftest import sky_positions, transmitters
 
 
@@ -35,12 +35,15 @@ def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, set[bytes]]:
     return path, sent
 
 
+PILOT_OOK = ["--keying", "ook", "--modulation", "pilot"]  # what the conftest panels send
+
+
 def test_decode_prints_each_tracks_messages(
     video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, sent = video
     out_json = tmp_path / "tracks.json"
-    assert main(["decode", str(path), "--keying", "ook", "--json", str(out_json)]) == 0
+    assert main(["decode", str(path), *PILOT_OOK, "--json", str(out_json)]) == 0
     text = capsys.readouterr().out
     assert "1920x1080, 60 fps, codec MJPG, 200 frames" in text
     data = json.loads(out_json.read_text())
@@ -78,6 +81,51 @@ def test_frames_of_the_wrong_size(
     assert "has 1920x1080 frames, the camera model expects 1280x720" in err
 
 
+def test_decode_reads_the_nrz_modulation_through_the_codec(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The default modulation, on-off keyed: drones at 10 and 12 m (panels), their clocks off
+    the camera's, filmed into an MJPG file and decoded. (Colour keying at 10 m loses frames
+    to the codec's chroma subsampling, which smears colours across 4 px panels: counted as
+    CRC failures and bad headers, see docs/edge.md.)"""
+    poc = Camera.poc()
+    path = tmp_path / "nrz.avi"
+    distances = (10.0, 12.0)
+    layouts = (CellLayout.PANELS, CellLayout.PANELS)
+    txs = [
+        PanelTransmitter(
+            i + 1,
+            NrzModulator(cell_layout=cl, keying=Keying.OOK),
+            message_bytes=4,
+            seed=i,
+            start_s=-0.2,  # already sending when the camera starts
+            clock_ppm=(150.0, -150.0)[i],
+        )
+        for i, cl in enumerate(layouts)
+    ]
+    r = Renderer(poc, settings=RenderSettings(seed=4))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+    pos = sky_positions(distances)
+    for k in range(240):
+        writer.write(r.render(k, pos, txs).image)
+    writer.release()
+    out_json = tmp_path / "nrz.json"
+    assert main(["decode", str(path), "--keying", "ook", "--json", str(out_json)]) == 0
+    data = json.loads(out_json.read_text())
+    got = {bytes.fromhex(m["payload_hex"]) for t in data["tracks"] for m in t["messages"]}
+    # Every message begun after the tracks were confirmed and the timing locked on (0.5 s),
+    # and ended half a second (the decoding delay) before the video did.
+    sent = {
+        m.payload
+        for tx in txs
+        for m in tx.sent_by(240 / 60 - 0.5)
+        if m.first_symbol >= tx.symbol_index(0.5)
+    }
+    assert {p[0] for p in sent} == {1, 2}
+    assert sent <= got <= {m.payload for tx in txs for m in tx.sent}
+
+
 def test_corrupt_frames_in_a_file_do_not_crash(
     video: tuple[Path, set[bytes]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -89,7 +137,7 @@ def test_corrupt_frames_in_a_file_do_not_crash(
     bad = tmp_path / "corrupt.avi"
     bad.write_bytes(bytes(data))
     out_json = tmp_path / "c.json"
-    assert main(["decode", str(bad), "--keying", "ook", "--json", str(out_json)]) == 0
+    assert main(["decode", str(bad), *PILOT_OOK, "--json", str(out_json)]) == 0
     result = json.loads(out_json.read_text())
     got = {bytes.fromhex(m["payload_hex"]) for t in result["tracks"] for m in t["messages"]}
     assert got <= video[1] and got  # what decodes is right; the scribbles cost the rest
@@ -164,7 +212,10 @@ def test_simulate_replays_flight_run_logs(
     )
     data = json.loads(out.read_text())
     assert data["drones"] == 2 and data["policy"] == "flown (log replay)"
-    assert data["messages_received"] == data["messages_sent"] > 0
+    # NRZ (the default): a drone's first message starts with the video, before its track is
+    # confirmed and the receiver has the symbol timing; every later one arrives.
+    assert data["modulation"] == "nrz"
+    assert data["messages_sent"] - 2 <= data["messages_received"] <= data["messages_sent"]
 
 
 def test_simulate_refuses_a_log_without_positions(
