@@ -28,7 +28,7 @@ from edge._video import VideoError, VideoSource
 from flight.camera import Camera
 from flight.scenario import Scenario, ScenarioError, load_scenario
 from flight.sim import POLICIES, Policy
-from led_tx import Keying, Modulation
+from led_tx import DEFAULT_MODULATION, Keying, Modulation
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--modulation",
         choices=[m.value for m in Modulation],
-        default=Modulation.NRZ.value,
+        default=DEFAULT_MODULATION.value,
         help="the panels' modulation: nrz (default) or pilot (issue 4's, pilots and counter)",
     )
     d.add_argument(
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--modulation",
         choices=[m.value for m in Modulation],
-        default=Modulation.NRZ.value,
+        default=DEFAULT_MODULATION.value,
         help="the panels' modulation: nrz (default) or pilot (issue 4's, pilots and counter)",
     )
     s.add_argument("--message-bytes", type=int, default=8, help="payload per message (8)")

@@ -25,7 +25,13 @@ from led_tx.modulation import (
     choose_cell_layout,
     find_orientation,
 )
-from led_tx.modulations import Modulation, make_demodulator, make_modulator, modulation_of
+from led_tx.modulations import (
+    DEFAULT_MODULATION,
+    Modulation,
+    make_demodulator,
+    make_modulator,
+    modulation_of,
+)
 from led_tx.nrz import NrzDemodulator, NrzModulator, NrzStats, nrz_bit_rates
 from led_tx.power import DEFAULT_BUDGET_A, CapResult, cap_current, estimate_current_a
 from led_tx.protocol import (
@@ -41,6 +47,7 @@ from led_tx.protocol import (
 __all__ = [
     "BAUD_RATE",
     "DEFAULT_BUDGET_A",
+    "DEFAULT_MODULATION",
     "KNOWN_BOARDS",
     "MIN_CELL_PX",
     "PROTOCOL_VERSION",

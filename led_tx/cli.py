@@ -1,11 +1,14 @@
 """``led-tx``: find the LED controller, stream a file as VLC symbols, test patterns, statistics.
 
     led-tx ports
-    led-tx send --port /dev/ttyACM0 FILE [--cells panels] [--keying ook] [--rate 30]
+    led-tx send --port /dev/ttyACM0 FILE [--modulation nrz] [--cells panels] [--keying ook]
+                [--rate 30]
     led-tx pattern --port /dev/ttyACM0 {off,red,grid,chase} [--seconds 5]
     led-tx stats --port /dev/ttyACM0
 
 ``--port auto`` (the default) takes the only Arduino UNO or clone found by USB VID:PID.
+``send`` uses the NRZ modulation by default, the default of ``edge decode`` too
+(:data:`led_tx.modulations.DEFAULT_MODULATION`); ``--modulation pilot`` sends the pilot one.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from led_tx._link import LinkError
 from led_tx._ports import find_ports
 from led_tx._serial_link import SerialLink
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, Keying, Modulator
+from led_tx.modulation import CellLayout, Keying
+from led_tx.modulations import DEFAULT_MODULATION, Modulation, make_modulator
 from led_tx.power import DEFAULT_BUDGET_A
 from led_tx.protocol import BAUD_RATE
 
@@ -92,8 +96,10 @@ def _tx(args: argparse.Namespace) -> LedTransmitter:
 
 async def _send(args: argparse.Namespace) -> dict[str, object]:
     data = Path(args.file).read_bytes()
-    mod = Modulator(cell_layout=CellLayout(args.cells), keying=Keying(args.keying),
-                    symbol_rate_hz=args.rate, camera_fps=args.camera_fps)
+    modulation = Modulation(args.modulation)
+    mod = make_modulator(modulation, cell_layout=CellLayout(args.cells),
+                         keying=Keying(args.keying), symbol_rate_hz=args.rate,
+                         camera_fps=args.camera_fps)
     symbols: list[npt.NDArray[np.uint8]] = []
     for i in range(0, max(len(data), 1), CHUNK_BYTES):
         symbols += mod.encode(data[i:i + CHUNK_BYTES])
@@ -102,7 +108,8 @@ async def _send(args: argparse.Namespace) -> dict[str, object]:
             await tx.stream(symbols, rate_hz=args.rate)
         if not args.keep:
             await tx.off()
-        return {"file": args.file, "bytes": len(data), "symbols": len(symbols) * args.repeat,
+        return {"file": args.file, "modulation": modulation.value, "bytes": len(data),
+                "symbols": len(symbols) * args.repeat,
                 "seconds_at_rate": round(len(symbols) * args.repeat / args.rate, 2),
                 **tx.stats.as_dict()}
 
@@ -170,6 +177,10 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("send", help="stream a file as VLC symbols")
     p.add_argument("file")
+    p.add_argument("--modulation", choices=[m.value for m in Modulation],
+                   default=DEFAULT_MODULATION.value,
+                   help=f"nrz or pilot (default {DEFAULT_MODULATION.value}, as edge decode); "
+                   "the receiver must use the same")
     p.add_argument("--cells", choices=[c.value for c in CellLayout], default="panels")
     p.add_argument("--keying", choices=[k.value for k in Keying], default="ook")
     p.add_argument("--rate", type=float, default=30.0, help="symbols per second (default 30)")

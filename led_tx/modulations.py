@@ -7,7 +7,10 @@
   symbol; the receiver recovers the symbol timing from the transitions. About 90 % of the raw
   ceiling with 128-byte messages.
 
-Both ends must be configured with the same modulation (and keying).
+Both ends must be configured with the same modulation (and keying). :data:`DEFAULT_MODULATION`
+is the one every command line defaults to, transmitters (``led-tx send``, ``flight run
+--led-port``) and receivers (``edge decode``, ``edge simulate``) alike, so that a default sender
+and a default receiver agree.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from led_tx.nrz import NrzDemodulator, NrzModulator
 __all__ = [
     "AnyDemodulator",
     "AnyModulator",
+    "DEFAULT_MODULATION",
     "Modulation",
     "make_demodulator",
     "make_modulator",
@@ -39,6 +43,10 @@ class Modulation(enum.StrEnum):
     """Pilot cells, symbol counter and WHOLE line codes (:class:`led_tx.Modulator`)."""
     NRZ = "nrz"
     """Scrambled NRZ, timing from transitions (:class:`led_tx.nrz.NrzModulator`)."""
+
+
+DEFAULT_MODULATION = Modulation.NRZ
+"""The modulation of every command line's default (transmit and receive side)."""
 
 
 def make_modulator(

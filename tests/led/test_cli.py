@@ -17,6 +17,27 @@ def test_bad_arguments_exit_2_and_say_why(capsys: pytest.CaptureFixture[str]) ->
     assert "--rate 0.0 must be > 0" in capsys.readouterr().err
 
 
+def test_a_bad_modulation_is_refused_with_the_allowed_values(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["send", "/nonexistent/file", "--port", "/dev/null", "--modulation", "manchester"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--modulation: invalid choice: 'manchester'" in err
+    assert "'nrz'" in err and "'pilot'" in err
+
+
+def test_send_defaults_to_the_modulation_edge_decode_defaults_to() -> None:
+    from edge.cli import build_parser
+    from led_tx import DEFAULT_MODULATION
+    from led_tx.cli import _parser
+
+    send = _parser().parse_args(["send", "FILE"])
+    decode = build_parser().parse_args(["decode", "VIDEO"])
+    assert send.modulation == decode.modulation == DEFAULT_MODULATION.value == "nrz"
+
+
 def test_a_port_that_does_not_exist_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["stats", "--port", "/nonexistent/ttyACM9"]) == 1
     assert "cannot open serial port '/nonexistent/ttyACM9'" in capsys.readouterr().err

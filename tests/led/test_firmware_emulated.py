@@ -306,30 +306,78 @@ async def test_a_modulated_message_shown_frame_by_frame_decodes_back(uno: Simula
         assert got == [message], (keying, demod.stats)
 
 
-def test_led_tx_send_streams_a_file_that_decodes_back(uno: SimulatedUno, tmp_path: Path) -> None:
+def _led_tx_send(uno: SimulatedUno, src: Path, *options: str) -> dict[str, object]:
+    """``led-tx send SRC`` to the emulated UNO, as a user runs it; its JSON report."""
     import subprocess
     import sys
 
+    proc = subprocess.run(
+        [sys.executable, "-m", "led_tx.cli", "--json", "send", str(src), "--port", uno.port,
+         "--rate", "500", "--camera-fps", "1000", "--keep", *options],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report: dict[str, object] = json.loads(proc.stdout)
+    assert report["frames_acked"] == report["symbols"] and report["naks"] == 0
+    return report
+
+
+def _camera_samples(frames: list[LedFrame], per_symbol: int = 2, hold: int = 8) -> list[np.ndarray]:
+    """What a camera at ``per_symbol`` frames per LED frame sees of ``frames``, upright, then of
+    the last frame held (``--keep``) for ``hold`` more samples."""
+    from led_tx import PanelLayout
+
+    layout = PanelLayout()
+    grids = [layout.from_chain(f.rgb) for f in frames]
+    return [g for g in grids for _ in range(per_symbol)] + [grids[-1]] * hold
+
+
+def test_led_tx_send_pilot_streams_a_file_that_decodes_back(
+    uno: SimulatedUno, tmp_path: Path
+) -> None:
     from led_tx import Demodulator, Keying, PanelLayout
 
     payload = bytes(range(256)) + b"the end"  # two messages of the CLI's 256-byte chunks
     src = tmp_path / "data.bin"
     src.write_bytes(payload)
-    proc = subprocess.run(
-        [sys.executable, "-m", "led_tx.cli", "--json", "send", str(src), "--port", uno.port,
-         "--cells", "leds", "--keying", "colour", "--rate", "500", "--camera-fps", "1000",
-         "--keep"],
-        capture_output=True, text=True, timeout=120, check=False,
-    )
-    assert proc.returncode == 0, proc.stderr
-    report = json.loads(proc.stdout)
-    assert report["frames_acked"] == report["symbols"] and report["naks"] == 0
+    report = _led_tx_send(uno, src, "--modulation", "pilot", "--cells", "leds",
+                          "--keying", "colour")
+    assert report["modulation"] == "pilot"
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
     layout = PanelLayout()
     demod = Demodulator(layout, keying=Keying.COLOUR, samples_per_symbol=1)
     got = demod.feed([layout.from_chain(f.rgb) for f in frames])
     assert b"".join(got) == payload
+
+
+@pytest.mark.parametrize(("options", "keying"), [
+    ((), "ook"),  # every default: NRZ, PANELS, on-off
+    (("--cells", "leds", "--keying", "colour"), "colour"),
+])
+def test_led_tx_send_by_default_streams_nrz_that_decodes_back(
+    uno: SimulatedUno, tmp_path: Path, options: tuple[str, ...], keying: str
+) -> None:
+    from led_tx import DEFAULT_MODULATION, Demodulator, Keying, Modulation, NrzDemodulator
+
+    assert DEFAULT_MODULATION is Modulation.NRZ  # what edge decode expects by default
+    payload = bytes(range(256)) + b"the end"
+    src = tmp_path / "data.bin"
+    src.write_bytes(payload)
+    report = _led_tx_send(uno, src, *options)
+    assert report["modulation"] == "nrz"
+    resets = [e["cycle"] for e in uno.events() if e["event"] == "reset"]
+    # From the firmware's all-off boot frame on: the camera sees the dark panels first.
+    frames = [f for f in uno.frames() if f.start_cycle > resets[-1]]
+    _assert_clean(uno, frames)
+    samples = _camera_samples(frames)
+    demod = NrzDemodulator(keying=Keying(keying), samples_per_symbol=2)
+    got = demod.feed(samples)
+    assert b"".join(got) == payload, demod.stats
+    assert demod.stats.frames_lost == demod.stats.crc_failures == demod.stats.bad_headers == 0
+    # The pilot receiver reads nothing of it: sender and receiver must agree.
+    pilot = Demodulator(keying=Keying(keying), samples_per_symbol=1)
+    assert pilot.feed([s for s in samples[::2]]) == []
 
 
 def _wave(bits: list[int], t0h: int = 6, t1h: int = 13, period: int = 20,
