@@ -1,7 +1,10 @@
-"""The drone's LED panels while it flies: ``flight run --led-port P [--led-data FILE]``.
+"""The drone's LED panels while it flies: ``flight run --led-port P [--led-data FILE]
+[--led-modulation nrz|pilot]``.
 
 Streams data as VLC symbols through :class:`led_tx.LedTransmitter`: the bytes of a file, in
-messages, over and over, or (``telemetry``) the drone's own state once a second. Before each
+messages, over and over, or (``telemetry``) the drone's own state once a second, in the NRZ
+modulation by default (:data:`led_tx.modulations.DEFAULT_MODULATION`, what ``edge decode``
+expects by default) or the pilot one. Before each
 message the cell layout is chosen from the drone's distance to the camera and the camera's
 focal length (:func:`led_tx.modulation.choose_cell_layout`), so the receiver can resolve
 every cell; the layout is signalled in-band.
@@ -19,9 +22,13 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from flight._state import DroneState
 from flight.camera import Camera
+
+if TYPE_CHECKING:
+    from led_tx.modulation import CellLayout
 
 _log = logging.getLogger("flight.led")
 
@@ -31,6 +38,7 @@ MESSAGE_BYTES = 48  # one message: about 1.3 s of PANELS colour, 13 s of WHOLE o
 
 @dataclass
 class LedStats:
+    modulation: str = ""
     messages: int = 0
     symbols: int = 0
     layouts: dict[str, int] = field(default_factory=dict)
@@ -39,6 +47,7 @@ class LedStats:
 
     def as_dict(self) -> dict[str, object]:
         return {
+            "modulation": self.modulation,
             "messages": self.messages,
             "symbols": self.symbols,
             "layouts": dict(self.layouts),
@@ -75,14 +84,23 @@ class LedBeacon:
         camera: Camera,
         own_state: Callable[[], DroneState | None],
         *,
+        modulation: str | None = None,
         retry_s: float = 2.0,
     ) -> None:
+        """``modulation``: "nrz" or "pilot" (:class:`led_tx.Modulation`); None: the default.
+
+        Raises:
+            ValueError: an unknown ``modulation``.
+        """
+        from led_tx.modulations import DEFAULT_MODULATION, Modulation
+
+        self.modulation = Modulation(modulation or DEFAULT_MODULATION)
         self.port = port
         self.source = source
         self.camera = camera
         self.own_state = own_state
         self.retry_s = retry_s
-        self.stats = LedStats()
+        self.stats = LedStats(modulation=self.modulation.value)
 
     def _chunks(self) -> list[bytes]:
         assert isinstance(self.source, Path)
@@ -101,7 +119,7 @@ class LedBeacon:
         }
         return json.dumps(body, separators=(",", ":")).encode()[:MESSAGE_BYTES]
 
-    def _layout(self) -> object:
+    def _layout(self) -> CellLayout:
         from led_tx.modulation import CellLayout, choose_cell_layout
 
         state = self.own_state()
@@ -115,14 +133,14 @@ class LedBeacon:
 
     async def run(self) -> None:
         from led_tx import LedTransmitter
-        from led_tx.modulation import Modulator
+        from led_tx.modulations import make_modulator
 
         chunks = self._chunks() if isinstance(self.source, Path) else []
         index = 0
         while True:
             try:
                 async with LedTransmitter.open(self.port) as tx:
-                    modulator = Modulator()
+                    modulator = make_modulator(self.modulation)
                     while self.own_state() is None:
                         # No position yet, so no distance to choose the cells by: wait rather
                         # than start a slow whole-panel message the drone will outfly.
@@ -134,12 +152,12 @@ class LedBeacon:
                         else:
                             payload = self._telemetry()
                         layout = self._layout()
-                        modulator.cell_layout = layout  # type: ignore[assignment]
+                        modulator.cell_layout = layout
                         symbols = modulator.encode(payload)
                         await tx.stream(symbols, rate_hz=modulator.symbol_rate_hz)
                         self.stats.messages += 1
                         self.stats.symbols += len(symbols)
-                        name = getattr(layout, "value", str(layout))
+                        name = layout.value
                         self.stats.layouts[name] = self.stats.layouts.get(name, 0) + 1
                         if not chunks:
                             await asyncio.sleep(1.0)

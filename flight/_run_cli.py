@@ -25,8 +25,11 @@ from flight.scenario import (
     check_destination,
     load_scenario,
 )
+from led_tx.modulations import DEFAULT_MODULATION, Modulation
 
 DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
+#: The LED modulations, the default first.
+_MODULATIONS = sorted((m.value for m in Modulation), key=lambda v: v != DEFAULT_MODULATION)
 
 
 def _number(kind: str, allowed: str, lo: float, hi: float, *, integer: bool = False) -> Any:
@@ -83,6 +86,14 @@ def add_run_parser(sub: Any) -> None:
         metavar="FILE|telemetry",
         help="what the LEDs send: a file's bytes, over and over, or 'telemetry' (the drone's "
         "own state once a second; the default with --led-port)",
+    )
+    p.add_argument(
+        "--led-modulation",
+        choices=_MODULATIONS,
+        metavar="|".join(_MODULATIONS),
+        help=f"the LEDs' modulation (default {DEFAULT_MODULATION.value}, what edge decode "
+        "expects by default; pilot: the older one, decode it with edge decode --modulation "
+        "pilot); only with --led-port",
     )
     p.add_argument(
         "--system-id",
@@ -259,6 +270,10 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
             led_data = check_led_source(args.led_data)
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
+    if args.led_modulation is not None and args.led_port is None:
+        raise ScenarioError(
+            "--led-modulation needs --led-port (the LED controller's serial port)"
+        )
     config = RunnerConfig(
         drone_id=args.drone_id,
         destination=dest,
@@ -274,6 +289,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         log_path=args.log,
         led_port=args.led_port,
         led_data=led_data,
+        led_modulation=args.led_modulation,
     )
     try:
         config.validate()

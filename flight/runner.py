@@ -155,6 +155,8 @@ class RunnerConfig:
     """Serial port of the LED controller; None: no LEDs."""
     led_data: str | Path = "telemetry"
     """What the LEDs send: a file's bytes, or "telemetry" (the drone's own state)."""
+    led_modulation: str | None = None
+    """The LEDs' modulation, "nrz" or "pilot"; None: led_tx's default (NRZ, as ``edge decode``)."""
 
     def validate(self) -> RunnerConfig:
         if not (math.isfinite(self.rate_hz) and 2.0 < self.rate_hz <= 100.0):
@@ -177,6 +179,14 @@ class RunnerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {v!r}")
+        if self.led_modulation is not None:
+            from led_tx.modulations import Modulation
+
+            allowed = [m.value for m in Modulation]
+            if self.led_modulation not in allowed:
+                raise ValueError(
+                    f"LED modulation {self.led_modulation!r} is not one of {', '.join(allowed)}"
+                )
         return self
 
 
@@ -273,7 +283,7 @@ class MissionRunner:
             if self.config.led_port is not None:
                 self.led = LedBeacon(
                     self.config.led_port, self.config.led_data, self.config.camera,
-                    lambda: self._last_own,
+                    lambda: self._last_own, modulation=self.config.led_modulation,
                 )  # fmt: skip
                 self._led_task = asyncio.create_task(self.led.run(), name="led")
             mission = asyncio.create_task(self._mission(), name="mission")

@@ -29,6 +29,7 @@ from led_tx.protocol import (
     full_frame_payload,
     parse_reply,
 )
+from tests.led._camera import camera_samples
 
 REPLY_TIMEOUT = 5.0  # wall seconds; generous for shared CI cores
 
@@ -322,16 +323,6 @@ def _led_tx_send(uno: SimulatedUno, src: Path, *options: str) -> dict[str, objec
     return report
 
 
-def _camera_samples(frames: list[LedFrame], per_symbol: int = 2, hold: int = 8) -> list[np.ndarray]:
-    """What a camera at ``per_symbol`` frames per LED frame sees of ``frames``, upright, then of
-    the last frame held (``--keep``) for ``hold`` more samples."""
-    from led_tx import PanelLayout
-
-    layout = PanelLayout()
-    grids = [layout.from_chain(f.rgb) for f in frames]
-    return [g for g in grids for _ in range(per_symbol)] + [grids[-1]] * hold
-
-
 def test_led_tx_send_pilot_streams_a_file_that_decodes_back(
     uno: SimulatedUno, tmp_path: Path
 ) -> None:
@@ -370,7 +361,7 @@ def test_led_tx_send_by_default_streams_nrz_that_decodes_back(
     # From the firmware's all-off boot frame on: the camera sees the dark panels first.
     frames = [f for f in uno.frames() if f.start_cycle > resets[-1]]
     _assert_clean(uno, frames)
-    samples = _camera_samples(frames)
+    samples = camera_samples(frames, hold=8)
     demod = NrzDemodulator(keying=Keying(keying), samples_per_symbol=2)
     got = demod.feed(samples)
     assert b"".join(got) == payload, demod.stats

@@ -2,7 +2,8 @@
 
 The real runner flies the built-in vehicle through real MAVSDK and Mosquitto while the real
 firmware runs in simavr behind a pty; the LED frames the emulated UNO clocked out decode back
-to the file's bytes, and a controller that is not there never stops the flight.
+to the file's bytes, in the default modulation (NRZ, what ``edge decode`` expects by default)
+and with ``--led-modulation pilot``, and a controller that is not there never stops the flight.
 """
 
 from __future__ import annotations
@@ -13,9 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from led_tx import Demodulator, Keying, PanelLayout
+from led_tx import Demodulator, Keying, NrzDemodulator, PanelLayout
 from led_tx._simavr import SimulatedUno
 from tests.flight_sitl._harness import Field, distance
+from tests.led._camera import camera_samples
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
@@ -24,8 +26,9 @@ START = (0.0, 5.0, 2.0)
 DEST = (2.0, 5.0, 3.0)
 
 
+@pytest.mark.parametrize("modulation", [None, "pilot"], ids=["default-nrz", "pilot"])
 async def test_a_flying_drone_streams_a_file_that_decodes_back(
-    uno: SimulatedUno, mosquitto: MosquittoBroker, tmp_path: Path
+    uno: SimulatedUno, mosquitto: MosquittoBroker, tmp_path: Path, modulation: str | None
 ) -> None:
     payload = b"status report from drone 1: all systems nominal. " * 2  # 100 bytes: 3 messages
     data = tmp_path / "report.txt"
@@ -34,16 +37,27 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
     layout = PanelLayout()
 
     def decoded() -> tuple[list[bytes], object]:
+        # A camera at two samples per symbol (the NRZ receiver needs them), or one for pilot;
+        # the panels show all-off from the firmware's boot frame until the first message.
+        if modulation is None:
+            nrz = NrzDemodulator(layout, keying=Keying.OOK, samples_per_symbol=2)
+            return nrz.feed(camera_samples(uno.frames(), per_symbol=2)), nrz.stats
         demod = Demodulator(layout, keying=Keying.OOK, samples_per_symbol=1)
-        return demod.feed([layout.from_chain(f.rgb) for f in uno.frames()]), demod.stats
+        return demod.feed(camera_samples(uno.frames(), per_symbol=1)), demod.stats
 
+    options = ["--led-port", uno.port, "--led-data", str(data)]
+    if modulation is not None:
+        options += ["--led-modulation", modulation]
     async with Field(mosquitto, tmp_path, [START], backend="builtin") as field:
-        # Holds until stopped: the test stops it once the panels have shown the whole file
-        # (on a loaded machine the emulated UNO runs slower than a real one).
-        runner = await field.start_runner(1, DEST, "--led-port", uno.port, "--led-data", str(data))
+        # Holds until stopped: the test stops it once it has arrived and the panels have shown
+        # the whole file (on a loaded machine the emulated UNO runs slower than a real one;
+        # NRZ shows the file before the drone arrives, the pilot modulation after).
+        runner = await field.start_runner(1, DEST, *options)
         deadline = asyncio.get_running_loop().time() + 150
         got, stats = decoded()
-        while got[:3] != chunks and asyncio.get_running_loop().time() < deadline:
+        while (
+            got[:3] != chunks or "arrived at" not in runner.output()
+        ) and asyncio.get_running_loop().time() < deadline:
             assert runner.process.returncode is None, runner.output()
             await asyncio.sleep(1.0)
             got, stats = decoded()
@@ -54,6 +68,7 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
     assert got[:3] == chunks, stats
     led = runner.summary()["led"]
     assert led["errors"] == 0 and led["messages"] >= 3, led
+    assert led["modulation"] == (modulation or "nrz"), led
     frames = uno.frames()
     assert frames and not uno.lost_bytes()
     assert all(not f.violations for f in frames)

@@ -109,3 +109,38 @@ def test_cli_exit_code_2_and_message_for_a_refused_destination(
     assert cli.main(["run", "--drone-id", "1", "--dest", "0,-5,4"]) == 2
     err = capsys.readouterr().err
     assert "refused" in err and "behind the camera" in err and "-5" in err
+
+
+def test_the_led_modulation_defaults_to_what_edge_decode_expects() -> None:
+    from edge.cli import build_parser
+    from flight._led import LedBeacon
+
+    config = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P"))[0]
+    assert config.led_modulation is None  # led_tx's default
+    beacon = LedBeacon("P", "telemetry", config.camera, lambda: None)
+    decode = build_parser().parse_args(["decode", "VIDEO"])
+    assert beacon.modulation.value == decode.modulation == "nrz"
+    assert beacon.stats.as_dict()["modulation"] == "nrz"
+    pilot = build_runner_config(
+        args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P", "--led-modulation", "pilot")
+    )[0]
+    assert pilot.led_modulation == "pilot"
+    assert LedBeacon("P", "telemetry", config.camera, lambda: None, modulation="pilot").modulation \
+        == "pilot"
+
+
+def test_the_led_modulation_is_refused_without_led_port_or_when_unknown(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(ScenarioError, match="--led-modulation needs --led-port"):
+        build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--led-modulation", "nrz"))
+    assert cli.main(["run", "--drone-id", "1", "--dest", "3,5,4", "--led-modulation", "nrz"]) == 2
+    assert "--led-modulation needs --led-port" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P", "--led-modulation", "ppm")
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'ppm'" in err and "'nrz'" in err and "'pilot'" in err
+    base = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P"))[0]
+    with pytest.raises(ValueError, match="LED modulation 'ppm' is not one of (nrz, pilot|pilot, nrz)$"):
+        RunnerConfig(**{**base.__dict__, "led_modulation": "ppm"}).validate()
