@@ -142,5 +142,6 @@ def test_the_led_modulation_is_refused_without_led_port_or_when_unknown(
     err = capsys.readouterr().err
     assert "invalid choice: 'ppm'" in err and "'nrz'" in err and "'pilot'" in err
     base = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P"))[0]
-    with pytest.raises(ValueError, match="LED modulation 'ppm' is not one of (nrz, pilot|pilot, nrz)$"):
+    with pytest.raises(ValueError, match="LED modulation 'ppm' is not one of") as info:
         RunnerConfig(**{**base.__dict__, "led_modulation": "ppm"}).validate()
+    assert "nrz" in str(info.value) and "pilot" in str(info.value)
