@@ -28,7 +28,7 @@ from edge._video import VideoError, VideoSource
 from flight.camera import Camera
 from flight.scenario import Scenario, ScenarioError, load_scenario
 from flight.sim import POLICIES, Policy
-from led_tx import DEFAULT_MODULATION, Keying, Modulation
+from led_tx import DEFAULT_KEYING, DEFAULT_MODULATION, Keying, Modulation
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -63,7 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("decode", help="decode the drones' LED panels in a video file")
     d.add_argument("video", type=Path)
-    d.add_argument("--keying", choices=[k.value for k in Keying], default=Keying.COLOUR.value)
+    d.add_argument(
+        "--keying",
+        choices=[k.value for k in Keying],
+        default=DEFAULT_KEYING.value,
+        help=f"the panels' keying (default {DEFAULT_KEYING.value}, what led-tx send and "
+        "flight run --led-port send)",
+    )
     d.add_argument(
         "--modulation",
         choices=[m.value for m in Modulation],

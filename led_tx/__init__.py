@@ -26,6 +26,7 @@ from led_tx.modulation import (
     find_orientation,
 )
 from led_tx.modulations import (
+    DEFAULT_KEYING,
     DEFAULT_MODULATION,
     Modulation,
     make_demodulator,
@@ -47,6 +48,7 @@ from led_tx.protocol import (
 __all__ = [
     "BAUD_RATE",
     "DEFAULT_BUDGET_A",
+    "DEFAULT_KEYING",
     "DEFAULT_MODULATION",
     "KNOWN_BOARDS",
     "MIN_CELL_PX",

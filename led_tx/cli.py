@@ -30,7 +30,7 @@ from led_tx._ports import find_ports
 from led_tx._serial_link import SerialLink
 from led_tx.layout import PanelLayout
 from led_tx.modulation import CellLayout, Keying
-from led_tx.modulations import DEFAULT_MODULATION, Modulation, make_modulator
+from led_tx.modulations import DEFAULT_KEYING, DEFAULT_MODULATION, Modulation, make_modulator
 from led_tx.power import DEFAULT_BUDGET_A
 from led_tx.protocol import BAUD_RATE
 
@@ -182,7 +182,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"nrz or pilot (default {DEFAULT_MODULATION.value}, as edge decode); "
                    "the receiver must use the same")
     p.add_argument("--cells", choices=[c.value for c in CellLayout], default="panels")
-    p.add_argument("--keying", choices=[k.value for k in Keying], default="ook")
+    p.add_argument("--keying", choices=[k.value for k in Keying], default=DEFAULT_KEYING.value)
     p.add_argument("--rate", type=float, default=30.0, help="symbols per second (default 30)")
     p.add_argument("--camera-fps", type=float, default=60.0,
                    help="frame rate of the receiving camera (default 60; >= 2 x --rate)")

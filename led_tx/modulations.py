@@ -25,6 +25,7 @@ from led_tx.nrz import NrzDemodulator, NrzModulator
 __all__ = [
     "AnyDemodulator",
     "AnyModulator",
+    "DEFAULT_KEYING",
     "DEFAULT_MODULATION",
     "Modulation",
     "make_demodulator",
@@ -46,6 +47,8 @@ class Modulation(enum.StrEnum):
 
 
 DEFAULT_MODULATION = Modulation.NRZ
+#: The keying both ends use unless told otherwise: on-off, in the configured colour (issue 4).
+DEFAULT_KEYING = Keying.OOK
 """The modulation of every command line's default (transmit and receive side)."""
 
 
