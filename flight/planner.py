@@ -56,6 +56,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from itertools import chain
 from types import ModuleType
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -103,9 +104,11 @@ class Reason:
         return f"{self.rule.value}{who}{': ' + self.detail if self.detail else ''}"
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
-    """The planner's answer: a velocity in the camera frame (m/s), a mode and why."""
+class Command(NamedTuple):
+    """The planner's answer: a velocity in the camera frame (m/s), a mode and why.
+
+    Immutable; a named tuple rather than a frozen dataclass because the simulator makes one
+    per drone per step and a tuple is made in a fraction of the time."""
 
     velocity: Vec3
     mode: Mode
@@ -238,9 +241,14 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
             [(*s.position, *s.velocity, *s.destination) for s in states], dtype=np.float64
         )
     table = flat.reshape(n, 9)
-    ids = np.fromiter((s.drone_id for s in states), dtype=np.int64, count=n)
-    code = np.fromiter((_MODE_INDEX[s.mode] for s in states), dtype=np.int64, count=n)
-    offline = ~np.fromiter((bool(s.online) for s in states), dtype=bool, count=n)
+    tags = np.fromiter(
+        chain.from_iterable((s.drone_id, _MODE_INDEX[s.mode], bool(s.online)) for s in states),
+        dtype=np.int64,
+        count=3 * n,
+    ).reshape(n, 3)
+    ids = tags[:, 0].copy()
+    code = tags[:, 1]
+    offline = tags[:, 2] == 0
     pos = table[:, 0:3]
     dest = table[:, 6:9]
     stationary = _STATIONARY_BY_INDEX[code] | offline
@@ -429,7 +437,10 @@ def _plan_rows(
     rho_peer = np.concatenate([rho_move, np.repeat(rho_stop[:, None], k_half, 1)], axis=1)
     w_all = w_peer[:, 0]  # the first sample is now
     # (The stopped hypothesis adds no displacement and repeats the radius now.)
-    peer_reach = np.sqrt(((w_move - w_all[:, None, :]) ** 2).sum(-1)).max(1) + rho_move.max(1)
+    # (sqrt of the largest square: sqrt is monotonic and correctly rounded, the same bits.)
+    d_u = w_move[..., 0] - w_all[:, None, 0]
+    d_v = w_move[..., 1] - w_all[:, None, 1]
+    peer_reach = np.sqrt((d_u * d_u + d_v * d_v).max(1)) + rho_move.max(1)
     own = swarm.pos[rows]
     own_ids = swarm.ids[rows]
     travel = params.speed_mps * params.horizon_s
@@ -480,11 +491,13 @@ def _plan_rows(
     rule = np.full(n_rows, -1, dtype=np.int64)  # index into _RULES
     opp_pair = np.full(n_rows, -1, dtype=np.int64)
     vel = np.zeros((n_rows, 3))
-    detail = [""] * n_rows
-    wait_started = np.array(
-        [np.nan if m.wait_started is None else m.wait_started for m in memories]
-    )
-    forced_mem = np.array([m.forced_detour for m in memories], dtype=bool)
+    detail: dict[int, str] = {}  # row -> detail of its reason (few rows have one)
+    remembered = np.array(
+        [(np.nan if m.wait_started is None else m.wait_started, m.forced_detour) for m in memories],
+        dtype=np.float64,
+    ).reshape(n_rows, 2)
+    wait_started = remembered[:, 0]
+    forced_mem = remembered[:, 1] != 0.0
     ws_eff = np.where(np.isnan(wait_started), now, wait_started)
     # New memory: 0 reset, 1 keep with wait_started set, 2 keep (wait cleared), 3 detour.
     mem_kind = np.zeros(n_rows, dtype=np.int64)
@@ -658,13 +671,14 @@ def _plan_rows(
     opp_id = np.where(opp_override >= 0, opp_override, opp_id)
     vels, modes_l, rules_l = vel.tolist(), mode.tolist(), rule.tolist()
     # Most drones cruise with a plain reason and a fresh memory: built in one pass.
+    make = tuple.__new__  # Command's own constructor, without its Python-level wrapper
     results: list[tuple[Command, PlannerMemory]] = [
-        (Command((v[0], v[1], v[2]), _MODES[m_k], _PLAIN_BY_INDEX[r_k]), _FRESH)
+        (make(Command, ((v[0], v[1], v[2]), _MODES[m_k], _PLAIN_BY_INDEX[r_k])), _FRESH)
         for v, m_k, r_k in zip(vels, modes_l, rules_l, strict=True)
     ]
     special = (opp_id >= 0) | (mem_kind != 0)
-    if any(detail):
-        special |= np.array([bool(d) for d in detail])
+    if detail:
+        special[list(detail)] = True
     opp_l, kind_l, forced_l, side_l = (
         opp_id.tolist(), mem_kind.tolist(), forced_out.tolist(), side_out.tolist()
     )
@@ -674,8 +688,8 @@ def _plan_rows(
         r = _RULES[rules_l[k]]
         reason = (
             _PLAIN_REASONS[r]
-            if opponent is None and not detail[k]
-            else Reason(r, opponent, detail[k])
+            if opponent is None and k not in detail
+            else Reason(r, opponent, detail.get(k, ""))
         )
         v = vels[k]
         command = Command((v[0], v[1], v[2]), _MODES[modes_l[k]], reason)
