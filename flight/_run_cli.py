@@ -307,7 +307,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise ValueError(
                 f"--system-id must be a MAVLink system id in [1, 255], got {system_id}"
             )
-        vehicle = MavsdkVehicle(url, system_id=system_id)
+        vehicle = MavsdkVehicle(url, system_id=system_id, telemetry_rate_hz=config.rate_hz)
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2

@@ -295,10 +295,15 @@ class VehicleLink(abc.ABC):
         TimeoutError after ``timeout_s``. E.g. ``await link.wait_until(lambda: not link.armed, 5)``
         """
         async with asyncio.timeout(timeout_s):
-            while not predicate():
+            while True:
+                # Registered before the check: a backend that stores samples from another
+                # thread wakes waiters only if it sees one, so a sample landing between the
+                # check and the wait must find this one already there.
                 ev = asyncio.Event()
                 self._waiters.add(ev)
                 try:
+                    if predicate():
+                        return
                     await ev.wait()
                 finally:
                     self._waiters.discard(ev)

@@ -37,10 +37,20 @@ _TAKEOFF_MARGIN_M = 0.3
 
 
 class MavsdkVehicle(VehicleLink):
-    """A vehicle reached through MAVSDK at ``url`` (e.g. ``udpin://0.0.0.0:14540``)."""
+    """A vehicle reached through MAVSDK at ``url`` (e.g. ``udpin://0.0.0.0:14540``).
 
-    def __init__(self, url: str, *, system_id: int | None = None) -> None:
+    ``telemetry_rate_hz``: ask the vehicle, once connected, for the position streams at this
+    rate (the runner's control rate); None leaves the vehicle's own rates.
+    """
+
+    def __init__(
+        self, url: str, *, system_id: int | None = None, telemetry_rate_hz: float | None = None
+    ) -> None:
         super().__init__()
+        if telemetry_rate_hz is not None and not (
+            math.isfinite(telemetry_rate_hz) and 0 < telemetry_rate_hz <= 1000
+        ):
+            raise ValueError(f"telemetry rate {telemetry_rate_hz!r} Hz is not in (0, 1000] Hz")
         if not isinstance(url, str) or not _URL.match(url):
             raise ValueError(
                 f"connection URL {url!r} is not a MAVSDK URL such as udpin://0.0.0.0:14540,"
@@ -52,7 +62,12 @@ class MavsdkVehicle(VehicleLink):
         self._telemetry: Any = None
         self._action: Any = None
         self._offboard: Any = None
+        self.telemetry_rate_hz = telemetry_rate_hz
+        self.telemetry_rates_hz: dict[str, float] = {}
+        """The stream rates the vehicle accepted: ``position``, ``local``."""
         self._tasks: list[asyncio.Task[None]] = []
+        self._native_subscriptions = 0
+        self._native_offboard: Any = None
         self._system: Any = None
         self._yaw_deg = 0.0
         self._closed = False
@@ -105,7 +120,14 @@ class MavsdkVehicle(VehicleLink):
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
+        # Setpoints go straight to the native plugin: MAVSDK's set_velocity_ned and
+        # set_position_ned only store the setpoint and send one datagram, never wait for the
+        # vehicle, so the round trip through the executor (a thread hand-off each way, every
+        # tick) that mavsdk.asyncio makes of them buys nothing.
+        self._native_offboard = getattr(self._offboard, "_plugin", None)
         self._start_streams()
+        if self.telemetry_rate_hz is not None:
+            await self._request_rates(self.telemetry_rate_hz)
 
     async def _find_system(self, want: int, timeout_s: float) -> tuple[Any, list[int]]:
         seen: set[int] = set()
@@ -123,8 +145,48 @@ class MavsdkVehicle(VehicleLink):
         except TimeoutError:
             return None, sorted(seen)
 
-    def _start_streams(self) -> None:
+    async def _request_rates(self, rate_hz: float) -> None:
+        """Ask the vehicle for the position streams at ``rate_hz`` and no faster.
+
+        PX4's onboard link sends GLOBAL_POSITION_INT at 50 Hz and LOCAL_POSITION_NED at 30 Hz
+        by default; every sample costs the runner a trip through MAVSDK's callback thread,
+        while the control loop reads one per tick. MAVSDK turns each request into
+        MAV_CMD_SET_MESSAGE_INTERVAL (``set_rate_position`` also sets the velocity and heading,
+        which come from the same message). A vehicle that refuses keeps its own rates: the
+        runner still flies, only at a higher cost, so a refusal is logged and not raised.
+        """
+        from mavsdk.asyncio.plugins.telemetry import TelemetryError
+
         tel = self._telemetry
+        for what, request in (
+            ("position (GLOBAL_POSITION_INT)", tel.set_rate_position),
+            ("local position (LOCAL_POSITION_NED)", tel.set_rate_position_velocity_ned),
+        ):
+            try:
+                await request(rate_hz)
+            except TelemetryError as exc:
+                log.warning(
+                    "vehicle %s did not take the %s rate of %g Hz (%s); it keeps its own",
+                    self.system_id, what, rate_hz, exc,
+                )  # fmt: skip
+            else:
+                self.telemetry_rates_hz[what.split(" ")[0]] = rate_hz
+
+    def _start_streams(self) -> None:
+        """Follow the telemetry, the latest value of each stream kept in an attribute.
+
+        The position streams (position, velocity, local position, heading: 20 to 50 samples a
+        second each) are stored by MAVSDK's callback thread itself: the control loop reads
+        the latest value once per tick, so waking the event loop for every sample (what
+        ``mavsdk.asyncio``'s ``subscribe_*`` generators do) would cost a loop iteration, a
+        queue and a task switch per sample for nothing. The loop is woken only while a
+        ``wait_until`` waits. The other streams (arming, modes, health, home, status text: a
+        few a second) change what the runner decides, so they are handed to the event loop.
+        """
+        loop = asyncio.get_running_loop()
+        native = getattr(self._telemetry, "_plugin", None)
+        if native is None:  # a binding without the native plugin underneath: all async
+            log.debug("mavsdk.asyncio has no native telemetry plugin; following streams async")
 
         def fix(p: Any) -> None:
             if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg):
@@ -166,23 +228,74 @@ class MavsdkVehicle(VehicleLink):
 
             return apply
 
-        streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-            ("position", tel.subscribe_position, fix),
-            ("home", tel.subscribe_home, home),
-            ("velocity", tel.subscribe_velocity_ned, vel),
-            ("position_ned", tel.subscribe_position_velocity_ned, pos_ned),
-            ("armed", tel.subscribe_armed, setter("armed", bool)),
-            ("in_air", tel.subscribe_in_air, setter("in_air", bool)),
-            ("landed_state", tel.subscribe_landed_state, setter("landed_state", _name)),
-            ("flight_mode", tel.subscribe_flight_mode, lambda m: self._note_flight_mode(_name(m))),
-            ("health", tel.subscribe_health, health),
-            ("heading", tel.subscribe_heading, heading),
-            ("status_text", tel.subscribe_status_text, status),
+        # (stream, stored by the callback thread?, what to do with a sample)
+        streams: list[tuple[str, bool, Callable[[Any], None]]] = [
+            ("position", True, fix),
+            ("velocity_ned", True, vel),
+            ("position_velocity_ned", True, pos_ned),
+            ("heading", True, heading),
+            ("home", False, home),
+            ("armed", False, setter("armed", bool)),
+            ("in_air", False, setter("in_air", bool)),
+            ("landed_state", False, setter("landed_state", _name)),
+            ("flight_mode", False, lambda m: self._note_flight_mode(_name(m))),
+            ("health", False, health),
+            ("status_text", False, status),
         ]
-        for name, subscribe, apply in streams:
-            self._tasks.append(
-                asyncio.create_task(self._follow(name, subscribe, apply), name=f"telemetry-{name}")
+        for name, stored, apply in streams:
+            if native is None:
+                subscribe = getattr(self._telemetry, f"subscribe_{name}")
+                self._tasks.append(
+                    asyncio.create_task(
+                        self._follow(name, subscribe, apply), name=f"telemetry-{name}"
+                    )
+                )
+                continue
+            callback = (
+                self._stored_callback(loop, name, apply)
+                if stored
+                else self._posted_callback(loop, name, apply)
             )
+            getattr(native, f"subscribe_{name}")(callback)
+            self._native_subscriptions += 1
+
+    def _stored_callback(
+        self, loop: asyncio.AbstractEventLoop, name: str, apply: Callable[[Any], None]
+    ) -> Callable[[Any, Any], None]:
+        """A callback run by MAVSDK's thread that stores the sample (an attribute assignment,
+        atomic under the GIL) and wakes the loop only if someone waits for telemetry."""
+
+        def callback(value: Any, _user_data: Any) -> None:
+            try:
+                apply(value)
+            except Exception:  # one odd sample must not end the stream
+                log.exception("telemetry %s: cannot use %r", name, value)
+                return
+            if self._waiters:
+                with contextlib.suppress(RuntimeError):  # the loop is closing
+                    loop.call_soon_threadsafe(self._notify)
+
+        return callback
+
+    def _posted_callback(
+        self, loop: asyncio.AbstractEventLoop, name: str, apply: Callable[[Any], None]
+    ) -> Callable[[Any, Any], None]:
+        """A callback run by MAVSDK's thread that hands the sample to the event loop."""
+
+        def on_loop(value: Any) -> None:
+            if self._closed:
+                return
+            try:
+                apply(value)
+            except Exception:  # one odd sample must not end the stream
+                log.exception("telemetry %s: cannot use %r", name, value)
+            self._notify()
+
+        def callback(value: Any, _user_data: Any) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                loop.call_soon_threadsafe(on_loop, value)
+
+        return callback
 
     async def _follow(
         self,
@@ -224,7 +337,7 @@ class MavsdkVehicle(VehicleLink):
         # handle is released (by the garbage collector, on this thread) while another thread
         # runs Mavsdk.destroy. Closing blocks the loop once, for a few milliseconds.
         plugins = [p for p in (self._offboard, self._action, self._telemetry) if p is not None]
-        self._offboard = self._action = self._telemetry = None
+        self._offboard = self._action = self._telemetry = self._native_offboard = None
         for plugin in plugins:
             plugin.destroy()
         if self._system is not None:
@@ -326,8 +439,12 @@ class MavsdkVehicle(VehicleLink):
         check_finite("velocity setpoint", north, east, down, yaw_deg)
         if yaw_deg is not None:
             self._yaw_deg = yaw_deg
+        setpoint = VelocityNedYaw(north, east, down, self._yaw_deg)
         try:
-            await self._offboard.set_velocity_ned(VelocityNedYaw(north, east, down, self._yaw_deg))
+            if self._native_offboard is not None:
+                self._native_offboard.set_velocity_ned(setpoint)
+            else:
+                await self._offboard.set_velocity_ned(setpoint)
         except OffboardError as exc:
             raise VehicleError(f"cannot send the velocity setpoint: {exc}") from exc
 
@@ -341,8 +458,12 @@ class MavsdkVehicle(VehicleLink):
         check_finite("position setpoint", north, east, down, yaw_deg)
         if yaw_deg is not None:
             self._yaw_deg = yaw_deg
+        setpoint = PositionNedYaw(north, east, down, self._yaw_deg)
         try:
-            await self._offboard.set_position_ned(PositionNedYaw(north, east, down, self._yaw_deg))
+            if self._native_offboard is not None:
+                self._native_offboard.set_position_ned(setpoint)
+            else:
+                await self._offboard.set_position_ned(setpoint)
         except OffboardError as exc:
             raise VehicleError(f"cannot send the position setpoint: {exc}") from exc
 

@@ -138,3 +138,56 @@ async def started_swarm(specs: list[InstanceSpec], **kwargs: Any) -> SimSwarm:
     swarm = SimSwarm(specs, **kwargs)
     await swarm.start()
     return swarm
+
+
+class CountingRelay(asyncio.DatagramProtocol):
+    """A UDP relay between a MAVLink client and a simulated vehicle that counts, by type and
+    arrival time, every message the vehicle sends through it.
+
+    It listens where the vehicle sends (the vehicle's remote port); the client connects to
+    :attr:`client_url` and everything it sends goes on to the vehicle's own port.
+    """
+
+    def __init__(self, vehicle_addr: tuple[str, int], client_port: int) -> None:
+        self.vehicle_addr = vehicle_addr
+        self.client_addr = ("127.0.0.1", client_port)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.arrivals: dict[str, list[float]] = {}
+        self.transport: asyncio.DatagramTransport | None = None
+
+    @classmethod
+    async def open(cls, spec: InstanceSpec) -> CountingRelay:
+        (client_port,) = free_udp_ports(1)
+        loop = asyncio.get_running_loop()
+        _, relay = await loop.create_datagram_endpoint(
+            lambda: cls(("127.0.0.1", spec.local_port), client_port),
+            local_addr=("127.0.0.1", spec.remote_port),
+        )
+        return relay
+
+    @property
+    def client_url(self) -> str:
+        return f"udpin://127.0.0.1:{self.client_addr[1]}"
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        assert self.transport is not None
+        if addr == self.client_addr:
+            self.transport.sendto(data, self.vehicle_addr)
+            return
+        now = time.monotonic()
+        for msg in self.parser.parse_buffer(data) or []:
+            self.arrivals.setdefault(msg.get_type(), []).append(now)
+        self.transport.sendto(data, self.client_addr)
+
+    def rate_hz(self, kind: str, since: float) -> float:
+        """Messages of ``kind`` per second from ``since`` (monotonic) until now."""
+        times = [t for t in self.arrivals.get(kind, []) if t >= since]
+        return len(times) / (time.monotonic() - since)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

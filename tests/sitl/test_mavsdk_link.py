@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 
 import pytest
@@ -21,6 +22,7 @@ from flight.vehicle import (
 )
 from sitl import NoiseSpec, SimSwarm, build_specs, client_url
 from tests.sitl._helpers import (
+    CountingRelay,
     free_port_block,
     free_udp_ports,
     specs_on_free_ports,
@@ -194,6 +196,37 @@ async def test_land_and_disarm(flight: Factory) -> None:
     assert not truth.armed
     assert truth.alt_amsl_m == pytest.approx(swarm.vehicles[0].spec.start.alt_amsl_m, abs=0.3)
     assert truth.landed_state == "ON_GROUND"
+
+
+@pytest.mark.parametrize("rate_hz", [None, 10.0])
+async def test_link_asks_the_position_streams_at_its_telemetry_rate(rate_hz: float | None) -> None:
+    # The simulator, like PX4, sends GLOBAL_POSITION_INT and LOCAL_POSITION_NED at rates of
+    # its own (25 Hz; PX4's onboard link 50 and 30 Hz); a runner needs them at its control
+    # rate only, and asks for that (MAV_CMD_SET_MESSAGE_INTERVAL) when it connects.
+    (spec,) = specs_on_free_ports(1)
+    swarm = await started_swarm([spec], speed=1.0, ready_delay_s=0.5)  # wall time = sim time
+    relay = await CountingRelay.open(spec)
+    link = MavsdkVehicle(relay.client_url, system_id=spec.sys_id, telemetry_rate_hz=rate_hz)
+    try:
+        await link.connect(timeout_s=10.0)
+        await link.wait_ready(timeout_s=10.0)
+        await asyncio.sleep(0.5)
+        since = time.monotonic()
+        await asyncio.sleep(3.0)
+        fix_age = time.monotonic() - link.position.stamp if link.position else math.inf
+        expected = 25.0 if rate_hz is None else rate_hz
+        for kind in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"):
+            assert relay.rate_hz(kind, since) == pytest.approx(expected, rel=0.2), kind
+        assert link.telemetry_rates_hz == (
+            {} if rate_hz is None else {"position": rate_hz, "local": rate_hz}
+        )
+        # The samples still reach the link (stored by MAVSDK's thread, no loop wake-up).
+        assert fix_age < 3.0 / expected
+        assert link.position_ned is not None and link.velocity_ned is not None
+    finally:
+        await link.close()
+        relay.close()
+        await swarm.stop()
 
 
 async def test_two_vehicles_two_links_do_not_collide(flight: Factory) -> None:
