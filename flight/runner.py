@@ -190,24 +190,53 @@ class _Phase(enum.Enum):
 
 
 class JsonLinesLog:
-    """A JSON-lines file written by a thread, so that the control loop never waits for a disk."""
+    """A JSON-lines file written by a thread, so that the control loop never waits for a disk.
 
-    def __init__(self, path: Path) -> None:
+    Records are serialised at once but handed to the writer thread in batches: when the
+    oldest unhanded line is ``batch_s`` old (checked at each write), at :meth:`flush` (the
+    runner flushes at every change of phase, so that a reader following the file sees a new
+    phase at once) and at :meth:`close`. The thread writes and flushes each batch with one
+    system call, so what was handed over is on disk even if the process is then killed;
+    a SIGKILL loses at most the last ``batch_s`` of records. Handing over every line instead
+    woke the thread (and moved the GIL) 20 times a second for a few hundred bytes.
+    """
+
+    def __init__(
+        self, path: Path, *, batch_s: float = 0.25, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._file: TextIO = path.open("w", encoding="utf-8")
         self._queue: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+        self._pending: list[str] = []
+        self._batch_s = batch_s
+        self._clock = clock
+        self._oldest = 0.0
         self._thread = threading.Thread(target=self._drain, name="runner-log", daemon=True)
         self._thread.start()
 
     def write(self, record: dict[str, Any]) -> None:
-        self._queue.put(json.dumps(record, separators=(",", ":")))
+        now = self._clock()
+        if not self._pending:
+            self._oldest = now
+        self._pending.append(json.dumps(record, separators=(",", ":")))
+        if now - self._oldest >= self._batch_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand every line written so far to the writer thread."""
+        if self._pending:
+            self._pending.append("")  # the last line's newline
+            self._queue.put("\n".join(self._pending))
+            self._pending = []
 
     def _drain(self) -> None:
-        while (line := self._queue.get()) is not None:
-            self._file.write(line + "\n")
+        while (chunk := self._queue.get()) is not None:
+            self._file.write(chunk)
+            self._file.flush()
         self._file.close()
 
     async def close(self) -> None:
+        self.flush()
         self._queue.put(None)
         await asyncio.get_running_loop().run_in_executor(None, self._thread.join, 5.0)
 
@@ -252,6 +281,7 @@ class MissionRunner:
         self._fatal_event = asyncio.Event()
         self._waiting_fresh = False
         self._log: JsonLinesLog | None = None
+        self._logged_phase: _Phase | None = None
         self._tick_task: asyncio.Task[None] | None = None
         self._last_own: DroneState | None = None
         self.led: LedBeacon | None = None
@@ -580,6 +610,9 @@ class MissionRunner:
             self._mode = Mode.LANDING
         if self._log is not None:
             self._write_log(now, phase, own, peers, cmd, sent, published_at)
+            if phase != self._logged_phase:
+                self._log.flush()  # a reader following the log sees a new phase at once
+                self._logged_phase = phase
 
     def _decide(self, own: DroneState | None, peers: list[Peer], now: float) -> Command:
         if own is None:
