@@ -313,12 +313,19 @@ def _refuse_constant(name: str) -> float:
 
 
 def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    obj: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in obj:
-            raise WireError(DropReason.MALFORMED, f"key {key!r} appears twice")
-        obj[key] = value
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise WireError(DropReason.MALFORMED, f"key {key!r} appears twice")
+            seen.add(key)
     return obj
+
+
+# One decoder for every payload: json.loads with these options would build a new one (and its
+# scanner) for each of the 160 messages a second an 8-drone swarm brings.
+_DECODER: Final = json.JSONDecoder(parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
 
 
 def _check_keys(obj: dict[str, Any], expected: frozenset[str], kind: str) -> None:
@@ -345,11 +352,11 @@ def decode(payload: bytes) -> StateMessage | StatusMessage:
             f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES} bytes",
         )
     try:
-        text = bytes(payload).decode("utf-8")
+        text = payload.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise WireError(DropReason.MALFORMED, f"payload is not UTF-8: {exc.reason}") from None
     try:
-        obj = json.loads(text, parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
+        obj = _DECODER.decode(text)
     except WireError:
         raise
     except (ValueError, RecursionError) as exc:
