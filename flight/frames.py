@@ -26,6 +26,7 @@ NED here; positions go through geodetic coordinates.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -52,42 +53,69 @@ def _check_finite(what: str, values: tuple[float, ...]) -> None:
 
 @dataclass(frozen=True)
 class CameraFrame:
-    """The camera frame anchored on Earth by the camera's geodetic pose."""
+    """The camera frame anchored on Earth by the camera's geodetic pose.
+
+    The runner converts a position and two vectors every control tick, so what depends on the
+    pose alone (the axes, the optical centre in ECEF) is computed once, and the 3x3 products
+    are done in plain floats (numpy costs more than the arithmetic on 3-vectors).
+    """
 
     pose: GeodeticPose
 
     @property
     def enu_axes(self) -> FloatArray:
         """Rows: the camera frame's x, y, z axes written in ENU at the optical centre."""
+        return np.array(self._axes)
+
+    @functools.cached_property
+    def _axes(self) -> tuple[Vec3, Vec3, Vec3]:
         h = math.radians(self.pose.heading_deg)
         p = math.radians(self.pose.pitch_deg)
         sh, ch, sp, cp = math.sin(h), math.cos(h), math.sin(p), math.cos(p)
-        return np.array(
-            [
-                [ch, -sh, 0.0],
-                [sh * cp, ch * cp, sp],
-                [-sh * sp, -ch * sp, cp],
-            ]
-        )
+        return ((ch, -sh, 0.0), (sh * cp, ch * cp, sp), (-sh * sp, -ch * sp, cp))
+
+    @functools.cached_property
+    def _origin(self) -> tuple[Vec3, tuple[float, float, float, float]]:
+        """The optical centre in ECEF, and (sin, cos) of its latitude and longitude."""
+        lat0, lon0 = math.radians(self.pose.lat_deg), math.radians(self.pose.lon_deg)
+        x0, y0, z0 = pymap3d.geodetic2ecef(self.pose.lat_deg, self.pose.lon_deg,
+                                           self.pose.alt_amsl_m)  # fmt: skip
+        trig = (math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0))
+        return (float(x0), float(y0), float(z0)), trig
+
+    def _from_enu(self, e: float, n: float, u: float) -> Vec3:
+        (a, b, c), (d, f, g), (h, i, j) = self._axes
+        return (a * e + b * n + c * u, d * e + f * n + g * u, h * e + i * n + j * u)
+
+    def _to_enu(self, v: Vec3) -> Vec3:
+        (a, b, c), (d, f, g), (h, i, j) = self._axes
+        x, y, z = float(v[0]), float(v[1]), float(v[2])
+        return (a * x + d * y + h * z, b * x + f * y + i * z, c * x + g * y + j * z)
 
     # -- positions ---------------------------------------------------------------------------
 
     def from_geodetic(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> Vec3:
-        """A geodetic position to the camera frame (metres)."""
+        """A geodetic position to the camera frame (metres).
+
+        pymap3d's ``geodetic2enu`` as it computes it (the point and the optical centre in
+        ECEF, the difference rotated into ENU at the optical centre), with the optical
+        centre's part computed once."""
         _check_finite("geodetic position", (lat_deg, lon_deg, alt_amsl_m))
-        e, n, u = pymap3d.geodetic2enu(
-            lat_deg, lon_deg, alt_amsl_m,
-            self.pose.lat_deg, self.pose.lon_deg, self.pose.alt_amsl_m,
-        )  # fmt: skip
-        return _vec(self.enu_axes @ np.array([e, n, u], dtype=np.float64))
+        x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_amsl_m)
+        (x0, y0, z0), (slat, clat, slon, clon) = self._origin
+        du, dv, dw = float(x) - x0, float(y) - y0, float(z) - z0
+        t = clon * du + slon * dv
+        e = -slon * du + clon * dv
+        u = clat * t + slat * dw
+        n = -slat * t + clat * dw
+        return self._from_enu(e, n, u)
 
     def to_geodetic(self, position: Vec3) -> Geodetic:
         """A camera-frame position (metres) to (latitude, longitude, altitude AMSL)."""
         _check_finite("camera-frame position", tuple(position))
-        e, n, u = self.enu_axes.T @ np.asarray(position, dtype=np.float64)
+        e, n, u = self._to_enu(position)
         lat, lon, alt = pymap3d.enu2geodetic(
-            float(e), float(n), float(u),
-            self.pose.lat_deg, self.pose.lon_deg, self.pose.alt_amsl_m,
+            e, n, u, self.pose.lat_deg, self.pose.lon_deg, self.pose.alt_amsl_m,
         )  # fmt: skip
         return (float(lat), float(lon), float(alt))
 
@@ -100,13 +128,13 @@ class CameraFrame:
         parallel to well under a milliradian.
         """
         _check_finite("camera-frame vector", tuple(v))
-        e, n, u = self.enu_axes.T @ np.asarray(v, dtype=np.float64)
-        return (float(n), float(e), float(-u))
+        e, n, u = self._to_enu(v)
+        return (n, e, -u)
 
     def vector_from_ned(self, north: float, east: float, down: float) -> Vec3:
         """A north-east-down vector to the camera frame."""
         _check_finite("NED vector", (north, east, down))
-        return _vec(self.enu_axes @ np.array([east, north, -down], dtype=np.float64))
+        return self._from_enu(float(east), float(north), -float(down))
 
     def ground_below(self, position: Vec3, ground_alt_amsl_m: float) -> Geodetic:
         """The point on flat ground at ``ground_alt_amsl_m`` straight below a camera-frame
@@ -114,7 +142,3 @@ class CameraFrame:
         lat, lon, _ = self.to_geodetic(position)
         _check_finite("ground altitude", (ground_alt_amsl_m,))
         return (lat, lon, float(ground_alt_amsl_m))
-
-
-def _vec(a: FloatArray) -> Vec3:
-    return (float(a[0]), float(a[1]), float(a[2]))
