@@ -124,7 +124,8 @@ class VehicleLink(abc.ABC):
     """One vehicle, as the mission runner sees it.
 
     The telemetry attributes are ``None`` until the first value arrives and are kept up to date
-    by background tasks (one per stream) between :meth:`connect` and :meth:`close`.
+    in the background (one subscription per stream) between :meth:`connect` and :meth:`close`;
+    ``heading_deg`` may be read only when offboard starts (the setpoints keep that heading).
     """
 
     def __init__(self) -> None:

@@ -175,13 +175,15 @@ class MavsdkVehicle(VehicleLink):
     def _start_streams(self) -> None:
         """Follow the telemetry, the latest value of each stream kept in an attribute.
 
-        The position streams (position, velocity, local position, heading: 20 to 50 samples a
-        second each) are stored by MAVSDK's callback thread itself: the control loop reads
-        the latest value once per tick, so waking the event loop for every sample (what
-        ``mavsdk.asyncio``'s ``subscribe_*`` generators do) would cost a loop iteration, a
-        queue and a task switch per sample for nothing. The loop is woken only while a
-        ``wait_until`` waits. The other streams (arming, modes, health, home, status text: a
-        few a second) change what the runner decides, so they are handed to the event loop.
+        The two position streams (the global position from GLOBAL_POSITION_INT; the local
+        position and the velocity, both from LOCAL_POSITION_NED; each at the control rate
+        once :meth:`_request_rates` got it) are stored by MAVSDK's callback thread itself:
+        the control loop reads the latest value once per tick, so waking the event loop for
+        every sample (what ``mavsdk.asyncio``'s ``subscribe_*`` generators do) would cost a
+        loop iteration, a queue and a task switch per sample for nothing. The loop is woken
+        only while a ``wait_until`` waits. The other streams (arming, modes, health, home,
+        status text: a few a second) change what the runner decides, so they are handed to
+        the event loop. The heading is read when offboard starts (:meth:`_read_heading`).
         """
         loop = asyncio.get_running_loop()
         native = getattr(self._telemetry, "_plugin", None)
@@ -199,12 +201,12 @@ class MavsdkVehicle(VehicleLink):
                 h.latitude_deg, h.longitude_deg, h.absolute_altitude_m, time.monotonic()
             )
 
-        def vel(v: Any) -> None:
-            self.velocity_ned = NedVector(v.north_m_s, v.east_m_s, v.down_m_s, time.monotonic())
-
-        def pos_ned(pv: Any) -> None:
-            p = pv.position
-            self.position_ned = NedVector(p.north_m, p.east_m, p.down_m, time.monotonic())
+        def pos_vel_ned(pv: Any) -> None:
+            # LOCAL_POSITION_NED carries the velocity too (as floats; GLOBAL_POSITION_INT's
+            # copy of it is rounded to cm/s): one stream, one callback, for both.
+            p, v, stamp = pv.position, pv.velocity, time.monotonic()
+            self.velocity_ned = NedVector(v.north_m_s, v.east_m_s, v.down_m_s, stamp)
+            self.position_ned = NedVector(p.north_m, p.east_m, p.down_m, stamp)
 
         def health(h: Any) -> None:
             self.health = Health(
@@ -213,10 +215,6 @@ class MavsdkVehicle(VehicleLink):
                 h.is_home_position_ok,
                 h.is_armable,
             )
-
-        def heading(h: Any) -> None:
-            if math.isfinite(h.heading_deg):
-                self.heading_deg = h.heading_deg
 
         def status(s: Any) -> None:
             self.last_status_text = s.text
@@ -231,9 +229,7 @@ class MavsdkVehicle(VehicleLink):
         # (stream, stored by the callback thread?, what to do with a sample)
         streams: list[tuple[str, bool, Callable[[Any], None]]] = [
             ("position", True, fix),
-            ("velocity_ned", True, vel),
-            ("position_velocity_ned", True, pos_ned),
-            ("heading", True, heading),
+            ("position_velocity_ned", True, pos_vel_ned),
             ("home", False, home),
             ("armed", False, setter("armed", bool)),
             ("in_air", False, setter("in_air", bool)),
@@ -407,10 +403,21 @@ class MavsdkVehicle(VehicleLink):
                 f" (at {height:.1f} m, mode {self.flight_mode})"
             ) from None
 
+    async def _read_heading(self) -> None:
+        """The vehicle's latest heading, which offboard setpoints keep. Read when needed, not
+        followed: it would be one more callback per position sample for a value used once."""
+        from mavsdk.asyncio.plugins.telemetry import TelemetryError
+
+        with contextlib.suppress(TelemetryError):
+            h = await self._telemetry.heading()
+            if math.isfinite(h.heading_deg):
+                self.heading_deg = h.heading_deg
+
     async def start_offboard(self) -> None:
         from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
 
         self._require()
+        await self._read_heading()
         self._yaw_deg = self.heading_deg if self.heading_deg is not None else 0.0
         self.last_status_text = ""
         try:
