@@ -26,7 +26,9 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
   vehicles falls behind its own sockets under load and then flies PX4's offboard-loss failsafe;
 * runners start one after another (each once the previous one's control loop runs), unless
   ``--no-stagger``: N Python start-ups at once starve the drones already flying on 2 cores;
-* ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check).
+* ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check);
+* ``event_loop``: what the runners ran on (uvloop where installed, ``FLIGHT_EVENT_LOOP=asyncio``
+  turns it off), and the load average before and after (the machine is shared).
 
 Targets (issue 3, section 6): 20 Hz with p99 gap <= 75 ms, state latency p99 <= 10 ms, each
 runner <= 5 % of a core. ``held_20hz`` says whether this run met the rate and gap targets.
@@ -56,6 +58,7 @@ sys.path.insert(0, str(REPO))
 
 import aiomqtt  # noqa: E402
 
+from flight._run_cli import event_loop_name  # noqa: E402
 from flight.frames import CameraFrame  # noqa: E402
 from flight.overlap import overlap_matrix  # noqa: E402
 from flight.runner import flight_params  # noqa: E402
@@ -145,6 +148,7 @@ def scenario_for(n: int) -> Scenario:
 
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     n = args.drones
+    load_before = round(os.getloadavg()[0], 2)
     scenario = scenario_for(n)
     drones = random_drones(scenario, n, np.random.default_rng(args.seed))
     pose = DEFAULT_GEODETIC
@@ -184,7 +188,10 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
             sys.executable, str(Path(__file__).resolve()), "--subscribe", str(broker.port),
             str(sub_path), stdout=asyncio.subprocess.DEVNULL,
         )  # fmt: skip
-        env = dict(os.environ, PYTHONPATH=str(REPO))
+        # This checkout first; whatever else PYTHONPATH holds stays reachable (as in the tests).
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            filter(None, [str(REPO), os.environ.get("PYTHONPATH")])
+        ))  # fmt: skip
         for k, d in enumerate(drones):
             argv = [
                 sys.executable, "-m", "flight.cli", "run", "-q",
@@ -312,6 +319,9 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     result = {
         "drones": n,
         "cores": os.cpu_count(),
+        "load_average_before": load_before,
+        "load_average_after": round(os.getloadavg()[0], 2),
+        "event_loop": event_loop_name(),
         "window_s": round(w1 - w0, 2),
         "setpoint_rate_hz": round(pct(rates, 50), 2),
         "setpoint_rate_min_hz": round(min(rates), 2) if rates else math.nan,

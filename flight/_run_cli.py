@@ -10,10 +10,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import importlib
 import logging
 import math
+import os
 import signal
 import sys
+from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any
 
@@ -337,7 +340,36 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"flight run: {outcome.message}", file=stream, flush=True)
         return int(outcome.code)
 
-    return asyncio.run(main())
+    return run_event_loop(main())
+
+
+#: ``FLIGHT_EVENT_LOOP=asyncio`` runs the runner on asyncio's own loop even where uvloop is.
+EVENT_LOOP_ENV = "FLIGHT_EVENT_LOOP"
+
+
+def event_loop_name() -> str:
+    """``uvloop`` where it is installed (and not turned off), else ``asyncio``."""
+    if os.environ.get(EVENT_LOOP_ENV, "").strip().lower() == "asyncio":
+        return "asyncio"
+    try:
+        importlib.import_module("uvloop")
+    except ImportError:
+        return "asyncio"
+    return "uvloop"
+
+
+def run_event_loop(main: Coroutine[Any, Any, int]) -> int:
+    """Run a runner's coroutine on uvloop where it is installed, else on asyncio's loop.
+
+    A hovering runner's event loop turns about 200 times a second (the peers' states, its own
+    publication, the tick); uvloop's C loop spends about a fifth less CPU per runner on that
+    than asyncio's pure-Python one (docs/runner.md, BENCHMARKS.md). Nothing in the runner
+    depends on which loop runs it.
+    """
+    if event_loop_name() == "uvloop":
+        uvloop = importlib.import_module("uvloop")
+        return int(uvloop.run(main))
+    return asyncio.run(main)
 
 
 __all__ = [
@@ -346,5 +378,7 @@ __all__ = [
     "build_runner_config",
     "cmd_run",
     "dispatch",
+    "event_loop_name",
     "parse_camera",
+    "run_event_loop",
 ]

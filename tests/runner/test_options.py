@@ -109,3 +109,23 @@ def test_cli_exit_code_2_and_message_for_a_refused_destination(
     assert cli.main(["run", "--drone-id", "1", "--dest", "0,-5,4"]) == 2
     err = capsys.readouterr().err
     assert "refused" in err and "behind the camera" in err and "-5" in err
+
+
+def test_the_runner_loop_is_uvloop_where_installed_unless_turned_off(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import asyncio
+    import importlib.util
+
+    from flight import _run_cli
+
+    async def on_uvloop() -> int:
+        return int(type(asyncio.get_running_loop()).__module__.startswith("uvloop"))
+
+    monkeypatch.setenv("FLIGHT_EVENT_LOOP", "asyncio")
+    assert _run_cli.event_loop_name() == "asyncio"
+    assert _run_cli.run_event_loop(on_uvloop()) == 0
+    monkeypatch.delenv("FLIGHT_EVENT_LOOP")
+    installed = importlib.util.find_spec("uvloop") is not None
+    assert _run_cli.event_loop_name() == ("uvloop" if installed else "asyncio")
+    assert _run_cli.run_event_loop(on_uvloop()) == int(installed)
