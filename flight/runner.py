@@ -1,7 +1,8 @@
 """The mission runner: one drone flies the positioning algorithm through its autopilot.
 
 One :class:`MissionRunner` per drone, in one asyncio event loop. The vehicle link
-(``flight.vehicle``) keeps the latest value of every telemetry stream, one task per stream;
+(``flight.vehicle``) keeps the latest value of every telemetry stream, one subscription per
+stream (the position samples stored by MAVSDK's thread, without waking the loop);
 the state bus (``flight.bus``) keeps the peers' latest states. The runner's control loop
 ticks at ``rate_hz``: it reads the drone's GNSS position and velocity, converts them to the
 camera frame (``flight.frames``), publishes the drone's state, runs the very planner the
