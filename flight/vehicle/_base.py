@@ -124,7 +124,8 @@ class VehicleLink(abc.ABC):
     """One vehicle, as the mission runner sees it.
 
     The telemetry attributes are ``None`` until the first value arrives and are kept up to date
-    by background tasks (one per stream) between :meth:`connect` and :meth:`close`.
+    in the background (one subscription per stream) between :meth:`connect` and :meth:`close`;
+    ``heading_deg`` may be read only when offboard starts (the setpoints keep that heading).
     """
 
     def __init__(self) -> None:
@@ -295,10 +296,15 @@ class VehicleLink(abc.ABC):
         TimeoutError after ``timeout_s``. E.g. ``await link.wait_until(lambda: not link.armed, 5)``
         """
         async with asyncio.timeout(timeout_s):
-            while not predicate():
+            while True:
+                # Registered before the check: a backend that stores samples from another
+                # thread wakes waiters only if it sees one, so a sample landing between the
+                # check and the wait must find this one already there.
                 ev = asyncio.Event()
                 self._waiters.add(ev)
                 try:
+                    if predicate():
+                        return
                     await ev.wait()
                 finally:
                     self._waiters.discard(ev)

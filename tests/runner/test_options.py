@@ -145,3 +145,23 @@ def test_the_led_modulation_is_refused_without_led_port_or_when_unknown(
     with pytest.raises(ValueError, match="LED modulation 'ppm' is not one of") as info:
         RunnerConfig(**{**base.__dict__, "led_modulation": "ppm"}).validate()
     assert "nrz" in str(info.value) and "pilot" in str(info.value)
+
+
+def test_the_runner_loop_is_uvloop_where_installed_unless_turned_off(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import asyncio
+    import importlib.util
+
+    from flight import _run_cli
+
+    async def on_uvloop() -> int:
+        return int(type(asyncio.get_running_loop()).__module__.startswith("uvloop"))
+
+    monkeypatch.setenv("FLIGHT_EVENT_LOOP", "asyncio")
+    assert _run_cli.event_loop_name() == "asyncio"
+    assert _run_cli.run_event_loop(on_uvloop()) == 0
+    monkeypatch.delenv("FLIGHT_EVENT_LOOP")
+    installed = importlib.util.find_spec("uvloop") is not None
+    assert _run_cli.event_loop_name() == ("uvloop" if installed else "asyncio")
+    assert _run_cli.run_event_loop(on_uvloop()) == int(installed)
