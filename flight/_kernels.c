@@ -327,8 +327,8 @@ static PyObject *detour_candidates(PyObject *self, PyObject *args) {
 static double candidate_clearance(const double *p, const double *c, const double *t,
                                   Py_ssize_t k_half, double radius, int paper, double margin,
                                   const int64_t *dpc, Py_ssize_t lo, Py_ssize_t hi,
-                                  const double *w_peer, const double *rho_peer,
-                                  int stop_at_touch) {
+                                  Py_ssize_t first, const double *w_peer,
+                                  const double *rho_peer, int stop_at_touch) {
     double ou[MAX_HALF], ov[MAX_HALF], orho[MAX_HALF];
     const Py_ssize_t k2 = 2 * k_half;
     for (Py_ssize_t s = 0; s < k_half; s++) {
@@ -339,7 +339,17 @@ static double candidate_clearance(const double *p, const double *c, const double
     }
     double worst = INFINITY;
     int nan = 0;
-    for (Py_ssize_t q = lo; q < hi; q++) {
+    /* The pair `first` (the opponent being detoured round, where most candidates fail) is
+     * tried before the others; the order changes nothing but how soon a touch is found. */
+    for (Py_ssize_t n = lo - (first >= lo && first < hi ? 1 : 0); n < hi; n++) {
+        Py_ssize_t q;
+        if (n < lo) {
+            q = first;
+        } else if (n == first && first >= lo) {
+            continue;
+        } else {
+            q = n;
+        }
         const double *wc = w_peer + dpc[q] * k2 * 2, *rc = rho_peer + dpc[q] * k2;
         for (Py_ssize_t s = 0; s < k2; s++) {
             const Py_ssize_t so = s < k_half ? s : s - k_half;
@@ -359,8 +369,8 @@ static double candidate_clearance(const double *p, const double *c, const double
     return nan ? NAN : worst;
 }
 
-/* detour_search(p, cand, ranked, cost, inside, row_start, dpc, w_peer, rho_peer, t, k_half,
- *               radius, paper, margin, chosen, worst)
+/* detour_search(p, cand, ranked, cost, inside, row_start, dpc, first_pair, w_peer, rho_peer,
+ *               t, k_half, radius, paper, margin, chosen, worst)
  *
  * For each detouring drone i (own position p[i], candidates cand[i] (C, 3) with their cost,
  * tried in the order ranked[i]): the first candidate with a finite cost, inside[i, k] set,
@@ -368,24 +378,24 @@ static double candidate_clearance(const double *p, const double *c, const double
  * neighbour dpc[row_start[i]:row_start[i+1]]) keeps a clearance > 0 everywhere. chosen[i]
  * is its index, or -1; for a drone with none, worst[i, k] is the worst clearance of every
  * finite-cost candidate (inf for the others), for the escape rule; rows with a choice keep
- * worst as given.
+ * worst as given. first_pair[i] is the pair to test first (the opponent's), or -1.
  *   ranked, row_start, dpc, chosen: int64; inside: uint8; the rest float64.
  */
 static PyObject *detour_search(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *o[12];
+    PyObject *o[13];
     Py_ssize_t n_det, n_c, n_cols, k_half;
     double radius, margin;
     int paper;
-    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOndpdOO", &n_det, &n_c, &n_cols, &o[0], &o[1],
-                          &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &k_half,
-                          &radius, &paper, &margin, &o[10], &o[11]))
+    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOOndpdOO", &n_det, &n_c, &n_cols, &o[0], &o[1],
+                          &o[2], &o[3], &o[4], &o[5], &o[6], &o[12], &o[7], &o[8], &o[9],
+                          &k_half, &radius, &paper, &margin, &o[10], &o[11]))
         return NULL;
     if (k_half < 1 || k_half > MAX_HALF) {
         PyErr_Format(PyExc_ValueError, "k_half must be in [1, %d], got %zd", MAX_HALF, k_half);
         return NULL;
     }
-    buf_t b[12];
+    buf_t b[13];
     memset(b, 0, sizeof(b));
     Py_buffer probe;
     if (PyObject_GetBuffer(o[6], &probe, PyBUF_C_CONTIGUOUS) != 0) return NULL;
@@ -402,10 +412,12 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
         get_buf(o[7], &b[7], 8, n_cols * k2 * 2, 0, "w_peer") ||
         get_buf(o[8], &b[8], 8, n_cols * k2, 0, "rho_peer") ||
         get_buf(o[9], &b[9], 8, k2, 0, "t") || get_buf(o[10], &b[10], 8, n_det, 1, "chosen") ||
-        get_buf(o[11], &b[11], 8, n_det * n_c, 1, "worst")) {
-        release(b, 12);
+        get_buf(o[11], &b[11], 8, n_det * n_c, 1, "worst") ||
+        get_buf(o[12], &b[12], 8, n_det, 0, "first_pair")) {
+        release(b, 13);
         return NULL;
     }
+    const int64_t *first_pair = b[12].view.buf;
     const double *p = b[0].view.buf, *cand = b[1].view.buf, *cost = b[3].view.buf;
     const int64_t *ranked = b[2].view.buf, *row_start = b[5].view.buf, *dpc = b[6].view.buf;
     const uint8_t *inside = b[4].view.buf;
@@ -416,13 +428,13 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
     for (Py_ssize_t i = 0; i < n_det; i++) {
         const Py_ssize_t lo = row_start[i], hi = row_start[i + 1];
         if (lo < 0 || hi < lo || hi > n_pairs) {
-            release(b, 12);
+            release(b, 13);
             PyErr_SetString(PyExc_IndexError, "row_start: pair range out of bounds");
             return NULL;
         }
         for (Py_ssize_t q = lo; q < hi; q++) {
             if (dpc[q] < 0 || dpc[q] >= n_cols) {
-                release(b, 12);
+                release(b, 13);
                 PyErr_SetString(PyExc_IndexError, "dpc: a column index out of range");
                 return NULL;
             }
@@ -432,13 +444,14 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
         for (Py_ssize_t j = 0; j < n_c; j++) {
             const int64_t k = ranked[i * n_c + j];
             if (k < 0 || k >= n_c) {
-                release(b, 12);
+                release(b, 13);
                 PyErr_SetString(PyExc_IndexError, "ranked: a candidate index out of range");
                 return NULL;
             }
             if (!isfinite(cost[i * n_c + k]) || !inside[i * n_c + k]) continue;
-            const double g = candidate_clearance(pi, cand + (i * n_c + k) * 3, t, k_half, radius,
-                                                 paper, margin, dpc, lo, hi, w_peer, rho_peer, 1);
+            const double g =
+                candidate_clearance(pi, cand + (i * n_c + k) * 3, t, k_half, radius, paper,
+                                    margin, dpc, lo, hi, first_pair[i], w_peer, rho_peer, 1);
             if (g > 0.0) {
                 chosen[i] = k;
                 break;
@@ -449,11 +462,11 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
             worst[i * n_c + k] =
                 isfinite(cost[i * n_c + k])
                     ? candidate_clearance(pi, cand + (i * n_c + k) * 3, t, k_half, radius, paper,
-                                          margin, dpc, lo, hi, w_peer, rho_peer, 0)
+                                          margin, dpc, lo, hi, -1, w_peer, rho_peer, 0)
                     : INFINITY;
         }
     }
-    release(b, 12);
+    release(b, 13);
     Py_RETURN_NONE;
 }
 

@@ -959,9 +959,13 @@ def _detour_batch(
     dpr, dpc = slot[pr[in_d]], pc[in_d]  # sorted by detour row (pairs were sorted by row)
     ranked = np.argsort(cost, axis=1, kind="stable")
     near_edge = detectable_now[drows] & ~interior[drows]
+    # The opponent's pair in each row, tested first (where most candidates fail).
+    first_pair = np.full(nd, -1, dtype=np.int64)
+    is_opp = has_opp[dpr] & (dpc == opp_col[dpr])
+    first_pair[dpr[is_opp]] = np.nonzero(is_opp)[0]
     chosen, worst = _search_detours(
-        p, cand, cost, ranked, near_edge, dpr, dpc, w_peer, rho_peer, t, base_r, margin,
-        camera, params,
+        p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, w_peer, rho_peer, t, base_r,
+        margin, camera, params,
     )
 
     rows_ok = chosen >= 0
@@ -1143,6 +1147,7 @@ def _search_detours(
     near_edge: npt.NDArray[np.bool_],
     dpr: npt.NDArray[np.int64],
     dpc: npt.NDArray[np.int64],
+    first_pair: npt.NDArray[np.int64],
     w_peer: FloatArray,
     rho_peer: FloatArray,
     t: FloatArray,
@@ -1155,7 +1160,8 @@ def _search_detours(
     inside the detectable region where the drone is near its edge (``near_edge``), whose path
     keeps clear of every neighbour (pairs ``dpr``, ``dpc``, grouped by detour row) under both
     hypotheses; -1 where none is. ``worst`` is each candidate's worst clearance, valid in the
-    rows with no choice (for the escape rule)."""
+    rows with no choice (for the escape rule). ``first_pair`` (per row, a pair index or -1)
+    only orders the C code's tests."""
     nd, n_c = cost.shape
     k_half = t.size // 2
     if _C is not None:
@@ -1182,6 +1188,7 @@ def _search_detours(
             inside,
             row_start,
             np.ascontiguousarray(dpc, dtype=np.int64),
+            first_pair,
             np.ascontiguousarray(w_peer),
             np.ascontiguousarray(rho_peer),
             np.ascontiguousarray(t),
