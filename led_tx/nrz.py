@@ -322,10 +322,14 @@ class NrzStats(DemodStats):
         missing_samples: samples fed as None (frames the camera or receiver lost).
         timing_slips: jumps of the recovered symbol phase by more than 3/8 of a symbol; the
             frame in progress is abandoned (a symbol may have been read twice or skipped).
+        unlocked_changes: changes of the panel that left the timing window before the
+            receiver had the symbol timing (too few changes, or two phases it could not tell
+            apart): whatever they carried was not read, and is counted here instead.
     """
 
     missing_samples: int = 0
     timing_slips: int = 0
+    unlocked_changes: int = 0
 
 
 @dataclass
@@ -616,6 +620,8 @@ class NrzDemodulator:
         lo = self._n - TIMING_WINDOW
         while self._changes and self._changes[0] <= lo:
             self._changes.pop(0)
+            if self._start is None:  # never read: without timing, no symbol was
+                self.stats.unlocked_changes += 1
         while self._unmixed and self._unmixed[0] <= lo:
             self._unmixed.pop(0)
         if len(self._changes) < _MIN_CHANGES:
