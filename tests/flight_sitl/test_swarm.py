@@ -27,7 +27,10 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
-        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1")
+        # The nearer drone flies slower, so it is still in the middle of the image when the
+        # farther one gets there whichever runner starts first (their start-up times vary by
+        # a second or so): the farther one must then wait for it.
+        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1", "--speed", "0.5")
         far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
         assert await near.wait(120) == 0, near.output()
         assert await far.wait(120) == 0, far.output()
