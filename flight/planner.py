@@ -424,7 +424,6 @@ def _plan_rows(
     # path must be clear under both for this drone to take it.
     k_half = t_single.size
     moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
-    peer_paths = np.concatenate([moving, np.repeat(swarm.pos[:, None, :], k_half, 1)], axis=1)
     t = np.concatenate([t_single, t_single])
 
     # Broad phase: a peer is a neighbour of a planning drone if their images could come
@@ -649,7 +648,7 @@ def _plan_rows(
             vel,
             side_out,
             mem_kind,
-            peer_paths,
+            moving,
             peer_r,
             t,
             margin,
@@ -842,7 +841,7 @@ def _detour_batch(
     vel: FloatArray,
     side_out: npt.NDArray[np.int64],
     mem_kind: npt.NDArray[np.int64],
-    peer_paths: FloatArray,
+    moving: FloatArray,
     peer_r: FloatArray,
     t: FloatArray,
     margin: float,
@@ -984,11 +983,14 @@ def _detour_batch(
         k = int(drows[i])
         mine = dpr == i
         if mine.any():
+            # Rare (a drone boxed in): the peers' two hypotheses are put together only here.
+            cols = dpc[mine]
+            still = np.repeat(swarm.pos[cols][:, None, :], moving.shape[1], 1)
             hover = _gap(
                 p[i][None, None, :],
-                peer_paths[dpc[mine]],
+                np.concatenate([moving[cols], still], axis=1),
                 base_r,
-                peer_r[dpc[mine]][:, None],
+                peer_r[cols][:, None],
                 params,
                 margin,
             )
@@ -1016,10 +1018,8 @@ def _detour_batch(
 KERNELS_ENV = "FLIGHT_PLANNER_KERNELS"
 
 
-def _load_kernels() -> ModuleType | None:
-    choice = os.environ.get(KERNELS_ENV, "auto")
-    if choice not in ("auto", "c", "numpy"):
-        raise PlannerConfigError(f"{KERNELS_ENV} must be auto, c or numpy, got {choice!r}")
+def _load_kernels(choice: str) -> ModuleType | None:
+    """The C kernels for ``choice`` (auto: if built; c: or fail saying why), or None."""
     if choice == "numpy":
         return None
     try:
@@ -1034,7 +1034,14 @@ def _load_kernels() -> ModuleType | None:
     return _kernels  # type: ignore[no-any-return]
 
 
-_C: ModuleType | None = _load_kernels()
+def _kernels_from_environment() -> ModuleType | None:
+    choice = os.environ.get(KERNELS_ENV, "auto")
+    if choice not in ("auto", "c", "numpy"):
+        raise PlannerConfigError(f"{KERNELS_ENV} must be auto, c or numpy, got {choice!r}")
+    return _load_kernels(choice)
+
+
+_C: ModuleType | None = _kernels_from_environment()
 
 
 def kernels_backend() -> str:
@@ -1046,14 +1053,9 @@ def use_kernels(backend: str) -> None:
     """Switch the hot loops' implementation (``"c"`` or ``"numpy"``); for tests and benchmarks.
     Both give identical results."""
     global _C
-    if backend == "numpy":
-        _C = None
-    elif backend == "c":
-        from flight import _kernels  # type: ignore[attr-defined]
-
-        _C = _kernels
-    else:
+    if backend not in ("c", "numpy"):
         raise ValueError(f"backend must be 'c' or 'numpy', got {backend!r}")
+    _C = _load_kernels(backend)
 
 
 _PairScan = tuple[
