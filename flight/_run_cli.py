@@ -327,6 +327,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 f"--system-id must be a MAVLink system id in [1, 255], got {system_id}"
             )
         vehicle = MavsdkVehicle(url, system_id=system_id, telemetry_rate_hz=config.rate_hz)
+        event_loop_name()  # a bad FLIGHT_EVENT_LOOP is refused here, before anything connects
     except (ScenarioError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2
@@ -364,8 +365,19 @@ EVENT_LOOP_ENV = "FLIGHT_EVENT_LOOP"
 
 
 def event_loop_name() -> str:
-    """``uvloop`` where it is installed (and not turned off), else ``asyncio``."""
-    if os.environ.get(EVENT_LOOP_ENV, "").strip().lower() == "asyncio":
+    """``uvloop`` where it is installed (and not turned off), else ``asyncio``.
+
+    Raises:
+        ValueError: ``FLIGHT_EVENT_LOOP`` is set to something other than auto, uvloop or
+            asyncio (a typo must not silently pick the other loop).
+    """
+    choice = os.environ.get(EVENT_LOOP_ENV, "").strip().lower()
+    if choice not in ("", "auto", "uvloop", "asyncio"):
+        raise ValueError(
+            f"{EVENT_LOOP_ENV} must be auto, uvloop or asyncio, got "
+            f"{os.environ[EVENT_LOOP_ENV]!r}"
+        )
+    if choice == "asyncio":
         return "asyncio"
     try:
         importlib.import_module("uvloop")

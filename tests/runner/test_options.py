@@ -165,3 +165,12 @@ def test_the_runner_loop_is_uvloop_where_installed_unless_turned_off(
     installed = importlib.util.find_spec("uvloop") is not None
     assert _run_cli.event_loop_name() == ("uvloop" if installed else "asyncio")
     assert _run_cli.run_event_loop(on_uvloop()) == int(installed)
+
+
+def test_a_misspelt_event_loop_choice_is_refused_before_anything_connects(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("FLIGHT_EVENT_LOOP", "asycnio")
+    assert cli.main(["run", "--drone-id", "1", "--dest", "3,5,4"]) == 2
+    err = capsys.readouterr().err
+    assert "FLIGHT_EVENT_LOOP must be auto, uvloop or asyncio, got 'asycnio'" in err
