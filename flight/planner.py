@@ -138,6 +138,18 @@ class PlannerParams:
     position_uncertainty_m: float = 0.0  # added to d_r on both sides (GNSS/hover wander)
     wait_timeout_s: float = 3.0
     arrival_tolerance_m: float = 0.05
+    approach_gain_per_s: float = 0.0
+    """Near the destination fly at most this times the distance left (1/s), so that a real
+    vehicle, which tracks a velocity with a lag, slows down instead of overshooting; 0: the
+    paper's cruise speed up to the last control period."""
+    approach_lag_s: float = 0.0
+    """The vehicle's lag in tracking a velocity: the approach counts the distance left from
+    where the drone's own velocity takes it in this time. With a lag the law "speed = gain x
+    distance" alone overshoots (it is underdamped once gain x lag > 1/4); with this lead the
+    drone slows as the distance falls, arriving at gain x tolerance."""
+    arrival_speed_mps: float = 0.0
+    """Arrive only at or below this speed (the drone's own reported velocity), so that a
+    position hold takes over at a walking pace; 0: on position alone (the paper)."""
     stale_after_s: float = 0.5
     tie_epsilon_m: float = 1e-3
     control_period_s: float = 0.05
@@ -167,6 +179,9 @@ class PlannerParams:
             "position_uncertainty_m",
             "tie_epsilon_m",
             "min_detour_speed_fraction",
+            "approach_gain_per_s",
+            "approach_lag_s",
+            "arrival_speed_mps",
         ):
             v = getattr(self, name)
             if (
@@ -224,6 +239,7 @@ class _Swarm:
     arrived: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     holding: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    reported_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unzeroed
 
 
 def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
@@ -266,7 +282,11 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
         dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
         vel = np.where(invalid[:, None], 0.0, vel)
         age = np.where(invalid, 0.0, age)
-    return _Swarm(ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid)
+    reported_vel = table[:, 3:6]
+    return _Swarm(
+        ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid,
+        reported_vel,
+    )
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -310,6 +330,18 @@ def _predict(pos: FloatArray, vel: FloatArray, dest: FloatArray, t: FloatArray) 
         t_stop = np.where(speed > 0, remaining / speed, 0.0)
     tt = np.minimum(t[None, :] if pos.ndim == 2 else t, t_stop[..., None])
     return np.asarray(pos[..., None, :] + vel[..., None, :] * tt[..., None], dtype=np.float64)
+
+
+def _lead(
+    swarm: _Swarm, rows: npt.NDArray[np.int64], to_go: FloatArray, dist: FloatArray, lag_s: float
+) -> FloatArray:
+    """The distance left counted from where each drone's own velocity takes it in ``lag_s``
+    (never below 0; a drone moving away counts the distance it has)."""
+    if lag_s <= 0:
+        return dist
+    with np.errstate(divide="ignore", invalid="ignore"):
+        closing = np.where(dist > 0, _dot3(swarm.reported_vel[rows], to_go) / dist, 0.0)
+    return np.asarray(np.maximum(dist - lag_s * np.maximum(closing, 0.0), 0.0), dtype=np.float64)
 
 
 def _dot3(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -450,6 +482,9 @@ def _plan_rows(
     to_go = dest - own
     dist = np.sqrt((to_go**2).sum(1))
     speed = np.minimum(params.speed_mps, dist / params.control_period_s)
+    if params.approach_gain_per_s > 0:
+        speed = np.minimum(speed, params.approach_gain_per_s * _lead(swarm, rows, to_go, dist,
+                                                                    params.approach_lag_s))
     v_straight = np.where(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
@@ -484,6 +519,10 @@ def _plan_rows(
         path_inside[edge] = along.all(1)
     range_ok = ~detectable_now | path_inside
     arrived = dist <= params.arrival_tolerance_m
+    if params.arrival_speed_mps > 0:
+        own_vel = swarm.reported_vel[rows]
+        # (A NaN speed is not slow: an invalid own state never arrives.)
+        arrived &= ~(np.sqrt(_dot3(own_vel, own_vel)) > params.arrival_speed_mps)
 
     # Decisions, as arrays: mode, rule, opponent pair (-1 none), velocity, detail.
     mode = np.full(n_rows, -1, dtype=np.int64)  # index into _MODES; -1: to be decided

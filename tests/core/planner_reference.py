@@ -96,6 +96,10 @@ def _plan_rows(
     to_go = dest - own
     dist = np.sqrt((to_go**2).sum(1))
     speed = np.minimum(params.speed_mps, dist / params.control_period_s)
+    if params.approach_gain_per_s > 0:
+        closing = np.where(dist > 0, (swarm.reported_vel[rows] * to_go).sum(1) / np.maximum(dist, 1e-300), 0.0)
+        lead = np.maximum(dist - params.approach_lag_s * np.maximum(closing, 0.0), 0.0)
+        speed = np.minimum(speed, params.approach_gain_per_s * lead)
     v_straight = np.where(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
@@ -113,6 +117,8 @@ def _plan_rows(
     path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
     range_ok = ~detectable_now | path_inside
     arrived = dist <= params.arrival_tolerance_m
+    if params.arrival_speed_mps > 0:
+        arrived &= ~(np.linalg.norm(swarm.reported_vel[rows], axis=1) > params.arrival_speed_mps)
     simple_arrived = ~overlap_now & arrived
     simple_cruise = ~overlap_now & ~arrived & ~conflict & range_ok
 
@@ -179,11 +185,18 @@ def _plan_one(
             replace(memory, wait_started=None),
         )
 
-    if dist <= params.arrival_tolerance_m:
+    own_vel = swarm.reported_vel[int(np.nonzero(swarm.ids == own_id)[0][0])]
+    slow_enough = params.arrival_speed_mps <= 0 or not (
+        float(np.linalg.norm(own_vel)) > params.arrival_speed_mps
+    )
+    if dist <= params.arrival_tolerance_m and slow_enough:
         return Command(zero, Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()
 
     # Straight velocity, slowing so as not to overshoot within one control period.
     speed = min(params.speed_mps, dist / params.control_period_s)
+    if params.approach_gain_per_s > 0:
+        closing = max(float(own_vel @ to_go) / dist, 0.0)
+        speed = min(speed, params.approach_gain_per_s * max(dist - params.approach_lag_s * closing, 0.0))
     v_straight = to_go / dist * speed
     own_path = _predict(p[None, :], v_straight[None, :], dest[None, :], t)[0]  # (K, 3)
     gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)

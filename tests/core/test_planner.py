@@ -101,6 +101,63 @@ def test_within_the_arrival_tolerance_it_reports_arrived_and_stops() -> None:
     assert mem == PlannerMemory()
 
 
+APPROACH = dataclasses.replace(P, approach_gain_per_s=0.8, arrival_speed_mps=0.3,
+                               arrival_tolerance_m=0.3)
+
+
+@pytest.mark.parametrize("left_m", [0.4, 0.8, 1.2, 3.0])
+def test_with_an_approach_gain_the_speed_falls_with_the_distance_left(left_m: float) -> None:
+    own = S(1, (0.0, 8.0, 3.0), (left_m, 8.0, 3.0), (1.0, 0.0, 0.0))
+    cmd, _ = step(own, params=APPROACH)
+    assert cmd.mode == Mode.CRUISE
+    assert cmd.velocity[0] == pytest.approx(min(P.speed_mps, 0.8 * left_m))
+    assert cmd.velocity[1:] == (0.0, 0.0)
+
+
+def test_the_approach_counts_the_distance_from_where_the_vehicle_s_lag_takes_it() -> None:
+    # 1 m/s towards a destination 1.2 m away, with a 0.5 s lag: it will be 0.7 m away.
+    params = dataclasses.replace(APPROACH, approach_lag_s=0.5)
+    closing = S(1, (0.0, 8.0, 3.0), (1.2, 8.0, 3.0), (1.0, 0.0, 0.0))
+    assert step(closing, params=params)[0].velocity[0] == pytest.approx(0.8 * 0.7)
+    # Moving away, or across, the lag brings it no nearer: the plain law.
+    away = dataclasses.replace(closing, velocity=(-1.0, 0.0, 0.0))
+    assert step(away, params=params)[0].velocity[0] == pytest.approx(min(1.0, 0.8 * 1.2))
+    across = dataclasses.replace(closing, velocity=(0.0, 0.0, 1.0))
+    assert step(across, params=params)[0].velocity[0] == pytest.approx(min(1.0, 0.8 * 1.2))
+    # Fast enough to coast past it within the lag: brake (zero command), never reverse.
+    coasting = S(1, (0.0, 8.0, 3.0), (0.4, 8.0, 3.0), (1.0, 0.0, 0.0))
+    assert step(coasting, params=params)[0].velocity == (0.0, 0.0, 0.0)
+
+
+def test_it_enters_the_arrival_tolerance_at_a_walking_pace_at_most() -> None:
+    # At the edge of the tolerance the commanded speed is below the arrival speed, so the
+    # position hold that takes over on arrival never starts from cruise speed.
+    edge = S(1, (0.0, 8.0, 3.0), (APPROACH.arrival_tolerance_m + 1e-6, 8.0, 3.0))
+    cmd, _ = step(edge, params=APPROACH)
+    assert cmd.mode == Mode.CRUISE
+    assert math.hypot(*cmd.velocity) <= APPROACH.arrival_speed_mps
+
+
+def test_within_the_tolerance_but_too_fast_it_keeps_slowing_instead_of_arriving() -> None:
+    fast = S(1, (0.0, 8.0, 3.0), (0.2, 8.0, 3.0), (0.6, 0.0, 0.0))
+    cmd, _ = step(fast, params=APPROACH)
+    assert cmd.mode == Mode.CRUISE and cmd.reason.rule == Rule.PATH_CLEAR
+    assert cmd.velocity[0] == pytest.approx(0.8 * 0.2)
+    slow = dataclasses.replace(fast, velocity=(0.25, 0.0, 0.0))
+    assert step(slow, params=APPROACH)[0].mode == Mode.ARRIVED
+    # A drone that reports itself waiting still reports its real speed: it must not arrive.
+    waiting = dataclasses.replace(fast, mode=Mode.WAIT)
+    assert step(waiting, params=APPROACH)[0].mode != Mode.ARRIVED
+
+
+def test_without_approach_parameters_the_paper_s_arrival_is_unchanged() -> None:
+    # The simulator reproduces the paper: position alone decides, at any speed.
+    own = S(1, (0.0, 8.0, 3.0), (0.9 * P.arrival_tolerance_m, 8.0, 3.0), (1.0, 0.0, 0.0))
+    assert step(own)[0].mode == Mode.ARRIVED
+    far = S(1, (0.0, 8.0, 3.0), (1.2, 8.0, 3.0))
+    assert step(far)[0].velocity[0] == pytest.approx(P.speed_mps)
+
+
 # -- the paper's rule: nearer detours, farther waits --------------------------------------------
 
 

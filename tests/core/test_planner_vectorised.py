@@ -37,6 +37,10 @@ def _same(a, b):  # type: ignore[no-untyped-def]
 def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
     states, ages, memories = random_swarm(seed)
     cam, params = Camera.simulation(), PlannerParams()
+    if seed % 2:  # as flown: slowing near the destination, arriving only at a walking pace
+        params = dataclasses.replace(params, approach_gain_per_s=0.8, approach_lag_s=0.5,
+                                     arrival_speed_mps=0.3,
+                                     arrival_tolerance_m=0.3)
     fast = plan_swarm(states, cam, params, memories, 2.0, ages)
     slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
     mismatched = [k for k in range(len(states)) if not _same(fast[k], slow[k])]
