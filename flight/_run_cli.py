@@ -58,7 +58,8 @@ def add_run_parser(sub: Any) -> None:
         "algorithm, sharing its position with the other drones over MQTT. Exit code 0 only when "
         "the drone reached its destination and held or landed as asked; 2 refused input or "
         "destination, 3 vehicle not found, 4 broker unreachable, 5 vehicle refused, "
-        "6 failsafe took over, 7 stopped before arrival, 8 other vehicle failure.",
+        "6 failsafe took over, 7 stopped before arrival, 8 other vehicle failure, "
+        "9 landing commanded but the vehicle never reported itself on the ground and disarmed.",
     )
     p.add_argument(
         "--drone-id",
@@ -169,6 +170,13 @@ def add_run_parser(sub: Any) -> None:
         type=_number("timeout", "1 to 600 s", 1.0, 600.0),
         default=10.0,
         help="seconds to reach the broker (default 10)",
+    )
+    p.add_argument(
+        "--land-timeout",
+        type=_number("timeout", "10 to 600 s", 10.0, 600.0),
+        default=120.0,
+        help="seconds from commanding LAND until the vehicle must report itself on the ground "
+        "and disarmed, else exit code 9 (default 120)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
@@ -289,6 +297,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         hold_for_s=args.hold_for,
         connect_timeout_s=args.connect_timeout,
         broker_timeout_s=args.broker_timeout,
+        land_timeout_s=args.land_timeout,
         log_path=args.log,
         led_port=args.led_port,
         led_data=led_data,

@@ -54,6 +54,7 @@ from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, 
 from flight.scenario import GeodeticPose
 from flight.vehicle import (
     FailsafeTakeover,
+    LandingTimeout,
     VehicleError,
     VehicleLink,
     VehicleNotFound,
@@ -81,15 +82,34 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 #: about 0.3 m/s, and a peer's state is up to one control period plus the bus latency old.
 FLIGHT_MARGINS = {"position_uncertainty_m": 0.3, "margin_px": 4.0, "arrival_tolerance_m": 0.3}
 
+#: How a flying drone approaches its destination, where the scenario leaves it to the runner:
+#: PX4 tracks a velocity setpoint with a lag of about half a second, so a drone that cruises up
+#: to the arrival tolerance (as the paper's kinematic drones do) overshoots it by a metre and
+#: hands over to the position hold at cruise speed. Slowing in proportion to the distance left
+#: (0.8/s: 1 m/s from 1.25 m out, 0.24 m/s at the 0.3 m tolerance), counted from where the
+#: drone's velocity takes it in PX4's lag (0.5 s; without it the law overshoots), and arriving
+#: only at a walking pace on its own estimate lets the hold start where the drone is.
+FLIGHT_APPROACH = {"approach_gain_per_s": 0.8, "approach_lag_s": 0.5, "arrival_speed_mps": 0.3}
+
+#: Before an on-arrival landing: still within the arrival tolerance and below this speed for
+#: this long (or the time limit), so that PX4's LAND starts from a hover above the destination.
+SETTLE_SPEED_MPS = 0.15
+SETTLE_FOR_S = 1.0
+SETTLE_LIMIT_S = 8.0
+
 
 def flight_params(
     params: PlannerParams, rate_hz: float, speed_mps: float | None = None
 ) -> PlannerParams:
-    """The planner parameters for flying: at least :data:`FLIGHT_MARGINS`, the control period
-    of ``rate_hz`` and, if given, the cruise speed."""
+    """The planner parameters for flying: at least :data:`FLIGHT_MARGINS`, the approach of
+    :data:`FLIGHT_APPROACH` where the scenario sets none, the control period of ``rate_hz``
+    and, if given, the cruise speed."""
     changes: dict[str, Any] = {
         name: max(getattr(params, name), floor) for name, floor in FLIGHT_MARGINS.items()
     }
+    for name, default in FLIGHT_APPROACH.items():
+        if getattr(params, name) == 0:  # 0: not set (the paper's kinematic drone)
+            changes[name] = default
     changes["control_period_s"] = 1.0 / rate_hz
     if speed_mps is not None:
         changes["speed_mps"] = speed_mps
@@ -112,7 +132,10 @@ class ExitCode(enum.IntEnum):
     INTERRUPTED = 7
     """Stopped (SIGINT/SIGTERM) before the destination was reached."""
     VEHICLE_ERROR = 8
-    """The vehicle link failed otherwise (lost telemetry, takeoff or landing timed out)."""
+    """The vehicle link failed otherwise (lost telemetry, takeoff timed out)."""
+    LAND_TIMEOUT = 9
+    """Landing was commanded, but the vehicle never reported itself on the ground and
+    disarmed within ``land_timeout_s``."""
 
 
 @dataclass(frozen=True)
@@ -366,9 +389,10 @@ class MissionRunner:
             await self._until(self._arrived)
             self._say(f"drone {cfg.drone_id}: arrived at {_fmt(cfg.destination)}")
             if cfg.on_arrival == "land":
+                await self._settle()
                 await self._land()
                 return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
-                               "landed", arrived=True)  # fmt: skip
+                               "landed: on the ground, disarmed", arrived=True)  # fmt: skip
             if cfg.hold_for_s is not None:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._until_fatal(), cfg.hold_for_s)
@@ -385,6 +409,8 @@ class MissionRunner:
             return await self._abort(exc)
         except FailsafeTakeover as exc:
             return await self._abort(MissionError(ExitCode.FAILSAFE, str(exc)))
+        except LandingTimeout as exc:
+            return await self._abort(MissionError(ExitCode.LAND_TIMEOUT, str(exc)))
         except VehicleRefused as exc:
             return await self._abort(MissionError(ExitCode.VEHICLE_REFUSED, str(exc)))
         except VehicleError as exc:
@@ -457,9 +483,12 @@ class MissionRunner:
             return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and held "
                            "until stopped; vehicle left in HOLD", arrived=True)  # fmt: skip
         if self._phase == _Phase.LANDING and self._arrived.is_set():
-            await self._finish_landing()
+            try:
+                await self._finish_landing()
+            except LandingTimeout as exc:
+                return Outcome(ExitCode.LAND_TIMEOUT, f"drone {cfg.drone_id}: {exc}")
             return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
-                           "landed", arrived=True)  # fmt: skip
+                           "landed: on the ground, disarmed", arrived=True)  # fmt: skip
         if self._phase == _Phase.GROUND:
             return Outcome(ExitCode.INTERRUPTED, f"drone {cfg.drone_id}: stopped before take-off;"
                            " the vehicle was not armed")  # fmt: skip
@@ -487,6 +516,34 @@ class MissionRunner:
         except VehicleError:
             self._phase = phase
             raise
+
+    async def _settle(self) -> None:
+        """Hold the destination until the drone hovers there (see :data:`SETTLE_SPEED_MPS`),
+        for at most :data:`SETTLE_LIMIT_S`; the control loop flies the hold meanwhile."""
+        period = 1.0 / self.config.rate_hz
+        start = self._clock()
+        still_since: float | None = None
+        while (now := self._clock()) - start < SETTLE_LIMIT_S:
+            if self._fatal is not None:
+                raise self._fatal
+            own = self._last_own
+            settled = (
+                own is not None
+                and math.dist(own.position, self.config.destination)
+                <= self.params.arrival_tolerance_m
+                and math.hypot(*own.velocity) <= SETTLE_SPEED_MPS
+            )
+            if not settled:
+                still_since = None
+            elif still_since is None:
+                still_since = now
+            elif now - still_since >= SETTLE_FOR_S:
+                return
+            await asyncio.sleep(period)
+        self._say(
+            f"drone {self.config.drone_id}: not settled above the destination within "
+            f"{SETTLE_LIMIT_S:g} s; landing anyway"
+        )
 
     async def _land(self) -> None:
         self._phase = _Phase.LANDING

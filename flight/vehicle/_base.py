@@ -103,6 +103,10 @@ class VehicleRefused(VehicleError):
         self.reason = reason
 
 
+class LandingTimeout(VehicleError):
+    """The vehicle did not report itself on the ground and disarmed within the timeout."""
+
+
 class FailsafeTakeover(VehicleError):
     """The vehicle left OFFBOARD by itself (a failsafe); setpoints are no longer flown."""
 
@@ -224,16 +228,32 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def land(self) -> None: ...
 
+    @property
+    def landed(self) -> bool:
+        """On the ground by the vehicle's own land detector, and disarmed: nothing left to do.
+
+        A descending vehicle a few centimetres above the ground is not landed (PX4 still says
+        in the air then), and one that touched down stays armed for ``COM_DISARM_LAND``."""
+        return not self.in_air and self.landed_state == "ON_GROUND" and not self.armed
+
     async def wait_landed(self, timeout_s: float) -> None:
-        """Wait until the vehicle is on the ground."""
+        """Wait until :attr:`landed`; :class:`LandingTimeout` after ``timeout_s``."""
         try:
-            await self.wait_until(
-                lambda: not self.in_air and self.landed_state != "IN_AIR", timeout_s
-            )
+            await self.wait_until(lambda: self.landed, timeout_s)
         except TimeoutError:
-            raise VehicleError(
-                f"the vehicle did not land within {timeout_s:g} s (mode {self.flight_mode})"
+            raise LandingTimeout(
+                f"the vehicle did not report itself on the ground and disarmed within "
+                f"{timeout_s:g} s (mode {self.flight_mode}, landed state {self.landed_state}, "
+                f"{'armed' if self.armed else 'disarmed'})"
             ) from None
+
+    async def wait_mode(self, mode: str, timeout_s: float) -> bool:
+        """Wait until the vehicle reports flight mode ``mode``; False after ``timeout_s``."""
+        try:
+            await self.wait_until(lambda: self.flight_mode == mode, timeout_s)
+        except TimeoutError:
+            return False
+        return True
 
     # -- failsafe notice ---------------------------------------------------------------------
 

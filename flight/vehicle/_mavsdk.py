@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
 _TAKEOFF_MARGIN_M = 0.3
+_MODE_CONFIRM_S = 2.5  # two of PX4's 1 Hz heartbeats, and some
 
 
 class MavsdkVehicle(VehicleLink):
@@ -488,6 +489,20 @@ class MavsdkVehicle(VehicleLink):
                 await self._action.hold()
         except (OffboardError, ActionError) as exc:
             raise await self._refused("hold", exc) from exc
+        # An accepted command is not yet a mode: confirm HOLD from the heartbeat (1 Hz on
+        # PX4), and ask once more if it does not come, so that the vehicle is never left in
+        # OFFBOARD once setpoints stop.
+        if await self.wait_mode("HOLD", _MODE_CONFIRM_S):
+            return
+        try:
+            await self._action.hold()
+        except ActionError as exc:
+            raise await self._refused("hold", exc) from exc
+        if not await self.wait_mode("HOLD", _MODE_CONFIRM_S):
+            raise VehicleError(
+                f"the vehicle accepted HOLD twice but still reports {self.flight_mode} after "
+                f"{2 * _MODE_CONFIRM_S:g} s"
+            )
 
     async def land(self) -> None:
         from mavsdk.asyncio.plugins.action import ActionError

@@ -1,0 +1,145 @@
+"""The mission runner in-process: ``MissionRunner`` on a ``VirtualVehicle`` and the virtual bus.
+
+The vehicle is the built-in simulator's model (PX4's rules, exact: no noise), stepped faster
+than real time; what is judged is the model's ground truth, never what the runner believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator
+
+import pytest
+
+from flight.bus import VirtualBus, VirtualStateBus
+from flight.camera import Camera
+from flight.frames import CameraFrame
+from flight.planner import PlannerParams
+from flight.runner import (
+    FLIGHT_APPROACH,
+    ExitCode,
+    MissionRunner,
+    Outcome,
+    RunnerConfig,
+    flight_params,
+)
+from flight.scenario import GeodeticPose
+from flight.vehicle import VirtualVehicle
+from sitl import Geodetic
+
+POSE = GeodeticPose(47.397742, 8.545594, 489.0, heading_deg=30.0)
+FRAME = CameraFrame(POSE)
+CAMERA = Camera.simulation()
+START = (0.0, 5.0, 2.0)
+DEST = (2.5, 5.0, 3.0)
+SPEED = 4.0  # simulated seconds per real second
+
+
+def _vehicle(**params: float) -> VirtualVehicle:
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    return VirtualVehicle(Geodetic(lat, lon, alt), speed=SPEED, params=params or None)
+
+
+def _config(**changes: object) -> RunnerConfig:
+    base: dict[str, object] = {
+        "drone_id": 1,
+        "destination": DEST,
+        "camera": CAMERA,
+        "pose": POSE,
+        "params": flight_params(PlannerParams(), 20.0),
+        "takeoff_alt_m": 3.0,
+        "hold_for_s": 0.5,
+    }
+    base.update(changes)
+    return RunnerConfig(**base)  # type: ignore[arg-type]
+
+
+class Truth:
+    """The vehicle's true camera-frame position and speed, sampled every 20 ms (real time)."""
+
+    def __init__(self, vehicle: VirtualVehicle) -> None:
+        self.vehicle = vehicle
+        self.samples: list[tuple[tuple[float, float, float], float, bool, bool]] = []
+
+    def now(self) -> tuple[tuple[float, float, float], float]:
+        m = self.vehicle.model
+        pos, vel = m.true_ned()
+        geo = m.to_geodetic(pos)
+        cam = FRAME.from_geodetic(geo.lat_deg, geo.lon_deg, geo.alt_amsl_m)
+        return cam, math.sqrt(vel.n**2 + vel.e**2 + vel.d**2)
+
+    async def run(self) -> None:
+        while True:
+            cam, speed = self.now()
+            m = self.vehicle.model
+            self.samples.append((cam, speed, m.in_air, m.armed))
+            await asyncio.sleep(0.02)
+
+
+@contextlib.asynccontextmanager
+async def flying(vehicle: VirtualVehicle) -> AsyncIterator[Truth]:
+    truth = Truth(vehicle)
+    task = asyncio.create_task(truth.run())
+    try:
+        yield truth
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+async def _fly(config: RunnerConfig, vehicle: VirtualVehicle) -> Outcome:
+    bus = VirtualStateBus(VirtualBus(), config.drone_id)
+    runner = MissionRunner(config, vehicle, bus)
+    return await asyncio.wait_for(runner.run(asyncio.Event()), 60.0)
+
+
+async def test_it_enters_the_arrival_tolerance_at_a_walking_pace_and_holds_there() -> None:
+    vehicle = _vehicle()
+    async with flying(vehicle) as truth:
+        outcome = await _fly(_config(hold_for_s=2.0), vehicle)
+    assert outcome.code == ExitCode.OK, outcome.message
+    tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
+    inside = [s for s in truth.samples if math.dist(s[0], DEST) <= tol]
+    assert inside, "never came within the arrival tolerance"
+    # The first moment inside the tolerance, at the vehicle's true speed.
+    assert inside[0][1] <= FLIGHT_APPROACH["arrival_speed_mps"], inside[0]
+    # It cruised on the way (the slowdown is near the end only) and never overshot.
+    assert max(s[1] for s in truth.samples) > 0.9
+    dest_dist = [math.dist(s[0], DEST) for s in truth.samples]
+    first_in = dest_dist.index(min(d for d in dest_dist if d <= tol))
+    assert max(dest_dist[first_in:]) <= tol, max(dest_dist[first_in:])
+    assert vehicle.flight_mode == "HOLD" and vehicle.in_air
+
+
+async def test_landed_is_reported_only_on_the_ground_and_disarmed() -> None:
+    vehicle = _vehicle()
+    async with flying(vehicle) as truth:
+        outcome = await _fly(_config(on_arrival="land"), vehicle)
+        # At the very moment the runner says "landed", the vehicle is landed and disarmed.
+        landed_now = (vehicle.model.in_air, vehicle.model.armed)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert "landed: on the ground, disarmed" in outcome.message
+    assert landed_now == (False, False)
+    touchdown = truth.samples[-1][0]
+    assert math.dist(touchdown[:2], DEST[:2]) < 0.1  # x and y: right below the destination
+
+
+async def test_a_vehicle_that_never_disarms_after_landing_ends_with_the_land_timeout_code() -> None:
+    # COM_DISARM_LAND < 0: PX4 does not disarm by itself after touching down.
+    vehicle = _vehicle(COM_DISARM_LAND=-1.0)
+    async with flying(vehicle):
+        outcome = await _fly(_config(on_arrival="land", land_timeout_s=4.0), vehicle)
+    assert outcome.code == ExitCode.LAND_TIMEOUT, outcome.message
+    assert "on the ground and disarmed within 4 s" in outcome.message
+    assert not outcome.arrived or outcome.code != ExitCode.OK
+
+
+@pytest.mark.parametrize("gain", [0.0, 2.0])
+def test_flight_params_fill_in_the_approach_only_where_the_scenario_sets_none(gain: float) -> None:
+    flown = flight_params(PlannerParams(approach_gain_per_s=gain), 20.0)
+    want = gain if gain else FLIGHT_APPROACH["approach_gain_per_s"]
+    assert flown.approach_gain_per_s == want
+    assert flown.arrival_speed_mps == FLIGHT_APPROACH["arrival_speed_mps"]
