@@ -345,12 +345,18 @@ def up_px4(
     extra_env: Mapping[str, str] | None = None,
     ready_timeout_s: float = 60.0,
     remote_port_base: int = PX4_REMOTE_PORT_BASE,
+    first_instance: int = 0,
 ) -> tuple[RunState, list[str]]:
     """Start ``count`` headless PX4 SIH instances from the build at ``px4_dir`` (or $PX4_DIR).
 
     ``remote_port_base`` is only where readiness is checked: PX4 itself always sends to
     14540+k (14549 from k = 10 on); a stand-in build used in tests may be told otherwise.
+    ``first_instance``: the instances are k = first_instance ... first_instance+count-1 (their
+    ports, working directories and system ids k+1), so a second swarm can run beside one
+    started from 0.
     """
+    if not 0 <= first_instance <= 200:
+        raise LaunchError(f"first PX4 instance {first_instance} is not in [0, 200]")
     build = _px4.find_build(px4_dir)
     run_dir = run_dir if run_dir is not None else default_run_dir()
     starts = _check_starts(count, starts)
@@ -359,8 +365,9 @@ def up_px4(
     endpoints: list[Endpoint] = []
     state = RunState("px4", count, records, endpoints)
     try:
-        for k in range(count):
-            env = _px4.instance_env(k, starts[k], speed=speed, params=params)
+        for i in range(count):
+            k = first_instance + i
+            env = _px4.instance_env(k, starts[i], speed=speed, params=params)
             env.update(extra_env or {})
             work = _px4.prepare_instance_dir(build, k)
             records.append(
@@ -375,7 +382,7 @@ def up_px4(
             _write_state(run_dir, state)  # after each start: a crash here still leaves a record
             remote = remote_port_base + k if k < 10 else remote_port_base + 9
             url = (
-                f"udpin://0.0.0.0:{remote}" if not _shares_port(k, count)
+                f"udpin://0.0.0.0:{remote}" if not _shares_port(k, first_instance + count)
                 else f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
             )  # fmt: skip
             endpoints.append(Endpoint(k + 1, url, remote))
