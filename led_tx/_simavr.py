@@ -97,10 +97,32 @@ def build_firmware(
     return elf, sim
 
 
+def _ring_args(elf: Path) -> list[str]:
+    """Harness options that let it measure the firmware's receive ring (``ring_peak``).
+
+    The data-space addresses of ``rx_head`` and ``rx_tail`` come from the ELF's symbol table
+    (``avr-nm``, part of binutils-avr); without it the summary reports ``ring_peak`` -1.
+    """
+    try:
+        out = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True,
+                             check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return []
+    addr = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2] in ("rx_head", "rx_tail"):
+            addr[parts[2]] = int(parts[0], 16) & 0xFFFF  # 0x800000 marks the data space
+    if len(addr) != 2:
+        return []
+    return ["--ring-head", hex(addr["rx_head"]), "--ring-tail", hex(addr["rx_tail"])]
+
+
 class SimulatedUno:
     """An emulated Arduino UNO running the LED firmware, reachable at :attr:`port`.
 
-    Use as a context manager; :attr:`summary` holds the harness's totals after exit.
+    Use as a context manager; :attr:`summary` holds the harness's totals after exit, among
+    them ``ring_peak``: the most bytes the firmware's 255-byte receive ring held.
     """
 
     def __init__(
@@ -122,6 +144,7 @@ class SimulatedUno:
         self.edges_path = self.workdir / "edges.bin"
         self.events_path = self.workdir / "events.jsonl"
         self._args = [
+            *_ring_args(elf),
             "--rx-depth", str(rx_depth),
             "--host-wait-ms", str(host_wait_ms),
             "--host-latency-us", str(host_latency_us),

@@ -18,6 +18,9 @@
  *
  * --corrupt-every N models line noise: bit 4 of every Nth host byte is flipped on the wire.
  * LED_SIM_TRACE=1 in the environment logs every delivered byte to the events file.
+ * --ring-head ADDR --ring-tail ADDR (data-space addresses of the firmware's rx_head and rx_tail)
+ * measures the firmware's receive ring: the summary's ring_peak is the most bytes it held
+ * (the new byte included) when a host byte arrived, out of 255.
  *
  * Outputs:
  *  --edges FILE   little-endian uint64 records: (cycle << 1) | level of the LED pin (PD6)
@@ -106,6 +109,8 @@ static unsigned long long max_cycles;
 static int awaiting_host;
 static int break_chunk;
 static avr_cycle_count_t reply_end; /* cycle the last reply's delimiter is out on the wire */
+static long ring_head_addr = -1, ring_tail_addr = -1;
+static unsigned ring_peak;
 
 static unsigned long long n_injected, n_read, n_lost, n_lost_full, n_lost_rx_off,
     n_lost_output, n_bytes_in, n_bytes_out, n_resets, n_edges;
@@ -231,6 +236,12 @@ static avr_cycle_count_t deliver(struct avr_t *a, avr_cycle_count_t when, void *
         if (in_output)
             event("{\"event\":\"lost\",\"cycle\":%llu,\"byte\":%u,\"why\":\"during LED output\"}",
                   (unsigned long long)when, byte);
+        if (ring_head_addr >= 0 && ring_tail_addr >= 0) {
+            /* bytes waiting in the ring, plus this one once the RX interrupt has stored it */
+            unsigned fill = (uint8_t)(avr->data[ring_head_addr] - avr->data[ring_tail_addr]) + 1u;
+            if (fill > ring_peak)
+                ring_peak = fill;
+        }
         avr_raise_irq(uart->io.irq + UART_IRQ_INPUT, byte);
         n_injected++;
         /* simavr would raise RXC one more byte time later; the stop bit is in now */
@@ -381,7 +392,8 @@ static void usage(void)
     fprintf(stderr,
             "usage: led_sim --elf FW.elf --pty-link PATH [--edges FILE] [--events FILE]\n"
             "               [--rx-depth N] [--host-wait-ms N] [--host-latency-us N]\n"
-            "               [--boot-delay-ms N] [--corrupt-every N] [--max-cycles N]\n");
+            "               [--boot-delay-ms N] [--corrupt-every N] [--max-cycles N]\n"
+            "               [--ring-head ADDR --ring-tail ADDR]\n");
     exit(2);
 }
 
@@ -413,6 +425,10 @@ int main(int argc, char **argv)
             host_latency_us = atol(v);
         else if (!strcmp(a, "--max-cycles"))
             max_cycles = strtoull(v, NULL, 10);
+        else if (!strcmp(a, "--ring-head"))
+            ring_head_addr = strtol(v, NULL, 0);
+        else if (!strcmp(a, "--ring-tail"))
+            ring_tail_addr = strtol(v, NULL, 0);
         else
             usage();
         i++;
@@ -504,9 +520,10 @@ int main(int argc, char **argv)
     event("{\"event\":\"summary\",\"cycles\":%llu,\"wall_s\":%.3f,\"bytes_in\":%llu,"
           "\"bytes_out\":%llu,\"delivered\":%llu,\"lost\":%llu,\"lost_register_full\":%llu,"
           "\"lost_receiver_off\":%llu,\"arrived_during_output\":%llu,\"resets\":%llu,"
-          "\"edges\":%llu,\"corrupted\":%llu,\"state\":%d}",
+          "\"edges\":%llu,\"corrupted\":%llu,\"ring_peak\":%d,\"state\":%d}",
           (unsigned long long)avr->cycle, wall, n_bytes_in, n_bytes_out, n_injected, n_lost,
-          n_lost_full, n_lost_rx_off, n_lost_output, n_resets, n_edges, n_corrupted, state);
+          n_lost_full, n_lost_rx_off, n_lost_output, n_resets, n_edges, n_corrupted,
+          ring_head_addr >= 0 ? (int)ring_peak : -1, state);
     if (link_path)
         unlink(link_path);
     if (edges_f)
