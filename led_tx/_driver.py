@@ -314,6 +314,7 @@ class LedTransmitter:
                     continue
                 if is_frame and isinstance(reply, Ack):
                     self.stats.frames_acked += 1
+                    # the ACK carries the brightness unless the firmware's cap dimmed further
                     if reply.applied_scale < self._brightness:
                         self.stats.firmware_capped_frames += 1
                 return reply

@@ -38,6 +38,7 @@ from led_tx.protocol import (
     ResetCause,
     decode_packet,
     encode_packet,
+    scale_channels,
 )
 
 __all__ = ["VirtualLink", "VirtualUno"]
@@ -86,16 +87,17 @@ class VirtualUno:
         return encode_packet(PacketType.BANNER, 0, banner.to_payload())
 
     def _show(self, rgb: npt.NDArray[np.uint8], scale: int) -> None:
-        s = scale + (scale >> 7)
-        self.shown.append(((rgb.astype(np.uint16) * s) >> 8).astype(np.uint8))
+        self.shown.append(scale_channels(rgb, scale))
 
     def _scale_for(self, rgb: npt.NDArray[np.uint8]) -> int:
+        """The firmware's frame_scale: the brightness, or lower to keep within the budget."""
         total = int(rgb.astype(np.uint32).sum())
-        s = self.brightness + (self.brightness >> 7)
+        n = self.brightness
         limit = (self.budget_ma - self.led_count) * 255 // 20
-        if (total * s) >> 8 > limit:
+        if (total * (n + 1)) >> 8 > limit:
             s = (limit << 8) // total
-        return min(255, s)
+            n = max(s, 1) - 1
+        return n
 
     def handle(self, raw_frame: bytes) -> tuple[bytes, bool]:
         """Reply to one received COBS frame; the flag says whether LEDs were updated."""

@@ -20,8 +20,13 @@ import binascii
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from cobs import cobs
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 __all__ = [
     "BAUD_RATE",
@@ -48,6 +53,7 @@ __all__ = [
     "encode_packet",
     "full_frame_payload",
     "parse_reply",
+    "scale_channels",
 ]
 
 #: Bumped on every incompatible change; the firmware reports its own in the ready banner.
@@ -273,8 +279,10 @@ class Banner:
 @dataclass(frozen=True, slots=True)
 class Ack:
     seq: int
-    #: Scale the firmware applied to the frame (255 = as sent, lower = dimmed by brightness or
-    #: by the firmware's own current cap).
+    #: For a frame, the scale n the firmware applied: every channel v was shown as
+    #: ``(v * (n + 1)) >> 8`` (:func:`scale_channels`), so 255 means exactly "shown as sent".
+    #: n is the brightness setting, or lower when the firmware's own current cap dimmed the
+    #: frame. PING and BRIGHTNESS report the brightness setting, TIMEOUT 255.
     applied_scale: int
 
 
@@ -282,6 +290,16 @@ class Ack:
 class Nak:
     seq: int
     reason: NakReason | int
+
+
+def scale_channels(chain_rgb: npt.ArrayLike, applied_scale: int) -> npt.NDArray[np.uint8]:
+    """What the firmware shows for channels ``chain_rgb`` (uint8) ACKed with ``applied_scale``."""
+    import numpy as np
+
+    if not 0 <= applied_scale <= 255:
+        raise ValueError(f"applied scale {applied_scale!r} is not a byte (0..255)")
+    arr = np.asarray(chain_rgb, dtype=np.uint8)
+    return ((arr.astype(np.uint16) * (applied_scale + 1)) >> 8).astype(np.uint8)
 
 
 @dataclass(frozen=True, slots=True)

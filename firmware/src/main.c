@@ -243,44 +243,39 @@ static void show_off(void)
     dark = 1;
 }
 
-/* Scale (0..256, 256 = unchanged) that honours the brightness setting and the current
- * budget for a frame whose channel values add up to sum. */
-static uint16_t frame_scale(uint32_t sum)
+/* Scale n (0..255) of a frame whose channel values add up to sum: every channel v is shown as
+ * (v * (n + 1)) >> 8, so 255 and only 255 leaves the frame as sent. n is the brightness
+ * setting, or lower when that would exceed the current budget: the ACK reports it. The
+ * shown sum is at most (sum * (n + 1)) >> 8 (a sum of floors), which is kept to BUDGET_SUM. */
+static uint8_t frame_scale(uint32_t sum)
 {
-    uint16_t s = (uint16_t)brightness + (brightness >> 7); /* 255 -> 256 */
-    uint32_t scaled = (sum * s) >> 8;
-    if (scaled > BUDGET_SUM)
-        s = (uint16_t)((BUDGET_SUM << 8) / sum);
-    return s;
+    uint8_t n = brightness;
+    if (((sum * (n + 1u)) >> 8) > BUDGET_SUM) {
+        /* s < n + 1 <= 256 here, and (sum * s) >> 8 <= BUDGET_SUM */
+        uint16_t s = (uint16_t)((BUDGET_SUM << 8) / sum);
+        n = s ? (uint8_t)(s - 1) : 0; /* n = 0 shows every channel as 0 */
+    }
+    return n;
 }
 
-static inline uint8_t scale8(uint8_t v, uint16_t s)
+/* Scale the frame buffer in place (n < 255: n + 1 fits a byte, one 8x8 multiply per byte). */
+static void scale_frame(uint8_t n)
 {
-    return (uint8_t)(((uint16_t)v * s) >> 8);
-}
-
-static uint8_t applied_byte(uint16_t s)
-{
-    return s >= 255 ? 255 : (uint8_t)s;
-}
-
-/* Scale the frame buffer in place (only when brightness or the current cap dims it). */
-static void scale_frame(uint16_t s)
-{
+    uint8_t s = (uint8_t)(n + 1);
     uint8_t *p = frame;
-    for (uint16_t n = FRAME_BYTES; n; n--, p++)
-        *p = scale8(*p, s);
+    for (uint16_t k = FRAME_BYTES; k; k--, p++)
+        *p = (uint8_t)(((uint16_t)*p * s) >> 8);
 }
 
 static void frame_done(uint8_t seq, uint32_t sum)
 {
-    uint16_t s = frame_scale(sum);
-    if (s < 256)
-        scale_frame(s);
+    uint8_t n = frame_scale(sum);
+    if (n != 255)
+        scale_frame(n);
     show();
     dark = 0;
     stat_frames++;
-    send_ack(seq, applied_byte(s));
+    send_ack(seq, n);
 }
 
 static void frame_full(uint8_t seq, const uint8_t *p, uint16_t n)

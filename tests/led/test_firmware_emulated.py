@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from led_tx import LedTransmitter, SerialLink, estimate_current_a
+from led_tx import LedTransmitter, SerialLink, cap_current, estimate_current_a
 from led_tx._simavr import CPU_HZ, LedFrame, SimulatedUno
 from led_tx.protocol import (
     Ack,
@@ -28,6 +28,7 @@ from led_tx.protocol import (
     encode_packet,
     full_frame_payload,
     parse_reply,
+    scale_channels,
 )
 from tests.led._camera import camera_samples
 
@@ -267,6 +268,77 @@ async def test_the_firmware_caps_the_current_itself(uno: SimulatedUno) -> None:
     for f in frames:
         assert 1.8 < estimate_current_a(f.rgb) <= 2.0
     assert frames[1].rgb[:, 2].max() == 0 and frames[1].rgb[:, 0].min() > 0
+
+
+def _channels(total: int) -> np.ndarray:
+    """A frame whose channel values add up to ``total``: channels of 255, then the rest."""
+    flat = np.zeros(432, dtype=np.uint8)
+    full, rest = divmod(total, 255)
+    flat[:full] = 255
+    flat[full] = rest
+    return flat.reshape(144, 3)
+
+
+# The firmware's budget as a channel sum: (2000 mA - 144 x 1 mA) x 255 / 20 mA
+BUDGET_SUM = (2000 - 144) * 255 // 20
+
+
+async def test_ack_255_means_shown_as_sent_and_any_other_value_says_exactly_how(
+    uno: SimulatedUno,
+) -> None:
+    at_budget, one_over = _channels(BUDGET_SUM), _channels(BUDGET_SUM + 1)
+    sixteen = np.full((144, 3), 16, dtype=np.uint8)
+    sent: list[np.ndarray] = []
+    acks: list[int] = []
+    # budget_a=9 A: no host cap, so the firmware's own cap sees every frame as it is
+    async with LedTransmitter.open(uno.port, reply_timeout=REPLY_TIMEOUT,
+                                   banner_timeout=REPLY_TIMEOUT, budget_a=9.0) as tx:
+        for brightness, frame in [(255, at_budget), (255, one_over), (254, sixteen),
+                                  (127, sixteen), (1, sixteen), (0, sixteen)]:
+            if brightness != 255:
+                await tx.set_brightness(brightness)
+            ack = await tx.show(frame, compact=False)
+            assert ack is not None
+            sent.append(frame)
+            acks.append(ack.applied_scale)
+        stats = tx.stats
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    shown = [f.rgb for f in frames]
+    # exactly at the budget: untouched, and the only ACK 255
+    assert acks[0] == 255 and np.array_equal(shown[0], at_budget)
+    # one unit over: dimmed, and said so (255 turned into 254 must not be ACKed 255)
+    assert acks[1] < 255 and not np.array_equal(shown[1], one_over)
+    assert int(shown[1].sum(dtype=np.int64)) <= BUDGET_SUM
+    # brightness 254 shows 16 as 15 and is ACKed 254; every ACK says exactly what was shown
+    assert acks[2:] == [254, 127, 1, 0]
+    for frame, ack, got in zip(sent, acks, shown, strict=True):
+        assert np.array_equal(got, scale_channels(frame, ack)), ack
+    assert shown[2].max() == 15 and not shown[-1].any()
+    # the driver counts the firmware's cap, not the brightness the host asked for
+    assert stats.firmware_capped_frames == 1 and stats.capped_frames == 0
+
+
+async def test_the_host_cap_is_the_reference_and_the_firmware_leaves_its_frames_alone(
+    uno: SimulatedUno,
+) -> None:
+    white = np.full((144, 3), 255, dtype=np.uint8)
+    async with _open(uno) as tx:
+        ack = await tx.show(white, compact=False)  # capped by the host to its 2 A budget
+        assert ack is not None and ack.applied_scale == 255
+        assert tx.stats.capped_frames == 1 and tx.stats.firmware_capped_frames == 0
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        # the same frame uncapped: the firmware's backstop dims it itself, one value further
+        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 60,
+                                               full_frame_payload(white)), PacketDecoder())
+        assert isinstance(reply, Ack) and reply.applied_scale < 255
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    host, _, _ = cap_current(white)
+    assert np.array_equal(frames[0].rgb, host)  # 54 each: shown as the host capped it
+    assert np.array_equal(frames[1].rgb, scale_channels(white, reply.applied_scale))
+    assert int(frames[1].rgb.max()) == int(host.max()) - 1  # 53: the firmware's 8-bit scale
 
 
 async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
