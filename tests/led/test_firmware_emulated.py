@@ -312,8 +312,8 @@ async def test_ack_255_means_shown_as_sent_and_any_other_value_says_exactly_how(
     assert int(shown[1].sum(dtype=np.int64)) <= BUDGET_SUM
     # brightness 254 shows 16 as 15 and is ACKed 254; every ACK says exactly what was shown
     assert acks[2:] == [254, 127, 1, 0]
-    for frame, ack, got in zip(sent, acks, shown, strict=True):
-        assert np.array_equal(got, scale_channels(frame, ack)), ack
+    for frame, scale, got in zip(sent, acks, shown, strict=True):
+        assert np.array_equal(got, scale_channels(frame, scale)), scale
     assert shown[2].max() == 15 and not shown[-1].any()
     # the driver counts the firmware's cap, not the brightness the host asked for
     assert stats.firmware_capped_frames == 1 and stats.capped_frames == 0
