@@ -263,7 +263,16 @@ class LedTransmitter:
                 if isinstance(reply, Banner):
                     raise _Reset(reply)
                 if isinstance(reply, Nak):
-                    # one packet in flight: any NAK is about it, even if its seq was corrupted
+                    if reply.reason == NakReason.INCOMPLETE and reply.seq != seq:
+                        # The firmware dropped a packet the line went quiet in, and it is not
+                        # the one in flight (seq as received): bytes someone else wrote, or
+                        # left from before. Count it and keep waiting for the real reply.
+                        self.stats.stale_replies += 1
+                        log.warning("%s dropped a cut-off packet (seq %d) that is not the "
+                                    "one in flight (%d)", self.link.name, reply.seq, seq)
+                        continue
+                    # one packet in flight: any other NAK is about it, even if its seq was
+                    # corrupted
                     return reply
                 if isinstance(reply, FirmwareStats) or reply.seq == seq:
                     return reply

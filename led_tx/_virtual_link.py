@@ -7,6 +7,9 @@ firmware's timing where the driver depends on it:
 - a frame is clocked out for ``24 * 1.25 us`` per LED with interrupts off, and any byte that
   arrives meanwhile is lost, as on the real UNO (the next packet is then NAKed);
 - the ACK of a frame comes only after it is clocked out; the next frame waits for the latch;
+- a packet still without its delimiter after ``PACKET_IDLE_MS`` of quiet line is NAKed
+  (``INCOMPLETE``, or ``OVERFLOW`` if bytes were lost) and dropped; a bare delimiter gets no
+  reply;
 - opening the link resets it: ready banner after ``boot_s``.
 
 Where it differs from the firmware: time is the event loop's clock scaled by ``time_scale``
@@ -28,6 +31,7 @@ from led_tx.protocol import (
     COMPACT_BITS_PER_LED,
     FIRMWARE_LED_COUNT,
     MAX_PACKET_BYTES,
+    PACKET_IDLE_MS,
     PROTOCOL_VERSION,
     TIMEOUT_MS_RANGE,
     Banner,
@@ -82,7 +86,7 @@ class VirtualUno:
         return self.led_count * 24 * _BIT_S
 
     def _banner(self) -> bytes:
-        banner = Banner(PROTOCOL_VERSION, (1, 0), self.led_count, ResetCause.EXTERNAL,
+        banner = Banner(PROTOCOL_VERSION, (1, 1), self.led_count, ResetCause.EXTERNAL,
                         self.timeout_ms, self.budget_ma)
         return encode_packet(PacketType.BANNER, 0, banner.to_payload())
 
@@ -98,6 +102,16 @@ class VirtualUno:
             s = (limit << 8) // total
             n = max(s, 1) - 1
         return n
+
+    def cut_off(self, raw_frame: bytes) -> bytes:
+        """Reply to a packet the line went quiet in, before its delimiter."""
+        if self._overrun:
+            self._overrun = False
+            return self._nak(0, NakReason.OVERFLOW)
+        decoded = _cobs_prefix(raw_frame)
+        if len(decoded) > MAX_PACKET_BYTES:
+            return self._nak(decoded[1], NakReason.OVERFLOW)
+        return self._nak(decoded[1] if len(decoded) > 1 else 0, NakReason.INCOMPLETE)
 
     def handle(self, raw_frame: bytes) -> tuple[bytes, bool]:
         """Reply to one received COBS frame; the flag says whether LEDs were updated."""
@@ -160,6 +174,19 @@ class VirtualUno:
     def _nak(self, seq: int, reason: NakReason) -> bytes:
         self.naks += 1
         return encode_packet(PacketType.NAK, seq, bytes((reason,)))
+
+
+def _cobs_prefix(raw: bytes) -> bytes:
+    """The bytes a streaming COBS decoder has produced from ``raw`` (no delimiter yet)."""
+    out = bytearray()
+    i = 0
+    while i < len(raw):
+        code = raw[i]
+        out += raw[i + 1:i + code]
+        i += code
+        if i < len(raw) and code != 0xFF:
+            out.append(0)
+    return bytes(out)
 
 
 class VirtualLink(LedLink):
@@ -236,6 +263,22 @@ class VirtualLink(LedLink):
                 uno._busy_until = done
             self._at(done, reply)
         uno._last_arrival = t
+        if uno._rx or uno._overrun:
+            idle_at = t + PACKET_IDLE_MS / 1000
+            asyncio.get_running_loop().call_at(idle_at * uno.time_scale, self._idle, t)
+
+    def _idle(self, last_arrival: float) -> None:
+        """The firmware's quiet-line check: answer a packet cut off before its delimiter."""
+        uno = self.uno
+        if not self._open or uno._last_arrival != last_arrival:
+            return  # more bytes came meanwhile (or the link was reset)
+        if not uno._rx and not uno._overrun:
+            return
+        frame = bytes(uno._rx)
+        uno._rx.clear()
+        q = self._rxq
+        if q is not None:
+            q.put_nowait(uno.cut_off(frame))
 
     async def read(self, timeout: float) -> bytes:
         self._check()

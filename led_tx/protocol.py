@@ -9,9 +9,12 @@ CRC-16/XMODEM (polynomial 0x1021, initial value 0, big-endian) over type, seq an
 
 Flow control (why the host can never overrun the UNO): the UNO's UART holds a single byte and
 writing WS2812 data needs interrupts off for about 4.3 ms, so the host keeps at most one packet
-in flight. Every packet from the host gets exactly one reply: ``ACK`` or ``NAK`` (or ``STATS``).
-The ``ACK`` of a frame is sent only after the frame has been clocked out, when the UNO listens
-again; the firmware itself holds the next frame back until the 280 us latch has passed.
+in flight. Every packet from the host gets exactly one reply: ``ACK`` or ``NAK`` (or ``STATS``),
+at its delimiter, or, if the line stays quiet for :data:`PACKET_IDLE_MS` before the delimiter
+comes, a ``NAK`` then (``INCOMPLETE``, or ``OVERFLOW``/``FRAMING`` if bytes were lost). A
+delimiter with nothing before it is not a packet and gets no reply. The ``ACK`` of a frame is
+sent only after the frame has been clocked out, when the UNO listens again; the firmware itself
+holds the next frame back until the 280 us latch has passed.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ __all__ = [
     "COMPACT_BITS_PER_LED",
     "FIRMWARE_LED_COUNT",
     "MAX_PACKET_BYTES",
+    "PACKET_IDLE_MS",
     "PROTOCOL_VERSION",
     "TIMEOUT_MS_RANGE",
     "Ack",
@@ -69,6 +73,9 @@ COMPACT_BITS_PER_LED = (1, 2, 4)
 BRIGHTNESS_MAX = 255
 #: Allowed silence timeout (ms) after which the firmware turns all LEDs off.
 TIMEOUT_MS_RANGE = (10, 60_000)
+#: A packet still without its delimiter when the line has been quiet this long (ms) is NAKed
+#: and dropped: a host must not pause this long inside a packet.
+PACKET_IDLE_MS = 2
 
 
 class PacketType(enum.IntEnum):
@@ -93,6 +100,7 @@ class NakReason(enum.IntEnum):
     UNKNOWN_TYPE = 4
     FRAMING = 5  # bad COBS code, or a UART framing error
     BAD_VALUE = 6  # a field outside its range (bits per LED, timeout)
+    INCOMPLETE = 7  # no delimiter before PACKET_IDLE_MS of quiet line, no byte lost
 
 
 class ResetCause(enum.IntFlag):
@@ -286,12 +294,6 @@ class Ack:
     applied_scale: int
 
 
-@dataclass(frozen=True, slots=True)
-class Nak:
-    seq: int
-    reason: NakReason | int
-
-
 def scale_channels(chain_rgb: npt.ArrayLike, applied_scale: int) -> npt.NDArray[np.uint8]:
     """What the firmware shows for channels ``chain_rgb`` (uint8) ACKed with ``applied_scale``."""
     import numpy as np
@@ -300,6 +302,12 @@ def scale_channels(chain_rgb: npt.ArrayLike, applied_scale: int) -> npt.NDArray[
         raise ValueError(f"applied scale {applied_scale!r} is not a byte (0..255)")
     arr = np.asarray(chain_rgb, dtype=np.uint8)
     return ((arr.astype(np.uint16) * (applied_scale + 1)) >> 8).astype(np.uint8)
+
+
+@dataclass(frozen=True, slots=True)
+class Nak:
+    seq: int
+    reason: NakReason | int
 
 
 @dataclass(frozen=True, slots=True)

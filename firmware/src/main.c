@@ -37,8 +37,8 @@
 #define LATCH_TICKS 72u
 
 #define FRAME_BYTES (3 * LED_COUNT)
-/* Line quiet for this long after lost bytes: the packet is over (2 ms, 200 bytes at 1 Mbaud). */
-#define RX_IDLE_TICKS 500u
+/* Line quiet for this long inside a packet: the packet is over (2 ms, 200 bytes at 1 Mbaud). */
+#define RX_IDLE_TICKS (PACKET_IDLE_MS * TICKS_PER_MS)
 /* Largest sum of all channel values (0..255) within the current budget, after the LEDs'
  * quiescent current: the same bound led_tx.power.cap_current keeps to. */
 #define BUDGET_SUM \
@@ -119,9 +119,10 @@ ISR(USART_RX_vect, ISR_NAKED)
 static uint8_t pkt[MAX_PACKET_BYTES];
 static uint16_t pkt_len;
 static uint16_t pkt_crc;
+/* COBS decoder state between rx_drain calls */
 static uint8_t cobs_code;      /* code byte of the current block, 0 before the first */
 static uint8_t cobs_left;      /* data bytes left in the current block */
-static uint8_t pkt_overflow;
+static uint8_t pkt_overflow;   /* more decoded bytes than pkt holds */
 
 static uint8_t frame[FRAME_BYTES + 1]; /* GRB as sent to the LEDs; +1: ws2812_send reads ahead */
 
@@ -392,7 +393,9 @@ static void frame_compact(uint8_t seq, const uint8_t *p, uint16_t n)
     frame_done(seq, sum);
 }
 
-static void handle_packet(void)
+/* Answer the packet received so far: at its delimiter (delimited = 1), or once the line has
+ * been quiet for RX_IDLE_TICKS inside it (0). */
+static void handle_packet(uint8_t delimited)
 {
     uint8_t errors;
     cli();
@@ -416,10 +419,12 @@ static void handle_packet(void)
         send_nak(seq, (errors & (1 << FE0)) ? NAK_FRAMING : NAK_OVERFLOW);
         return;
     }
-    if (len == 0 && !bad_cobs && !overflow)
-        return; /* empty frame: the host's flush delimiter */
     if (overflow) {
         send_nak(seq, NAK_OVERFLOW);
+        return;
+    }
+    if (!delimited) {
+        send_nak(seq, NAK_INCOMPLETE);
         return;
     }
     if (bad_cobs) {
@@ -508,31 +513,61 @@ static inline uint16_t crc_update(uint16_t crc, uint8_t c)
     return (uint16_t)(crc << 8) ^ pgm_read_word(&crc_table[(uint8_t)(crc >> 8) ^ c]);
 }
 
-static inline void emit(uint8_t c)
+/* Take every byte the ring holds: COBS-decode it into pkt with the CRC running, and answer a
+ * packet at its delimiter. The decoder state is kept in locals (registers) while the loop runs:
+ * at 2 Mbaud a byte lasts 80 cycles and the RX interrupt takes 55 of them. A delimiter outside
+ * a packet is not a packet: no reply, and a few cycles, so a line full of them cannot fill the
+ * ring at any baud rate. Returns 1 if any byte was taken. */
+static uint8_t rx_drain(void)
 {
-    if (pkt_len < MAX_PACKET_BYTES) {
-        pkt[pkt_len++] = c;
-        pkt_crc = crc_update(pkt_crc, c);
-    } else
-        pkt_overflow = 1;
-}
-
-/* Streaming COBS decode of one received byte; returns 1 at a packet delimiter. */
-static inline uint8_t rx_byte(uint8_t c)
-{
-    if (c == 0)
-        return 1;
-    if (cobs_left == 0) {
-        /* a new block: the previous one ended in an implied zero unless it was a full one */
-        if (cobs_code != 0 && cobs_code != 0xFF)
-            emit(0);
-        cobs_code = c;
-        cobs_left = (uint8_t)(c - 1);
-    } else {
-        emit(c);
-        cobs_left--;
-    }
-    return 0;
+    uint8_t t = rx_tail;
+    if (t == rx_head)
+        return 0;
+    uint8_t code = cobs_code; /* code byte of the current block, 0 before the first */
+    uint8_t left = cobs_left; /* data bytes left in the current block */
+    uint8_t overflow = pkt_overflow;
+    uint16_t len = pkt_len;
+    uint16_t crc = pkt_crc;
+#define EMIT(x)                                                                                \
+    do {                                                                                       \
+        if (len < MAX_PACKET_BYTES) {                                                          \
+            pkt[len++] = (x);                                                                  \
+            crc = crc_update(crc, (x));                                                        \
+        } else                                                                                 \
+            overflow = 1;                                                                      \
+    } while (0)
+    do {
+        uint8_t c = rx_ring[t];
+        rx_tail = ++t;
+        if (c == 0) {
+            if (code == 0)
+                continue; /* a bare delimiter */
+            cobs_code = code;
+            cobs_left = left;
+            pkt_overflow = overflow;
+            pkt_len = len;
+            pkt_crc = crc;
+            handle_packet(1);
+            code = left = overflow = 0;
+            len = crc = 0;
+        } else if (left == 0) {
+            /* a new block: the previous one ended in an implied zero unless it was a full one */
+            if (code != 0 && code != 0xFF)
+                EMIT(0);
+            code = c;
+            left = (uint8_t)(c - 1);
+        } else {
+            EMIT(c);
+            left--;
+        }
+    } while (t != rx_head);
+#undef EMIT
+    cobs_code = code;
+    cobs_left = left;
+    pkt_overflow = overflow;
+    pkt_len = len;
+    pkt_crc = crc;
+    return 1;
 }
 
 int main(void)
@@ -559,22 +594,16 @@ int main(void)
     uint32_t last_rx_ticks = 0;
     for (;;) {
         wdt_reset();
-        uint8_t got = 0;
-        while (rx_tail != rx_head) {
-            uint8_t c = rx_ring[rx_tail];
-            rx_tail++;
-            got = 1;
-            if (rx_byte(c))
-                handle_packet();
-        }
+        uint8_t got = rx_drain();
         tick_update();
         if (got)
             last_rx_ticks = ticks;
-        /* Bytes were dropped (ring overflow, UART overrun) and the line has gone quiet without
-         * a delimiter, which may have been among them: answer the packet now instead of
-         * waiting for a delimiter that will never come. */
-        else if (rx_errors && (uint32_t)(ticks - last_rx_ticks) >= RX_IDLE_TICKS)
-            handle_packet();
+        /* The line has gone quiet inside a packet (cut off, or its delimiter was among lost
+         * bytes), or bytes were lost between packets: answer now, so the host learns of it
+         * before it sends again, instead of waiting for a delimiter that may never come. */
+        else if ((cobs_code != 0 || rx_errors) &&
+                 (uint32_t)(ticks - last_rx_ticks) >= RX_IDLE_TICKS)
+            handle_packet(0);
         if (!dark && (uint32_t)(ticks - last_frame_ticks) >= timeout_ticks) {
             show_off();
             stat_timeouts++;

@@ -6,7 +6,7 @@
 
 #define PROTOCOL_VERSION 1
 #define FW_VERSION_MAJOR 1
-#define FW_VERSION_MINOR 0
+#define FW_VERSION_MINOR 1
 
 #define LED_COUNT 144
 /* type + seq + a full frame + CRC-16 */
@@ -32,6 +32,12 @@
 #define NAK_UNKNOWN_TYPE 4
 #define NAK_FRAMING 5
 #define NAK_BAD_VALUE 6
+/* no delimiter before the line stayed quiet for PACKET_IDLE_MS (no byte lost: bytes lost
+ * first are OVERFLOW or FRAMING) */
+#define NAK_INCOMPLETE 7
+
+/* A packet still open when the line has been quiet this long is answered (NAK) and dropped. */
+#define PACKET_IDLE_MS 2
 
 #define BANNER_PAYLOAD_BYTES 10
 #define STATS_PAYLOAD_BYTES 10

@@ -32,6 +32,15 @@ def firmware_test_hooks(firmware: tuple[Path, Path]) -> tuple[Path, Path]:
         pytest.fail(str(exc))
 
 
+@pytest.fixture(scope="session")
+def firmware_2mbaud(firmware: tuple[Path, Path]) -> tuple[Path, Path]:
+    """The firmware built for 2 Mbaud (where the receive ring has the least margin)."""
+    try:
+        return build_firmware(["BAUD=2000000"], build_dir="build/baud-2000000")
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+
+
 @pytest.fixture
 def uno(firmware: tuple[Path, Path], tmp_path: Path) -> Iterator[SimulatedUno]:
     """The firmware running in simavr behind its own pty in tmp_path."""

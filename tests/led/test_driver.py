@@ -117,6 +117,23 @@ async def test_the_twin_loses_bytes_like_the_uno_when_the_host_does_not_wait() -
         assert uno.lost_bytes > 0
 
 
+async def test_the_twin_naks_a_cut_off_packet_once_the_line_is_quiet_like_the_uno() -> None:
+    uno = VirtualUno()
+    link = VirtualLink(uno)
+    async with LedTransmitter.open(link) as tx:
+        wire = encode_packet(PacketType.FULL_FRAME, 77, bytes(range(144)) * 3)
+        await link.write(b"\x00" * 50 + wire[:-1])  # bare delimiters: no reply; then no end
+        await asyncio.sleep(0.05)
+        assert await link.read(0.5) == encode_packet(PacketType.NAK, 77, b"\x07")
+        # not the packet in flight: counted as stale, the frame goes through unresent
+        await link.write(wire[:200])
+        await asyncio.sleep(0.05)
+        frame = _frame(8)
+        assert await tx.show(frame, compact=False) is not None
+        assert tx.stats.stale_replies == 1 and tx.stats.resends == 0 and tx.stats.naks == 0
+        assert np.array_equal(uno.shown[-1], frame)
+
+
 async def test_reconnects_after_unplugging() -> None:
     uno = VirtualUno()
     async with LedTransmitter.open(VirtualLink(uno)) as tx:

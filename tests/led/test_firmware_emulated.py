@@ -76,7 +76,7 @@ async def test_banner_bytes_and_full_frames_round_trip(uno: SimulatedUno) -> Non
     raw = b""
     while raw.count(b"\x00") < 1:
         raw += await link.read(REPLY_TIMEOUT)
-    banner = Banner(1, (1, 0), 144, ResetCause(0), 1000, 2000)
+    banner = Banner(1, (1, 1), 144, ResetCause(0), 1000, 2000)
     # byte for byte what led_tx.protocol encodes
     assert raw == encode_packet(PacketType.BANNER, 0, banner.to_payload())
     await link.close()
@@ -340,6 +340,128 @@ async def test_the_host_cap_is_the_reference_and_the_firmware_leaves_its_frames_
     assert np.array_equal(frames[1].rgb, scale_channels(white, reply.applied_scale))
     assert int(frames[1].rgb.max()) == int(host.max()) - 1  # 53: the firmware's 8-bit scale
 
+
+async def test_a_packet_cut_off_with_no_byte_lost_is_naked_once_the_line_is_quiet(
+    uno: SimulatedUno,
+) -> None:
+    good = _frame(21)
+    async with _open(uno) as tx:
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        dec = PacketDecoder()
+        first = encode_packet(PacketType.FULL_FRAME, 21, full_frame_payload(_frame(22)))
+        second = encode_packet(PacketType.FULL_FRAME, 22,
+                               full_frame_payload(np.full((144, 3), 7, dtype=np.uint8)))
+        # 100 bytes and then nothing; a whole frame but its delimiter
+        for cut, seq in ((first[:100], 21), (second[:-1], 22)):
+            reply = await _raw(link, cut, dec)
+            assert reply == Nak(seq, NakReason.INCOMPLETE), reply
+        # nothing of the cut-off packets is left over to spoil the next one
+        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 23,
+                                               full_frame_payload(good)), dec)
+        assert reply == Ack(23, 255), reply
+        st = await tx.firmware_stats()
+        assert st.naks == 2 and st.frames_shown == 1 and st.uart_errors == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [good.tobytes()]
+
+
+class _DropsTheTail(SerialLink):
+    """A serial link that loses the last ``drop`` bytes of its ``which``-th write, as a USB
+    bridge losing its last packet would: the UART sees no error, the delimiter never comes."""
+
+    def __init__(self, port: str, which: int, drop: int) -> None:
+        super().__init__(port)
+        self.writes = 0
+        self._which, self._drop = which, drop
+
+    async def write(self, data: bytes) -> None:
+        self.writes += 1
+        await super().write(data[:-self._drop] if self.writes == self._which else data)
+
+
+async def test_the_driver_learns_of_a_cut_off_frame_at_once_and_resends_it(
+    uno: SimulatedUno,
+) -> None:
+    frame = _frame(31)
+    link = _DropsTheTail(uno.port, which=1, drop=40)
+    async with LedTransmitter.open(link, reply_timeout=2.0, banner_timeout=REPLY_TIMEOUT) as tx:
+        ack = await tx.show(frame, compact=False)
+        assert ack is not None
+        stats = tx.stats
+    # NAKed when the line went quiet, not found out by the reply timeout
+    assert stats.timeouts == 0
+    assert stats.naks == 1 and dict(stats.nak_reasons) == {"INCOMPLETE": 1}
+    assert stats.resends == 1 and stats.frames_acked == 1
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [frame.tobytes()]
+
+
+async def test_the_driver_does_not_take_someone_elses_cut_off_packet_for_its_own(
+    uno: SimulatedUno,
+) -> None:
+    frame = _frame(32)
+    async with _open(uno) as tx:
+        # half a packet from someone else (another program, a crashed run), then quiet
+        await tx.link.write(encode_packet(PacketType.PING, 200)[:3])
+        await asyncio.sleep(0.5)  # wall time; the firmware answers after 2 ms of emulated time
+        assert await tx.show(frame, compact=False) is not None
+        stats = tx.stats
+    assert stats.stale_replies == 1  # the NAK of packet 200, counted
+    assert stats.naks == 0 and stats.resends == 0 and stats.timeouts == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [frame.tobytes()]
+
+
+@pytest.mark.parametrize("build", ["1 Mbaud", "2 Mbaud"])
+async def test_a_flood_of_delimiters_gets_no_reply_and_cannot_fill_the_receive_ring(
+    request: pytest.FixtureRequest, tmp_path: Path, build: str,
+) -> None:
+    elf, sim = request.getfixturevalue("firmware" if build == "1 Mbaud" else "firmware_2mbaud")
+    good = _frame(41)
+    with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
+        async with _open(uno) as tx:
+            link = tx.link
+            assert isinstance(link, SerialLink)
+            dec = PacketDecoder()
+            # 5000 empty packets back to back at the line's speed, then a frame
+            wire = bytes(5000) + encode_packet(PacketType.FULL_FRAME, 41,
+                                               full_frame_payload(good))
+            assert await _raw(link, wire, dec) == Ack(41, 255)
+            assert await link.read(0.3) == b""  # and nothing else
+            st = await tx.firmware_stats()
+            assert st.naks == 0 and st.uart_errors == 0
+        frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert frames[0].rgb.tobytes() == good.tobytes()
+    assert not any(f.rgb.any() for f in frames[1:])  # at most the silence timeout's off frame
+    assert uno.summary is not None
+    # the zeros do not pile up: the ring holds at most the frame's own backlog
+    assert 0 < uno.summary["ring_peak"] < 255
+
+
+
+async def test_at_2_mbaud_a_full_frame_leaves_the_receive_ring_its_margin(
+    firmware_2mbaud: tuple[Path, Path], tmp_path: Path,
+) -> None:
+    elf, sim = firmware_2mbaud
+    # all zeros is the slowest frame to decode (every byte starts a COBS block), then others
+    sent = [np.zeros((144, 3), dtype=np.uint8), _frame(51), _frame(52, top=256),
+            np.full((144, 3), 255, dtype=np.uint8)]
+    with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
+        async with _open(uno) as tx:
+            tx.budget_a = 9.0  # the white frame as it is: the firmware caps it
+            for f in sent:
+                assert await tx.show(f, compact=False) is not None
+            assert tx.stats.naks == 0
+        frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert uno.summary is not None
+    # docs/led_tx.md: the ring peaks at 203 of 255 bytes while a full frame arrives
+    assert uno.summary["ring_peak"] <= 210, uno.summary
 
 async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
     uno: SimulatedUno,

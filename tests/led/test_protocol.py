@@ -36,6 +36,7 @@ def test_firmware_header_matches_python_byte_for_byte() -> None:
     assert h["LED_COUNT"] == P.FIRMWARE_LED_COUNT
     assert h["MAX_PACKET_BYTES"] == P.MAX_PACKET_BYTES
     assert (h["TIMEOUT_MS_MIN"], h["TIMEOUT_MS_MAX"]) == P.TIMEOUT_MS_RANGE
+    assert h["PACKET_IDLE_MS"] == P.PACKET_IDLE_MS
     c_types = {k[3:]: v for k, v in h.items() if k.startswith("PT_")}
     assert c_types == {t.name: t.value for t in PacketType}
     c_reasons = {k[4:]: v for k, v in h.items() if k.startswith("NAK_")}
@@ -183,3 +184,13 @@ def test_replies_parse_and_bad_ones_are_refused() -> None:
         P.parse_reply(P.Packet(PacketType.FULL_FRAME, 0, b""))
     with pytest.raises(P.DecodeError, match="ACK payload of 0 bytes"):
         P.parse_reply(P.Packet(PacketType.ACK, 0, b""))
+
+
+def test_scale_channels_is_the_firmwares_rule() -> None:
+    v = np.array([0, 1, 16, 128, 254, 255], dtype=np.uint8)
+    assert P.scale_channels(v, 255).tolist() == v.tolist()  # 255: as sent, and only 255
+    assert P.scale_channels(v, 254).tolist() == [0, 0, 15, 127, 253, 254]
+    assert P.scale_channels(v, 53).tolist() == [0, 0, 3, 27, 53, 53]
+    assert not P.scale_channels(v, 0).any()
+    with pytest.raises(ValueError, match="applied scale 256 is not a byte"):
+        P.scale_channels(v, 256)
