@@ -79,6 +79,7 @@ def _measure(
         "naks_or_timeouts": failures,
         "bytes_lost_by_uart": int(summary.get("lost", -1)),
         "bytes_during_led_output": int(summary.get("arrived_during_output", -1)),
+        "ring_peak": int(summary.get("ring_peak", -1)),  # of the firmware's 255-byte ring
         "timing_violations": sum(len(f.violations) for f in decoded),
         "host_cpu_ms_per_frame": round(cpu / len(frames) * 1000, 3),
         "emulated_mhz": round(summary.get("cycles", 0) / summary.get("wall_s", 1) / 1e6, 1),
