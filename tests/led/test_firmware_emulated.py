@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from led_tx import LedTransmitter, SerialLink, estimate_current_a
+from led_tx import LedTransmitter, SerialLink, cap_current, estimate_current_a
 from led_tx._simavr import CPU_HZ, LedFrame, SimulatedUno
 from led_tx.protocol import (
     Ack,
@@ -28,6 +28,7 @@ from led_tx.protocol import (
     encode_packet,
     full_frame_payload,
     parse_reply,
+    scale_channels,
 )
 from tests.led._camera import camera_samples
 
@@ -75,7 +76,7 @@ async def test_banner_bytes_and_full_frames_round_trip(uno: SimulatedUno) -> Non
     raw = b""
     while raw.count(b"\x00") < 1:
         raw += await link.read(REPLY_TIMEOUT)
-    banner = Banner(1, (1, 0), 144, ResetCause(0), 1000, 2000)
+    banner = Banner(1, (1, 1), 144, ResetCause(0), 1000, 2000)
     # byte for byte what led_tx.protocol encodes
     assert raw == encode_packet(PacketType.BANNER, 0, banner.to_payload())
     await link.close()
@@ -268,6 +269,199 @@ async def test_the_firmware_caps_the_current_itself(uno: SimulatedUno) -> None:
         assert 1.8 < estimate_current_a(f.rgb) <= 2.0
     assert frames[1].rgb[:, 2].max() == 0 and frames[1].rgb[:, 0].min() > 0
 
+
+def _channels(total: int) -> np.ndarray:
+    """A frame whose channel values add up to ``total``: channels of 255, then the rest."""
+    flat = np.zeros(432, dtype=np.uint8)
+    full, rest = divmod(total, 255)
+    flat[:full] = 255
+    flat[full] = rest
+    return flat.reshape(144, 3)
+
+
+# The firmware's budget as a channel sum: (2000 mA - 144 x 1 mA) x 255 / 20 mA
+BUDGET_SUM = (2000 - 144) * 255 // 20
+
+
+async def test_ack_255_means_shown_as_sent_and_any_other_value_says_exactly_how(
+    uno: SimulatedUno,
+) -> None:
+    at_budget, one_over = _channels(BUDGET_SUM), _channels(BUDGET_SUM + 1)
+    sixteen = np.full((144, 3), 16, dtype=np.uint8)
+    sent: list[np.ndarray] = []
+    acks: list[int] = []
+    # budget_a=9 A: no host cap, so the firmware's own cap sees every frame as it is
+    async with LedTransmitter.open(uno.port, reply_timeout=REPLY_TIMEOUT,
+                                   banner_timeout=REPLY_TIMEOUT, budget_a=9.0) as tx:
+        for brightness, frame in [(255, at_budget), (255, one_over), (254, sixteen),
+                                  (127, sixteen), (1, sixteen), (0, sixteen)]:
+            if brightness != 255:
+                await tx.set_brightness(brightness)
+            ack = await tx.show(frame, compact=False)
+            assert ack is not None
+            sent.append(frame)
+            acks.append(ack.applied_scale)
+        stats = tx.stats
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    shown = [f.rgb for f in frames]
+    # exactly at the budget: untouched, and the only ACK 255
+    assert acks[0] == 255 and np.array_equal(shown[0], at_budget)
+    # one unit over: dimmed, and said so (255 turned into 254 must not be ACKed 255)
+    assert acks[1] < 255 and not np.array_equal(shown[1], one_over)
+    assert int(shown[1].sum(dtype=np.int64)) <= BUDGET_SUM
+    # brightness 254 shows 16 as 15 and is ACKed 254; every ACK says exactly what was shown
+    assert acks[2:] == [254, 127, 1, 0]
+    for frame, scale, got in zip(sent, acks, shown, strict=True):
+        assert np.array_equal(got, scale_channels(frame, scale)), scale
+    assert shown[2].max() == 15 and not shown[-1].any()
+    # the driver counts the firmware's cap, not the brightness the host asked for
+    assert stats.firmware_capped_frames == 1 and stats.capped_frames == 0
+
+
+async def test_the_host_cap_is_the_reference_and_the_firmware_leaves_its_frames_alone(
+    uno: SimulatedUno,
+) -> None:
+    white = np.full((144, 3), 255, dtype=np.uint8)
+    async with _open(uno) as tx:
+        ack = await tx.show(white, compact=False)  # capped by the host to its 2 A budget
+        assert ack is not None and ack.applied_scale == 255
+        assert tx.stats.capped_frames == 1 and tx.stats.firmware_capped_frames == 0
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        # the same frame uncapped: the firmware's backstop dims it itself, one value further
+        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 60,
+                                               full_frame_payload(white)), PacketDecoder())
+        assert isinstance(reply, Ack) and reply.applied_scale < 255
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    host, _, _ = cap_current(white)
+    assert np.array_equal(frames[0].rgb, host)  # 54 each: shown as the host capped it
+    assert np.array_equal(frames[1].rgb, scale_channels(white, reply.applied_scale))
+    assert int(frames[1].rgb.max()) == int(host.max()) - 1  # 53: the firmware's 8-bit scale
+
+
+async def test_a_packet_cut_off_with_no_byte_lost_is_naked_once_the_line_is_quiet(
+    uno: SimulatedUno,
+) -> None:
+    good = _frame(21)
+    async with _open(uno) as tx:
+        link = tx.link
+        assert isinstance(link, SerialLink)
+        dec = PacketDecoder()
+        first = encode_packet(PacketType.FULL_FRAME, 21, full_frame_payload(_frame(22)))
+        second = encode_packet(PacketType.FULL_FRAME, 22,
+                               full_frame_payload(np.full((144, 3), 7, dtype=np.uint8)))
+        # 100 bytes and then nothing; a whole frame but its delimiter
+        for cut, seq in ((first[:100], 21), (second[:-1], 22)):
+            reply = await _raw(link, cut, dec)
+            assert reply == Nak(seq, NakReason.INCOMPLETE), reply
+        # nothing of the cut-off packets is left over to spoil the next one
+        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 23,
+                                               full_frame_payload(good)), dec)
+        assert reply == Ack(23, 255), reply
+        st = await tx.firmware_stats()
+        assert st.naks == 2 and st.frames_shown == 1 and st.uart_errors == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [good.tobytes()]
+
+
+class _DropsTheTail(SerialLink):
+    """A serial link that loses the last ``drop`` bytes of its ``which``-th write, as a USB
+    bridge losing its last packet would: the UART sees no error, the delimiter never comes."""
+
+    def __init__(self, port: str, which: int, drop: int) -> None:
+        super().__init__(port)
+        self.writes = 0
+        self._which, self._drop = which, drop
+
+    async def write(self, data: bytes) -> None:
+        self.writes += 1
+        await super().write(data[:-self._drop] if self.writes == self._which else data)
+
+
+async def test_the_driver_learns_of_a_cut_off_frame_at_once_and_resends_it(
+    uno: SimulatedUno,
+) -> None:
+    frame = _frame(31)
+    link = _DropsTheTail(uno.port, which=1, drop=40)
+    async with LedTransmitter.open(link, reply_timeout=2.0, banner_timeout=REPLY_TIMEOUT) as tx:
+        ack = await tx.show(frame, compact=False)
+        assert ack is not None
+        stats = tx.stats
+    # NAKed when the line went quiet, not found out by the reply timeout
+    assert stats.timeouts == 0
+    assert stats.naks == 1 and dict(stats.nak_reasons) == {"INCOMPLETE": 1}
+    assert stats.resends == 1 and stats.frames_acked == 1
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [frame.tobytes()]
+
+
+async def test_the_driver_does_not_take_someone_elses_cut_off_packet_for_its_own(
+    uno: SimulatedUno,
+) -> None:
+    frame = _frame(32)
+    async with _open(uno) as tx:
+        # half a packet from someone else (another program, a crashed run), then quiet
+        await tx.link.write(encode_packet(PacketType.PING, 200)[:3])
+        await asyncio.sleep(0.5)  # wall time; the firmware answers after 2 ms of emulated time
+        assert await tx.show(frame, compact=False) is not None
+        stats = tx.stats
+    assert stats.stale_replies == 1  # the NAK of packet 200, counted
+    assert stats.naks == 0 and stats.resends == 0 and stats.timeouts == 0
+    frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert [f.rgb.tobytes() for f in frames] == [frame.tobytes()]
+
+
+@pytest.mark.parametrize("build", ["1 Mbaud", "2 Mbaud"])
+async def test_a_flood_of_delimiters_gets_no_reply_and_cannot_fill_the_receive_ring(
+    request: pytest.FixtureRequest, tmp_path: Path, build: str,
+) -> None:
+    elf, sim = request.getfixturevalue("firmware" if build == "1 Mbaud" else "firmware_2mbaud")
+    good = _frame(41)
+    with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
+        async with _open(uno) as tx:
+            link = tx.link
+            assert isinstance(link, SerialLink)
+            dec = PacketDecoder()
+            # 5000 empty packets back to back at the line's speed, then a frame
+            wire = bytes(5000) + encode_packet(PacketType.FULL_FRAME, 41,
+                                               full_frame_payload(good))
+            assert await _raw(link, wire, dec) == Ack(41, 255)
+            assert await link.read(0.3) == b""  # and nothing else
+            st = await tx.firmware_stats()
+            assert st.naks == 0 and st.uart_errors == 0
+        frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert frames[0].rgb.tobytes() == good.tobytes()
+    assert not any(f.rgb.any() for f in frames[1:])  # at most the silence timeout's off frame
+    assert uno.summary is not None
+    # the zeros do not pile up: the ring holds at most the frame's own backlog
+    assert 0 < uno.summary["ring_peak"] < 255
+
+
+
+async def test_at_2_mbaud_a_full_frame_leaves_the_receive_ring_its_margin(
+    firmware_2mbaud: tuple[Path, Path], tmp_path: Path,
+) -> None:
+    elf, sim = firmware_2mbaud
+    # all zeros is the slowest frame to decode (every byte starts a COBS block), then others
+    sent = [np.zeros((144, 3), dtype=np.uint8), _frame(51), _frame(52, top=256),
+            np.full((144, 3), 255, dtype=np.uint8)]
+    with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
+        async with _open(uno) as tx:
+            tx.budget_a = 9.0  # the white frame as it is: the firmware caps it
+            for f in sent:
+                assert await tx.show(f, compact=False) is not None
+            assert tx.stats.naks == 0
+        frames = _frames_since_open(uno)
+    _assert_clean(uno, frames)
+    assert uno.summary is not None
+    # docs/led_tx.md: the ring peaks at 203 of 255 bytes while a full frame arrives
+    assert uno.summary["ring_peak"] <= 210, uno.summary
 
 async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
     uno: SimulatedUno,
