@@ -13,9 +13,10 @@ What it reproduces of PX4 v1.16, because the mission runner relies on it:
 - Offboard is refused unless a setpoint stream faster than 2 Hz is arriving; in Offboard,
   no setpoint for ``COM_OF_LOSS_T`` s is a failsafe: the vehicle leaves Offboard into Hold;
 - velocity and position setpoints are flown with PX4's speed and acceleration limits through a
-  first-order response;
-- a hovering vehicle wanders about +-0.25 m and its velocity estimate is noisy by about 0.3 m/s,
-  as a PX4 SIH vehicle does (seeded; off for exact tests).
+  two-part response (a fast one, and a slow tail that makes the vehicle creep on after a stop);
+- takeoff, land detection, Hold at speed, the hover sway and the estimate's errors are
+  calibrated against PX4 v1.16 SIH's recorded responses (``tests/data/px4``, held to them by
+  ``tests/sitl/test_calibration.py``; seeded; ``NoiseSpec.off()`` for exact tests).
 """
 
 from __future__ import annotations
@@ -30,6 +31,39 @@ from sitl._modes import FlightMode
 from sitl._params import Params
 
 GRAVITY = 9.80665
+
+# Calibrated against PX4 v1.16 SIH (tests/data/px4, recorded by sitl/record_px4.py; the
+# figures are compared by tests/sitl/test_calibration.py):
+_WANDER_HZ = ((0.02, 0.05), (0.05, 0.1), (0.15, 0.3))
+"""Frequency bands of the hover wander's three sinusoids per axis (slow ones carry the
+distance, fast ones the velocity): PX4's sway decorrelates (autocorrelation 0.5) in ~3 s, and
+its velocity reaches 0.39 m/s (p95)."""
+_WANDER_VERTICAL = 0.55
+"""Vertical wander relative to horizontal: PX4 swayed 0.17 m (p95) vertically, 0.43-0.52 m
+horizontally."""
+SLOW_FRACTION = 0.22
+SLOW_TAU_UP_S = 0.6
+SLOW_TAU_DOWN_S = 30.0
+SLOW_TAU_HOLD_S = 2.0
+"""PX4 SIH keeps creeping at ~0.15 m/s in the old direction for many seconds after a stop or a
+turn (and in HOLD after being stopped at speed): a part (0.22) of the horizontal velocity
+response builds up within ~0.6 s but dies away only over ~30 s in velocity-only offboard
+flight, over ~2 s where a position is held (after HOLD at speed PX4 crept on for ~2.5 s)."""
+HOLD_BRAKE_ACC = 0.38
+"""HOLD entered at speed: PX4 comes to rest 0.8 m past where HOLD was commanded at 0.85 m/s,
+and holds there (not where it was commanded): as if braking at 0.38 m/s^2."""
+TAKEOFF_SPOOLUP_S = 1.5
+"""From the takeoff command to lifting off (PX4: motors spool up, then a smooth ramp)."""
+TAKEOFF_SPEED_SCALE = 0.45
+"""PX4 SIH climbed at ~0.7 m/s with MPC_TKO_SPEED = 1.5."""
+TAKEOFF_RAMP_S = 3.0
+TAKEOFF_GAIN = 0.6
+"""Vertical position gain near the takeoff height: PX4 takes ~4 s for its last half metre."""
+_VERTICAL_TAU_S = 0.3
+"""Vertical velocity response (PX4's LAND descended at MPC_LAND_SPEED on its estimate)."""
+LAND_DETECT_S = 4.8
+"""From touching the ground to PX4's land detector saying ON_GROUND (4.4 and 5.2 s recorded);
+COM_DISARM_LAND counts from then."""
 _WGS84_A = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
 
@@ -74,18 +108,31 @@ class Geodetic:
 
 @dataclass(frozen=True)
 class NoiseSpec:
-    """How far the simulated vehicle departs from the ideal one (PX4 SIH-like defaults)."""
+    """How far the simulated vehicle departs from the ideal one.
 
-    wander_m: float = 0.25
-    """Peak horizontal wander of a hovering vehicle about its setpoint (vertical: half)."""
-    velocity_std_m_s: float = 0.2
-    """Standard deviation of the velocity estimate's error per horizontal axis (vertical: half)."""
-    position_std_m: float = 0.05
-    """Standard deviation of the position estimate's error per axis."""
+    The defaults are calibrated against PX4 v1.16 SIH as recorded in ``tests/data/px4``
+    (``tests/sitl/test_calibration.py`` holds them to it).
+    """
+
+    wander_m: float = 0.66
+    """Peak horizontal wander of a hovering vehicle about its setpoint (vertical: 0.35 of it)."""
+    velocity_std_m_s: float = 0.05
+    """Standard deviation of the velocity estimate's error per horizontal axis (vertical: half),
+    correlated over 1 s."""
+    position_std_m: float = 0.03
+    """Standard deviation of the position estimate's fast error per axis (0.2 s)."""
+    drift_m: float = 0.07
+    """Standard deviation of the position estimate's slow horizontal error per axis (10 s); the
+    vehicle holds its estimate, so this error moves the true vehicle."""
+    ground_bias_m: float = 0.22
+    """Mean vertical error of the position estimate (down, so the estimate is below the
+    truth: PX4 SIH reported 0.2 to 0.3 m below the ground before taking off)."""
+    ground_bias_std_m: float = 0.03
+    """Its slow variation (30 s)."""
 
     @classmethod
     def off(cls) -> NoiseSpec:
-        return cls(0.0, 0.0, 0.0)
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -120,10 +167,10 @@ class _Wander:
     def make(cls, rng: random.Random, peak_m: float) -> _Wander:
         wander = cls()
         weights = (0.45, 0.33, 0.22)  # sums to 1: the peak never exceeds peak_m
-        for w in weights:
+        for w, band in zip(weights, _WANDER_HZ, strict=True):
             a = peak_m * w / math.sqrt(2.0)  # per axis, so the horizontal norm stays <= peak
-            wander.amplitudes.append((a, a, a * 0.7))
-            wander.freqs.append(tuple(rng.uniform(0.03, 0.25) for _ in range(3)))  # type: ignore[arg-type]
+            wander.amplitudes.append((a, a, a * _WANDER_VERTICAL))
+            wander.freqs.append(tuple(rng.uniform(*band) for _ in range(3)))  # type: ignore[arg-type]
             wander.phases.append(tuple(rng.uniform(0.0, 2 * math.pi) for _ in range(3)))  # type: ignore[arg-type]
         return wander
 
@@ -140,6 +187,13 @@ class _Wander:
         return pos, vel
 
 
+def _slow_step(x: float, target: float, dt: float, tau_down: float) -> float:
+    """The slow part's change: quick to build up, slow to die away."""
+    building = target * x >= 0.0 and abs(target) > abs(x)
+    tau = SLOW_TAU_UP_S if building else tau_down
+    return (target - x) * (1.0 - math.exp(-dt / tau))
+
+
 class VehicleModel:
     """One simulated PX4 multicopter. All times are simulated seconds since its boot."""
 
@@ -152,7 +206,8 @@ class VehicleModel:
         noise: NoiseSpec | None = None,
         seed: int = 0,
         ready_delay_s: float = 5.0,
-        velocity_tau_s: float = 0.3,
+        velocity_tau_s: float = 0.35,
+        slow_fraction: float = SLOW_FRACTION,
     ) -> None:
         if not 1 <= sys_id <= 250:
             raise ValueError(f"MAVLink system id {sys_id} is not in [1, 250]")
@@ -167,6 +222,7 @@ class VehicleModel:
         self.noise = noise if noise is not None else NoiseSpec()
         self.ready_delay_s = ready_delay_s
         self.velocity_tau_s = velocity_tau_s
+        self.slow_fraction = slow_fraction
         self._rng = random.Random(seed * 7919 + sys_id)
         phi = math.radians(spawn.lat_deg)
         w = math.sqrt(1.0 - _WGS84_E2 * math.sin(phi) ** 2)
@@ -175,6 +231,12 @@ class VehicleModel:
         self._cache_at = -1.0
         self._cache: tuple[Vec, Vec, Vec, Vec] | None = None
         self._wander = _Wander.make(self._rng, self.noise.wander_m)
+        nz = self.noise
+        self._drift_init = Vec(
+            self._rng.gauss(0.0, 1.0) * nz.drift_m,
+            self._rng.gauss(0.0, 1.0) * nz.drift_m,
+            nz.ground_bias_m + self._rng.gauss(0.0, 1.0) * nz.ground_bias_std_m,
+        )
         self.time = 0.0
 
         self.mode = FlightMode.HOLD
@@ -188,6 +250,12 @@ class VehicleModel:
         self._acc = Vec()
         self._vel_err = Vec()
         self._pos_err = Vec()
+        self._drift = self._drift_init
+        """Slow estimate error: the controller holds the estimate, so it moves the truth."""
+        self._vel_slow = Vec()
+        """The slow part of the horizontal velocity response."""
+        self._takeoff_at: float | None = None
+        self._touchdown_at: float | None = None
         self._wander_gain = 0.0  # 0 on the ground, 1 in the air: a landed vehicle does not wander
 
         self._hold_point = Vec()
@@ -219,8 +287,9 @@ class VehicleModel:
         # Telemetry asks many times per step; compute once per simulated instant.
         if self._cache is None or self._cache_at != self.time:
             pos, vel = self._true_ned()
+            e, f = self._pos_err, self._drift
             est = (
-                Vec(pos.n + self._pos_err.n, pos.e + self._pos_err.e, pos.d + self._pos_err.d),
+                Vec(pos.n + e.n + f.n, pos.e + e.e + f.e, pos.d + e.d + f.d),
                 Vec(vel.n + self._vel_err.n, vel.e + self._vel_err.e, vel.d + self._vel_err.d),
             )
             self._cache = (pos, vel, *est)
@@ -239,6 +308,13 @@ class VehicleModel:
         pos.d = min(pos.d, 0.0)
         vel = Vec(self._vel.n + g * wv.n, self._vel.e + g * wv.e, self._vel.d + g * wv.d)
         return pos, vel
+
+    def _ctl(self) -> Vec:
+        """Where the controller believes the vehicle is: the estimate without its wander and
+        fast noise (the ideal vehicle plus the estimate's slow error)."""
+        return Vec(
+            self._pos.n + self._drift.n, self._pos.e + self._drift.e, self._pos.d + self._drift.d
+        )
 
     def estimated_ned(self) -> tuple[Vec, Vec]:
         """What the vehicle reports: ground truth plus estimate error."""
@@ -282,12 +358,13 @@ class VehicleModel:
         self.armed = True
         self._armed_at = self.time
         if not self.in_air:
-            # PX4 sets home where the vehicle arms on the ground.
-            pos, _ = self.estimated_ned()
-            self.home_ned = Vec(pos.n, pos.e, 0.0)
-            self.home = self.to_geodetic(self.home_ned)
+            # PX4 sets home where the vehicle arms on the ground, by its estimate (whose height
+            # errs by ground_bias_m there: the takeoff height counts from it).
+            pos = self._ctl()
+            self.home_ned = Vec(pos.n, pos.e, pos.d)
+            self.home = self.to_geodetic(Vec(pos.n, pos.e, 0.0))
         self._landed_at = None
-        self._hold_point = Vec(self._pos.n, self._pos.e, self._pos.d)
+        self._hold_point = self._ctl()
         self._say(6, "Armed by external command")
         return CommandResult.ACCEPTED
 
@@ -310,15 +387,18 @@ class VehicleModel:
             self._say(2, "Takeoff denied: no valid position estimate")
             return CommandResult.TEMPORARILY_REJECTED
         height = self.params["MIS_TAKEOFF_ALT"]
-        self._hold_point = Vec(self._pos.n, self._pos.e, self._pos.d)
-        self._takeoff_target_d = min(self._pos.d, -height) if self.in_air else -height
+        ctl = self._ctl()
+        self._hold_point = ctl
+        target = self.home_ned.d - height
+        self._takeoff_target_d = min(ctl.d, target) if self.in_air else target
+        self._takeoff_at = self.time
         self.mode = FlightMode.TAKEOFF
         return CommandResult.ACCEPTED
 
     def land(self) -> CommandResult:
         if not self.ready:
             return CommandResult.TEMPORARILY_REJECTED
-        self._hold_point = Vec(self._pos.n, self._pos.e, self._pos.d)
+        self._hold_point = self._ctl()
         self.mode = FlightMode.LAND
         return CommandResult.ACCEPTED
 
@@ -345,8 +425,11 @@ class VehicleModel:
         return CommandResult.ACCEPTED
 
     def _enter_hold(self) -> None:
-        # PX4 brakes and loiters where it stopped; holding the current point is close enough.
-        self._hold_point = Vec(self._pos.n, self._pos.e, self._pos.d)
+        # PX4 brakes and loiters where it came to rest, beyond the point where it was told.
+        ctl = self._ctl()
+        vn, ve = self._vel.n, self._vel.e
+        reach = math.hypot(vn, ve) / (2.0 * HOLD_BRAKE_ACC) if self.in_air else 0.0
+        self._hold_point = Vec(ctl.n + vn * reach, ctl.e + ve * reach, ctl.d)
         self.mode = FlightMode.HOLD
 
     # -- setpoints ---------------------------------------------------------------------------
@@ -431,16 +514,24 @@ class VehicleModel:
                 return self._position_control(Vec(*sp.position), ff, p)
             return ff
         if self.mode == FlightMode.TAKEOFF:
+            if (
+                not self.in_air
+                and self._takeoff_at is not None
+                and self.time - self._takeoff_at < TAKEOFF_SPOOLUP_S
+            ):
+                return Vec()
             target = Vec(self._hold_point.n, self._hold_point.e, self._takeoff_target_d)
-            v = self._position_control(target, Vec(), p)
-            v.d = max(v.d, -p["tko"])
-            if abs(self._pos.d - self._takeoff_target_d) < 0.1 and abs(self._vel.d) < 0.2:
+            v = self._position_control(target, Vec(), p, kd=TAKEOFF_GAIN)
+            # PX4's smooth takeoff ramps the climb speed up over MPC_TKO_RAMP_T (3 s).
+            ramp = (self.time - (self._takeoff_at or 0.0) - TAKEOFF_SPOOLUP_S) / TAKEOFF_RAMP_S
+            v.d = max(v.d, -p["tko"] * TAKEOFF_SPEED_SCALE * min(1.0, max(ramp, 0.1)))
+            if abs(self._ctl().d - self._takeoff_target_d) < 0.1 and abs(self._vel.d) < 0.2:
                 self._hold_point = target
                 self.mode = FlightMode.HOLD
             return v
         if self.mode == FlightMode.LAND:
             v = self._position_control(
-                Vec(self._hold_point.n, self._hold_point.e, self._pos.d), Vec(), p
+                Vec(self._hold_point.n, self._hold_point.e, self._ctl().d), Vec(), p
             )
             v.d = p["land"]
             return v
@@ -452,17 +543,18 @@ class VehicleModel:
         return self._position_control(self._hold_point, Vec(), p)
 
     def _rtl(self, p: dict[str, float]) -> Vec:
+        ctl = self._ctl()
         if self._rtl_phase == 0:
-            target = Vec(0.0, 0.0, self._pos.d)
-            if math.hypot(self._pos.n, self._pos.e) < 0.5:
+            target = Vec(0.0, 0.0, ctl.d)
+            if math.hypot(ctl.n, ctl.e) < 0.5:
                 self._rtl_phase = 1
-                self._hold_point = Vec(0.0, 0.0, self._pos.d)
+                self._hold_point = Vec(0.0, 0.0, ctl.d)
             v = self._position_control(target, Vec(), p)
             h = math.hypot(v.n, v.e)
             if h > p["cruise"]:
                 v.n, v.e = v.n * p["cruise"] / h, v.e * p["cruise"] / h
             return v
-        v = self._position_control(Vec(0.0, 0.0, self._pos.d), Vec(), p)
+        v = self._position_control(Vec(0.0, 0.0, ctl.d), Vec(), p)
         v.d = p["land"]
         return v
 
@@ -479,10 +571,11 @@ class VehicleModel:
             "cruise": pr["MPC_XY_CRUISE"],
         }
 
-    def _position_control(self, target: Vec, ff: Vec, p: dict[str, float]) -> Vec:
+    def _position_control(self, target: Vec, ff: Vec, p: dict[str, float], kd: float = 1.0) -> Vec:
         """P controller with a braking limit so the accel-limited vehicle stops on the point."""
-        en, ee, ed = target.n - self._pos.n, target.e - self._pos.e, target.d - self._pos.d
-        v = Vec(ff.n + 0.95 * en, ff.e + 0.95 * ee, ff.d + 1.0 * ed)
+        ctl = self._ctl()
+        en, ee, ed = target.n - ctl.n, target.e - ctl.e, target.d - ctl.d
+        v = Vec(ff.n + 0.95 * en, ff.e + 0.95 * ee, ff.d + kd * ed)
         dist_h = math.hypot(en, ee)
         brake_h = math.sqrt(2.0 * p["acc_h"] * 0.7 * dist_h)
         h = math.hypot(v.n, v.e)
@@ -515,18 +608,34 @@ class VehicleModel:
             self._acc = Vec()
             self._vel = Vec()
             return
-        alpha = 1.0 - math.exp(-dt / self.velocity_tau_s)
-        dvn, dve, dvd = (
-            (v_sp.n - self._vel.n) * alpha,
-            (v_sp.e - self._vel.e) * alpha,
-            (v_sp.d - self._vel.d) * alpha,
+        # Horizontally a fast part (velocity_tau_s, acceleration-limited) carries
+        # 1 - slow_fraction of the setpoint and a slow part (SLOW_TAU_S) the rest.
+        k = self.slow_fraction
+        slow = self._vel_slow
+        sp = self.setpoint
+        velocity_only = self.mode == FlightMode.OFFBOARD and sp is not None and sp.position is None
+        down = SLOW_TAU_DOWN_S if velocity_only else SLOW_TAU_HOLD_S
+        dsn, dse = (
+            _slow_step(slow.n, k * v_sp.n, dt, down),
+            _slow_step(slow.e, k * v_sp.e, dt, down),
         )
+        alpha = 1.0 - math.exp(-dt / self.velocity_tau_s)
+        alpha_v = 1.0 - math.exp(-dt / _VERTICAL_TAU_S)
+        dvn, dve, dvd = (
+            ((1.0 - k) * v_sp.n - (self._vel.n - slow.n)) * alpha,
+            ((1.0 - k) * v_sp.e - (self._vel.e - slow.e)) * alpha,
+            (v_sp.d - self._vel.d) * alpha_v,
+        )
+        dvn, dve = dvn + dsn, dve + dse
         dh = math.hypot(dvn, dve)
         max_dh = p["acc_h"] * dt
-        if dh > max_dh:
-            dvn, dve = dvn * max_dh / dh, dve * max_dh / dh
+        if dh > max_dh:  # the acceleration limit holds for the whole response
+            scale = max_dh / dh
+            dvn, dve, dsn, dse = dvn * scale, dve * scale, dsn * scale, dse * scale
         max_dv = p["acc_v"] * dt
         dvd = min(max(dvd, -max_dv), max_dv)
+        slow.n += dsn
+        slow.e += dse
         self._acc = Vec(dvn / dt, dve / dt, dvd / dt)
         self._vel.n += dvn
         self._vel.e += dve
@@ -543,17 +652,25 @@ class VehicleModel:
                 self._vel.d = 0.0
             self._vel.n *= 0.5
             self._vel.e *= 0.5
+            self._vel_slow.n *= 0.5
+            self._vel_slow.e *= 0.5
 
     def _update_landed(self, dt: float) -> None:
         height = -self._pos.d
+        touching = height <= 0.01 and self._vel.d >= -0.01
         if self.landed_state == LandedState.ON_GROUND:
             if self.armed and height > 0.05:
                 self.landed_state = LandedState.TAKEOFF
                 self._landed_at = None
+                self._touchdown_at = None
                 self._say(6, "Takeoff detected")
-        elif height <= 0.01 and self._vel.d >= -0.01:
+        elif touching and self._touchdown_at is None:
+            # On the ground; PX4's land detector says so LAND_DETECT_S later.
+            self._touchdown_at = self.time
+        elif touching and self.time - (self._touchdown_at or self.time) >= LAND_DETECT_S:
             self.landed_state = LandedState.ON_GROUND
             self._vel = Vec()
+            self._vel_slow = Vec()
             self._landed_at = self.time
             if self.mode in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
                 self._say(6, "Landing detected")
@@ -565,9 +682,17 @@ class VehicleModel:
             self.landed_state = LandedState.TAKEOFF
         else:
             self.landed_state = LandedState.IN_AIR
-        target = 1.0 if self.landed_state != LandedState.ON_GROUND else 0.0
-        # Ease the wander in and out so the ground truth stays continuous.
-        self._wander_gain += (target - self._wander_gain) * min(1.0, dt / 1.0)
+        if not touching and self.landed_state != LandedState.ON_GROUND:
+            self._touchdown_at = None
+        # The wander is a position controller's sway (PX4's velocity-only offboard flight is
+        # smooth): only in the air and holding a position. Eased in and out so that the
+        # ground truth stays continuous.
+        holding = self.mode != FlightMode.OFFBOARD or (
+            self.setpoint is not None and self.setpoint.position is not None
+        )
+        airborne = self.landed_state != LandedState.ON_GROUND and not touching
+        target = 1.0 if airborne and holding else 0.0
+        self._wander_gain += (target - self._wander_gain) * min(1.0, dt / 2.0)
         if (
             self.armed
             and self._landed_at is not None
@@ -575,22 +700,29 @@ class VehicleModel:
             and self.params["COM_DISARM_LAND"] >= 0
             and self.time - self._landed_at >= self.params["COM_DISARM_LAND"]
         ):
-            # PX4 stays in the mode it landed in (Land) after the automatic disarm.
             self._disarm()
+            if self.mode in (FlightMode.LAND, FlightMode.RETURN_TO_LAUNCH):
+                # PX4 v1.16 reports Hold once it has disarmed after landing.
+                self.mode = FlightMode.HOLD
+                self._hold_point = self._ctl()
 
     def _update_noise(self, dt: float) -> None:
-        # First-order (AR(1)) errors: correlated over ~0.2 s like an EKF's output, not white.
-        a = math.exp(-dt / 0.2)
-        b = math.sqrt(1.0 - a * a)
-        s_v, s_p = self.noise.velocity_std_m_s, self.noise.position_std_m
+        # First-order (AR(1)) errors, correlated like an EKF's output, not white: the
+        # position's fast error over 0.2 s, the velocity's over 1 s, the slow drift over 10 s
+        # (horizontal) and 30 s (vertical, about its mean ground_bias_m).
+        nz = self.noise
         g = self._rng.gauss
-        self._vel_err = Vec(
-            a * self._vel_err.n + b * s_v * g(0.0, 1.0),
-            a * self._vel_err.e + b * s_v * g(0.0, 1.0),
-            a * self._vel_err.d + b * 0.5 * s_v * g(0.0, 1.0),
-        )
-        self._pos_err = Vec(
-            a * self._pos_err.n + b * s_p * g(0.0, 1.0),
-            a * self._pos_err.e + b * s_p * g(0.0, 1.0),
-            a * self._pos_err.d + b * s_p * g(0.0, 1.0),
+
+        def ar(x: float, tau: float, std: float, mean: float = 0.0) -> float:
+            a = math.exp(-dt / tau)
+            return mean + a * (x - mean) + math.sqrt(1.0 - a * a) * std * g(0.0, 1.0)
+
+        s_v, s_p = nz.velocity_std_m_s, nz.position_std_m
+        ve, pe, dr = self._vel_err, self._pos_err, self._drift
+        self._vel_err = Vec(ar(ve.n, 1.0, s_v), ar(ve.e, 1.0, s_v), ar(ve.d, 1.0, 0.5 * s_v))
+        self._pos_err = Vec(ar(pe.n, 0.2, s_p), ar(pe.e, 0.2, s_p), ar(pe.d, 0.2, s_p))
+        self._drift = Vec(
+            ar(dr.n, 10.0, nz.drift_m),
+            ar(dr.e, 10.0, nz.drift_m),
+            ar(dr.d, 30.0, nz.ground_bias_std_m, nz.ground_bias_m),
         )

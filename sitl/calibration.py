@@ -354,8 +354,10 @@ def figures(recs: dict[str, Recording]) -> dict[str, float]:
     )
     speed = _smooth([math.hypot(r.vel[0], r.vel[1]) for r in rec.records])
     win = [(t, s) for t, s in zip(ts, speed, strict=True) if t < t_end]
+    # Settled below 0.3 m/s: PX4 keeps creeping at ~0.15 m/s for seconds after the stop
+    # (velocity_stop_creep_mps), so a threshold nearer zero would time the creep's noise.
     fig["velocity_stop_settle_s"] = _settle_time(
-        [t for t, _ in win], [s for _, s in win], t_stop, 0.2
+        [t for t, _ in win], [s for _, s in win], t_stop, 0.3
     )
     at_stop = _at(rec, t_stop).pos
     brake = _window(rec, t_stop, t_stop + 3.0)
@@ -366,13 +368,13 @@ def figures(recs: dict[str, Recording]) -> dict[str, float]:
     )
 
     # Direction change: north at 1 m/s, then east: settled once the smoothed north velocity
-    # stays under 0.2 m/s and the east one over 0.6 m/s.
+    # stays under 0.3 m/s (PX4 creeps on north at ~0.15 m/s) and the east one over 0.6 m/s.
     rec = recs["direction_change"]
     ev = rec.events()
     t_turn, t_stop = ev[1][0], ev[2][0]
     leg = [r for r in rec.records if r.t < t_stop]
     sn, se = _smooth([r.vel[0] for r in leg]), _smooth([r.vel[1] for r in leg])
-    ok = [0.0 if (abs(a) < 0.2 and b > 0.6) else 1.0 for a, b in zip(sn, se, strict=True)]
+    ok = [0.0 if (abs(a) < 0.3 and b > 0.6) else 1.0 for a, b in zip(sn, se, strict=True)]
     fig["direction_change_settle_s"] = _settle_time([r.t for r in leg], ok, t_turn, 0.5)
     # How far the vehicle carries on north after the turn.
     at_turn = _at(rec, t_turn).pos
@@ -403,8 +405,11 @@ def figures(recs: dict[str, Recording]) -> dict[str, float]:
     t80 = next(t for t, h in zip(ts, heights, strict=True) if h >= 0.8 * TAKEOFF_ALT_M)
     fig["takeoff_climb_mps"] = 0.6 * TAKEOFF_ALT_M / max(t80 - t20, 1e-6)
     fig["takeoff_start_s"] = next(t for t, h in zip(ts, heights, strict=True) if h >= 0.1)
-    fig["takeoff_reach_s"] = next(
-        t for t, h in zip(ts, heights, strict=True) if h >= TAKEOFF_ALT_M - 0.3
+    fig["takeoff_reach_s"] = next(  # to 80 %: PX4 ends ~0.25 m short on its estimate
+        (t for t, h in zip(ts, heights, strict=True) if h >= 0.8 * TAKEOFF_ALT_M), math.inf
+    )
+    fig["takeoff_reach_90_s"] = next(
+        (t for t, h in zip(ts, heights, strict=True) if h >= 0.9 * TAKEOFF_ALT_M), math.inf
     )
     fig["takeoff_overshoot_m"] = max(heights) - TAKEOFF_ALT_M
     tail_h = [h for t, h in zip(ts, heights, strict=True) if t >= ts[-1] - 3.0]

@@ -51,7 +51,7 @@ def airborne(
     run(m, 1.1)
     assert m.arm() == CommandResult.ACCEPTED
     assert m.takeoff() == CommandResult.ACCEPTED
-    run(m, 8.0)
+    run(m, 16.0)  # PX4-like: spool-up, a 0.7 m/s climb and a slow last half metre
     return m
 
 
@@ -186,20 +186,23 @@ def test_auto_disarm_without_takeoff() -> None:
     assert not m.armed
 
 
-def test_hovering_vehicle_wanders_about_a_quarter_metre() -> None:
+def test_hovering_vehicle_sways_as_px4_sih() -> None:
+    # tests/data/px4: PX4 SIH's estimate swayed 0.30 m (median), 0.44-0.52 m (p95) and at
+    # most 0.64 m from its mean in 30 s of HOLD; test_calibration.py compares it closely.
     m = airborne(noise=True)
     run(m, 5.0)
     track, vel_err = [], []
     for _ in range(6000):  # 120 s
         m.step(DT)
-        pos, vel = m.true_ned()
+        pos, vel = m.estimated_ned()
         track.append((pos.n, pos.e))
-        vel_err.append(m.estimated_ned()[1].n - vel.n)
+        vel_err.append(vel.n - m.true_ned()[1].n)
     mean_n = statistics.fmean(n for n, _ in track)
     mean_e = statistics.fmean(e for _, e in track)
     devs = [math.hypot(n - mean_n, e - mean_e) for n, e in track]
-    assert 0.1 < max(devs) <= 0.3
-    assert 0.1 < statistics.pstdev(vel_err) < 0.35
+    assert 0.15 < statistics.median(devs) < 0.4
+    assert 0.4 < max(devs) <= 1.0
+    assert 0.02 < statistics.pstdev(vel_err) < 0.1
 
 
 def test_noise_is_seeded() -> None:
