@@ -52,6 +52,7 @@ from flight.camera import Camera
 from flight.frames import CameraFrame
 from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_step
 from flight.scenario import GeodeticPose
+from flight.tracking import PositionTracker
 from flight.vehicle import (
     FailsafeTakeover,
     LandingTimeout,
@@ -310,6 +311,8 @@ class MissionRunner:
         self._mode = Mode.LANDED
         self._last_cmd: Command | None = None
         self._hold_target_ned: Vec3 | None = None
+        self._tracker = PositionTracker()
+        self._tracked_at: float | None = None
         self._arrived = asyncio.Event()
         self._fatal: MissionError | None = None
         self._fatal_event = asyncio.Event()
@@ -664,12 +667,15 @@ class MissionRunner:
             if cmd.mode == Mode.ARRIVED and own is not None:
                 self._start_holding(own)
             else:
-                sent = self.frame.vector_to_ned(cmd.velocity)
+                sent = self.frame.vector_to_ned(self._track(cmd.velocity, own, now))
                 await self.vehicle.set_velocity_ned(*sent)
                 self.setpoints_sent += 1
             self._mode = cmd.mode
-        if self._phase == _Phase.HOLD and self._hold_target_ned is not None:
-            await self.vehicle.set_position_ned(*self._hold_target_ned)
+        if self._phase == _Phase.HOLD:
+            # The hold is the tracker's too, pinned to the destination: PX4's own position
+            # hold regulates its biased velocity estimate and stands off by bias / gain.
+            sent = self.frame.vector_to_ned(self._track((0.0, 0.0, 0.0), own, now))
+            await self.vehicle.set_velocity_ned(*sent)
             self.setpoints_sent += 1
             self._mode = Mode.ARRIVED
         elif phase == _Phase.TAKEOFF:
@@ -722,6 +728,15 @@ class MissionRunner:
         )
         return cmd
 
+    def _track(self, velocity: Vec3, own: DroneState | None, now: float) -> Vec3:
+        """The velocity to send for the planner's ``velocity`` (flight.tracking); without a
+        fresh own position the command goes as it is (a hover is then a plain zero)."""
+        dt = 0.0 if self._tracked_at is None else now - self._tracked_at
+        self._tracked_at = now
+        if own is None:
+            return velocity
+        return self._tracker.step(velocity, own.position, dt)
+
     def _start_holding(self, own: DroneState) -> None:
         # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,
         # so go through the displacement from where it is now.
@@ -737,6 +752,7 @@ class MissionRunner:
             )
         )
         self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
+        self._tracker.reset(self.config.destination)
         self._phase = _Phase.HOLD
         self._arrived.set()
 

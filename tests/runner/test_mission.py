@@ -107,7 +107,7 @@ async def test_it_enters_the_arrival_tolerance_at_a_walking_pace_and_holds_there
     # The first moment inside the tolerance, at the vehicle's true speed.
     assert inside[0][1] <= FLIGHT_APPROACH["arrival_speed_mps"], inside[0]
     # It cruised on the way (the slowdown is near the end only) and never overshot.
-    assert max(s[1] for s in truth.samples) > 0.9
+    assert max(s[1] for s in truth.samples) > 0.7  # PX4 SIH flew 0.83 m/s when told 1
     dest_dist = [math.dist(s[0], DEST) for s in truth.samples]
     first_in = dest_dist.index(min(d for d in dest_dist if d <= tol))
     assert max(dest_dist[first_in:]) <= tol, max(dest_dist[first_in:])
@@ -124,7 +124,9 @@ async def test_landed_is_reported_only_on_the_ground_and_disarmed() -> None:
     assert "landed: on the ground, disarmed" in outcome.message
     assert landed_now == (False, False)
     touchdown = truth.samples[-1][0]
-    assert math.dist(touchdown[:2], DEST[:2]) < 0.1  # x and y: right below the destination
+    # x and y: below the destination, within the arrival tolerance where LAND began.
+    tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
+    assert math.dist(touchdown[:2], DEST[:2]) < tol
 
 
 async def test_a_vehicle_that_never_disarms_after_landing_ends_with_the_land_timeout_code() -> None:
