@@ -504,6 +504,21 @@ class MavsdkVehicle(VehicleLink):
                 f"{2 * _MODE_CONFIRM_S:g} s"
             )
 
+    async def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
+        """PX4's own flight to a point and hold there (MAV_CMD_DO_REPOSITION, MAVSDK's
+        ``goto_location``): not used by the runner, but the reference its position control is
+        measured against (``benchmarks/px4_hold.py``)."""
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        check_finite("reposition target", lat_deg, lon_deg, alt_amsl_m)
+        self._expect_offboard(False)
+        self.last_status_text = ""
+        try:
+            await self._action.goto_location(lat_deg, lon_deg, alt_amsl_m, math.nan)
+        except ActionError as exc:
+            raise await self._refused("reposition", exc) from exc
+
     async def land(self) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
 

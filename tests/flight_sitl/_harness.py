@@ -275,6 +275,21 @@ class Field:
                 raise AssertionError(f"{what} did not happen within {timeout_s:g} s\n{outputs}")
             await asyncio.sleep(0.05)
 
+    async def mode_reported(self, drone_id: int, mode: str, timeout_s: float) -> str:
+        """The vehicle's mode once it reports ``mode``, or its last mode after ``timeout_s``
+        (PX4 reports its mode once a second, so a change is seen up to a second late)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            last = self.samples[-1].modes[drone_id - 1] if self.samples else "UNKNOWN"
+            if last == mode or time.monotonic() > deadline:
+                return last
+            await asyncio.sleep(0.05)
+
+    def phase_reached(self, drone_id: int, phase: str) -> bool:
+        """Drone ``drone_id``'s runner has logged a tick in ``phase`` (e.g. "fly")."""
+        runner = self.runners.get(drone_id)
+        return runner is not None and any(t["phase"] == phase for t in runner.ticks()[-20:])
+
     # -- judging -----------------------------------------------------------------------------
 
     def flying_samples(self, ids: Sequence[int] | None = None) -> list[Sample]:

@@ -14,6 +14,7 @@ import pytest
 from flight.runner import flight_params
 from flight.scenario import Scenario, random_drones
 from tests.flight_sitl._harness import Field, distance
+from tests.flight_sitl._tolerances import AT_DESTINATION_M, MODE_REPORTED_S
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
@@ -46,5 +47,5 @@ async def test_eight_drones_all_arrive_with_zero_overlap(
         assert len(field.flying_samples()) > 100
         assert field.overlap_frames() == [], field.min_clearance_px()
         for k, (_, dest) in enumerate(drones):
-            assert distance(field.position(k + 1), dest) < 0.5, k + 1
-            assert field.samples[-1].modes[k] == "HOLD"
+            assert await field.mode_reported(k + 1, "HOLD", MODE_REPORTED_S) == "HOLD", k + 1
+            assert distance(field.position(k + 1), dest) < AT_DESTINATION_M, k + 1

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import signal
 import time
 from pathlib import Path
@@ -16,6 +17,7 @@ import aiomqtt
 import pytest
 
 from tests.flight_sitl._harness import Field, distance, modes_flown
+from tests.flight_sitl._tolerances import AT_DESTINATION_M, LANDED_BELOW_M, MODE_REPORTED_S
 from tests.mqtt_broker import MosquittoBroker, free_port
 from tests.sitl._helpers import free_udp_ports
 
@@ -33,13 +35,15 @@ async def test_one_drone_reaches_its_destination_and_holds(
         code = await runner.wait(90)
         assert code == 0, runner.output()
         assert "reached its destination and held" in runner.output()
-        await asyncio.sleep(0.5)
-        # Ground truth: at the destination, in the air, left in HOLD (not in offboard).
-        assert distance(field.position(1), DEST) < 0.5
+        # Ground truth: left in HOLD (not in offboard), in the air, at the destination.
+        assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
+        assert distance(field.position(1), DEST) < AT_DESTINATION_M
         assert field.samples[-1].in_air[0]
-        assert field.samples[-1].modes[0] == "HOLD"
         # It held there for the time asked, flying position setpoints in offboard.
         ticks = runner.ticks()
+        # It arrived at a walking pace on its own estimate, never at cruise speed.
+        first_hold = next(t for t in ticks if t["phase"] == "hold")
+        assert math.hypot(*first_hold["own"]["vel"]) <= 0.3 + 0.05, first_hold["own"]
         holding = [t for t in ticks if t["phase"] == "hold"]
         assert holding and holding[-1]["mono"] - holding[0]["mono"] >= 1.9
         assert all(t["mode"] == "ARRIVED" for t in holding)
@@ -55,12 +59,15 @@ async def test_one_drone_lands_on_arrival_and_leaves_the_shared_picture(
         runner = await field.start_runner(1, DEST, "--on-arrival", "land")
         code = await runner.wait(90)
         assert code == 0, runner.output()
-        assert "landed" in runner.output()
-        await asyncio.sleep(0.3)
-        last = field.samples[-1]
-        assert not last.in_air[0]
+        assert "landed: on the ground, disarmed" in runner.output()
+        # Ground truth: on the ground and disarmed (the runner waited for both; PX4 reports
+        # them on the recorder's link within a heartbeat).
+        await field.wait_until(
+            lambda: not field.samples[-1].in_air[0] and not field.samples[-1].armed[0],
+            MODE_REPORTED_S, "on the ground and disarmed",
+        )  # fmt: skip
         pos = field.position(1)
-        assert distance(pos[:2], DEST[:2]) < 0.5  # landed below the destination
+        assert distance(pos[:2], DEST[:2]) < LANDED_BELOW_M  # landed below the destination
         # Landed: its retained state and status are gone from the broker.
         retained = await _retained(mosquitto, "vlc/default/drones/1/#")
         assert retained == {}, retained
@@ -148,8 +155,8 @@ async def test_stopped_before_arrival_leaves_offboard_into_hold(
         assert await runner.wait(30) == 7, runner.output()
         assert "stopped before reaching its destination" in runner.output()
         assert "holding" in runner.output()
-        await asyncio.sleep(0.5)
-        assert field.samples[-1].modes[0] == "HOLD" and field.samples[-1].in_air[0]
+        assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
+        assert field.samples[-1].in_air[0]
         assert distance(field.position(1), (-2.0, 5.0, 3.0)) > 1.0
 
 

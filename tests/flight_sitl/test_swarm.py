@@ -14,23 +14,25 @@ import numpy as np
 import pytest
 
 from tests.flight_sitl._harness import Field, distance, modes_flown
+from tests.flight_sitl._tolerances import AT_DESTINATION_M, STILL_HOVERING_M
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
 
-# Drone 1 (nearer, y = 4) and drone 2 (farther, y = 6) swap sides of the image at one height.
-NEAR_START, NEAR_DEST = (-2.0, 4.0, 2.0), (2.0, 4.0, 2.0)
-FAR_START, FAR_DEST = (3.0, 6.0, 3.0), (-3.0, 6.0, 3.0)
+# Drone 1 (nearer) flies slowly along its own line of sight, from y = 4 to y = 7: its image
+# stays in the middle of the picture for 12 s whatever its dynamics. Drone 2 (farther, y = 10)
+# crosses the whole image at that image height, through drone 1's image, 3 s after its own
+# take-off. However the two runners' start-up times differ, drone 2 meets drone 1 while drone 1
+# still moves and is too slow to get out of the way: the nearer detours, the farther waits.
+NEAR_START, NEAR_DEST = (0.0, 4.0, 0.5), (0.0, 7.0, 0.875)
+FAR_START, FAR_DEST = (4.5, 10.0, 1.25), (-4.5, 10.0, 1.25)
 
 
 async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
-        # The nearer drone flies slower, so it is still in the middle of the image when the
-        # farther one gets there whichever runner starts first (their start-up times vary by
-        # a second or so): the farther one must then wait for it.
-        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1", "--speed", "0.5")
+        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1", "--speed", "0.25")
         far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
         assert await near.wait(120) == 0, near.output()
         assert await far.wait(120) == 0, far.output()
@@ -39,8 +41,8 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
         assert "DETOUR" in modes_flown(near), modes_flown(near)
         assert "WAIT" in modes_flown(far), modes_flown(far)
         assert "WAIT" not in modes_flown(near)
-        assert distance(field.position(1), NEAR_DEST) < 0.5
-        assert distance(field.position(2), FAR_DEST) < 0.5
+        assert distance(field.position(1), NEAR_DEST) < AT_DESTINATION_M
+        assert distance(field.position(2), FAR_DEST) < AT_DESTINATION_M
 
 
 async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
@@ -72,14 +74,14 @@ async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
         assert len(outage) > 30
         for k in range(2):
             xs = np.array([s.positions[k] for s in outage])
-            assert np.ptp(xs[:, 0]) < 0.6, (k, np.ptp(xs[:, 0]))
+            assert np.ptp(xs[:, 0]) < STILL_HOVERING_M, (k, np.ptp(xs[:, 0]))
             assert distance(xs[-1], dests[k]) > 0.8  # still on the way: it stopped, not arrived
         mosquitto.start()
         for r in runners:
             assert await r.wait(90) == 0, r.output()
         assert field.overlap_frames() == [], field.min_clearance_px()
         for k in range(2):
-            assert distance(field.position(k + 1), dests[k]) < 0.5
+            assert distance(field.position(k + 1), dests[k]) < AT_DESTINATION_M
             ticks = runners[k].ticks()
             lost = [t for t in ticks if t["phase"] == "fly" and not t["bus_connected"]]
             assert lost, "the runner never noticed the broker was gone"
@@ -92,32 +94,37 @@ async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
 async def test_one_runner_killed_the_other_keeps_clear_of_its_last_position(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    # Drone 1 flies slowly across the image; drone 2 climbs slowly across drone 1's path and
-    # its runner is killed on the way. Its vehicle stops (offboard loss, then HOLD) near its
-    # last published position, and the broker publishes its last will.
-    starts = [(-3.0, 5.0, 2.5), (0.2, 7.0, 1.5)]
-    dests = [(3.0, 5.0, 2.5), (0.2, 7.0, 6.0)]
+    # Drone 2 takes off into drone 1's path across the image and climbs on very slowly, still
+    # in that path; drone 1 is started once drone 2 flies, and drone 2's runner is killed as
+    # soon as drone 1 flies, far before drone 1 gets to it (phases, not timing, order this).
+    # Drone 2's vehicle stops (offboard loss, then PX4's failsafe) near its last published
+    # position, and the broker publishes its last will.
+    starts = [(-3.0, 5.0, 2.5), (0.2, 7.0, 3.5)]
+    dests = [(3.0, 5.0, 2.5), (0.2, 7.0, 3.8)]
     async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
+        victim = await field.start_runner(2, dests[1], "--speed", "0.1")
+        await field.wait_until(lambda: field.phase_reached(2, "fly"), 90, "drone 2 flying")
         survivor = await field.start_runner(1, dests[0], "--hold-for", "1", "--speed", "0.4")
-        victim = await field.start_runner(2, dests[1], "--speed", "0.3")
-        await field.wait_until(
-            lambda: bool(field.samples) and field.samples[-1].positions[1][2] > 3.0,
-            60, "drone 2 climbing into drone 1's path",
-        )  # fmt: skip
-        assert survivor.process.returncode is None
-        assert field.position(1)[0] < -0.5  # drone 1 has not passed yet
+        await field.wait_until(lambda: field.phase_reached(1, "fly"), 90, "drone 1 flying")
+        assert field.position(1)[0] < -2.0  # drone 1 has not come near drone 2 yet
         victim.signal(signal.SIGKILL)
+        killed_at = len(field.samples)
+        killed_pos = field.position(2)
         await victim.wait(10)
         assert await survivor.wait(120) == 0, survivor.output()
         assert field.overlap_frames([1, 2]) == [], field.min_clearance_px([1, 2])
-        assert distance(field.position(1), dests[0]) < 0.5
+        assert distance(field.position(1), dests[0]) < AT_DESTINATION_M
         # It learnt live that drone 2 was gone and flew around it as an obstacle.
         ticks = [t for t in survivor.ticks() if t["phase"] == "fly"]
         offline = [t for t in ticks if any(p["id"] == 2 and not p["online"] for p in t["peers"])]
         assert offline, "drone 1 never saw drone 2 go offline"
         after = [t["mode"] for t in ticks if t["mono"] >= offline[0]["mono"]]
         assert "DETOUR" in after, set(after)
-        assert field.samples[-1].modes[1] == "HOLD"  # the orphan went to HOLD by itself
+        # The orphan left OFFBOARD by itself in the air (the offboard-loss failsafe: the
+        # stand-in holds; PX4 holds, then descends and lands without RC) and never flew away.
+        after = field.samples[killed_at:]
+        assert any(s.modes[1] != "OFFBOARD" and s.in_air[1] for s in after)
+        assert max(distance(s.positions[1][:2], killed_pos[:2]) for s in after) < STILL_HOVERING_M
 
 
 async def test_malformed_mqtt_payloads_are_dropped_and_counted(
@@ -151,4 +158,4 @@ async def test_malformed_mqtt_payloads_are_dropped_and_counted(
         for reason in bad:
             assert stats[f"dropped_{reason}"] >= 3, (reason, stats)
         assert stats["received"] == 0  # nothing bad became a peer
-        assert distance(field.position(1), (2.0, 5.0, 3.0)) < 0.5
+        assert distance(field.position(1), (2.0, 5.0, 3.0)) < AT_DESTINATION_M
