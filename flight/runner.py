@@ -376,6 +376,15 @@ class MissionRunner:
             except VehicleError as exc:
                 raise MissionError(ExitCode.VEHICLE_NOT_FOUND, str(exc)) from None
             takeoff_alt = self._check_before_arming(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+            # Should this runner die, its vehicle holds where it is: the peers avoid it there.
+            try:
+                await v.hold_on_offboard_loss()
+            except VehicleError as exc:
+                raise MissionError(
+                    ExitCode.VEHICLE_REFUSED,
+                    f"{exc}; without a position hold on offboard loss a dead runner's vehicle "
+                    "could wander among its peers. Not arming.",
+                ) from None
             try:
                 await self.bus.wait_connected(cfg.broker_timeout_s)
             except BrokerUnavailable as exc:

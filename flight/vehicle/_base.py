@@ -18,6 +18,8 @@ from dataclasses import dataclass
 #: PX4 SITL instance k sends to 14540+k; from k = 10 on, every instance sends to 14549.
 PX4_REMOTE_PORT_BASE = 14540
 PX4_LOCAL_PORT_BASE = 14580
+#: PX4's ``COM_OBL_RC_ACT`` value for "Hold mode" (commander_params.c, v1.16).
+OFFBOARD_LOSS_HOLD = 5
 
 
 def default_connection_url(drone_id: int, swarm_size: int | None = None) -> str:
@@ -227,6 +229,19 @@ class VehicleLink(abc.ABC):
 
     @abc.abstractmethod
     async def land(self) -> None: ...
+
+    @abc.abstractmethod
+    async def set_param_int(self, name: str, value: int) -> None:
+        """Set one of the vehicle's integer parameters (PX4's names); VehicleRefused if it
+        does not take it."""
+
+    async def hold_on_offboard_loss(self) -> None:
+        """Make the vehicle's own answer to a lost setpoint stream (a runner that died, a
+        broken link) a position hold where it is: PX4's ``COM_OBL_RC_ACT = 5``. Its default,
+        Position mode, cannot run without RC, and PX4 v1.16 SIH was seen to fall back to
+        Descend, which lands without position control: the orphan drifted 2.4 m sideways on
+        the way down, into a peer's depth, while the peers avoid it at its last position."""
+        await self.set_param_int("COM_OBL_RC_ACT", OFFBOARD_LOSS_HOLD)
 
     @property
     def landed(self) -> bool:

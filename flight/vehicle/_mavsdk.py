@@ -63,6 +63,7 @@ class MavsdkVehicle(VehicleLink):
         self._telemetry: Any = None
         self._action: Any = None
         self._offboard: Any = None
+        self._param: Any = None
         self.telemetry_rate_hz = telemetry_rate_hz
         self.telemetry_rates_hz: dict[str, float] = {}
         """The stream rates the vehicle accepted: ``position``, ``local``."""
@@ -335,6 +336,7 @@ class MavsdkVehicle(VehicleLink):
         # runs Mavsdk.destroy. Closing blocks the loop once, for a few milliseconds.
         plugins = [p for p in (self._offboard, self._action, self._telemetry) if p is not None]
         self._offboard = self._action = self._telemetry = self._native_offboard = None
+        self._param = None
         for plugin in plugins:
             plugin.destroy()
         if self._system is not None:
@@ -518,6 +520,18 @@ class MavsdkVehicle(VehicleLink):
             await self._action.goto_location(lat_deg, lon_deg, alt_amsl_m, math.nan)
         except ActionError as exc:
             raise await self._refused("reposition", exc) from exc
+
+    async def set_param_int(self, name: str, value: int) -> None:
+        from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
+
+        self._require()
+        if self._param is None:
+            self._param = ParamAsync(self._system)
+        self.last_status_text = ""
+        try:
+            await self._param.set_param_int(name, int(value))
+        except ParamError as exc:
+            raise await self._refused(f"set {name} to {value}", exc) from exc
 
     async def land(self) -> None:
         from mavsdk.asyncio.plugins.action import ActionError

@@ -207,6 +207,13 @@ class VirtualVehicle(VehicleLink):
         self._check("hold", self.model.set_mode(FlightMode.HOLD))
         self._publish()
 
+    async def set_param_int(self, name: str, value: int) -> None:
+        self._require()
+        try:
+            self.model.params.set(name, float(value))
+        except (KeyError, ValueError) as exc:
+            raise VehicleRefused(f"set {name} to {value}", str(exc)) from exc
+
     async def land(self) -> None:
         self._require()
         self._expect_offboard(False)

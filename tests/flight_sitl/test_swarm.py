@@ -120,11 +120,12 @@ async def test_one_runner_killed_the_other_keeps_clear_of_its_last_position(
         assert offline, "drone 1 never saw drone 2 go offline"
         after = [t["mode"] for t in ticks if t["mono"] >= offline[0]["mono"]]
         assert "DETOUR" in after, set(after)
-        # The orphan left OFFBOARD by itself in the air (the offboard-loss failsafe: the
-        # stand-in holds; PX4 holds, then descends and lands without RC) and never flew away.
+        # The orphan went to HOLD by itself (the offboard-loss action the runner set before
+        # arming, COM_OBL_RC_ACT = Hold: PX4's default fell back to Descend, which drifted
+        # 2.4 m on the way down) and stayed where its peers avoid it.
         after = field.samples[killed_at:]
-        assert any(s.modes[1] != "OFFBOARD" and s.in_air[1] for s in after)
-        assert max(distance(s.positions[1][:2], killed_pos[:2]) for s in after) < STILL_HOVERING_M
+        assert after[-1].modes[1] == "HOLD" and after[-1].in_air[1]
+        assert max(distance(s.positions[1], killed_pos) for s in after) < STILL_HOVERING_M
 
 
 async def test_malformed_mqtt_payloads_are_dropped_and_counted(

@@ -145,3 +145,13 @@ def test_flight_params_fill_in_the_approach_only_where_the_scenario_sets_none(ga
     want = gain if gain else FLIGHT_APPROACH["approach_gain_per_s"]
     assert flown.approach_gain_per_s == want
     assert flown.arrival_speed_mps == FLIGHT_APPROACH["arrival_speed_mps"]
+
+
+async def test_before_arming_the_runner_makes_an_offboard_loss_a_position_hold() -> None:
+    # PX4's default (Position mode) falls back to Descend without RC, which drifts as it lands.
+    vehicle = _vehicle()
+    assert vehicle.model.params["COM_OBL_RC_ACT"] == 0
+    async with flying(vehicle):
+        outcome = await _fly(_config(hold_for_s=0.1), vehicle)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert vehicle.model.params["COM_OBL_RC_ACT"] == 5

@@ -187,6 +187,16 @@ async def test_setpoint_loss_is_a_failsafe_takeover(flight: Factory) -> None:
     await events.aclose()
 
 
+async def test_offboard_loss_hold_is_set_through_the_parameter_protocol(flight: Factory) -> None:
+    swarm, (link,) = await flight()
+    await link.wait_ready(timeout_s=10.0)
+    assert swarm.vehicles[0].model.params["COM_OBL_RC_ACT"] == 0  # PX4's default
+    await link.hold_on_offboard_loss()
+    assert swarm.vehicles[0].model.params["COM_OBL_RC_ACT"] == 5  # Hold
+    with pytest.raises(VehicleRefused, match="COM_OBL_RC_ACT"):
+        await link.set_param_int("COM_OBL_RC_ACT", 99)  # outside PX4's range [0, 7]
+
+
 async def test_land_and_disarm(flight: Factory) -> None:
     swarm, link = await airborne(flight, 2.0)
     await link.land()
