@@ -40,7 +40,7 @@ from flight._demo import EmbeddedBroker, _GcsRecorder  # noqa: E402
 from flight.camera import Camera  # noqa: E402
 from flight.frames import CameraFrame  # noqa: E402
 from flight.scenario import GeodeticPose  # noqa: E402
-from flight.vehicle import MavsdkVehicle  # noqa: E402
+from flight.vehicle import MavsdkVehicle, forward_mavsdk_logs  # noqa: E402
 from sitl import Geodetic, launch  # noqa: E402
 
 GROUND_ALT_M = 488.0
@@ -245,6 +245,7 @@ def main() -> int:
     if not os.environ.get("PX4_DIR"):
         print("px4_hold: set PX4_DIR to a PX4 v1.16 SITL build folder", file=sys.stderr)
         return 2
+    forward_mavsdk_logs()  # MAVSDK's own lines to logging (silent here), not to stdout
     summary = asyncio.run(main_async(args))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
