@@ -17,6 +17,7 @@ import pytest
 from led_tx import Demodulator, Keying, NrzDemodulator, PanelLayout
 from led_tx._simavr import SimulatedUno
 from tests.flight_sitl._harness import Field, distance
+from tests.flight_sitl._tolerances import AT_DESTINATION_M
 from tests.led._camera import camera_samples
 from tests.mqtt_broker import MosquittoBroker
 
@@ -64,7 +65,7 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
         runner.signal(signal.SIGINT)
         code = await runner.wait(60)
         assert code == 0, runner.output()
-        assert distance(field.position(1), DEST) < 0.5
+        assert distance(field.position(1), DEST) < AT_DESTINATION_M
     assert got[:3] == chunks, stats
     led = runner.summary()["led"]
     assert led["errors"] == 0 and led["messages"] >= 3, led
@@ -83,6 +84,6 @@ async def test_a_missing_led_controller_never_stops_the_flight(
         )
         code = await runner.wait(90)
         assert code == 0, runner.output()
-        assert distance(field.position(1), DEST) < 0.5
+        assert distance(field.position(1), DEST) < AT_DESTINATION_M
     led = runner.summary()["led"]
     assert led["messages"] == 0 and led["errors"] >= 1 and "no-such-port" in led["last_error"]
