@@ -193,6 +193,12 @@ def read_truth(path: Path, frame: CameraFrame, n: int) -> Truth:
                  np.array(in_air, dtype=bool).reshape(-1, n))  # fmt: skip
 
 
+#: How near its destination a vehicle must end, on ground truth, to count as arrived: the
+#: runner's 0.3 m arrival tolerance plus the largest hover sway recorded on PX4 v1.16 SIH
+#: (0.64 m from its mean, tests/data/px4/figures.json), which the stand-in reproduces.
+DEMO_ARRIVAL_M = 1.0
+
+
 def evaluate_flight(
     truth: Truth,
     drones: Sequence[DroneSpec],
@@ -201,7 +207,7 @@ def evaluate_flight(
     *,
     seed: int,
     rate_hz: float,
-    arrival_m: float = 0.5,
+    arrival_m: float = DEMO_ARRIVAL_M,
 ) -> Any:
     """A :class:`flight.sim.RunResult` from ground truth, judged like ``flight simulate``.
 

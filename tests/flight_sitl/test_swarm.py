@@ -48,11 +48,13 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
 async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    starts = [(-2.5, 5.0, 2.0), (-2.5, 7.0, 4.0)]
-    dests = [(2.5, 5.0, 2.0), (2.5, 7.0, 4.0)]
+    # 6 m at 0.3 m/s: 20 s of cruise each, so both still cruise together when the broker dies
+    # although PX4's take-offs differ by several seconds.
+    starts = [(-3.0, 5.0, 2.0), (-3.0, 7.0, 4.0)]
+    dests = [(3.0, 5.0, 2.0), (3.0, 7.0, 4.0)]
     async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
         runners = [
-            await field.start_runner(k + 1, dests[k], "--hold-for", "1", "--speed", "0.7")
+            await field.start_runner(k + 1, dests[k], "--hold-for", "1", "--speed", "0.3")
             for k in range(2)
         ]
 

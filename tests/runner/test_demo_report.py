@@ -50,11 +50,12 @@ def test_overlap_is_judged_only_once_all_are_done_taking_off() -> None:
 
 
 def test_arrival_needs_the_runner_and_the_vehicle_to_agree() -> None:
-    truth = _truth([[(0.0, 6.0, 2.0), (3.0, 8.0, 2.0)], [(0.2, 6.0, 2.0), (3.0, 8.0, 2.0)]],
+    truth = _truth([[(0.0, 6.0, 2.0), (3.0, 8.0, 2.0)], [(-0.2, 6.0, 2.0), (3.4, 8.5, 2.0)]],
                    [["OFFBOARD"] * 2] * 2)  # fmt: skip
     logs = [_log(1000.0, 1000.05, ["CRUISE", "CRUISE"]), _log(1000.0, 1000.05, ["HOLD", "HOLD"])]
     run = evaluate_flight(truth, DRONES, Camera.simulation(), logs, seed=0, rate_hz=20.0)
-    # Drone 1's runner reached "hold" but its vehicle is 0.8 m short; drone 2 is there.
+    # Drone 1's runner reached "hold" but its vehicle is 1.2 m short; drone 2 is there, within
+    # the arrival tolerance plus PX4's hover sway (0.64 m off).
     assert run.arrived.tolist() == [False, True]
     assert run.deadlock
 
