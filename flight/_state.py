@@ -41,6 +41,14 @@ class DroneState:
     ``stamp`` is the sender's wall-clock time (seconds since the epoch, GNSS-disciplined on a
     real drone) at which ``position`` was measured; ``seq`` increases by one per publication.
     ``online`` is False once the drone's last will (or a clean goodbye) says it left.
+
+    ``sigma_h_m`` and ``sigma_v_m`` are the 1-sigma error of ``position`` (metres) across the
+    camera's line of sight, horizontally and vertically: the part of the error that moves the
+    drone's image. From GNSS alone they are the fix's horizontal and vertical accuracy (an
+    isotropic horizontal error is the same across every line of sight); a position corrected by
+    the camera's measurement (``flight.estimate``) has a much smaller one. The error along the
+    line of sight (depth) does not move the image and is not shared. 0: not known (a version-1
+    peer), and the planner's fixed ``position_uncertainty_m`` alone covers it.
     """
 
     drone_id: int
@@ -51,6 +59,8 @@ class DroneState:
     destination: Vec3
     mode: Mode
     online: bool = True
+    sigma_h_m: float = 0.0
+    sigma_v_m: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,3 +74,23 @@ class Peer:
 
     state: DroneState
     age_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class CameraMeasurement:
+    """The edge server's measurement of one identified drone in one frame of one camera.
+
+    ``stamp`` is the frame's capture time by the edge server's clock (seconds since the epoch,
+    disciplined like the drones' clocks); ``centre_px`` is the centre of the drone's image in
+    pixels (column, row; rows grow downwards, :meth:`flight.camera.Camera.to_pixels`);
+    ``size_px`` the width and height of its image (the detector's box); ``sigma_px`` the
+    1-sigma error of the centre per image axis, in pixels.
+    """
+
+    drone_id: int
+    camera_id: str
+    frame: int
+    stamp: float
+    centre_px: tuple[float, float]
+    size_px: tuple[float, float]
+    sigma_px: float

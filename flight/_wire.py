@@ -1,20 +1,26 @@
-"""The MQTT wire format of the swarm's shared state: topics and payloads, version 1.
+"""The MQTT wire format of the swarm's shared state and of the camera's measurements.
 
-This module is the one place that knows how a :class:`flight.DroneState` looks on the wire; the
-sending and the receiving end both use it. Nothing here touches a socket or a clock.
+This module is the one place that knows how a :class:`flight.DroneState` and a
+:class:`flight._state.CameraMeasurement` look on the wire; the sending and the receiving end both
+use it. Nothing here touches a socket or a clock.
 
 Topics (``<prefix>`` defaults to ``vlc/<swarm>``, the swarm defaults to ``default``)::
 
-    <prefix>/drones/<id>/state    retained, QoS 0: the drone's latest state
-    <prefix>/drones/<id>/status   retained, QoS 1: online/offline marker, also the last will
+    <prefix>/drones/<id>/state        retained, QoS 0: the drone's latest state
+    <prefix>/drones/<id>/status       retained, QoS 1: online/offline marker, also the last will
+    <prefix>/drones/<id>/measurement  not retained, QoS 0: the edge server's measurement of the
+                                      drone in one camera frame
 
-Payloads are UTF-8 JSON objects of at most :data:`MAX_PAYLOAD_BYTES` bytes::
+Payloads are UTF-8 JSON objects of at most :data:`MAX_PAYLOAD_BYTES` bytes. Version 2 (what is
+sent; version 1 states, without ``sigma``, are still decoded, with an unknown uncertainty)::
 
-    {"v":1,"kind":"state","id":1,"session":"3f9a0c1d2e4b5a69","seq":42,
+    {"v":2,"kind":"state","id":1,"session":"3f9a0c1d2e4b5a69","seq":42,
      "stamp":1765432100.125,"pos":[1.0,5.0,4.0],"vel":[0.0,0.5,0.0],
-     "dest":[3.0,5.0,4.0],"mode":"CRUISE","online":true}
-    {"v":1,"kind":"status","id":1,"session":"3f9a0c1d2e4b5a69","stamp":1765432090.0,
+     "dest":[3.0,5.0,4.0],"mode":"CRUISE","online":true,"sigma":[1.0,0.5]}
+    {"v":2,"kind":"status","id":1,"session":"3f9a0c1d2e4b5a69","stamp":1765432090.0,
      "online":false}
+    {"v":2,"kind":"measurement","id":1,"camera":"cam0","frame":1234,
+     "stamp":1765432100.100,"px":[1012.5,433.0],"size":[24.0,23.5],"sigma_px":1.0}
 
 ``session`` names one run of a sender (chosen at random when its bus is made), so that a peer
 that restarts and counts ``seq`` from 0 again is told apart from a replay of old messages.
@@ -32,10 +38,15 @@ import secrets
 from dataclasses import dataclass
 from typing import Any, Final, Literal
 
-from flight._state import DroneState, Mode, Vec3
+from flight._state import CameraMeasurement, DroneState, Mode, Vec3
 
-WIRE_VERSION: Final = 1
-"""Version of the payload format; a receiver drops every other version."""
+WIRE_VERSION: Final = 2
+"""Version of the payload format that is sent. Version 2 added the state's ``sigma`` and the
+camera's measurements."""
+
+DECODED_VERSIONS: Final = (1, 2)
+"""Versions a receiver decodes; every other one is dropped (``DropReason.VERSION``). A version-1
+state has no ``sigma``: it decodes with ``sigma_h_m = sigma_v_m = 0`` (not known)."""
 
 MAX_PAYLOAD_BYTES: Final = 1024
 """Largest payload accepted (a version-1 state is about 250 bytes)."""
@@ -51,13 +62,20 @@ DEFAULT_SWARM: Final = "default"
 
 _SESSION_RE: Final = re.compile(r"[0-9A-Za-z_-]{1,32}")
 _ID_RE: Final = re.compile(r"[1-9][0-9]{0,2}")
-_STATE_KEYS: Final = frozenset(
+_STATE_KEYS_V1: Final = frozenset(
     {"v", "kind", "id", "session", "seq", "stamp", "pos", "vel", "dest", "mode", "online"}
+)
+_STATE_KEYS: Final = _STATE_KEYS_V1 | {"sigma"}
+_MEASUREMENT_KEYS: Final = frozenset(
+    {"v", "kind", "id", "camera", "frame", "stamp", "px", "size", "sigma_px"}
 )
 _STATUS_KEYS: Final = frozenset({"v", "kind", "id", "session", "stamp", "online"})
 _MODES: Final = ", ".join(m.value for m in Mode)
 
 TopicKind = Literal["state", "status"]
+
+MAX_SIGMA_M: Final = 1.0e4
+"""Largest position uncertainty on the wire (m): anything larger is no position at all."""
 
 
 class DropReason(enum.StrEnum):
@@ -87,6 +105,13 @@ class StateMessage:
 
     state: DroneState
     session: str
+
+
+@dataclass(frozen=True, slots=True)
+class MeasurementMessage:
+    """A decoded camera measurement payload."""
+
+    measurement: CameraMeasurement
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +181,35 @@ def check_drone_id(drone_id: object) -> int:
 def topic(prefix: str, drone_id: int, kind: TopicKind) -> str:
     """The topic on which drone ``drone_id`` publishes its ``kind`` messages."""
     return f"{prefix}/drones/{check_drone_id(drone_id)}/{kind}"
+
+
+def measurement_topic(prefix: str, drone_id: int) -> str:
+    """The topic on which the edge server publishes its measurements of drone ``drone_id``."""
+    return f"{prefix}/drones/{check_drone_id(drone_id)}/measurement"
+
+
+def measurement_subscription(prefix: str, drone_id: int | None = None) -> str:
+    """The topic filter of one drone's measurements (a runner), or of every drone's (None)."""
+    if drone_id is None:
+        return f"{prefix}/drones/+/measurement"
+    return measurement_topic(prefix, drone_id)
+
+
+def parse_measurement_topic(prefix: str, name: str) -> int:
+    """The drone id of a measurement topic; raise WireError(BAD_TOPIC) otherwise."""
+    head = f"{prefix}/drones/"
+    rest = name[len(head) :].split("/") if name.startswith(head) else []
+    if len(rest) != 2 or rest[1] != "measurement":
+        raise WireError(
+            DropReason.BAD_TOPIC, f"topic {name!r} is not {head}<id>/measurement"
+        )
+    if not _ID_RE.fullmatch(rest[0]) or not MIN_DRONE_ID <= int(rest[0]) <= MAX_DRONE_ID:
+        raise WireError(
+            DropReason.BAD_TOPIC,
+            f"drone id {rest[0]!r} in topic {name!r} is not a decimal integer from "
+            f"{MIN_DRONE_ID} to {MAX_DRONE_ID}",
+        )
+    return int(rest[0])
 
 
 def subscriptions(prefix: str) -> tuple[str, str]:
@@ -229,6 +283,60 @@ def _vec3(name: str, value: object) -> Vec3:
     )
 
 
+def _sigma(name: str, value: object) -> float:
+    sigma = _finite(name, value)
+    if not 0.0 <= sigma <= MAX_SIGMA_M:
+        raise WireError(
+            DropReason.MALFORMED,
+            f"{name} must be from 0 to {MAX_SIGMA_M:g} (metres), got {value!r}",
+        )
+    return sigma
+
+
+def _sigmas(value: object) -> tuple[float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise WireError(
+            DropReason.MALFORMED,
+            f"sigma must be a list of 2 numbers [horizontal, vertical] in metres, got {value!r}",
+        )
+    return _sigma("sigma[0]", value[0]), _sigma("sigma[1]", value[1])
+
+
+def _pair_px(name: str, value: object, *, positive: bool) -> tuple[float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise WireError(
+            DropReason.MALFORMED, f"{name} must be a list of 2 numbers (pixels), got {value!r}"
+        )
+    a, b = _finite(f"{name}[0]", value[0]), _finite(f"{name}[1]", value[1])
+    if positive and not (a > 0 and b > 0):
+        raise WireError(DropReason.MALFORMED, f"{name} must be > 0 pixels, got {value!r}")
+    return a, b
+
+
+def _positive_px(name: str, value: object) -> float:
+    v = _finite(name, value)
+    if not v > 0:
+        raise WireError(DropReason.MALFORMED, f"{name} must be > 0 pixels, got {value!r}")
+    return v
+
+
+def _camera_id(value: object) -> str:
+    if not isinstance(value, str) or not _SESSION_RE.fullmatch(value):
+        raise WireError(
+            DropReason.MALFORMED,
+            f"camera must be 1 to 32 characters of [0-9A-Za-z_-], got {value!r}",
+        )
+    return value
+
+
+def _frame(value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEQ:
+        raise WireError(
+            DropReason.MALFORMED, f"frame must be an integer from 0 to {MAX_SEQ}, got {value!r}"
+        )
+    return value
+
+
 def _seq(value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEQ:
         raise WireError(
@@ -287,6 +395,25 @@ def encode_state(state: DroneState, session: str) -> bytes:
             "dest": list(_vec3("destination", state.destination)),
             "mode": _mode(state.mode).value,
             "online": state.online,
+            "sigma": list(_sigmas((state.sigma_h_m, state.sigma_v_m))),
+        }
+    )
+
+
+def encode_measurement(measurement: CameraMeasurement) -> bytes:
+    """The payload of one camera measurement; WireError if a value is invalid."""
+    m = measurement
+    return _dump(
+        {
+            "v": WIRE_VERSION,
+            "kind": "measurement",
+            "id": _wire_id(m.drone_id),
+            "camera": _camera_id(m.camera_id),
+            "frame": _frame(m.frame),
+            "stamp": _stamp(m.stamp),
+            "px": list(_pair_px("px", m.centre_px, positive=False)),
+            "size": list(_pair_px("size", m.size_px, positive=True)),
+            "sigma_px": _positive_px("sigma_px", m.sigma_px),
         }
     )
 
@@ -340,7 +467,7 @@ def _check_keys(obj: dict[str, Any], expected: frozenset[str], kind: str) -> Non
         raise WireError(DropReason.MALFORMED, f"{kind} payload: {', '.join(parts)}")
 
 
-def decode(payload: bytes) -> StateMessage | StatusMessage:
+def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:
     """Decode one payload; raise WireError (only) with the reason it is refused."""
     if not isinstance(payload, bytes | bytearray):
         raise WireError(
@@ -371,11 +498,19 @@ def decode(payload: bytes) -> StateMessage | StatusMessage:
     if "v" not in obj:
         raise WireError(DropReason.MALFORMED, "payload has no version field 'v'")
     version = obj["v"]
-    if version != WIRE_VERSION or isinstance(version, bool) or not isinstance(version, int):
-        raise WireError(DropReason.VERSION, f"payload version {version!r} is not {WIRE_VERSION}")
+    if (
+        isinstance(version, bool)
+        or not isinstance(version, int)
+        or version not in DECODED_VERSIONS
+    ):
+        raise WireError(
+            DropReason.VERSION,
+            f"payload version {version!r} is not one of {', '.join(map(str, DECODED_VERSIONS))}",
+        )
     kind = obj.get("kind")
     if kind == "state":
-        _check_keys(obj, _STATE_KEYS, "state")
+        _check_keys(obj, _STATE_KEYS if version >= 2 else _STATE_KEYS_V1, "state")
+        sigma_h, sigma_v = _sigmas(obj["sigma"]) if version >= 2 else (0.0, 0.0)
         session = _check_session(obj["session"])
         online = obj["online"]
         if not isinstance(online, bool):
@@ -389,6 +524,8 @@ def decode(payload: bytes) -> StateMessage | StatusMessage:
             destination=_vec3("dest", obj["dest"]),
             mode=_mode(obj["mode"]),
             online=online,
+            sigma_h_m=sigma_h,
+            sigma_v_m=sigma_v,
         )
         return StateMessage(state=state, session=session)
     if kind == "status":
@@ -402,4 +539,29 @@ def decode(payload: bytes) -> StateMessage | StatusMessage:
             stamp=_stamp(obj["stamp"]),
             online=online,
         )
-    raise WireError(DropReason.MALFORMED, f"kind must be 'state' or 'status', got {kind!r}")
+    if kind == "measurement" and version >= 2:
+        _check_keys(obj, _MEASUREMENT_KEYS, "measurement")
+        return MeasurementMessage(
+            CameraMeasurement(
+                drone_id=_wire_id(obj["id"]),
+                camera_id=_camera_id(obj["camera"]),
+                frame=_frame(obj["frame"]),
+                stamp=_stamp(obj["stamp"]),
+                centre_px=_pair_px("px", obj["px"], positive=False),
+                size_px=_pair_px("size", obj["size"], positive=True),
+                sigma_px=_positive_px("sigma_px", obj["sigma_px"]),
+            )
+        )
+    raise WireError(
+        DropReason.MALFORMED,
+        f"kind must be 'state', 'status' or (from version 2) 'measurement', got {kind!r}",
+    )
+
+
+def decode_measurement(payload: bytes) -> CameraMeasurement:
+    """Decode a payload received on a measurement topic; WireError unless it is a measurement."""
+    message = decode(payload)
+    if not isinstance(message, MeasurementMessage):
+        kind = "state" if isinstance(message, StateMessage) else "status"
+        raise WireError(DropReason.MALFORMED, f"a {kind} payload on a measurement topic")
+    return message.measurement

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from flight._state import DroneState, Peer
 from flight._wire import (
     DropReason,
+    MeasurementMessage,
     StateMessage,
     StatusMessage,
     WireError,
@@ -146,6 +147,11 @@ class PeerTable:
             message = decode(payload)
         except WireError as exc:
             self._drop(exc, topic)
+            return
+        if isinstance(message, MeasurementMessage):
+            self._drop(
+                WireError(DropReason.MALFORMED, f"a measurement payload on a {kind} topic"), topic
+            )
             return
         if isinstance(message, StateMessage):
             message_id = message.state.drone_id

@@ -149,7 +149,7 @@ async def test_bad_payloads_published_raw_are_dropped_counted_and_harmless(
     bad: list[tuple[str, bytes, str]] = [
         ("vlc/default/drones/1/state", b"{not json", "dropped_malformed"),
         ("vlc/default/drones/1/state", b"{" + b" " * 2000 + b"}", "dropped_oversized"),
-        ("vlc/default/drones/1/state", json.dumps({**good, "v": 2}).encode(), "dropped_version"),
+        ("vlc/default/drones/1/state", json.dumps({**good, "v": 3}).encode(), "dropped_version"),
         (
             "vlc/default/drones/1/state",
             json.dumps({**good, "id": 3}).encode(),

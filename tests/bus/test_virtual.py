@@ -14,7 +14,8 @@ from typing import Any
 import pytest
 
 from flight import DroneState, Mode
-from flight._wire import encode_state, encode_status
+from flight._state import CameraMeasurement
+from flight._wire import encode_measurement, encode_state, encode_status
 from flight.bus import BrokerUnavailable, StateBus, VirtualBus, VirtualStateBus, WireError
 
 
@@ -267,11 +268,18 @@ def raw_state(**changes: Any) -> bytes:
     [
         ("vlc/default/drones/1/state", b"{garbage", "dropped_malformed"),
         ("vlc/default/drones/1/state", b" " * 2000, "dropped_oversized"),
-        ("vlc/default/drones/1/state", raw_state(v=2), "dropped_version"),
+        ("vlc/default/drones/1/state", raw_state(v=3), "dropped_version"),
         ("vlc/default/drones/1/state", raw_state(pos=[float("nan"), 0, 0]), "dropped_non_finite"),
         ("vlc/default/drones/1/state", raw_state(id=7), "dropped_id_mismatch"),
         ("vlc/default/drones/01/state", raw_state(), "dropped_bad_topic"),
         ("vlc/default/drones/1/status", raw_state(), "dropped_malformed"),
+        ("vlc/default/drones/1/state", raw_state(sigma=[-1.0, 0.0]), "dropped_malformed"),
+        ("vlc/default/drones/1/state", raw_state(sigma=[float("nan"), 0]), "dropped_non_finite"),
+        (
+            "vlc/default/drones/1/state",
+            encode_measurement(CameraMeasurement(1, "cam0", 1, 1.0, (1.0, 2.0), (3.0, 3.0), 1.0)),
+            "dropped_malformed",
+        ),
     ],
 )
 async def test_bad_payloads_are_dropped_counted_and_harmless(

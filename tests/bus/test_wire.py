@@ -11,18 +11,25 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from flight import DroneState, Mode
+from flight._state import CameraMeasurement
 from flight._wire import (
     MAX_PAYLOAD_BYTES,
     WIRE_VERSION,
     DropReason,
+    MeasurementMessage,
     StateMessage,
     StatusMessage,
     WireError,
     check_prefix,
     decode,
+    decode_measurement,
     default_prefix,
+    encode_measurement,
     encode_state,
     encode_status,
+    measurement_subscription,
+    measurement_topic,
+    parse_measurement_topic,
     parse_topic,
     topic,
 )
@@ -40,6 +47,8 @@ states = st.builds(
     destination=vec3,
     mode=st.sampled_from(list(Mode)),
     online=st.booleans(),
+    sigma_h_m=st.floats(0.0, 1e4),
+    sigma_v_m=st.floats(0.0, 1e4),
 )
 
 SESSION = "0123456789abcdef"
@@ -89,8 +98,11 @@ def test_status_round_trip(drone_id: int, session: str, stamp: float, online: bo
     assert decode(payload) == StatusMessage(drone_id, session, stamp, online)
 
 
-def _check_valid(message: StateMessage | StatusMessage) -> None:
-    if isinstance(message, StateMessage):
+def _check_valid(message: StateMessage | StatusMessage | MeasurementMessage) -> None:
+    if isinstance(message, MeasurementMessage):
+        m = message.measurement
+        assert 1 <= m.drone_id <= 255 and m.sigma_px > 0 and min(m.size_px) > 0
+    elif isinstance(message, StateMessage):
         state = message.state
         assert 1 <= state.drone_id <= 255
         assert 0 <= state.seq <= 2**53 - 1
@@ -99,6 +111,7 @@ def _check_valid(message: StateMessage | StatusMessage) -> None:
             assert len(vector) == 3 and all(math.isfinite(x) for x in vector)
         assert isinstance(state.mode, Mode)
         assert isinstance(state.online, bool)
+        assert 0 <= state.sigma_h_m <= 1e4 and 0 <= state.sigma_v_m <= 1e4
     else:
         assert isinstance(message, StatusMessage)
         assert 1 <= message.drone_id <= 255
@@ -170,9 +183,18 @@ def test_integers_are_accepted_as_coordinates() -> None:
         (b"[" * MAX_PAYLOAD_BYTES, DropReason.MALFORMED, "not JSON"),
         (b"[1, 2, 3]", DropReason.MALFORMED, "JSON object"),
         (b"{}", DropReason.MALFORMED, "version field"),
-        (payload_with(v=2), DropReason.VERSION, "version 2"),
+        (payload_with(v=3), DropReason.VERSION, "version 3 is not one of 1, 2"),
+        (payload_with(v=0), DropReason.VERSION, "version 0"),
+        (payload_with(sigma=...), DropReason.MALFORMED, "missing ['sigma']"),
+        (payload_with(v=1), DropReason.MALFORMED, "unknown ['sigma']"),
+        (payload_with(sigma=[1.0]), DropReason.MALFORMED, "sigma must be a list of 2"),
+        (payload_with(sigma=[-0.1, 0.5]), DropReason.MALFORMED, "sigma[0] must be from 0"),
+        (payload_with(sigma=[0.1, 2e4]), DropReason.MALFORMED, "sigma[1] must be from 0"),
+        (payload_with(sigma=[0.1, "a"]), DropReason.MALFORMED, "sigma[1] must be a number"),
+        (payload_with(sigma=[float("nan"), 0.5]), DropReason.NON_FINITE, "NaN"),
         (payload_with(v="1"), DropReason.VERSION, "'1'"),
         (payload_with(v=True), DropReason.VERSION, "True"),
+        (payload_with(kind="measurement"), DropReason.MALFORMED, "measurement payload: missing"),
         (payload_with(kind="hello"), DropReason.MALFORMED, "'hello'"),
         (payload_with(seq=...), DropReason.MALFORMED, "missing ['seq']"),
         (payload_with(extra=1), DropReason.MALFORMED, "unknown ['extra']"),
@@ -280,3 +302,138 @@ def test_bad_prefixes_are_refused(prefix: str) -> None:
 def test_bad_swarm_names_are_refused(swarm: str) -> None:
     with pytest.raises(ValueError, match="swarm name"):
         default_prefix(swarm)
+
+
+def test_the_sigma_travels_with_the_state() -> None:
+    message = decode(encode_state(a_state(sigma_h_m=1.25, sigma_v_m=0.5), SESSION))
+    assert isinstance(message, StateMessage)
+    assert (message.state.sigma_h_m, message.state.sigma_v_m) == (1.25, 0.5)
+
+
+def test_a_version_1_state_still_decodes_with_an_unknown_sigma() -> None:
+    obj = json.loads(encode_state(a_state(sigma_h_m=1.0), SESSION))
+    del obj["sigma"]
+    obj["v"] = 1
+    message = decode(json.dumps(obj).encode())
+    assert isinstance(message, StateMessage)
+    assert message.state == a_state()  # sigma 0: not known
+    assert (message.state.sigma_h_m, message.state.sigma_v_m) == (0.0, 0.0)
+
+
+def test_example_version_2_payload_decodes() -> None:
+    payload = (
+        b'{"v":2,"kind":"state","id":1,"session":"3f9a0c1d2e4b5a69","seq":42,'
+        b'"stamp":1765432100.125,"pos":[1.0,5.0,4.0],"vel":[0.0,0.5,0.0],'
+        b'"dest":[3.0,5.0,4.0],"mode":"CRUISE","online":true,"sigma":[1.0,0.5]}'
+    )
+    message = decode(payload)
+    assert isinstance(message, StateMessage)
+    assert message.state.sigma_h_m == 1.0 and message.state.sigma_v_m == 0.5
+
+
+# --- camera measurements ---------------------------------------------------------------------
+
+pixels = st.floats(-1e5, 1e5, allow_nan=False)
+measurements = st.builds(
+    CameraMeasurement,
+    drone_id=st.integers(1, 255),
+    camera_id=sessions,
+    frame=st.integers(0, 2**53 - 1),
+    stamp=st.floats(min_value=0.0, max_value=1e12),
+    centre_px=st.tuples(pixels, pixels),
+    size_px=st.tuples(st.floats(0.01, 1e4), st.floats(0.01, 1e4)),
+    sigma_px=st.floats(0.001, 1e3),
+)
+
+
+def a_measurement(**changes: Any) -> CameraMeasurement:
+    fields: dict[str, Any] = {
+        "drone_id": 3, "camera_id": "cam0", "frame": 1234, "stamp": 1765432100.1,
+        "centre_px": (1012.5, 433.0), "size_px": (24.0, 23.5), "sigma_px": 1.0,
+    }
+    fields.update(changes)
+    return CameraMeasurement(**fields)
+
+
+def measurement_with(**changes: Any) -> bytes:
+    obj = json.loads(encode_measurement(a_measurement()))
+    for key, value in changes.items():
+        if value is ...:
+            del obj[key]
+        else:
+            obj[key] = value
+    return json.dumps(obj).encode()
+
+
+@given(measurements)
+def test_measurement_round_trip(m: CameraMeasurement) -> None:
+    payload = encode_measurement(m)
+    assert len(payload) <= MAX_PAYLOAD_BYTES
+    assert decode(payload) == MeasurementMessage(m)
+    assert decode_measurement(payload) == m
+
+
+def test_example_measurement_payload_decodes() -> None:
+    payload = (
+        b'{"v":2,"kind":"measurement","id":1,"camera":"cam0","frame":1234,'
+        b'"stamp":1765432100.100,"px":[1012.5,433.0],"size":[24.0,23.5],"sigma_px":1.0}'
+    )
+    m = decode_measurement(payload)
+    assert m == CameraMeasurement(1, "cam0", 1234, 1765432100.1, (1012.5, 433.0), (24.0, 23.5),
+                                  1.0)
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason", "names"),
+    [
+        (measurement_with(v=1), DropReason.MALFORMED, "from version 2"),
+        (measurement_with(v=3), DropReason.VERSION, "version 3"),
+        (measurement_with(frame=-1), DropReason.MALFORMED, "frame must be an integer"),
+        (measurement_with(frame=1.5), DropReason.MALFORMED, "frame must be an integer"),
+        (measurement_with(camera="a b"), DropReason.MALFORMED, "camera must be"),
+        (measurement_with(px=[1.0]), DropReason.MALFORMED, "px must be a list of 2"),
+        (measurement_with(px=[float("inf"), 1.0]), DropReason.NON_FINITE, "Infinity"),
+        (measurement_with(px=[10**400, 1.0]), DropReason.NON_FINITE, "px[0] is too large"),
+        (measurement_with(size=[0.0, 3.0]), DropReason.MALFORMED, "size must be > 0"),
+        (measurement_with(sigma_px=0.0), DropReason.MALFORMED, "sigma_px must be > 0"),
+        (measurement_with(sigma_px=True), DropReason.MALFORMED, "sigma_px must be a number"),
+        (measurement_with(stamp=-2.0), DropReason.MALFORMED, "stamp"),
+        (measurement_with(id=0), DropReason.MALFORMED, "got 0"),
+        (measurement_with(extra=1), DropReason.MALFORMED, "unknown ['extra']"),
+        (measurement_with(frame=...), DropReason.MALFORMED, "missing ['frame']"),
+    ],
+)
+def test_measurement_refusals_name_their_reason(payload: bytes, reason: DropReason, names: str
+                                                ) -> None:
+    exc = refusal(payload)
+    assert exc.reason is reason
+    assert names in str(exc)
+
+
+def test_a_state_on_a_measurement_topic_is_refused() -> None:
+    with pytest.raises(WireError, match="a state payload on a measurement topic"):
+        decode_measurement(encode_state(a_state(), SESSION))
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [({"sigma_px": -1.0}, "sigma_px"), ({"centre_px": (math.nan, 0.0)}, "px"),
+     ({"camera_id": ""}, "camera"), ({"drone_id": 300}, "drone id")],
+)
+def test_encode_measurement_refuses_what_decode_would_refuse(changes: dict[str, Any], field: str
+                                                             ) -> None:
+    with pytest.raises(WireError, match=field):
+        encode_measurement(a_measurement(**changes))
+
+
+def test_measurement_topics() -> None:
+    prefix = default_prefix()
+    assert measurement_topic(prefix, 4) == "vlc/default/drones/4/measurement"
+    assert measurement_subscription(prefix, 4) == "vlc/default/drones/4/measurement"
+    assert measurement_subscription(prefix) == "vlc/default/drones/+/measurement"
+    assert parse_measurement_topic(prefix, "vlc/default/drones/4/measurement") == 4
+    for bad in ("vlc/default/drones/4/state", "vlc/default/drones/04/measurement",
+                "vlc/other/drones/4/measurement"):
+        with pytest.raises(WireError) as info:
+            parse_measurement_topic(prefix, bad)
+        assert info.value.reason is DropReason.BAD_TOPIC
