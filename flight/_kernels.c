@@ -370,7 +370,7 @@ static double candidate_clearance(const double *p, const double *c, const double
 }
 
 /* detour_search(p, cand, ranked, cost, inside, row_start, dpc, first_pair, w_peer, rho_peer,
- *               t, k_half, radius, paper, margin, chosen, worst)
+ *               t, k_half, radii, paper, margin, chosen, worst)
  *
  * For each detouring drone i (own position p[i], candidates cand[i] (C, 3) with their cost,
  * tried in the order ranked[i]): the first candidate with a finite cost, inside[i, k] set,
@@ -378,24 +378,25 @@ static double candidate_clearance(const double *p, const double *c, const double
  * neighbour dpc[row_start[i]:row_start[i+1]]) keeps a clearance > 0 everywhere. chosen[i]
  * is its index, or -1; for a drone with none, worst[i, k] is the worst clearance of every
  * finite-cost candidate (inf for the others), for the escape rule; rows with a choice keep
- * worst as given. first_pair[i] is the pair to test first (the opponent's), or -1.
+ * worst as given. first_pair[i] is the pair to test first (the opponent's), or -1. radii[i]
+ * is drone i's own sphere radius (widened by its position uncertainty).
  *   ranked, row_start, dpc, chosen: int64; inside: uint8; the rest float64.
  */
 static PyObject *detour_search(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *o[13];
+    PyObject *o[14];
     Py_ssize_t n_det, n_c, n_cols, k_half;
-    double radius, margin;
+    double margin;
     int paper;
-    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOOndpdOO", &n_det, &n_c, &n_cols, &o[0], &o[1],
+    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOOnOpdOO", &n_det, &n_c, &n_cols, &o[0], &o[1],
                           &o[2], &o[3], &o[4], &o[5], &o[6], &o[12], &o[7], &o[8], &o[9],
-                          &k_half, &radius, &paper, &margin, &o[10], &o[11]))
+                          &k_half, &o[13], &paper, &margin, &o[10], &o[11]))
         return NULL;
     if (k_half < 1 || k_half > MAX_HALF) {
         PyErr_Format(PyExc_ValueError, "k_half must be in [1, %d], got %zd", MAX_HALF, k_half);
         return NULL;
     }
-    buf_t b[13];
+    buf_t b[14];
     memset(b, 0, sizeof(b));
     Py_buffer probe;
     if (PyObject_GetBuffer(o[6], &probe, PyBUF_C_CONTIGUOUS) != 0) return NULL;
@@ -413,10 +414,12 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
         get_buf(o[8], &b[8], 8, n_cols * k2, 0, "rho_peer") ||
         get_buf(o[9], &b[9], 8, k2, 0, "t") || get_buf(o[10], &b[10], 8, n_det, 1, "chosen") ||
         get_buf(o[11], &b[11], 8, n_det * n_c, 1, "worst") ||
-        get_buf(o[12], &b[12], 8, n_det, 0, "first_pair")) {
-        release(b, 13);
+        get_buf(o[12], &b[12], 8, n_det, 0, "first_pair") ||
+        get_buf(o[13], &b[13], 8, n_det, 0, "radii")) {
+        release(b, 14);
         return NULL;
     }
+    const double *radii = b[13].view.buf;
     const int64_t *first_pair = b[12].view.buf;
     const double *p = b[0].view.buf, *cand = b[1].view.buf, *cost = b[3].view.buf;
     const int64_t *ranked = b[2].view.buf, *row_start = b[5].view.buf, *dpc = b[6].view.buf;
@@ -428,23 +431,24 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
     for (Py_ssize_t i = 0; i < n_det; i++) {
         const Py_ssize_t lo = row_start[i], hi = row_start[i + 1];
         if (lo < 0 || hi < lo || hi > n_pairs) {
-            release(b, 13);
+            release(b, 14);
             PyErr_SetString(PyExc_IndexError, "row_start: pair range out of bounds");
             return NULL;
         }
         for (Py_ssize_t q = lo; q < hi; q++) {
             if (dpc[q] < 0 || dpc[q] >= n_cols) {
-                release(b, 13);
+                release(b, 14);
                 PyErr_SetString(PyExc_IndexError, "dpc: a column index out of range");
                 return NULL;
             }
         }
         const double *pi = p + 3 * i;
+        const double radius = radii[i];
         chosen[i] = -1;
         for (Py_ssize_t j = 0; j < n_c; j++) {
             const int64_t k = ranked[i * n_c + j];
             if (k < 0 || k >= n_c) {
-                release(b, 13);
+                release(b, 14);
                 PyErr_SetString(PyExc_IndexError, "ranked: a candidate index out of range");
                 return NULL;
             }
@@ -466,7 +470,7 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
                     : INFINITY;
         }
     }
-    release(b, 13);
+    release(b, 14);
     Py_RETURN_NONE;
 }
 

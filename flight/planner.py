@@ -37,6 +37,14 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   get round the near limit of the range the drone may also change its depth.
 * **Stale peers** (state older than ``stale_after_s``): their area is widened by the distance
   they could have flown since, and the drone waits rather than moves toward them.
+* **Position uncertainty**: each drone shares the 1-sigma error of its position across the
+  camera's line of sight (``DroneState.sigma_h_m``, ``sigma_v_m``). Its no-entry area is widened
+  by ``uncertainty_sigmas`` of them in the normalised image: an error ``e`` across the line of
+  sight moves the image by at most ``e |p| / y**2``, so ``k max(sigma_h, sigma_v) |p| / y``
+  metres are added to its sphere radius (on top of ``position_uncertainty_m``). A drone whose
+  own widening exceeds ``max_uncertainty_px`` pixels where it is holds
+  (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less uncertainty a position
+  allows.
 
 The step is a pure function of its inputs: the same own state, peers, camera, parameters,
 memory and time give bit-identical outputs, whether one drone's runner calls :func:`plan_step`
@@ -91,6 +99,7 @@ class Rule(enum.StrEnum):
     DETECTABLE_RANGE = "keep inside detectable range"
     NO_FREE_DIRECTION = "no free direction: hold"
     ESCAPE = "escape a closing opponent"
+    POSITION_UNCERTAIN = "position too uncertain: hold"
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +165,12 @@ class PlannerParams:
     detour_directions: int = 32
     min_detour_speed_fraction: float = 0.6
     silhouette: SilhouetteModel = "bounding"
+    uncertainty_sigmas: float = 3.0
+    """Each drone's no-entry area is widened by this many of the position sigmas it shares (in
+    the normalised image: ``k max(sigma_h, sigma_v) |p| / y**2``); 0: shared sigmas ignored."""
+    max_uncertainty_px: float = 150.0
+    """A drone whose own widening (``k sigma``, in pixels at its distance) exceeds this holds
+    and says so (``Rule.POSITION_UNCERTAIN``)."""
 
     def validate(self) -> PlannerParams:
         def positive(name: str) -> None:
@@ -172,6 +187,7 @@ class PlannerParams:
             "arrival_tolerance_m",
             "stale_after_s",
             "control_period_s",
+            "max_uncertainty_px",
         ):
             positive(name)
         for name in (
@@ -182,6 +198,7 @@ class PlannerParams:
             "approach_gain_per_s",
             "approach_lag_s",
             "arrival_speed_mps",
+            "uncertainty_sigmas",
         ):
             v = getattr(self, name)
             if (
@@ -203,6 +220,11 @@ class PlannerParams:
             raise PlannerConfigError(
                 "min_detour_speed_fraction must be in (0, 1], got "
                 f"{self.min_detour_speed_fraction!r}"
+            )
+        if self.uncertainty_sigmas > 10:
+            raise PlannerConfigError(
+                f"uncertainty_sigmas must be at most 10 (a multiple of sigma), got "
+                f"{self.uncertainty_sigmas!r}"
             )
         if self.silhouette not in SILHOUETTE_MODELS:
             raise PlannerConfigError(
@@ -240,6 +262,7 @@ class _Swarm:
     holding: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     reported_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unzeroed
+    sigma: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) max(sigma_h, sigma_v)
 
 
 def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
@@ -248,15 +271,20 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     # tuples cost more than the planning itself for large swarms.
     try:
         flat = np.fromiter(
-            chain.from_iterable(s.position + s.velocity + s.destination for s in states),
+            chain.from_iterable(
+                s.position + s.velocity + s.destination + (s.sigma_h_m, s.sigma_v_m)
+                for s in states
+            ),
             dtype=np.float64,
-            count=9 * n,
+            count=11 * n,
         )
     except (TypeError, ValueError):  # not all tuples (lists, arrays): the general way
         flat = np.array(
-            [(*s.position, *s.velocity, *s.destination) for s in states], dtype=np.float64
+            [(*s.position, *s.velocity, *s.destination, s.sigma_h_m, s.sigma_v_m)
+             for s in states],
+            dtype=np.float64,
         )
-    table = flat.reshape(n, 9)
+    table = flat.reshape(n, 11)
     tags = np.fromiter(
         chain.from_iterable((s.drone_id, _MODE_INDEX[s.mode], bool(s.online)) for s in states),
         dtype=np.int64,
@@ -277,16 +305,35 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     # every test, and every drone that sees it holds (safety first, see _plan_rows).
     invalid = ~(np.isfinite(pos).all(1) & np.isfinite(vel).all(1) & np.isfinite(dest).all(1))
     invalid |= ~np.isfinite(age)
+    sigma = np.maximum(table[:, 9], table[:, 10])
+    # An uncertainty that is not a finite number >= 0 cannot be honoured either.
+    invalid |= ~(np.isfinite(table[:, 9:11]).all(1) & (table[:, 9:11] >= 0).all(1))
     if invalid.any():
         pos = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), pos)
         dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
         vel = np.where(invalid[:, None], 0.0, vel)
         age = np.where(invalid, 0.0, age)
+        sigma = np.where(invalid, 0.0, sigma)
     reported_vel = table[:, 3:6]
     return _Swarm(
         ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid,
-        reported_vel,
+        reported_vel, sigma,
     )
+
+
+def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
+    """Metres added to each drone's sphere radius for its shared uncertainty (N,):
+    ``k sigma |p| / y``, so that in the normalised image the area grows by ``k sigma |p| / y**2``,
+    the most an error ``k sigma`` across the line of sight can move the image. Behind the camera
+    (y <= 0; never detectable) the factor is 1."""
+    if not swarm.sigma.any():
+        return np.zeros(swarm.ids.size)
+    p = swarm.pos
+    y = p[:, 1]
+    r = np.sqrt(_dot3(p, p))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(y > 1e-6, r / y, 1.0)
+    return np.asarray(params.uncertainty_sigmas * swarm.sigma * factor, dtype=np.float64)
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -445,10 +492,14 @@ def _plan_rows(
     n_rows = rows.size
     t_single = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
-    base_r = params.drone_radius_m + params.position_uncertainty_m
+    widen = _widening_m(swarm, params)
+    # Every drone's sphere radius, widened by its own uncertainty (exactly the fixed radius
+    # where it shares none: x + 0.0 is x).
+    col_r = (params.drone_radius_m + params.position_uncertainty_m) + widen
+    base_r = col_r[rows]  # (R,) the planning drones' own
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
-    peer_r = base_r + np.where(
+    peer_r = col_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
     # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
@@ -489,7 +540,7 @@ def _plan_rows(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
     own_paths = _predict(own, v_straight, dest, t_single)  # (R, K, 3); the same for both halves
-    w_half, rho_half = _image(own_paths, base_r, params)
+    w_half, rho_half = _image(own_paths, base_r[:, None], params)
     w_path = np.concatenate([w_half, w_half], axis=1)
     rho_path = np.concatenate([rho_half, rho_half], axis=1)
     pr, pc, g_now, conf_pair, first_k = _scan_pairs(
@@ -555,6 +606,21 @@ def _plan_rows(
                 detail[k] = "own state" if swarm.invalid[row] else "a peer's state"
                 mem_kind[k] = 2
 
+    # 0b. A drone whose own uncertainty is more than its position allows: hold, saying why.
+    if widen.any():
+        y_own = np.maximum(own[:, 1], 1e-6)
+        widen_px = camera.intrinsics.fx_px * widen[rows] / y_own
+        too_uncertain = (mode < 0) & (widen_px > params.max_uncertainty_px)
+        for k in np.nonzero(too_uncertain)[0].tolist():
+            mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.POSITION_UNCERTAIN]
+            mem_kind[k] = 2
+            k_sigma = params.uncertainty_sigmas * float(swarm.sigma[rows[k]])
+            detail[k] = (
+                f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
+                f"{widen_px[k]:.0f} px at {own[k, 1]:.1f} m from the camera; allowed "
+                f"{params.max_uncertainty_px:g} px (max_uncertainty_px)"
+            )
+
     # 1. Drones whose images touch now (start-up overlap, or closer than the margin).
     overlap_now &= mode < 0
     if overlap_now.any():
@@ -595,7 +661,8 @@ def _plan_rows(
         g_dest = np.full(pr.size, np.inf)
         if still.any():
             g_dest[still] = _gap(
-                dest[pr[still]], swarm.pos[pc[still]], base_r, peer_r[pc[still]], params, margin
+                dest[pr[still]], swarm.pos[pc[still]], base_r[pr[still]], peer_r[pc[still]],
+                params, margin,
             )
         blocker = _lexmin_per_row(still & (g_dest <= 0.0), g_dest, p_ids, pr, n_rows)
         near_dest = dist < 4 * (params.drone_radius_m + base_r) + 0.5
@@ -608,7 +675,8 @@ def _plan_rows(
         g_sit = np.full(pr.size, np.inf)
         if sits.any():
             g_sit[sits] = _gap(
-                swarm.dest[pc[sits]], own[pr[sits]], peer_r[pc[sits]], base_r, params, margin
+                swarm.dest[pc[sits]], own[pr[sits]], peer_r[pc[sits]], base_r[pr[sits]], params,
+                margin,
             )
         target = _lexmin_per_row(sits & (g_sit <= 0.0), g_sit, p_ids, pr, n_rows)
         b_col = pc[np.maximum(blocker, 0)] if pc.size else np.zeros(n_rows, dtype=np.intp)
@@ -691,7 +759,7 @@ def _plan_rows(
             peer_r,
             t,
             margin,
-            base_r,
+            base_r[detour_rows],
             camera,
             params,
             detectable_now,
@@ -767,7 +835,7 @@ def _reach(
     own: FloatArray,
     w_own: FloatArray,
     travel: float,
-    radius_m: float,
+    radius_m: FloatArray,
     camera: Camera,
     params: PlannerParams,
 ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
@@ -884,7 +952,7 @@ def _detour_batch(
     peer_r: FloatArray,
     t: FloatArray,
     margin: float,
-    base_r: float,
+    base_r: FloatArray,
     camera: Camera,
     params: PlannerParams,
     detectable_now: npt.NDArray[np.bool_],
@@ -901,6 +969,7 @@ def _detour_batch(
     image is the segment from ``w`` to the destination's image, so the free direction that
     turns least from that segment goes the shorter way around the no-entry area. Candidates
     are tried cheapest first, a few at a time, which picks the same one as trying them all.
+    ``base_r`` holds the detouring drones' own radii (their widened spheres), row by row.
     """
     speed = params.speed_mps
     nd = drows.size
@@ -1028,7 +1097,7 @@ def _detour_batch(
             hover = _gap(
                 p[i][None, None, :],
                 np.concatenate([moving[cols], still], axis=1),
-                base_r,
+                base_r[i],
                 peer_r[cols][:, None],
                 params,
                 margin,
@@ -1192,7 +1261,7 @@ def _search_detours(
     w_peer: FloatArray,
     rho_peer: FloatArray,
     t: FloatArray,
-    base_r: float,
+    base_r: FloatArray,
     margin: float,
     camera: Camera,
     params: PlannerParams,
@@ -1234,7 +1303,7 @@ def _search_detours(
             np.ascontiguousarray(rho_peer),
             np.ascontiguousarray(t),
             k_half,
-            float(base_r),
+            np.ascontiguousarray(base_r, dtype=np.float64),
             params.silhouette == "paper",
             float(margin),
             chosen,
@@ -1272,7 +1341,7 @@ def _search_detours(
         if mine.any():
             a_rows = slot_p[dpr[mine]]
             # Once per candidate, not per pair; the second half of the time axis repeats the first.
-            w_h, rho_h = _image(paths[:, :, :k_half], base_r, params)
+            w_h, rho_h = _image(paths[:, :, :k_half], base_r[pending][:, None, None], params)
             w_c = np.concatenate([w_h, w_h], axis=2)
             rho_c = np.concatenate([rho_h, rho_h], axis=2)
             g = _clearance(

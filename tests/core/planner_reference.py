@@ -51,10 +51,17 @@ def _plan_rows(
     """
     t = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
-    base_r = params.drone_radius_m + params.position_uncertainty_m
+    # Each drone's radius, widened by k sigma |p| / y for the uncertainty it shares.
+    sigma = np.maximum(swarm.sigma, 0.0) if swarm.sigma.size else np.zeros(swarm.ids.size)
+    dist_cam = np.linalg.norm(swarm.pos, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(swarm.pos[:, 1] > 1e-6, dist_cam / swarm.pos[:, 1], 1.0)
+    widen = params.uncertainty_sigmas * sigma * factor
+    col_r = params.drone_radius_m + params.position_uncertainty_m + widen
+    base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
-    peer_r = base_r + np.where(
+    peer_r = col_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
     # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
@@ -108,10 +115,10 @@ def _plan_rows(
     overlap_now = np.zeros(rows.size, dtype=bool)
     conflict = np.zeros(rows.size, dtype=bool)
     if r_idx.size:
-        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r, peer_r[c_idx], params, margin)
+        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r[r_idx], peer_r[c_idx], params, margin)
         overlap_now[r_idx[g_now <= 0.0]] = True
-        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r, peer_r[c_idx][:, None],
-                      params, margin)
+        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r[r_idx][:, None],
+                      peer_r[c_idx][:, None], params, margin)
         conflict[r_idx[(g_path <= 0.0).any(1)]] = True
     detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
     path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
@@ -122,8 +129,18 @@ def _plan_rows(
     simple_arrived = ~overlap_now & arrived
     simple_cruise = ~overlap_now & ~arrived & ~conflict & range_ok
 
+    widen_px = camera.intrinsics.fx_px * widen[rows] / np.maximum(own[:, 1], 1e-6)
     results: list[tuple[Command, PlannerMemory]] = []
     for k, (row, memory) in enumerate(zip(rows.tolist(), memories, strict=True)):
+        if widen_px[k] > params.max_uncertainty_px:
+            k_sigma = params.uncertainty_sigmas * float(sigma[row])
+            why = (f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
+                   f"{widen_px[k]:.0f} px at {own[k, 1]:.1f} m from the camera; allowed "
+                   f"{params.max_uncertainty_px:g} px (max_uncertainty_px)")
+            results.append((Command((0.0, 0.0, 0.0), Mode.HOLD,
+                                    Reason(Rule.POSITION_UNCERTAIN, None, why)),
+                            replace(memory, wait_started=None)))
+            continue
         if simple_arrived[k]:
             results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
             continue
@@ -136,7 +153,7 @@ def _plan_rows(
         cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
         results.append(
             _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
-                      peer_paths, peer_r, stale, t, margin, base_r, camera, params, now)
+                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now)
         )
     return results
 

@@ -3,6 +3,8 @@ memories of waits and detours, in the paper's area in front of the simulation ca
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from flight import DroneState, Mode
@@ -13,9 +15,13 @@ MODES = [Mode.CRUISE, Mode.DETOUR, Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LAND
 Swarm = tuple[list[DroneState], list[float], list[PlannerMemory]]
 
 
-def random_swarm(seed: int, max_drones: int = 24, crowded: bool = False) -> Swarm:
+def random_swarm(
+    seed: int, max_drones: int = 24, crowded: bool = False, uncertain: bool = False
+) -> Swarm:
     """2 to ``max_drones`` drones with random states, ages and memories; ``crowded`` packs
-    their starts into a small box, where most drones conflict or overlap."""
+    their starts into a small box, where most drones conflict or overlap; ``uncertain`` gives
+    the drones position sigmas from none to more than their position allows (drawn after
+    everything else, so the swarm is otherwise the same)."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, max_drones))
     s = 0.6 if crowded else 2.0
@@ -37,4 +43,11 @@ def random_swarm(seed: int, max_drones: int = 24, crowded: bool = False) -> Swar
         )
         for _ in range(n)
     ]
+    if uncertain:
+        sig = rng.choice([0.0, 0.0, 0.0, 0.0, 0.005, 0.02, 0.05, 0.5], n)
+        ratio = rng.choice([0.5, 1.0, 2.0], n)
+        states = [
+            dataclasses.replace(s, sigma_h_m=float(sig[k]), sigma_v_m=float(sig[k] * ratio[k]))
+            for k, s in enumerate(states)
+        ]
     return states, ages, memories

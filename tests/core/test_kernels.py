@@ -62,6 +62,20 @@ def test_c_and_numpy_plan_the_same_bits(seed: int, silhouette: str, restore_back
     assert fast == slow
 
 
+@pytest.mark.parametrize("silhouette", ["bounding", "paper"])
+@pytest.mark.parametrize("seed", range(30))
+def test_c_and_numpy_plan_the_same_bits_with_uncertain_positions(
+    seed: int, silhouette: str, restore_backend: None
+) -> None:
+    # Every drone its own widened radius: the detour search takes one radius per drone.
+    states, ages, memories = random_swarm(500 + seed, max_drones=40, crowded=seed % 2 == 1,
+                                          uncertain=True)
+    cam = Camera.simulation()
+    params = PlannerParams(silhouette=silhouette)  # type: ignore[arg-type]
+    fast, slow = _both(lambda: plan_swarm(states, cam, params, memories, 2.0, ages))
+    assert fast == slow
+
+
 @pytest.mark.parametrize("inward_mps", [0.0, 0.5])
 @pytest.mark.parametrize("ring_m", [0.3, 0.45])
 def test_a_drone_ringed_in_is_decided_the_same(

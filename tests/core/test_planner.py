@@ -468,6 +468,62 @@ def test_a_stale_peers_area_grows_with_its_age() -> None:
     assert old.mode != Mode.CRUISE and old.reason.opponent == 2
 
 
+# -- position uncertainty -------------------------------------------------------------------
+
+
+def _sigma(state: DroneState, h: float, v: float | None = None) -> DroneState:
+    return dataclasses.replace(state, sigma_h_m=h, sigma_v_m=h if v is None else v)
+
+
+def test_a_peer_clear_of_the_path_is_in_the_way_once_its_uncertainty_is_counted() -> None:
+    beside = S(2, (0.5, 10.0, 3.75 + 0.45), (0.5, 10.0, 4.2))
+    assert step(NEAR, beside)[0].mode == Mode.CRUISE
+    # 3 sigma of 0.15 m widen its area by about 0.45 m: the straight path would touch it
+    cmd, _ = step(NEAR, _sigma(beside, 0.15, 0.05))
+    assert cmd.mode != Mode.CRUISE and cmd.reason.opponent == 2
+    # the same sigma counted 0 times is ignored
+    ignore = dataclasses.replace(P, uncertainty_sigmas=0.0)
+    assert step(NEAR, _sigma(beside, 0.15), params=ignore)[0].mode == Mode.CRUISE
+
+
+def test_its_own_uncertainty_widens_the_drone_s_own_area_too() -> None:
+    beside = S(2, (0.5, 10.0, 3.75 + 0.45), (0.5, 10.0, 4.2))
+    assert step(NEAR, beside)[0].mode == Mode.CRUISE
+    cmd, _ = step(_sigma(NEAR, 0.15), beside)
+    assert cmd.mode != Mode.CRUISE and cmd.reason.opponent == 2
+
+
+def test_the_widening_counts_the_larger_of_the_horizontal_and_vertical_sigma() -> None:
+    beside = S(2, (0.5, 10.0, 3.75 + 0.45), (0.5, 10.0, 4.2))
+    h_only, _ = step(NEAR, _sigma(beside, 0.15, 0.0))
+    v_only, _ = step(NEAR, _sigma(beside, 0.0, 0.15))
+    assert h_only == v_only and h_only.mode != Mode.CRUISE
+
+
+def test_a_drone_whose_uncertainty_exceeds_what_its_position_allows_holds_and_says_why() -> None:
+    # 3 x 1 m at 8 m: about 3 m / 8 m x 554 px = 210 px, more than the 150 px allowed
+    alone = _sigma(S(1, (-2.0, 8.0, 3.0), (2.0, 11.0, 4.0)), 1.0, 0.5)
+    cmd, _ = step(alone)
+    assert cmd.mode == Mode.HOLD and cmd.velocity == (0.0, 0.0, 0.0)
+    assert cmd.reason.rule == Rule.POSITION_UNCERTAIN
+    assert "3 sigma (3.00 m) widens its area by 2" in cmd.reason.detail
+    assert "allowed 150 px (max_uncertainty_px)" in cmd.reason.detail
+    # farther from the camera the same uncertainty is allowed: it flies
+    far = _sigma(S(1, (-2.0, 30.0, 3.0), (2.0, 31.0, 4.0)), 1.0, 0.5)
+    assert step(far)[0].mode == Mode.CRUISE
+    # and with a looser bound it flies where it is too
+    loose = dataclasses.replace(P, max_uncertainty_px=400.0)
+    assert step(alone, params=loose)[0].mode == Mode.CRUISE
+
+
+@pytest.mark.parametrize("bad", [math.nan, -0.1, math.inf])
+def test_an_uncertainty_that_is_not_a_number_from_0_holds_the_drone(bad: float) -> None:
+    cmd, _ = step(_sigma(NEAR, bad), FAR)
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.INVALID_STATE
+    cmd, _ = step(NEAR, _sigma(FAR, bad))
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.INVALID_STATE
+
+
 def test_commands_keep_a_detectable_drone_detectable() -> None:
     """The straight path passes closer than r_min (2 m): the drone leaves it to stay seen."""
     own = S(1, (-2.0, 1.5, 0.0), (2.0, 1.5, 0.0))
@@ -626,6 +682,9 @@ def test_the_scalar_oracle_agrees_on_which_paths_are_clear(
         ({"control_period_s": 2.0, "horizon_s": 1.5},
          "control_period_s (2.0 s) must not exceed horizon_s"),
         ({"arrival_tolerance_m": 5.0}, "arrival_tolerance_m (5.0 m) is larger than"),
+        ({"uncertainty_sigmas": -1.0}, "uncertainty_sigmas must be a finite number >= 0, got -1.0"),
+        ({"uncertainty_sigmas": 12.0}, "uncertainty_sigmas must be at most 10"),
+        ({"max_uncertainty_px": 0.0}, "max_uncertainty_px must be a finite number > 0, got 0.0"),
     ],
 )
 def test_bad_parameters_are_refused_with_the_value_and_what_is_allowed(

@@ -47,8 +47,20 @@ def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
     assert not mismatched, [(fast[k], slow[k]) for k in mismatched[:3]]
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_array_planner_equals_reference_with_uncertain_positions(seed: int) -> None:
+    states, ages, memories = random_swarm(300 + seed, uncertain=True)
+    cam, params = Camera.simulation(), PlannerParams()
+    fast = plan_swarm(states, cam, params, memories, 2.0, ages)
+    slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
+    mismatched = [k for k in range(len(states)) if not _same(fast[k], slow[k])]
+    assert not mismatched, [(fast[k], slow[k]) for k in mismatched[:3]]
+
+
+@pytest.mark.parametrize("sigma_m", [0.0, 0.03])
 @pytest.mark.parametrize("seed", range(4))
-def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> None:
+def test_array_planner_equals_reference_along_simulated_flights(seed: int, sigma_m: float
+                                                                 ) -> None:
     scenario = Scenario()
     params = dataclasses.replace(scenario.planner, control_period_s=scenario.sim.dt_s)
     run = simulate_run(scenario, seed, "paper")
@@ -58,7 +70,8 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> No
         vel = (run.positions[ti + 1] - pos) / run.dt_s
         states = [
             DroneState(d.drone_id, ti, 0.0, tuple(pos[k]), tuple(vel[k]), d.destination,
-                       run.modes[ti][k])
+                       run.modes[ti][k], sigma_h_m=sigma_m * (1 + k % 3),
+                       sigma_v_m=sigma_m * (k % 2))
             for k, d in enumerate(run.drones)
         ]
         memories = [PlannerMemory(wait_started=0.0 if k % 3 == 0 else None,
@@ -73,7 +86,7 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int) -> No
 
 @pytest.mark.parametrize("seed", range(30))
 def test_plan_step_gives_the_bits_of_plan_swarm_in_any_peer_order(seed: int) -> None:
-    states, _, memories = random_swarm(1000 + seed)
+    states, _, memories = random_swarm(1000 + seed, uncertain=seed % 2 == 1)
     ages = [0.0] * len(states)  # one clock for all, as the simulator has
     cam, params = Camera.simulation(), PlannerParams()
     swarm = plan_swarm(states, cam, params, memories, 2.0, ages)
