@@ -1,0 +1,189 @@
+"""The position a drone shares: its GNSS fix corrected by the camera's measurement of it (pure).
+
+The camera measures exactly what the no-overlap constraint is about: where the drone is in the
+image. GNSS is off by about a metre, but that error wanders slowly (``flight.gnss``), so the
+*change* of the GNSS position over a fraction of a second is nearly exact. The fusion:
+
+1. At the frame's time ``t_f`` the measured pixel fixes the bearing: the drone lies on the ray
+   from the camera through the image centre of its measurement. GNSS fixes the depth: the
+   point of that ray nearest the GNSS fix of ``t_f`` (its distance along the ray is GNSS's).
+2. The drone has moved since the frame (the edge server's latency): the GNSS displacement from
+   ``t_f`` to now is added, which carries the bias's drift over that time and the fixes' white
+   noise, but not the bias itself.
+
+So the corrected position's error across the line of sight is the camera's (``sigma_px`` at
+the drone's depth) plus the GNSS drift over the measurement's age; its error along the line of
+sight (depth) stays GNSS's, and does not move the image. :func:`fuse` returns the position and
+that across-the-line uncertainty, which is what :class:`flight.DroneState` shares and the
+planner widens no-entry areas by. It falls back to GNSS alone (its wider uncertainty, hence a
+wider margin) when the measurement is missing, older than ``max_age_s``, of another drone,
+stamped in the future, or disagrees with GNSS by more than the gate (a misidentified drone);
+:attr:`Estimate.reason` says which.
+
+The runner's call each tick (it keeps a short history of its own fixes)::
+
+    estimate = fuse(fix_now, fix_at(history, m.stamp) if m else None, m, camera, now, params)
+    state = DroneState(..., position=estimate.position, sigma_h_m=estimate.sigma_h_m,
+                       sigma_v_m=estimate.sigma_v_m)
+
+All times are on one clock (the drones' and the edge server's, GNSS-disciplined).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+from flight._state import CameraMeasurement, Vec3
+from flight.camera import Camera
+from flight.gnss import GnssErrorModel
+
+Source = Literal["camera", "gnss"]
+
+
+class FusionConfigError(ValueError):
+    """Fusion parameters that cannot be used, naming the value and what is allowed."""
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFix:
+    """One GNSS position of the drone in the camera frame (m), its 1-sigma horizontal and
+    vertical accuracy (m), and when it was measured (s)."""
+
+    position: Vec3
+    sigma_h_m: float
+    sigma_v_m: float
+    stamp: float
+
+
+@dataclass(frozen=True, slots=True)
+class FusionParams:
+    """How the fusion trusts its inputs. :meth:`validate` says what is allowed."""
+
+    max_age_s: float = 0.5
+    """A measurement older than this (by the drone's clock) is not used: GNSS alone."""
+    max_future_s: float = 0.05
+    """A measurement stamped more than this ahead of the drone's clock is refused (clocks
+    disagree): GNSS alone."""
+    gate_sigmas: float = 5.0
+    """A measurement whose ray passes farther from the GNSS fix than this many combined sigmas
+    is taken for a misidentification: GNSS alone."""
+    receiver: GnssErrorModel = GnssErrorModel(bias_sigma_h_m=1.0, bias_sigma_v_m=0.5)
+    """What the drone knows of its receiver's error: how fast the bias drifts (its sigma and
+    time constant) and the white noise of one fix."""
+
+    def validate(self) -> FusionParams:
+        for name in ("max_age_s", "max_future_s", "gate_sigmas"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                math.isfinite(v) and v > 0
+            ):
+                raise FusionConfigError(f"{name} must be a finite number > 0, got {v!r}")
+        if not isinstance(self.receiver, GnssErrorModel):
+            raise FusionConfigError(
+                f"receiver must be a flight.gnss.GnssErrorModel, got {self.receiver!r}"
+            )
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The position to share, its 1-sigma error across the line of sight (horizontal,
+    vertical; metres), which input made it, and why GNSS alone where it did."""
+
+    position: Vec3
+    sigma_h_m: float
+    sigma_v_m: float
+    source: Source
+    reason: str = ""
+
+
+def _gnss_only(fix: GnssFix, reason: str) -> Estimate:
+    return Estimate(fix.position, fix.sigma_h_m, fix.sigma_v_m, "gnss", reason)
+
+
+def bearing(camera: Camera, centre_px: tuple[float, float]) -> Vec3:
+    """The direction (not normalised, y = 1) of the ray through pixel ``centre_px``
+    (column, row), in the camera frame: the inverse of :meth:`Camera.to_pixels`."""
+    intr = camera.intrinsics
+    u = (centre_px[0] - intr.cx) / intr.fx_px
+    v = (intr.cy - centre_px[1]) / intr.fy
+    return (u, 1.0, v)
+
+
+def fix_at(history: Sequence[GnssFix], stamp: float) -> GnssFix | None:
+    """The drone's GNSS fix at ``stamp``, interpolated linearly between the two fixes of
+    ``history`` (sorted by stamp) around it; None outside the history."""
+    if not history or not (history[0].stamp <= stamp <= history[-1].stamp):
+        return None
+    k = bisect.bisect_left([f.stamp for f in history], stamp)
+    after = history[k]
+    if after.stamp == stamp or k == 0:
+        return after
+    before = history[k - 1]
+    a = (stamp - before.stamp) / (after.stamp - before.stamp)
+    p = tuple(b + a * (c - b) for b, c in zip(before.position, after.position, strict=True))
+    return GnssFix(
+        (p[0], p[1], p[2]),
+        max(before.sigma_h_m, after.sigma_h_m),
+        max(before.sigma_v_m, after.sigma_v_m),
+        stamp,
+    )
+
+
+def fuse(
+    fix: GnssFix,
+    fix_at_frame: GnssFix | None,
+    measurement: CameraMeasurement | None,
+    camera: Camera,
+    now: float,
+    params: FusionParams = FusionParams(),
+    drone_id: int | None = None,
+) -> Estimate:
+    """The position and uncertainty drone ``drone_id`` shares now (see the module docstring).
+
+    ``fix`` is its latest GNSS fix, ``fix_at_frame`` its fix at the measurement's frame time
+    (:func:`fix_at`), ``measurement`` the camera's latest measurement of it (or None), ``now``
+    its clock. ``drone_id``, if given, must be the measurement's.
+    """
+    if measurement is None:
+        return _gnss_only(fix, "no camera measurement")
+    if drone_id is not None and measurement.drone_id != drone_id:
+        return _gnss_only(fix, f"the measurement is of drone {measurement.drone_id}")
+    age = now - measurement.stamp
+    if age > params.max_age_s:
+        return _gnss_only(fix, f"measurement {age:.2f} s old (max {params.max_age_s:g} s)")
+    if age < -params.max_future_s:
+        return _gnss_only(fix, f"measurement stamped {-age:.2f} s ahead of the drone's clock")
+    if fix_at_frame is None:
+        return _gnss_only(fix, "no GNSS fix at the frame's time")
+    d = bearing(camera, measurement.centre_px)
+    q = fix_at_frame.position
+    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    s = (q[0] * d[0] + q[1] * d[1] + q[2] * d[2]) / dd  # along the ray: GNSS's depth
+    if not s > 0:
+        return _gnss_only(fix, "the GNSS fix lies behind the camera on the measured bearing")
+    on_ray = (s * d[0], s * d[1], s * d[2])
+    # The camera's error across the line of sight at this depth (pixels -> metres).
+    f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
+    sigma_cam = measurement.sigma_px / f_min * s  # s = the depth y on the ray (d_y = 1)
+    off = math.dist(on_ray, q)
+    gate = params.gate_sigmas * math.hypot(
+        max(fix_at_frame.sigma_h_m, fix_at_frame.sigma_v_m), sigma_cam
+    )
+    if off > gate:
+        return _gnss_only(
+            fix, f"the measurement is {off:.2f} m off the GNSS fix (gate {gate:.2f} m)"
+        )
+    moved = tuple(a - b for a, b in zip(fix.position, q, strict=True))
+    position = (on_ray[0] + moved[0], on_ray[1] + moved[1], on_ray[2] + moved[2])
+    rx = params.receiver
+    drift_h, drift_v = rx.drift_sigma_m(max(fix.stamp - fix_at_frame.stamp, 0.0))
+    sigma_h = math.sqrt(sigma_cam**2 + drift_h**2 + 2 * rx.noise_h_m**2)
+    sigma_v = math.sqrt(sigma_cam**2 + drift_v**2 + 2 * rx.noise_v_m**2)
+    if sigma_h >= fix.sigma_h_m and sigma_v >= fix.sigma_v_m:
+        return _gnss_only(fix, "the camera would not improve on GNSS")
+    return Estimate(position, min(sigma_h, fix.sigma_h_m), min(sigma_v, fix.sigma_v_m), "camera")

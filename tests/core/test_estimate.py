@@ -1,0 +1,183 @@
+"""The fusion of GNSS and the camera's measurement: the bearing from the image, the depth from
+GNSS, a smaller uncertainty, and GNSS alone (wider) whenever the measurement cannot be used."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flight._state import CameraMeasurement
+from flight.camera import Camera
+from flight.estimate import (
+    FusionConfigError,
+    FusionParams,
+    GnssFix,
+    bearing,
+    fix_at,
+    fuse,
+)
+
+CAM = Camera.simulation()
+P = FusionParams()
+
+
+def measure(p: np.ndarray, stamp: float, sigma_px: float = 1.0, noise: tuple[float, float] = (0, 0),
+            drone_id: int = 1) -> CameraMeasurement:
+    centre = CAM.to_pixels(CAM.normalised(p))
+    return CameraMeasurement(drone_id, "cam0", 7, stamp,
+                             (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
+                             (20.0, 20.0), sigma_px)
+
+
+def fix(p: np.ndarray, stamp: float, sigma_h: float = 1.0, sigma_v: float = 0.5) -> GnssFix:
+    return GnssFix((float(p[0]), float(p[1]), float(p[2])), sigma_h, sigma_v, stamp)
+
+
+def across(error: np.ndarray, p: np.ndarray) -> float:
+    """The error's part across the line of sight to p."""
+    los = p / np.linalg.norm(p)
+    return float(np.linalg.norm(error - (error @ los) * los))
+
+
+coord = st.floats(-4, 4)
+depth = st.floats(5, 30)
+bias = st.floats(-2, 2)
+
+
+@settings(max_examples=200, deadline=None)
+@given(coord, depth, coord, bias, bias, st.floats(-1, 1), st.floats(-0.5, 0.5), st.floats(0, 0.4))
+def test_an_exact_measurement_removes_the_bias_across_the_line_of_sight(
+    x: float, y: float, z: float, bx: float, by: float, bz: float, vx: float, age: float
+) -> None:
+    then = np.array([x, y, z])
+    now = then + np.array([vx, 0.3, -vx]) * age  # the drone moved since the frame
+    b = np.array([bx, by, bz])  # the same bias at both fixes (it drifts slowly)
+    est = fuse(fix(now + b, 10.0 + age), fix(then + b, 10.0), measure(then, 10.0), CAM,
+               10.0 + age)
+    assert est.source == "camera"
+    err = np.array(est.position) - now
+    assert across(err, then) < 1e-9 + 1e-6 * np.linalg.norm(b)
+    # the depth is GNSS's: the error left lies along the line of sight
+    assert np.linalg.norm(err) <= np.linalg.norm(b) + 1e-9
+
+
+def test_the_image_position_of_the_corrected_fix_is_the_measured_one() -> None:
+    p = np.array([1.0, 9.0, 2.5])
+    m = measure(p, 5.0, noise=(3.0, -2.0))
+    est = fuse(fix(p + [0.8, -0.6, 0.3], 5.0), fix(p + [0.8, -0.6, 0.3], 5.0), m, CAM, 5.0)
+    assert np.allclose(CAM.to_pixels(CAM.normalised(np.array(est.position))), m.centre_px,
+                       atol=1e-9)
+
+
+def test_the_depth_comes_from_gnss() -> None:
+    p = np.array([1.0, 9.0, 2.5])
+    los = p / np.linalg.norm(p)
+    m = measure(p, 5.0)
+    near = fuse(fix(p - 0.7 * los, 5.0), fix(p - 0.7 * los, 5.0), m, CAM, 5.0)
+    far = fuse(fix(p + 0.7 * los, 5.0), fix(p + 0.7 * los, 5.0), m, CAM, 5.0)
+    assert np.linalg.norm(far.position) - np.linalg.norm(near.position) == pytest.approx(1.4)
+
+
+def test_the_shared_uncertainty_is_the_camera_s_and_much_smaller_than_gnss() -> None:
+    p = np.array([0.0, 10.0, 3.0])
+    est = fuse(fix(p, 1.0), fix(p, 1.0), measure(p, 1.0, sigma_px=2.0), CAM, 1.0)
+    cam_m = 2.0 / CAM.intrinsics.fx_px * 10.0  # 2 px at 10 m
+    assert est.sigma_h_m == pytest.approx(cam_m, rel=1e-6)
+    assert est.sigma_h_m < 0.05 < 1.0
+    # an older measurement is less certain: the bias drifted since
+    older = fuse(fix(p, 1.4), fix(p, 1.0), measure(p, 1.0, sigma_px=2.0), CAM, 1.4)
+    assert est.sigma_h_m < older.sigma_h_m < 1.0
+
+
+def test_with_pixel_noise_the_error_matches_the_uncertainty_it_claims() -> None:
+    rng = np.random.default_rng(1)
+    p = np.array([1.5, 8.0, 2.0])
+    errors, sigmas = [], []
+    for _ in range(2000):
+        b = rng.normal(0, [1.0, 1.0, 0.5])
+        noise = rng.normal(0, 1.5, 2)
+        est = fuse(fix(p + b, 0.0), fix(p + b, 0.0), measure(p, 0.0, 1.5, tuple(noise)), CAM,
+                   0.0)
+        errors.append(across(np.array(est.position) - p, p))
+        sigmas.append(est.sigma_h_m)
+    # the across error is 2-D: its RMS is sqrt(2) sigma per axis
+    rms = math.sqrt(np.mean(np.square(errors)) / 2)
+    assert rms == pytest.approx(np.mean(sigmas), rel=0.15)
+    assert max(errors) < 5 * math.sqrt(2) * max(sigmas)
+
+
+@pytest.mark.parametrize(
+    ("case", "words"),
+    [
+        ("missing", "no camera measurement"),
+        ("old", "measurement 0.80 s old (max 0.5 s)"),
+        ("future", "stamped 0.30 s ahead"),
+        ("other drone", "the measurement is of drone 2"),
+        ("no fix then", "no GNSS fix at the frame's time"),
+        ("misidentified", "m off the GNSS fix (gate"),
+        ("behind", "behind the camera"),
+    ],
+)
+def test_gnss_alone_with_its_wider_margin_when_the_measurement_cannot_be_used(
+    case: str, words: str
+) -> None:
+    p = np.array([1.0, 9.0, 2.5])
+    now_fix, then_fix = fix(p, 10.0), fix(p, 10.0)
+    m: CameraMeasurement | None = measure(p, 10.0)
+    now = 10.0
+    if case == "missing":
+        m = None
+    elif case == "old":
+        now = 10.8
+    elif case == "future":
+        now = 9.7
+    elif case == "other drone":
+        m = measure(p, 10.0, drone_id=2)
+    elif case == "no fix then":
+        then_fix = None  # type: ignore[assignment]
+    elif case == "misidentified":
+        m = measure(p + [9.0, 0.0, 0.0], 10.0)  # another drone's image, 9 m away
+    elif case == "behind":
+        then_fix = fix(np.array([-1.0, -9.0, -2.5]), 10.0)
+    est = fuse(now_fix, then_fix, m, CAM, now, P, drone_id=1)
+    assert est.source == "gnss" and words in est.reason
+    assert est.position == now_fix.position
+    assert (est.sigma_h_m, est.sigma_v_m) == (1.0, 0.5)
+
+
+def test_a_receiver_better_than_the_camera_is_kept() -> None:
+    p = np.array([0.0, 30.0, 3.0])  # far: 5 px is 0.27 m
+    est = fuse(fix(p, 0.0, 0.02, 0.02), fix(p, 0.0, 0.02, 0.02), measure(p, 0.0, 5.0), CAM, 0.0)
+    assert est.source == "gnss" and "would not improve" in est.reason
+
+
+def test_the_bearing_is_the_inverse_of_the_projection() -> None:
+    p = np.array([2.0, 8.0, -1.0])
+    d = bearing(CAM, tuple(CAM.to_pixels(CAM.normalised(p))))
+    assert np.allclose(np.array(d) * 8.0, p)
+
+
+def test_the_fix_at_a_frame_time_is_interpolated_from_the_history() -> None:
+    history = [fix(np.array([0.0, 8.0, 3.0]) + [0.1 * k, 0, 0], 0.05 * k) for k in range(10)]
+    mid = fix_at(history, 0.125)
+    assert mid is not None and mid.position[0] == pytest.approx(0.25)
+    assert fix_at(history, 0.1) == history[2]
+    assert fix_at(history, -0.01) is None and fix_at(history, 0.5) is None
+    assert fix_at([], 0.0) is None
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [({"max_age_s": 0.0}, "max_age_s must be a finite number > 0, got 0.0"),
+     ({"gate_sigmas": math.nan}, "gate_sigmas must be a finite number > 0, got nan"),
+     ({"receiver": 1.0}, "receiver must be a flight.gnss.GnssErrorModel")],
+)
+def test_bad_fusion_parameters_are_refused_naming_the_value(change: dict[str, object],
+                                                            words: str) -> None:
+    with pytest.raises(FusionConfigError, match=words.replace("(", r"\(").replace(")", r"\)")):
+        dataclasses.replace(P, **change).validate()  # type: ignore[arg-type]
