@@ -7,7 +7,14 @@ Gauss-Markov process (an Ornstein-Uhlenbeck process sampled exactly)::
     b[k+1] = phi * b[k] + sigma * sqrt(1 - phi**2) * n[k],   phi = exp(-dt / tau)
 
 stationary with standard deviation ``sigma`` and correlation time ``tau``, plus white noise of
-standard deviation ``noise`` on each fix. The two horizontal axes share ``bias_sigma_h_m`` and
+standard deviation ``noise`` on each fix.
+
+At short time scales this process is rough: over 50 ms a bias of 1 m with tau = 60 s moves by
+4 cm per axis (0.8 m/s of apparent velocity), which no flight controller's position estimate
+does, as its estimator blends GNSS with the IMU. ``smoothing_s`` models that estimator: the
+error it reports follows the receiver's with a first-order lag of this time constant (0: the raw
+receiver). The slow wander (what matters for the image) is kept: the variance shrinks by
+``tau / (tau + smoothing)`` only. The two horizontal axes share ``bias_sigma_h_m`` and
 ``noise_h_m``, the vertical axis has its own (``bias_sigma_v_m``, ``noise_v_m``); all three
 share ``bias_tau_s``. Each drone has its own independent bias; the initial bias is drawn from the
 stationary distribution (the receiver has been on for a while).
@@ -39,7 +46,7 @@ class GnssModelError(ValueError):
     """GNSS error parameters that cannot be used, naming the value and what is allowed."""
 
 
-def _check(name: str, value: object, *, positive: bool = False) -> float:
+def _check(name: str, value: object, *, positive: bool = False, unit: str = "m") -> float:
     if (
         isinstance(value, bool)
         or not isinstance(value, int | float)
@@ -48,8 +55,7 @@ def _check(name: str, value: object, *, positive: bool = False) -> float:
         or (positive and value == 0)
     ):
         allowed = "> 0" if positive else ">= 0"
-        raise GnssModelError(f"{name} must be a finite number {allowed} (metres or seconds), "
-                             f"got {value!r}")
+        raise GnssModelError(f"{name} must be a finite number {allowed} ({unit}), got {value!r}")
     return float(value)
 
 
@@ -65,11 +71,18 @@ class GnssErrorModel:
     bias_tau_s: float = DEFAULT_TAU_S
     noise_h_m: float = 0.0
     noise_v_m: float = 0.0
+    smoothing_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("bias_sigma_h_m", "bias_sigma_v_m", "noise_h_m", "noise_v_m"):
             _check(name, getattr(self, name))
-        _check("bias_tau_s", self.bias_tau_s, positive=True)
+        _check("bias_tau_s", self.bias_tau_s, positive=True, unit="s")
+        _check("smoothing_s", self.smoothing_s, unit="s")
+        if self.smoothing_s > self.bias_tau_s / 2:
+            raise GnssModelError(
+                f"smoothing_s ({self.smoothing_s} s) must be at most half of bias_tau_s "
+                f"({self.bias_tau_s} s): the estimator follows the receiver faster than its bias"
+            )
 
     @classmethod
     def from_bias(
@@ -79,6 +92,7 @@ class GnssErrorModel:
         tau_s: float = DEFAULT_TAU_S,
         noise_h_m: float = 0.0,
         noise_v_m: float | None = None,
+        smoothing_s: float = 0.0,
     ) -> GnssErrorModel:
         """The model of ``flight simulate --gnss-bias SIGMA_M``: the vertical bias defaults to
         half the horizontal one (a receiver with a barometer), the time constant to 60 s, the
@@ -89,6 +103,7 @@ class GnssErrorModel:
             bias_tau_s=tau_s,
             noise_h_m=noise_h_m,
             noise_v_m=noise_h_m / 2 if noise_v_m is None else noise_v_m,
+            smoothing_s=smoothing_s,
         )
 
     @property
@@ -97,15 +112,20 @@ class GnssErrorModel:
         return any(v > 0 for v in sigmas)
 
     @property
+    def _smoothed(self) -> float:
+        """The factor by which the smoothing shrinks the bias's standard deviation."""
+        return math.sqrt(self.bias_tau_s / (self.bias_tau_s + self.smoothing_s))
+
+    @property
     def sigma_h_m(self) -> float:
         """The 1-sigma horizontal error of one fix, per axis (what a receiver reports as its
         horizontal accuracy): bias and noise together."""
-        return math.hypot(self.bias_sigma_h_m, self.noise_h_m)
+        return math.hypot(self.bias_sigma_h_m * self._smoothed, self.noise_h_m)
 
     @property
     def sigma_v_m(self) -> float:
         """The 1-sigma vertical error of one fix."""
-        return math.hypot(self.bias_sigma_v_m, self.noise_v_m)
+        return math.hypot(self.bias_sigma_v_m * self._smoothed, self.noise_v_m)
 
     def _bias_sigmas(self) -> FloatArray:
         h, v = self.bias_sigma_h_m, self.bias_sigma_v_m
@@ -116,31 +136,46 @@ class GnssErrorModel:
         return np.array([h, h, v], dtype=np.float64)
 
     def initial_bias(self, rng: np.random.Generator, n: int) -> FloatArray:
-        """Biases (n, 3) of ``n`` receivers that have been running for a while (stationary)."""
-        return np.asarray(rng.standard_normal((n, 3)) * self._bias_sigmas(), dtype=np.float64)
+        """The state (n, 2, 3) of ``n`` receivers that have been running for a while: row 0
+        the receiver's bias (stationary), row 1 what the estimator reports (started on it)."""
+        b = rng.standard_normal((n, 3)) * self._bias_sigmas()
+        return np.asarray(np.stack([b, b], axis=1), dtype=np.float64)
 
     def step_bias(self, bias: FloatArray, dt_s: float, rng: np.random.Generator) -> FloatArray:
-        """The biases ``dt_s`` seconds later (exact discretisation of the Gauss-Markov process)."""
-        _check("dt_s", dt_s)
+        """The state ``dt_s`` seconds later: the bias by the exact discretisation of the
+        Gauss-Markov process, the estimator's error lagging it by ``smoothing_s``."""
+        _check("dt_s", dt_s, unit="s")
         phi = math.exp(-dt_s / self.bias_tau_s)
         drive = self._bias_sigmas() * math.sqrt(max(1.0 - phi * phi, 0.0))
-        return np.asarray(
-            phi * bias + rng.standard_normal(bias.shape) * drive, dtype=np.float64
-        )
+        b = phi * bias[:, 0] + rng.standard_normal(bias[:, 0].shape) * drive
+        if self.smoothing_s > 0:
+            e = bias[:, 1] + (1.0 - math.exp(-dt_s / self.smoothing_s)) * (b - bias[:, 1])
+        else:
+            e = b
+        return np.asarray(np.stack([b, e], axis=1), dtype=np.float64)
 
     def fix_error(self, bias: FloatArray, rng: np.random.Generator) -> FloatArray:
-        """The error of one fix of each receiver: its bias plus white noise."""
+        """The error (n, 3) of one reported position of each receiver: the (smoothed) bias plus
+        white noise."""
+        e = bias[:, 1]
         if self.noise_h_m == 0 and self.noise_v_m == 0:
-            return np.array(bias, dtype=np.float64)
-        return np.asarray(
-            bias + rng.standard_normal(bias.shape) * self._noise_sigmas(), dtype=np.float64
-        )
+            return np.array(e, dtype=np.float64)
+        return np.asarray(e + rng.standard_normal(e.shape) * self._noise_sigmas(), dtype=np.float64)
 
     def drift_sigma_m(self, dt_s: float) -> tuple[float, float]:
-        """How far (1 sigma; horizontal, vertical) one receiver's bias wanders in ``dt_s``:
-        ``sigma sqrt(2 (1 - exp(-dt / tau)))``, the standard deviation of ``b(t + dt) - b(t)``."""
-        _check("dt_s", dt_s)
-        f = math.sqrt(2.0 * (1.0 - math.exp(-dt_s / self.bias_tau_s)))
+        """How far (1 sigma; horizontal, vertical) one receiver's reported error wanders in
+        ``dt_s``, the standard deviation of ``e(t + dt) - e(t)``: ``sqrt(2 (R(0) - R(dt)))``
+        with the autocorrelation ``R`` of the (smoothed) Gauss-Markov process,
+        ``R(d) = sigma^2 (tau e^(-d/tau) - s e^(-d/s)) tau / (tau^2 - s^2)``."""
+        _check("dt_s", dt_s, unit="s")
+        tau, s = self.bias_tau_s, self.smoothing_s
+
+        def corr(d: float) -> float:
+            if s == 0:
+                return math.exp(-d / tau)
+            return (tau * math.exp(-d / tau) - s * math.exp(-d / s)) * tau / (tau * tau - s * s)
+
+        f = math.sqrt(max(2.0 * (corr(0.0) - corr(dt_s)), 0.0))
         return self.bias_sigma_h_m * f, self.bias_sigma_v_m * f
 
 
@@ -167,7 +202,7 @@ class GnssErrorProcess:
     >>> gnss = GnssErrorProcess(GnssErrorModel.from_bias(1.0), n=1, seed=7)
     >>> e = gnss.advance(0.05)   # (1, 3): the error of the fix 0.05 s later
 
-    Holds only its biases and its generator; the clock is the caller's.
+    Holds only its receivers' state and its generator; the clock is the caller's.
     """
 
     def __init__(self, model: GnssErrorModel, n: int = 1, seed: int | None = None,

@@ -29,6 +29,11 @@ a value of the wrong kind or out of range is refused with what is allowed. Examp
     [sim]
     dt_s = 0.05
     drones = 8
+    gnss_bias_h_m = 1.0          # GNSS error (flight.gnss): Gauss-Markov bias, 1 sigma per axis
+    gnss_bias_v_m = 0.5          #   vertical; default half the horizontal
+    gnss_tau_s = 60.0            #   its time constant
+    share_uncertainty = true     # drones share their sigma; the planner widens by it
+    camera_feedback = true       # the camera's measurements correct the shared positions
 
     [[drones]]                   # optional: fixed drones instead of random ones
     id = 1
@@ -50,6 +55,7 @@ import numpy as np
 
 from flight._state import Vec3
 from flight.camera import Camera, CameraModelError, CameraPose, DetectableRange, Intrinsics
+from flight.gnss import DEFAULT_TAU_S, GnssErrorModel, GnssModelError
 from flight.overlap import overlap_matrix
 from flight.planner import PlannerConfigError, PlannerParams
 
@@ -122,16 +128,97 @@ def _is_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+_GNSS_KEYS = {
+    "bias_sigma_h_m": "gnss_bias_h_m",
+    "bias_sigma_v_m": "gnss_bias_v_m",
+    "bias_tau_s": "gnss_tau_s",
+    "noise_h_m": "gnss_noise_h_m",
+    "noise_v_m": "gnss_noise_v_m",
+    "smoothing_s": "gnss_smoothing_s",
+}
+
+
 @dataclass(frozen=True, slots=True)
 class SimSettings:
+    """The simulator's settings (``[sim]``). Position error: ``position_noise_m`` is white noise
+    on the shared positions; the ``gnss_*`` keys are a GNSS receiver's error (``flight.gnss``:
+    a Gauss-Markov bias per axis with its sigma and time constant, plus white noise; the
+    vertical ones default to half the horizontal; ``gnss_smoothing_s``, default 1 s, is the
+    flight controller's estimator following the receiver). Either way the truth judges every
+    overlap.
+
+    How the drones deal with it: by default they share no uncertainty and the planner flies as
+    without error (a); ``share_uncertainty`` makes them share their GNSS sigma, by which the
+    planner widens their no-entry areas (b); ``camera_feedback`` corrects the shared positions
+    with the camera's measurements (``flight.estimate``; c). The camera model: a frame every
+    ``1 / camera_rate_hz`` s, a drone measured only while detectable and not missed
+    (``camera_miss_rate``), its image centre off by ``camera_sigma_px`` (1 sigma per axis),
+    delivered ``camera_latency_s`` after the frame, used while younger than
+    ``camera_max_age_s``.
+    """
+
     dt_s: float = 0.05
     max_time_s: float = 120.0
     drones: int = 8
     accel_limit_mps2: float | None = None
     position_noise_m: float = 0.0  # noise on the positions drones share (not the truth)
     allow_start_overlap: bool = False
+    gnss_bias_h_m: float = 0.0
+    gnss_bias_v_m: float | None = None
+    gnss_tau_s: float = DEFAULT_TAU_S
+    gnss_noise_h_m: float = 0.0
+    gnss_noise_v_m: float | None = None
+    gnss_smoothing_s: float = 1.0
+    share_uncertainty: bool = False
+    camera_feedback: bool = False
+    camera_rate_hz: float = 20.0
+    camera_sigma_px: float = 1.0
+    camera_latency_s: float = 0.1
+    camera_miss_rate: float = 0.05
+    camera_max_age_s: float = 0.5
+
+    def gnss(self) -> GnssErrorModel:
+        """The GNSS error model these settings describe."""
+        return GnssErrorModel.from_bias(
+            self.gnss_bias_h_m, self.gnss_bias_v_m, self.gnss_tau_s, self.gnss_noise_h_m,
+            self.gnss_noise_v_m, self.gnss_smoothing_s,
+        )
 
     def __post_init__(self) -> None:
+        for name in ("share_uncertainty", "camera_feedback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError(
+                    f"sim.{name} must be true or false, got {getattr(self, name)!r}"
+                )
+        for name, low, high, what in (
+            ("camera_rate_hz", 0.0, 1000.0, "Hz"),
+            ("camera_sigma_px", 0.0, 1000.0, "pixels"),
+        ):
+            v = getattr(self, name)
+            if not (_is_number(v) and math.isfinite(v) and low < v <= high):
+                raise ScenarioError(f"sim.{name} must be in ({low:g}, {high:g}] {what}, got {v!r}")
+        for name, high, what in (
+            ("camera_latency_s", 10.0, "s"),
+            ("camera_miss_rate", 0.99, "(a fraction of the frames)"),
+        ):
+            v = getattr(self, name)
+            if not (_is_number(v) and math.isfinite(v) and 0 <= v <= high):
+                raise ScenarioError(f"sim.{name} must be in [0, {high:g}] {what}, got {v!r}")
+        v = self.camera_max_age_s
+        if not (_is_number(v) and math.isfinite(v) and v > 0):
+            raise ScenarioError(f"sim.camera_max_age_s must be > 0 s, got {v!r}")
+        for name in ("gnss_bias_h_m", "gnss_bias_v_m", "gnss_tau_s", "gnss_noise_h_m",
+                     "gnss_noise_v_m", "gnss_smoothing_s"):
+            v = getattr(self, name)
+            if v is not None and not _is_number(v):
+                raise ScenarioError(f"sim.{name} must be a number, got {v!r}")
+        try:
+            self.gnss()
+        except GnssModelError as e:
+            text = str(e)
+            for model_name, key in _GNSS_KEYS.items():
+                text = text.replace(model_name, key)
+            raise ScenarioError(f"sim.{text}") from None
         for name in ("dt_s", "max_time_s", "position_noise_m"):
             if not _is_number(getattr(self, name)):
                 raise ScenarioError(f"sim.{name} must be a number, got {getattr(self, name)!r}")

@@ -2,8 +2,12 @@
 
 Fixed time step; each step every drone publishes its state, plans with :func:`plan_swarm`
 (the same code a runner calls through :func:`plan_step`), and moves by its command within the
-velocity limit and, optionally, an acceleration limit. Optional Gaussian noise is added to the
-positions drones *share* (what GNSS would report), never to the truth the metrics judge.
+velocity limit and, optionally, an acceleration limit. Position error is added to the
+positions drones *share*, never to the truth the metrics judge: white noise
+(``position_noise_m``) or a GNSS receiver's slowly wandering bias (``gnss_*``, ``flight.gnss``).
+The drones may share their uncertainty, by which the planner widens their no-entry areas, and
+may correct their positions with the camera's measurements of them (``camera_feedback``: the
+camera model here, the fusion of ``flight.estimate``): see :class:`flight.scenario.SimSettings`.
 """
 
 from __future__ import annotations
@@ -16,10 +20,12 @@ from typing import Literal
 
 import numpy as np
 
-from flight._state import DroneState, Mode
+from flight._state import CameraMeasurement, DroneState, Mode
+from flight.estimate import FusionParams, GnssFix, fuse
+from flight.gnss import to_camera_frame
 from flight.overlap import overlap_matrix
 from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_swarm
-from flight.scenario import DroneSpec, Scenario, ScenarioError, random_drones
+from flight.scenario import DroneSpec, Scenario, ScenarioError, SimSettings, random_drones
 
 Policy = Literal["paper", "straight"]
 POLICIES: tuple[Policy, ...] = ("paper", "straight")
@@ -38,7 +44,7 @@ class RunResult:
     modes: list[list[Mode]]  # (T, N)
     overlap_frames: int  # steps at which any pair overlaps, after start-up resolution
     overlap_pairs: np.ndarray  # (T, N, N) bool, the image overlaps judged (same rule)
-    arrived: np.ndarray  # (N,) bool
+    arrived: np.ndarray  # (N,) bool; with position error: by the drone's own position
     blocked: np.ndarray  # (N,) bool: ended holding with "destination blocked"
     deadlock: bool  # hit the time limit with drones neither arrived nor blocked
     flown_m: np.ndarray  # (N,)
@@ -49,6 +55,28 @@ class RunResult:
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     last_reasons: list[Reason] = field(default_factory=list)
+    end_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """(N, 3) true positions where the drones' paths end (where they arrived, or at the end)."""
+    image_error_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """(N,) the largest distance in the image between where each drone's shared position and
+    its true position project, over the run (pixels; zeros without position error)."""
+    camera_fraction: float | None = None
+    """With camera feedback: the fraction of drone-steps whose shared position the camera
+    corrected (the rest fell back to GNSS alone)."""
+    measurements: list[CameraMeasurement] = field(default_factory=list)
+    """With camera feedback and ``record``: every measurement the camera model made."""
+
+    @property
+    def miss_m(self) -> np.ndarray:
+        """(N,) how far each drone's true position is from its destination at the end (where
+        it arrived, by its own position, for a drone that did)."""
+        dest = np.array([d.destination for d in self.drones], dtype=np.float64)
+        return np.asarray(np.linalg.norm(self.end_positions - dest, axis=1))
+
+    @property
+    def held_uncertain(self) -> np.ndarray:
+        """(N,) drones that ended holding because their position was too uncertain."""
+        return np.array([r.rule == Rule.POSITION_UNCERTAIN for r in self.last_reasons], bool)
 
     @property
     def added_distance_m(self) -> np.ndarray:
@@ -104,14 +132,25 @@ def simulate_run(
     overlap_frames = 0
     last_cmds: list[Command] = []
     t = 0.0
+    errors = _PositionError(scenario, seed, ids, pos, record) if _has_error(sim) else None
+    end_pos = np.full((n, 3), np.nan)
+    end_flown = np.full(n, np.nan)
     for seq in range(steps):
         shared = pos
         if sim.position_noise_m > 0:
             shared = pos + rng.normal(0.0, sim.position_noise_m, size=pos.shape)
-        states = [
-            DroneState(ids[k], seq, t, _v(shared[k]), _v(vel[k]), _v(dest[k]), modes[k])
-            for k in range(n)
-        ]
+        if errors is None:
+            states = [
+                DroneState(ids[k], seq, t, _v(shared[k]), _v(vel[k]), _v(dest[k]), modes[k])
+                for k in range(n)
+            ]
+        else:
+            shared, sigma = errors.shared(seq, t, pos, shared)
+            states = [
+                DroneState(ids[k], seq, t, _v(shared[k]), _v(vel[k]), _v(dest[k]), modes[k],
+                           sigma_h_m=float(sigma[k, 0]), sigma_v_m=float(sigma[k, 1]))
+                for k in range(n)
+            ]
         if policy == "paper":
             out = plan_swarm(states, cam, params, memories, t)
             cmds = [c for c, _ in out]
@@ -143,7 +182,18 @@ def simulate_run(
         excused &= np.triu(ov, 1)
         if (np.triu(ov, 1) & ~excused).any():
             overlap_frames += 1
-        arrived = np.linalg.norm(dest - pos, axis=1) <= params.arrival_tolerance_m + 1e-9
+        if errors is None:
+            arrived = np.linalg.norm(dest - pos, axis=1) <= params.arrival_tolerance_m + 1e-9
+        else:
+            # A drone knows its position only as well as it shares it: it has arrived once it
+            # says so (its own position within the tolerance; a runner would then hold or
+            # land), however far its true position is off (``RunResult.miss_m``). Its path
+            # ends there: what it flies afterwards, following its drifting estimate, is not
+            # part of its mission.
+            now_arrived = np.array([m == Mode.ARRIVED for m in modes], dtype=bool) & ~arrived
+            end_pos[now_arrived] = pos[now_arrived]
+            end_flown[now_arrived] = flown[now_arrived]
+            arrived = arrived | now_arrived
         if record:
             traj.append(pos.copy())
             mode_log.append(list(modes))
@@ -154,7 +204,12 @@ def simulate_run(
     blocked = _genuinely_blocked(last_cmds, modes, index) & ~arrived
     # Against the straight line to where the drone actually stopped: a drone that arrives
     # stops within the arrival tolerance of its destination, on whichever side it came from.
-    straight = np.linalg.norm(pos - np.array([d.start for d in drones]), axis=1)
+    if errors is not None:
+        pos_end = np.where(arrived[:, None], end_pos, pos)
+        flown = np.where(arrived, end_flown, flown)
+    else:
+        pos_end = pos
+    straight = np.linalg.norm(pos_end - np.array([d.start for d in drones]), axis=1)
     return RunResult(
         seed=seed,
         policy=policy,
@@ -176,7 +231,128 @@ def simulate_run(
         sim_seconds=t,
         wall_seconds=time.perf_counter() - wall0,
         last_reasons=[c.reason for c in last_cmds],
+        end_positions=pos_end,
+        image_error_px=errors.image_error_px if errors is not None else np.zeros(n),
+        camera_fraction=errors.camera_fraction if errors is not None else None,
+        measurements=errors.made if errors is not None else [],
     )
+
+
+def _has_error(sim: SimSettings) -> bool:
+    return sim.gnss().enabled or sim.share_uncertainty or sim.camera_feedback
+
+
+class _PositionError:
+    """What each drone shares under GNSS error: its GNSS fix (bias plus noise, from a
+    generator of its own so that runs without it keep their random numbers), with its sigma
+    if the drones share it, corrected by the camera's measurement with camera feedback.
+
+    The camera model: a frame every 1 / camera_rate_hz; a drone is measured in it while its
+    true position is detectable and the frame is not missed; its pixel centre is the true one
+    plus Gaussian noise; the measurement arrives camera_latency_s later. Before the run the
+    camera has seen the drones hovering at their starts (one measurement each, as old as the
+    latency)."""
+
+    def __init__(self, scenario: Scenario, seed: int, ids: list[int], start: np.ndarray,
+                 record: bool) -> None:
+        sim, cam = scenario.sim, scenario.camera
+        self.cam, self.sim, self.ids, self.record = cam, sim, ids, record
+        self.radius = scenario.planner.drone_radius_m
+        self.silhouette = scenario.planner.silhouette
+        self.model = sim.gnss()
+        self.rng = np.random.default_rng([seed, 0x6E55])
+        n = len(ids)
+        self.bias = self.model.initial_bias(self.rng, n)
+        self.sigma = np.tile([self.model.sigma_h_m, self.model.sigma_v_m], (n, 1))
+        if not (sim.share_uncertainty or sim.camera_feedback):
+            self.sigma = np.zeros((n, 2))
+        self.image_error_px = np.zeros(n)
+        self.fusion = FusionParams(max_age_s=sim.camera_max_age_s, receiver=self.model).validate()
+        self.frame_every = max(1, round(1.0 / (sim.camera_rate_hz * sim.dt_s)))
+        self.history: list[np.ndarray] = []  # the GNSS fixes by step
+        self.in_flight: list[tuple[float, int, int, CameraMeasurement]] = []
+        self.latest: list[tuple[int, CameraMeasurement] | None] = [None] * n
+        self.made: list[CameraMeasurement] = []
+        self.corrected = 0
+        self.counted = 0
+        self.frame = 0
+        self.start = start.copy()
+
+    def _measure(self, k: int, p: np.ndarray, stamp: float) -> CameraMeasurement:
+        centre, radius_px = self.cam.project(p, self.radius, self.silhouette)
+        noise = self.rng.normal(0.0, self.sim.camera_sigma_px, 2)
+        size = float(2 * radius_px)
+        m = CameraMeasurement(
+            self.ids[k], "sim", self.frame, stamp,
+            (float(centre[0] + noise[0]), float(centre[1] + noise[1])), (size, size),
+            self.sim.camera_sigma_px,
+        )
+        if self.record:
+            self.made.append(m)
+        return m
+
+    def shared(self, seq: int, t: float, truth: np.ndarray, shared: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The positions (N, 3) and sigmas (N, 2) the drones share at step ``seq``."""
+        sim = self.sim
+        if self.model.enabled:
+            error = to_camera_frame(self.model.fix_error(self.bias, self.rng),
+                                    self.cam.pose.pitch_deg)
+            shared = shared + error
+            self.bias = self.model.step_bias(self.bias, sim.dt_s, self.rng)
+        sigma = self.sigma
+        if sim.camera_feedback:
+            shared, sigma = self._feedback(seq, t, truth, shared)
+        true_px = self.cam.to_pixels(self.cam.normalised(truth))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            shared_px = self.cam.to_pixels(self.cam.normalised(shared))
+            off = np.hypot(*(shared_px - true_px).T)
+        self.image_error_px = np.fmax(self.image_error_px, off)
+        return shared, sigma
+
+    def _feedback(self, seq: int, t: float, truth: np.ndarray, gnss: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        sim = self.sim
+        n = len(self.ids)
+        self.history.append(gnss.copy())
+        if seq == 0:  # the camera watched the drones hover at their starts
+            for k in range(n):
+                self.latest[k] = (0, self._measure(k, self.start[k], -sim.camera_latency_s))
+        if seq % self.frame_every == 0:
+            self.frame += 1
+            seen = self.cam.detectable_mask(truth, self.radius, self.silhouette)
+            seen &= self.rng.random(n) >= sim.camera_miss_rate
+            for k in np.nonzero(seen)[0].tolist():
+                m = self._measure(k, truth[k], t)
+                self.in_flight.append((t + sim.camera_latency_s, seq, k, m))
+        keep = []
+        for item in self.in_flight:
+            if item[0] <= t + 1e-9:
+                self.latest[item[2]] = (item[1], item[3])
+            else:
+                keep.append(item)
+        self.in_flight = keep
+        out = gnss.copy()
+        sigma = self.sigma.copy()
+        h, v = self.model.sigma_h_m, self.model.sigma_v_m
+        for k in range(n):
+            fix = GnssFix(_v(gnss[k]), h, v, t)
+            got = self.latest[k]
+            then = None
+            if got is not None:
+                then = GnssFix(_v(self.history[got[0]][k]), h, v, got[1].stamp)
+            est = fuse(fix, then, got[1] if got else None, self.cam, t, self.fusion, self.ids[k])
+            out[k] = est.position
+            sigma[k] = (est.sigma_h_m, est.sigma_v_m)
+            self.corrected += est.source == "camera"
+        self.counted += n
+        return out, sigma
+
+    @property
+    def camera_fraction(self) -> float | None:
+        if not self.sim.camera_feedback:
+            return None
+        return self.corrected / max(self.counted, 1)
 
 
 def _genuinely_blocked(
@@ -252,7 +428,28 @@ class Evaluation:
             "wait_within_1s_fraction": float(np.mean(waits <= 1.0 + 1e-9)) if waits.size else None,
             "sim_seconds": float(sum(r.sim_seconds for r in self.runs)),
             "wall_seconds": float(sum(r.wall_seconds for r in self.runs)),
+            **self._position_error(),
         }
+
+    def _position_error(self) -> dict[str, object]:
+        """Figures of the shared positions' error, only where there is one (so that the
+        summary of an error-free run is what it always was)."""
+        errors = (
+            np.concatenate([r.image_error_px for r in self.runs]) if self.runs else np.zeros(0)
+        )
+        fractions = [r.camera_fraction for r in self.runs if r.camera_fraction is not None]
+        misses = np.concatenate([r.miss_m[r.arrived] for r in self.runs]) if self.runs else errors
+        if not (errors.any() or fractions):
+            return {}
+        out: dict[str, object] = {
+            "image_error_px_median": float(np.median(errors)),
+            "image_error_px_max": float(errors.max()),
+            "held_uncertain": int(sum(int(r.held_uncertain.sum()) for r in self.runs)),
+            "arrived_miss_m_median": float(np.median(misses)) if misses.size else None,
+        }
+        if fractions:
+            out["camera_fraction"] = float(np.mean(fractions))
+        return out
 
 
 def evaluate(

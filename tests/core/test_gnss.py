@@ -40,6 +40,26 @@ def test_the_bias_wanders_slowly_with_the_asked_time_constant() -> None:
     assert drift == pytest.approx(model.drift_sigma_m(0.5)[0], rel=0.05)
 
 
+def test_the_estimator_smooths_the_short_term_roughness_and_keeps_the_wander() -> None:
+    raw = GnssErrorModel.from_bias(1.0)
+    smooth = GnssErrorModel.from_bias(1.0, smoothing_s=1.0)
+    e_raw = _series(raw, n=2000, steps=401, dt=0.05, seed=3)[..., 0]
+    e_smooth = _series(smooth, n=2000, steps=401, dt=0.05, seed=3)[..., 0]
+    step_raw = (e_raw[301] - e_raw[300]).std()
+    step_smooth = (e_smooth[301] - e_smooth[300]).std()
+    assert step_raw == pytest.approx(raw.drift_sigma_m(0.05)[0], rel=0.06)  # about 4 cm
+    assert step_smooth == pytest.approx(smooth.drift_sigma_m(0.05)[0], rel=0.06)
+    assert step_smooth < step_raw / 5  # 6 mm against 41 mm
+    # over 20 s both wander alike
+    wander_raw = (e_raw[400] - e_raw[0]).std()
+    wander_smooth = (e_smooth[400] - e_smooth[0]).std()
+    assert wander_smooth == pytest.approx(wander_raw, rel=0.08)
+    assert wander_smooth == pytest.approx(smooth.drift_sigma_m(20.0)[0], rel=0.06)
+    assert e_smooth[-1].std() == pytest.approx(smooth.sigma_h_m, rel=0.05)
+    with pytest.raises(GnssModelError, match="smoothing_s .* must be at most half"):
+        GnssErrorModel.from_bias(1.0, tau_s=10.0, smoothing_s=6.0)
+
+
 def test_white_noise_adds_to_the_bias_and_to_the_reported_sigma() -> None:
     model = GnssErrorModel(bias_sigma_h_m=0.0, noise_h_m=0.3, noise_v_m=0.1)
     e = _series(model, n=1000, steps=10, dt=0.05)
