@@ -22,15 +22,24 @@ from flight.sim import POLICIES, Evaluation, evaluate, simulate_run
 
 
 class Progress:
-    """A progress bar on stderr, shown only once the work has taken more than a moment."""
+    """Progress on stderr. On a terminal: a bar, shown only once the work has taken more than a
+    moment. Otherwise (a log, CI): one line when the stage is done, never carriage returns."""
 
     def __init__(self, label: str, stream: TextIO | None = None) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
         self.shown = False
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty()) if callable(isatty) else False
 
     def __call__(self, done: int, total: int) -> None:
+        if not self.terminal:
+            if done >= total:
+                elapsed = time.perf_counter() - self.t0
+                print(f"{self.label}: {done}/{total} runs in {elapsed:.1f} s", file=self.stream,
+                      flush=True)
+            return
         if not self.shown and time.perf_counter() - self.t0 < 0.5:
             return
         self.shown = True
@@ -48,6 +57,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return v
 
 
@@ -87,6 +106,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=_positive_float, help="cruise speed m/s (default 1)")
     s.add_argument("--wait-timeout", type=_positive_float, help="wait timeout s (default 3)")
     s.add_argument("--max-time", type=_positive_float, help="time limit per run s (default 120)")
+    s.add_argument(
+        "--gnss-bias",
+        type=_non_negative_float,
+        metavar="SIGMA_M",
+        help="GNSS error on the shared positions: a Gauss-Markov bias of this 1-sigma per "
+        "horizontal axis (vertical: half of it; time constant --gnss-tau, default 60 s). "
+        "Overlaps are judged on the true positions",
+    )
+    s.add_argument(
+        "--gnss-tau", type=_positive_float, metavar="S",
+        help="time constant of the GNSS bias in seconds (default 60)",
+    )
+    s.add_argument(
+        "--share-uncertainty",
+        action="store_true",
+        help="drones share their GNSS sigma and the planner widens their no-entry areas by it",
+    )
+    s.add_argument(
+        "--camera-feedback",
+        action="store_true",
+        help="correct the shared positions with the camera's measurements (pixel noise, "
+        "latency, missed frames; scenario [sim] camera_* keys) fused with GNSS",
+    )
     s.add_argument("--json", type=Path, dest="json_path", help="write the metrics as JSON here")
     s.add_argument("--plots", type=Path, help="write PNG figures into this folder")
     s.add_argument(
@@ -121,6 +163,14 @@ def _scenario_for(args: argparse.Namespace) -> Scenario:
         sim = dataclasses.replace(sim, drones=args.drones)
     if args.max_time is not None:
         sim = dataclasses.replace(sim, max_time_s=args.max_time)
+    if args.gnss_bias is not None:
+        sim = dataclasses.replace(sim, gnss_bias_h_m=args.gnss_bias, gnss_bias_v_m=None)
+    if args.gnss_tau is not None:
+        sim = dataclasses.replace(sim, gnss_tau_s=args.gnss_tau)
+    if args.share_uncertainty:
+        sim = dataclasses.replace(sim, share_uncertainty=True)
+    if args.camera_feedback:
+        sim = dataclasses.replace(sim, camera_feedback=True)
     return dataclasses.replace(scenario, planner=planner, sim=sim).validate()
 
 
@@ -144,6 +194,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"{summary['wall_seconds']:.2f} s"
     )
     print(comparison_table(summary, baseline.summary() if baseline else None))
+    if "image_error_px_max" in summary:
+        camera = summary.get("camera_fraction")
+        print(
+            f"shared positions off the truth in the image by {summary['image_error_px_median']:.1f}"
+            f" px (median of each drone's worst), {summary['image_error_px_max']:.1f} px at most"
+            + (f"; the camera corrected {100 * camera:.1f} % of them" if camera is not None
+               else "")
+            + f"; {summary['held_uncertain']} drones ended holding, position too uncertain"
+        )
     if args.json_path:
         out = dict(summary)
         if baseline is not None:

@@ -173,3 +173,54 @@ def test_drones_contradicting_a_scenarios_fixed_drones_are_refused(
                      encoding="utf-8")
     assert main(["simulate", "--scenario", str(fixed), "--drones", "3"]) == 2
     assert "--drones 3 contradicts the scenario's 1 fixed drones" in capsys.readouterr().err
+
+
+def test_in_a_log_progress_is_one_line_per_stage_without_carriage_returns(tmp_path: Path) -> None:
+    proc = _flight("simulate", "--runs", "3", cwd=tmp_path)  # stderr is a pipe, not a terminal
+    assert proc.returncode == 0, proc.stderr
+    assert "\r" not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 2
+    assert lines[0].startswith("simulate (paper): 3/3 runs in ")
+    assert lines[1].startswith("simulate (straight): 3/3 runs in ")
+
+
+def test_on_a_terminal_progress_is_a_bar() -> None:
+    import io
+
+    from flight.cli import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    stream = Tty()
+    bar = Progress("simulate (paper)", stream)
+    bar.t0 -= 1.0  # the work has taken more than a moment
+    bar(1, 2)
+    bar(2, 2)
+    assert stream.getvalue().count("\r") == 2 and "[" in stream.getvalue()
+
+
+def test_gnss_bias_overlaps_on_the_truth_unless_the_camera_corrects_the_positions(
+    tmp_path: Path,
+) -> None:
+    out = {}
+    for name, extra in (("plain", []), ("camera", ["--camera-feedback"])):
+        path = tmp_path / f"{name}.json"
+        proc = _flight("simulate", "--runs", "4", "--gnss-bias", "1.0", *extra, "--json",
+                       str(path), cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        assert "shared positions off the truth in the image by" in proc.stdout
+        out[name] = json.loads(path.read_text(encoding="utf-8"))
+    assert out["plain"]["overlap_frames"] > 0  # the planner believed them clear
+    assert out["camera"]["overlap_frames"] == 0
+    assert out["camera"]["camera_fraction"] > 0.9
+    assert out["camera"]["image_error_px_max"] < out["plain"]["image_error_px_max"] / 5
+    assert "camera_fraction" not in out["plain"]
+
+
+def test_a_bad_gnss_bias_is_refused_naming_the_value(tmp_path: Path) -> None:
+    proc = _flight("simulate", "--gnss-bias", "-0.5", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "--gnss-bias: must be a finite number >= 0, got '-0.5'" in proc.stderr

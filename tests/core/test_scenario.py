@@ -172,6 +172,16 @@ def test_an_unknown_key_is_refused_with_its_name(tmp_path: Path, text: str, key:
          "control_period_s (2.0 s) must not exceed horizon_s"),
         ("[planner]\nwait_timeout_s = 0.0\n",
          "wait_timeout_s must be a finite number > 0, got 0.0"),
+        ("[sim]\ngnss_bias_h_m = -1.0\n", "sim.gnss_bias_h_m must be a finite number >= 0 (m)"),
+        ("[sim]\ngnss_tau_s = 0.0\n", "sim.gnss_tau_s must be a finite number > 0 (s), got 0.0"),
+        ("[sim]\ngnss_noise_v_m = \"x\"\n", "sim.gnss_noise_v_m must be a number, got 'x'"),
+        ("[sim]\ngnss_smoothing_s = 40.0\n", "sim.gnss_smoothing_s (40.0 s) must be at most half"),
+        ("[sim]\ncamera_feedback = 1\n", "sim.camera_feedback must be true or false, got 1"),
+        ("[sim]\ncamera_miss_rate = 1.0\n", "sim.camera_miss_rate must be in [0, 0.99]"),
+        ("[sim]\ncamera_sigma_px = 0.0\n", "sim.camera_sigma_px must be in (0, 1000] pixels"),
+        ("[sim]\ncamera_max_age_s = -1.0\n", "sim.camera_max_age_s must be > 0 s, got -1.0"),
+        ("[planner]\nuncertainty_sigmas = -1.0\n",
+         "uncertainty_sigmas must be a finite number >= 0, got -1.0"),
         ("[planner]\ndrone_radius_m = -0.1\n",
          "drone_radius_m must be a finite number > 0, got -0.1"),
         ("[planner]\nspeed_mps = \"fast\"\n", "speed_mps must be a finite number > 0, got 'fast'"),
@@ -196,6 +206,15 @@ def test_an_unknown_key_is_refused_with_its_name(tmp_path: Path, text: str, key:
 )
 def test_bad_or_contradictory_parameters_are_refused(tmp_path: Path, text: str, words: str) -> None:
     assert words in _refused(tmp_path, text)
+
+
+def test_the_gnss_and_camera_keys_are_read(tmp_path: Path) -> None:
+    sc = load_scenario(_write(tmp_path, "[sim]\ngnss_bias_h_m = 1.0\ngnss_tau_s = 30.0\n"
+                                        "share_uncertainty = true\ncamera_feedback = true\n"
+                                        "camera_latency_s = 0.2\n"))
+    model = sc.sim.gnss()
+    assert (model.bias_sigma_h_m, model.bias_sigma_v_m, model.bias_tau_s) == (1.0, 0.5, 30.0)
+    assert sc.sim.share_uncertainty and sc.sim.camera_feedback and sc.sim.camera_latency_s == 0.2
 
 
 def test_a_value_of_the_wrong_type_names_its_key(tmp_path: Path) -> None:
