@@ -196,6 +196,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(comparison_table(summary, baseline.summary() if baseline else None))
     if "image_error_px_max" in summary:
         camera = summary.get("camera_fraction")
+        assert camera is None or isinstance(camera, float)
         print(
             f"shared positions off the truth in the image by {summary['image_error_px_median']:.1f}"
             f" px (median of each drone's worst), {summary['image_error_px_max']:.1f} px at most"

@@ -6,6 +6,7 @@ One abstract :class:`StateBus`, one module per backend: :class:`MqttStateBus` on
 
 from flight._wire import MAX_PAYLOAD_BYTES, WIRE_VERSION, DropReason, WireError
 from flight.bus._base import BrokerUnavailable, BusError, StateBus
+from flight.bus._camera import MeasurementStats, MeasurementTable, publish_measurements
 from flight.bus._config import BrokerConfig, BrokerConfigError
 from flight.bus._mqtt import MqttStateBus
 from flight.bus._peers import BusStats
@@ -20,9 +21,12 @@ __all__ = [
     "BusError",
     "BusStats",
     "DropReason",
+    "MeasurementStats",
+    "MeasurementTable",
     "MqttStateBus",
     "StateBus",
     "VirtualBus",
     "VirtualStateBus",
     "WireError",
+    "publish_measurements",
 ]
