@@ -95,7 +95,7 @@ def _one(seed: int) -> dict[str, Any]:
             "wait_time_s": [float(w) for w in r.waited_s],
             "sim_seconds": float(r.sim_seconds),
         }
-        if case in CASES_WITH_GNSS:
+        if case in CASES_WITH_GNSS and "a" in _CASES:
             out[case]["image_error_px_max"] = float(r.image_error_px.max())
             out[case]["held_uncertain"] = int(r.held_uncertain.sum())
             out[case]["miss_m"] = [float(m) for m in r.miss_m[r.arrived]]

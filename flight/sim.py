@@ -28,6 +28,11 @@ from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, 
 from flight.scenario import DroneSpec, Scenario, ScenarioError, SimSettings, random_drones
 
 Policy = Literal["paper", "straight"]
+
+STALEMATE_S = 20.0
+"""With position error, a run in which every drone that has not arrived has hovered for this
+long without moving ends there (a deadlock), instead of at the time limit: under a GNSS error
+that only wanders, nothing would change. Runs without position error end as they always did."""
 POLICIES: tuple[Policy, ...] = ("paper", "straight")
 
 
@@ -133,6 +138,7 @@ def simulate_run(
     last_cmds: list[Command] = []
     t = 0.0
     errors = _PositionError(scenario, seed, ids, pos, record) if _has_error(sim) else None
+    still_s = 0.0
     end_pos = np.full((n, 3), np.nan)
     end_flown = np.full(n, np.nan)
     for seq in range(steps):
@@ -201,6 +207,13 @@ def simulate_run(
             times.append(t)
         if (arrived | _genuinely_blocked(cmds, modes, index)).all():
             break
+        if errors is not None:
+            # A stalemate: every drone that has not arrived hovers and none has moved for
+            # STALEMATE_S (drones holding because their position is too uncertain, say).
+            holding = all(m == Mode.HOLD for m, a in zip(modes, arrived, strict=True) if not a)
+            still_s = still_s + dt if holding and not want.any() else 0.0
+            if still_s >= STALEMATE_S:
+                break
     blocked = _genuinely_blocked(last_cmds, modes, index) & ~arrived
     # Against the straight line to where the drone actually stopped: a drone that arrives
     # stops within the arrival tolerance of its destination, on whichever side it came from.
