@@ -191,3 +191,57 @@ def test_the_time_limit_ends_a_run_and_counts_it() -> None:
 def test_an_unknown_policy_is_refused() -> None:
     with pytest.raises(ScenarioError, match="policy must be one of"):
         simulate_run(BASE, 0, policy="random")  # type: ignore[arg-type]
+
+
+# -- position error (issue 11) ----------------------------------------------------------------
+
+
+def _with_gnss(**sim: object) -> Scenario:
+    base = Scenario()
+    return dataclasses.replace(base, sim=dataclasses.replace(base.sim, gnss_bias_h_m=1.0, **sim))
+
+
+def test_under_gnss_bias_overlaps_are_counted_on_the_true_positions() -> None:
+    scenario = _with_gnss()
+    run = simulate_run(scenario, 1, record=True)
+    assert run.image_error_px.max() > 50  # what the drones share is far off the truth
+    # recount from the recorded true positions, with the simulator's start-up excuse
+    excused = None
+    frames = 0
+    for k, p in enumerate(run.positions):
+        ov = np.triu(overlap_matrix(p, scenario.camera, scenario.planner.drone_radius_m, 0.0,
+                                    scenario.planner.silhouette), 1)
+        excused = ov if excused is None else excused & ov
+        if k > 0 and (ov & ~excused).any():
+            frames += 1
+    assert frames == run.overlap_frames > 0
+
+
+def test_with_camera_feedback_the_shared_positions_are_close_to_the_truth_in_the_image() -> None:
+    run = simulate_run(_with_gnss(camera_feedback=True), 1, record=False)
+    plain = simulate_run(_with_gnss(), 1, record=False)
+    assert run.camera_fraction is not None and run.camera_fraction > 0.95
+    assert run.image_error_px.max() < 10 < 50 < plain.image_error_px.max()
+    assert run.overlap_frames == 0
+
+
+def test_without_measurements_the_drones_fall_back_to_gnss_and_hold_rather_than_overlap() -> None:
+    run = simulate_run(_with_gnss(camera_feedback=True, camera_miss_rate=0.99), 2, record=False)
+    assert run.camera_fraction is not None and run.camera_fraction < 0.3
+    assert run.overlap_frames == 0
+    assert run.held_uncertain.any()
+
+
+def test_shared_sigmas_widen_the_areas_and_too_uncertain_drones_hold() -> None:
+    run = simulate_run(_with_gnss(share_uncertainty=True), 0, record=False)
+    assert run.overlap_frames == 0
+    assert run.held_uncertain.sum() >= 4 and run.deadlock  # a stalemate, reported
+    assert run.sim_seconds < Scenario().sim.max_time_s
+
+
+def test_a_run_without_position_error_is_not_changed_by_the_gnss_settings() -> None:
+    base = Scenario()
+    off = dataclasses.replace(base, sim=dataclasses.replace(base.sim, gnss_tau_s=5.0,
+                                                            camera_latency_s=0.3))
+    a, b = simulate_run(base, 4, record=True), simulate_run(off, 4, record=True)
+    assert np.array_equal(a.positions, b.positions) and a.overlap_frames == b.overlap_frames
