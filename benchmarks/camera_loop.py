@@ -9,7 +9,7 @@ Two sweeps (issue 11), each row one configuration flown on the same seeds:
   planner as today (a) and with uncertainty-widened areas (b): which accuracy keeps the image
   free of overlaps without the camera, and what the widening costs;
 * ``edge``: camera feedback (c) under GNSS bias 1 m, with the edge server's latency, pixel
-  error, frame rate and missed frames varied one at a time from the defaults (0.1 s, 1 px,
+  error, frame rate and missed frames made worse one at a time than the defaults (0.1 s, 1 px,
   20 Hz, 5 %).
 
 Prints a table per sweep and writes every figure with ``--json``. Not a timed test.
@@ -36,16 +36,15 @@ from flight.sim import simulate_run  # noqa: E402
 
 ACCURACY = [
     {"case": case, "gnss_bias_h_m": sigma, "share_uncertainty": case == "b"}
-    for sigma in (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+    for sigma in (0.02, 0.05, 0.1, 0.2)
     for case in ("a", "b")
-]
+]  # (b) at 0.5 m and 1 m: every drone holds (paper_quality.py --gnss-bias 1.0)
 EDGE = [{"case": "c", "gnss_bias_h_m": 1.0, "camera_feedback": True, **change} for change in (
-    {},
-    {"camera_latency_s": 0.05}, {"camera_latency_s": 0.2}, {"camera_latency_s": 0.4},
-    {"camera_sigma_px": 0.5}, {"camera_sigma_px": 2.0}, {"camera_sigma_px": 4.0},
-    {"camera_rate_hz": 10.0}, {"camera_rate_hz": 5.0},
-    {"camera_miss_rate": 0.3}, {"camera_miss_rate": 0.7},
-)]
+    {"camera_latency_s": 0.3},
+    {"camera_sigma_px": 4.0},
+    {"camera_rate_hz": 5.0},
+    {"camera_miss_rate": 0.7},
+)]  # the defaults (0.1 s, 1 px, 20 Hz, 5 %): paper_quality.py --gnss-bias 1.0
 
 
 def _one(job: tuple[dict[str, Any], int]) -> dict[str, Any]:

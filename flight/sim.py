@@ -273,6 +273,7 @@ class _PositionError:
         self.radius = scenario.planner.drone_radius_m
         self.silhouette = scenario.planner.silhouette
         self.model = sim.gnss()
+        self.seed = seed
         self.rng = np.random.default_rng([seed, 0x6E55])
         n = len(ids)
         self.bias = self.model.initial_bias(self.rng, n)
@@ -291,9 +292,10 @@ class _PositionError:
         self.frame = 0
         self.start = start.copy()
 
-    def _measure(self, k: int, p: np.ndarray, stamp: float) -> CameraMeasurement:
+    def _measure(self, k: int, p: np.ndarray, stamp: float,
+                 rng: np.random.Generator | None = None) -> CameraMeasurement:
         centre, radius_px = self.cam.project(p, self.radius, self.silhouette)
-        noise = self.rng.normal(0.0, self.sim.camera_sigma_px, 2)
+        noise = (self.rng if rng is None else rng).normal(0.0, self.sim.camera_sigma_px, 2)
         size = float(2 * radius_px)
         m = CameraMeasurement(
             self.ids[k], "sim", self.frame, stamp,
@@ -331,6 +333,18 @@ class _PositionError:
         if seq == 0:  # the camera watched the drones hover at their starts
             for k in range(n):
                 self.latest[k] = (0, self._measure(k, self.start[k], -sim.camera_latency_s))
+            # With a latency of more than half the age bound, that one frame would be too old
+            # before the first frame of the run arrives: the frames filmed in between (their
+            # own generator, so that shorter latencies draw what they always drew).
+            period = self.frame_every * sim.dt_s
+            if 2 * sim.camera_latency_s - period > sim.camera_max_age_s:
+                warm = np.random.default_rng([self.seed, 0x6E55, 1])
+                stamp = -sim.camera_latency_s + period
+                while stamp < -1e-9:
+                    for k in range(n):
+                        m = self._measure(k, self.start[k], stamp, warm)
+                        self.in_flight.append((stamp + sim.camera_latency_s, 0, k, m))
+                    stamp += period
         if seq % self.frame_every == 0:
             self.frame += 1
             seen = self.cam.detectable_mask(truth, self.radius, self.silhouette)
