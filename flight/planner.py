@@ -70,6 +70,25 @@ _MODE_INDEX = {m: i for i, m in enumerate(Mode)}
 _STATIONARY_BY_INDEX = np.array([m in _STATIONARY_MODES for m in Mode], dtype=bool)
 
 
+NEAR_PLANE_M = 0.5
+"""Nearest depth (y, metres) the planner sees a drone at. A drone nearer the camera plane, or
+behind it, is outside every detectable range; seen at its true depth its image disk
+(d_r / y) would cover the whole image, every other drone would hold and it would "move apart"
+for ever. It is planned as if at this depth, with its x and z: a disk of d_r / 0.5 m."""
+
+
+#: Bounds on the parameters safety depends on (validate refuses a value outside them).
+_SAFETY_BOUNDS: dict[str, tuple[float, float]] = {
+    "stale_after_s": (1e-3, 5.0),
+    "horizon_s": (1e-3, 30.0),
+    "position_uncertainty_m": (0.0, 10.0),
+    "margin_px": (0.0, 500.0),
+    "drone_radius_m": (1e-3, 10.0),
+    "speed_mps": (1e-3, 30.0),
+    "wait_timeout_s": (1e-3, 3600.0),
+}
+
+
 class PlannerConfigError(ValueError):
     """Planner parameters that cannot work together, with what is allowed."""
 
@@ -190,11 +209,19 @@ class PlannerParams:
                 or not (math.isfinite(v) and v >= 0)
             ):
                 raise PlannerConfigError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not (isinstance(self.horizon_samples, int) and 1 <= self.horizon_samples <= 64):
+        if not (
+            isinstance(self.horizon_samples, int)
+            and not isinstance(self.horizon_samples, bool)
+            and 1 <= self.horizon_samples <= 64
+        ):
             raise PlannerConfigError(
                 f"horizon_samples must be a whole number in [1, 64], got {self.horizon_samples!r}"
             )
-        if not (isinstance(self.detour_directions, int) and 8 <= self.detour_directions <= 256):
+        if not (
+            isinstance(self.detour_directions, int)
+            and not isinstance(self.detour_directions, bool)
+            and 8 <= self.detour_directions <= 256
+        ):
             raise PlannerConfigError(
                 "detour_directions must be a whole number in [8, 256], got "
                 f"{self.detour_directions!r}"
@@ -204,6 +231,13 @@ class PlannerParams:
                 "min_detour_speed_fraction must be in (0, 1], got "
                 f"{self.min_detour_speed_fraction!r}"
             )
+        for name, (lo, hi) in _SAFETY_BOUNDS.items():
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise PlannerConfigError(
+                    f"{name} = {v!r} is out of range; allowed: [{lo:g}, {hi:g}]"
+                    + (" (larger switches off the staleness checks)" if "stale" in name else "")
+                )
         if self.silhouette not in SILHOUETTE_MODELS:
             raise PlannerConfigError(
                 f"silhouette must be one of {SILHOUETTE_MODELS}, got {self.silhouette!r}"
@@ -266,6 +300,12 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     code = tags[:, 1]
     offline = tags[:, 2] == 0
     pos = table[:, 0:3]
+    if (pos[:, 1] < NEAR_PLANE_M).any():
+        # At or behind the camera plane a drone's image disk (d_r / y) would grow without
+        # bound and cover the whole image: seen from the near plane instead, its disk stays
+        # the size it has there (docs: NEAR_PLANE_M).
+        pos = pos.copy()
+        pos[:, 1] = np.maximum(pos[:, 1], NEAR_PLANE_M)
     dest = table[:, 6:9]
     stationary = _STATIONARY_BY_INDEX[code] | offline
     vel = np.where(stationary[:, None], 0.0, table[:, 3:6])
