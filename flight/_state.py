@@ -57,10 +57,16 @@ class DroneState:
 class Peer:
     """A peer's latest state as the receiving drone sees it.
 
-    ``age_s`` is how old that state is by the receiver's own clock (time since it arrived plus
-    nothing else: clocks of different drones are never compared). The planner treats a peer
+    ``age_s`` is how old that state is: the time since it arrived by the receiver's own clock,
+    plus the time it spent travelling beyond the fastest delivery seen from that peer
+    (``flight.bus._peers.ClockOffset``: clocks of different drones are not synchronised, so only
+    the excess over the peer's smallest arrival-minus-stamp counts). The planner treats a peer
     whose age exceeds its staleness threshold conservatively.
     """
 
     state: DroneState
     age_s: float = 0.0
+    silent_s: float | None = None
+    """Time since the last message from this peer arrived (None: the same as ``age_s``)."""
+    replayed: bool = False
+    """Known only from a retained replay: no live state of its run has arrived yet."""

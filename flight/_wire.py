@@ -403,3 +403,79 @@ def decode(payload: bytes) -> StateMessage | StatusMessage:
             online=online,
         )
     raise WireError(DropReason.MALFORMED, f"kind must be 'state' or 'status', got {kind!r}")
+
+
+# --- the camera's pose (its own payload, its own version) ----------------------------------
+
+CAMERA_POSE_VERSION: Final = 1
+"""Version of the camera-pose payload; a receiver ignores every other version."""
+
+_CAMERA_KEYS: Final = frozenset(
+    {"v", "kind", "lat_deg", "lon_deg", "alt_amsl_m", "heading_deg", "pitch_deg", "stamp"}
+)
+
+
+def camera_topic(prefix: str) -> str:
+    """The retained topic of the camera's geodetic pose: ``<prefix>/camera/pose``."""
+    return f"{check_prefix(prefix)}/camera/pose"
+
+
+@dataclass(frozen=True, slots=True)
+class CameraPoseMessage:
+    """The camera's geodetic pose as the swarm shares it (``flight camera-pose``, the edge,
+    ``flight demo``): optical centre in degrees and metres AMSL, optical-axis heading clockwise
+    from north and pitch up, in degrees; ``stamp``: the publisher's wall clock."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    heading_deg: float
+    pitch_deg: float
+    stamp: float
+
+
+def encode_camera_pose(pose: CameraPoseMessage) -> bytes:
+    if not (-90 <= _finite("lat_deg", pose.lat_deg) <= 90):
+        raise WireError(DropReason.MALFORMED, f"lat_deg {pose.lat_deg!r} is not in [-90, 90]")
+    if not (-180 <= _finite("lon_deg", pose.lon_deg) <= 180):
+        raise WireError(DropReason.MALFORMED, f"lon_deg {pose.lon_deg!r} is not in [-180, 180]")
+    return _dump(
+        {
+            "v": CAMERA_POSE_VERSION,
+            "kind": "camera_pose",
+            "lat_deg": pose.lat_deg,
+            "lon_deg": pose.lon_deg,
+            "alt_amsl_m": _finite("alt_amsl_m", pose.alt_amsl_m),
+            "heading_deg": _finite("heading_deg", pose.heading_deg),
+            "pitch_deg": _finite("pitch_deg", pose.pitch_deg),
+            "stamp": _stamp(pose.stamp),
+        }
+    )
+
+
+def decode_camera_pose(payload: bytes) -> CameraPoseMessage:
+    """Decode a camera-pose payload; WireError (only) with the reason it is refused."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(DropReason.OVERSIZED, f"payload of {len(payload)} bytes")
+    try:
+        obj = _DECODER.decode(payload.decode("utf-8"))
+    except WireError:
+        raise
+    except (ValueError, RecursionError) as exc:  # UnicodeDecodeError is a ValueError
+        raise WireError(DropReason.MALFORMED, f"camera pose is not JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise WireError(DropReason.MALFORMED, "camera pose must be a JSON object")
+    version = obj.get("v")
+    if version != CAMERA_POSE_VERSION or isinstance(version, bool):
+        raise WireError(DropReason.VERSION, f"camera pose version {version!r} is not 1")
+    _check_keys(obj, _CAMERA_KEYS, "camera pose")
+    if obj["kind"] != "camera_pose":
+        raise WireError(DropReason.MALFORMED, f"kind must be 'camera_pose', got {obj['kind']!r}")
+    return CameraPoseMessage(
+        lat_deg=_finite("lat_deg", obj["lat_deg"]),
+        lon_deg=_finite("lon_deg", obj["lon_deg"]),
+        alt_amsl_m=_finite("alt_amsl_m", obj["alt_amsl_m"]),
+        heading_deg=_finite("heading_deg", obj["heading_deg"]),
+        pitch_deg=_finite("pitch_deg", obj["pitch_deg"]),
+        stamp=_stamp(obj["stamp"]),
+    )

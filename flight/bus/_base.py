@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -14,8 +15,12 @@ from typing import Self
 from flight._state import DroneState, Peer
 from flight._wire import (
     DEFAULT_SWARM,
+    CameraPoseMessage,
+    WireError,
+    camera_topic,
     check_drone_id,
     check_prefix,
+    decode_camera_pose,
     default_prefix,
     encode_state,
     new_session_id,
@@ -67,6 +72,10 @@ class StateBus(abc.ABC):
         """Names this run of the bus on the wire, so peers tell a restart from a replay."""
         self.state_topic = topic(self.prefix, self.drone_id, "state")
         self.status_topic = topic(self.prefix, self.drone_id, "status")
+        self.camera_topic = camera_topic(self.prefix)
+        self.camera_pose: CameraPoseMessage | None = None
+        """The camera's pose as last shared on the broker (retained), if any."""
+        self._camera_pose_event = asyncio.Event()
         self.stats = BusStats()
         self._clock = clock
         self._wall_clock = wall_clock
@@ -120,7 +129,9 @@ class StateBus(abc.ABC):
         """The latest state of every known peer, by drone id, aged by our monotonic clock.
 
         Offline peers are included (``state.online`` False) at their last known position:
-        they stay obstacles. A state known only from a retained replay has an infinite age.
+        they stay obstacles. A state known only from a retained replay is marked ``replayed``
+        (never fresh: :meth:`stale_peers` lists it) and aged by its sender's stamp against our
+        wall clock (infinite if the stamp lies in our future).
         """
         return self._table.peers(self._clock() if now is None else now)
 
@@ -131,7 +142,9 @@ class StateBus(abc.ABC):
         """
         if not max_age_s > 0.0 or not math.isfinite(max_age_s):
             raise ValueError(f"max_age_s must be a positive finite number, got {max_age_s!r}")
-        return [p for p in self.peers(now) if p.state.online and p.age_s > max_age_s]
+        return [
+            p for p in self.peers(now) if p.state.online and (p.age_s > max_age_s or p.replayed)
+        ]
 
     async def wait_connected(self, timeout_s: float) -> None:
         """Wait until connected; raise :class:`BrokerUnavailable` naming the cause otherwise."""
@@ -181,7 +194,30 @@ class StateBus(abc.ABC):
         return payload
 
     def _receive(self, topic_name: str, payload: bytes, *, retained: bool) -> None:
-        self._table.handle(topic_name, payload, retained=retained, now=self._clock())
+        if topic_name == self.camera_topic:
+            self._camera_pose_received(payload)
+            return
+        self._table.handle(
+            topic_name, payload, retained=retained, now=self._clock(), wall=self._wall_clock()
+        )
+
+    def _camera_pose_received(self, payload: bytes) -> None:
+        if not payload:
+            self.camera_pose = None  # cleared
+            return
+        try:
+            self.camera_pose = decode_camera_pose(payload)
+        except WireError as exc:
+            self.stats.count_drop(exc.reason)
+            return
+        self._camera_pose_event.set()
+
+    async def wait_camera_pose(self, timeout_s: float) -> CameraPoseMessage | None:
+        """The camera's shared pose, waiting up to ``timeout_s`` for it; None if none came."""
+        if self.camera_pose is None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._camera_pose_event.wait(), timeout_s)
+        return self.camera_pose
 
     def _own_echo(self, seq: int) -> None:
         """Our own state came back from the broker (the MQTT backend uses it as a watchdog)."""

@@ -220,7 +220,7 @@ class MqttStateBus(StateBus):
             try:
                 async with self._client() as client:
                     await client.subscribe(
-                        [(name, 1) for name in subscriptions(self.prefix)],
+                        [(name, 1) for name in (*subscriptions(self.prefix), self.camera_topic)],
                         timeout=self._connect_timeout_s,
                     )
                     await client.publish(

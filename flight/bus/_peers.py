@@ -9,8 +9,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from flight._state import DroneState, Peer
 from flight._wire import (
@@ -87,12 +88,51 @@ class BusStats:
         return dataclasses.asdict(self)
 
 
+class ClockOffset:
+    """The smallest arrival-minus-stamp of one peer over a sliding window (seconds).
+
+    The sender stamps each state with its own clock, the receiver notes its own wall clock at
+    arrival; the difference is the clocks' offset plus the time the state spent travelling.
+    Over a window some state travels fast, so the smallest difference estimates the offset (plus
+    the fastest delivery), and a state's excess over it is time it spent queued: counted as age.
+    A monotonic deque keeps the minimum at O(1) per state.
+    """
+
+    __slots__ = ("_window_s", "_q")
+
+    def __init__(self, window_s: float = 30.0) -> None:
+        self._window_s = window_s
+        self._q: deque[tuple[float, float]] = deque()
+
+    def add(self, now: float, value: float) -> None:
+        q = self._q
+        while q and q[-1][1] >= value:
+            q.pop()
+        q.append((now, value))
+        while q[0][0] < now - self._window_s:
+            q.popleft()
+
+    @property
+    def minimum(self) -> float | None:
+        return self._q[0][1] if self._q else None
+
+
 @dataclass(slots=True)
 class _Record:
     state: DroneState | None = None
     session: str | None = None
     received_at: float = -math.inf
+    """When the held state arrived (monotonic); -inf: a retained replay without a wall clock."""
     status: StatusMessage | None = None
+    transit: float | None = None
+    """Arrival (our wall clock) minus the held state's stamp; None: no wall clock given."""
+    replayed: bool = False
+    """The held state is known only from a retained replay."""
+    heard_at: float = -math.inf
+    """When the last state message of this peer arrived (monotonic), replays included."""
+    offset: ClockOffset = field(default_factory=ClockOffset)
+    offset_session: str | None = None
+    """The run the offset was measured on."""
 
 
 class PeerTable:
@@ -129,7 +169,9 @@ class PeerTable:
         self._records: dict[int, _Record] = {}
         self._twins_warned: set[str] = set()
 
-    def handle(self, topic: str, payload: bytes, *, retained: bool, now: float) -> None:
+    def handle(
+        self, topic: str, payload: bytes, *, retained: bool, now: float, wall: float | None = None
+    ) -> None:
         """Take one received message; never raises for anything a peer can send."""
         try:
             drone_id, kind = parse_topic(self._prefix, topic)
@@ -170,7 +212,7 @@ class PeerTable:
         if drone_id == self._own_id:
             self._own(message, retained=retained)
         elif isinstance(message, StateMessage):
-            self._state(message, retained=retained, now=now)
+            self._state(message, retained=retained, now=now, wall=wall)
         else:
             self._status(message)
 
@@ -184,7 +226,22 @@ class PeerTable:
             state = record.state
             if state.online and self._offline_by_status(record):
                 state = dataclasses.replace(state, online=False)
-            out.append(Peer(state=state, age_s=max(0.0, now - record.received_at)))
+            age = max(0.0, now - record.received_at)
+            transit = record.transit
+            if transit is not None:
+                # Time spent travelling beyond the fastest delivery seen from this run; a
+                # replay of a run never heard live assumes synchronised clocks (GNSS time).
+                fastest = record.offset.minimum if record.offset_session == record.session else None
+                if fastest is None:
+                    fastest = 0.0 if record.replayed else transit
+                if record.replayed and transit < fastest:
+                    age = math.inf  # stamped in our future: its age cannot be told
+                else:
+                    age += transit - fastest
+            out.append(
+                Peer(state=state, age_s=age, silent_s=max(0.0, now - record.heard_at),
+                     replayed=record.replayed)
+            )  # fmt: skip
         return out
 
     # --- rules ---------------------------------------------------------------------------
@@ -212,8 +269,17 @@ class PeerTable:
         else:
             self._stats.ignored += 1
 
-    def _state(self, message: StateMessage, *, retained: bool, now: float) -> None:
+    def _state(
+        self, message: StateMessage, *, retained: bool, now: float, wall: float | None
+    ) -> None:
         record = self._records.setdefault(message.state.drone_id, _Record())
+        if not retained or record.heard_at == -math.inf:
+            record.heard_at = now  # a replay says nothing of liveness, only of existence
+        if wall is not None and not retained:
+            if record.offset_session != message.session:
+                record.offset = ClockOffset()  # a new run: perhaps another clock
+                record.offset_session = message.session
+            record.offset.add(now, wall - message.state.stamp)
         held = record.state
         if held is not None and record.session == message.session and message.state.seq <= held.seq:
             if retained:
@@ -225,7 +291,11 @@ class PeerTable:
         record.session = message.session
         # The broker keeps a retained message for as long as it likes: it tells where the
         # peer was, never when, so it must not pass for a fresh state.
-        record.received_at = -math.inf if retained else now
+        # With our wall clock at arrival its age is told by its stamp (see peers()); without,
+        # it is infinite.
+        record.received_at = -math.inf if retained and wall is None else now
+        record.transit = None if wall is None else wall - message.state.stamp
+        record.replayed = retained
         self._stats.received += 1
         if retained:
             self._stats.retained_received += 1

@@ -82,7 +82,7 @@ class VirtualBus:
     def _attach(self, bus: VirtualStateBus) -> None:
         bus._connecting()
         self._attached.append(bus)
-        filters = subscriptions(bus.prefix)
+        filters = (*subscriptions(bus.prefix), bus.camera_topic)
         for name, payload in list(self._retained.items()):
             if any(_matches(f, name) for f in filters):
                 bus._receive(name, payload, retained=True)
@@ -105,7 +105,9 @@ class VirtualBus:
             else:
                 self._retained.pop(name, None)
         for bus in list(self._attached):
-            if any(_matches(f, name) for f in subscriptions(bus.prefix)):
+            if name == bus.camera_topic or any(
+                _matches(f, name) for f in subscriptions(bus.prefix)
+            ):
                 bus._receive(name, payload, retained=False)
         return True
 

@@ -96,7 +96,9 @@ async def test_late_joiner_gets_the_retained_state_but_not_as_fresh(buses: Buses
     await eventually(lambda: peer_of(late, 1) is not None, "the retained state of drone 1")
     peer = peer_of(late, 1)
     assert peer.state.position == (2.0, 8.0, 3.0)
-    assert peer.age_s == math.inf
+    # Known only from a replay: never fresh (stale_peers lists it), aged by its stamp.
+    assert peer.replayed and [p.state.drone_id for p in late.stale_peers(0.5)] == [1]
+    assert 0.0 <= peer.age_s < 5.0
     assert late.stats.retained_received == 1
     await a.publish(state(1, 1, pos=(2.0, 8.1, 3.0)))
     await eventually(lambda: peer_of(late, 1).age_s < 1.0, "a live state of drone 1")

@@ -95,7 +95,7 @@ async def test_age_is_by_the_receivers_clock_not_the_senders_stamp(
     assert b.stale_peers(0.5) == []
     clock.advance(0.3)
     assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
-    await a.publish(state(1, 1, stamp=5.05))
+    await a.publish(state(1, 1, stamp=5.6))  # stamped as it arrives: no time in transit
     assert b.stale_peers(0.5) == []
     assert only_peer(b).age_s == 0.0
 
@@ -233,7 +233,7 @@ async def test_broker_outage_and_return(clock: Clock) -> None:
     assert peer.age_s == pytest.approx(2.0)
     assert b.stats.retained_replays == 1
     assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
-    await a.publish(state(1, 2))
+    await a.publish(state(1, 2, stamp=1_765_000_002.0))  # stamped now, by its clock
     assert b.stale_peers(0.5) == []
 
 
@@ -360,3 +360,20 @@ async def test_publishing_after_close_is_counted_not_sent(hub: VirtualBus, clock
     await a.publish(state(1, 0))
     assert a.stats.publish_expired == 1 and a.stats.sent == 0
     assert b.peers() == []
+
+
+async def test_a_state_that_spent_time_travelling_is_that_much_older(
+    hub: VirtualBus, clock: Clock
+) -> None:
+    # Issue 10, finding 4: the age includes the transit time beyond the fastest delivery
+    # seen from that peer (its clock is 1000 s off ours: only differences count).
+    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
+    for k in range(5):  # fast deliveries: the offset is learnt
+        await a.publish(state(1, k, stamp=clock.now - 1000.0))
+        clock.advance(0.05)
+    assert only_peer(b).age_s == pytest.approx(0.05)  # since it arrived, nothing more
+    # A state measured 3 s ago that arrives only now (queued on an overloaded machine).
+    await a.publish(state(1, 5, stamp=clock.now - 1000.0 - 3.0))
+    assert only_peer(b).age_s == pytest.approx(3.0)
+    assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
+    assert only_peer(b).silent_s == 0.0  # it does talk: late, not silent
