@@ -369,11 +369,11 @@ async def test_a_state_that_spent_time_travelling_is_that_much_older(
     # seen from that peer (its clock is 1000 s off ours: only differences count).
     a, b = await make(hub, 1, clock), await make(hub, 2, clock)
     for k in range(5):  # fast deliveries: the offset is learnt
-        await a.publish(state(1, k, stamp=clock.now - 1000.0))
+        await a.publish(state(1, k, stamp=clock.now + 1000.0))
         clock.advance(0.05)
     assert only_peer(b).age_s == pytest.approx(0.05)  # since it arrived, nothing more
     # A state measured 3 s ago that arrives only now (queued on an overloaded machine).
-    await a.publish(state(1, 5, stamp=clock.now - 1000.0 - 3.0))
+    await a.publish(state(1, 5, stamp=clock.now + 1000.0 - 3.0))
     assert only_peer(b).age_s == pytest.approx(3.0)
     assert [p.state.drone_id for p in b.stale_peers(0.5)] == [1]
     assert only_peer(b).silent_s == 0.0  # it does talk: late, not silent
