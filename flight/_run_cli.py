@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import importlib
 import logging
 import math
 import os
 import signal
 import sys
+import threading
 from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any
@@ -25,12 +25,15 @@ from flight.scenario import (
     GeodeticPose,
     Scenario,
     ScenarioError,
+    camera_with_pose,
     check_destination,
     load_scenario,
 )
 from led_tx.modulations import DEFAULT_MODULATION, Modulation
 
 DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
+#: SIGINT/SIGTERM: the runner exits within this (flight.runner.STOP_BOUND_S, hard exit here).
+STOP_BOUND_S = 10.0
 #: The LED modulations, the default first.
 _MODULATIONS = sorted((m.value for m in Modulation), key=lambda v: v != DEFAULT_MODULATION)
 
@@ -178,6 +181,52 @@ def add_run_parser(sub: Any) -> None:
         help="seconds from commanding LAND until the vehicle must report itself on the ground "
         "and disarmed, else exit code 9 (default 120)",
     )
+    p.add_argument(
+        "--link-loss",
+        choices=("hover", "land", "rtl"),
+        default="land",
+        help="what to do once the broker has been lost for --link-loss-after seconds (it hovers "
+        "first in any case): hover on, land straight down (default: where peers expect an "
+        "orphan to go), or PX4's return to launch; land and rtl end with exit code 10",
+    )
+    p.add_argument(
+        "--link-loss-after",
+        type=_number("link-loss time", "1 to 600 s", 1.0, 600.0),
+        default=15.0,
+        metavar="SECONDS",
+        help="seconds without the broker before --link-loss applies (default 15)",
+    )
+    p.add_argument(
+        "--peer-lost-after",
+        type=_number("peer-lost time", "0.5 to 60 s", 0.5, 60.0),
+        default=5.0,
+        metavar="SECONDS",
+        help="a peer silent this long is flown around as an obstacle at its last position and "
+        "its descent column (default 5)",
+    )
+    p.add_argument(
+        "--leftover-after",
+        type=_number("leftover age", "5 to 86400 s", 5.0, 86400.0),
+        default=600.0,
+        metavar="SECONDS",
+        help="a peer state older than this (by its sender's stamp) that nobody refreshes is a "
+        "leftover of another mission: ignored and counted (default 600)",
+    )
+    p.add_argument(
+        "--fence-margin",
+        type=_number("fence margin", "0.5 to 100 m", 0.5, 100.0),
+        default=3.0,
+        metavar="METRES",
+        help="the camera-frame fence: the box around the take-off column top and the "
+        "destination, widened by this (default 3)",
+    )
+    p.add_argument(
+        "--ceiling",
+        type=_number("ceiling", "1 to 120 m", 1.0, 120.0),
+        metavar="METRES",
+        help="altitude ceiling above home (default: the mission's highest point plus the "
+        "fence margin)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
         "-v",
@@ -193,9 +242,78 @@ def add_demo_parser(sub: Any) -> None:
     _demo.add_parser(sub)
 
 
+def add_camera_pose_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "camera-pose",
+        help="share the camera's geodetic pose with the swarm (a retained message on the broker)",
+        description="Publish the camera's pose, retained, on <prefix>/camera/pose: every "
+        "`flight run` without --camera or a scenario pose takes it from there. Run it once per "
+        "camera set-up (the broker keeps it until replaced or --clear; a broker without "
+        "persistence forgets it when it restarts).",
+    )
+    p.add_argument("--camera", metavar="LAT,LON,ALT,HEADING[,PITCH]",
+                   help="the camera's geodetic pose, as for flight run --camera")  # fmt: skip
+    p.add_argument("--clear", action="store_true", help="remove the shared pose instead")
+    p.add_argument("--broker", default=DEFAULT_BROKER, metavar="URL")
+    p.add_argument("--username")
+    p.add_argument("--password-file", type=Path)
+    p.add_argument("--tls-ca", type=Path)
+    p.add_argument("--topic-prefix")
+    p.add_argument("--swarm", default="default")
+
+
+def cmd_camera_pose(args: argparse.Namespace) -> int:
+    import time
+
+    import aiomqtt
+
+    from flight._wire import CameraPoseMessage, camera_topic, encode_camera_pose
+    from flight.bus import BrokerConfig, BrokerConfigError
+
+    prog = "flight camera-pose"
+    try:
+        if args.clear == bool(args.camera):
+            raise ScenarioError("give --camera LAT,LON,ALT,HEADING[,PITCH] or --clear")
+        broker = BrokerConfig.from_url(
+            args.broker, username=args.username, password_file=args.password_file,
+            tls_ca=args.tls_ca, topic_prefix=args.topic_prefix, swarm=args.swarm,
+        )  # fmt: skip
+        payload = b""
+        if args.camera:
+            pose = parse_camera(args.camera)
+            payload = encode_camera_pose(CameraPoseMessage(
+                pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.heading_deg, pose.pitch_deg,
+                time.time(),
+            ))  # fmt: skip
+    except (ScenarioError, BrokerConfigError, ValueError) as exc:
+        print(f"{prog}: refused: {exc}", file=sys.stderr)
+        return 2
+    topic = camera_topic(broker.prefix)
+
+    async def publish() -> None:
+        ca = None if broker.tls_ca is None else str(broker.tls_ca)
+        tls = aiomqtt.TLSParameters(ca_certs=ca) if broker.tls else None
+        async with aiomqtt.Client(
+            broker.host, broker.port, username=broker.username, password=broker.password,
+            tls_params=tls, timeout=5.0,
+        ) as client:  # fmt: skip
+            await client.publish(topic, payload, qos=1, retain=True, timeout=5.0)
+
+    try:
+        asyncio.run(publish())
+    except (aiomqtt.MqttError, OSError, TimeoutError) as exc:
+        print(f"{prog}: cannot publish to {broker.url}: {exc}", file=sys.stderr)
+        return 4
+    what = "cleared" if args.clear else f"shared: {args.camera}"
+    print(f"{prog}: camera pose on {broker.url} {topic} {what}")
+    return 0
+
+
 def dispatch(args: argparse.Namespace) -> int:
     if args.command == "run":
         return cmd_run(args)
+    if args.command == "camera-pose":
+        return cmd_camera_pose(args)
     if args.command == "demo":
         from flight import _demo
 
@@ -224,26 +342,19 @@ def parse_camera(text: str) -> GeodeticPose:
     return GeodeticPose(*values)
 
 
-def _camera_and_pose(args: argparse.Namespace, scenario: Scenario) -> tuple[Any, GeodeticPose]:
-    camera = scenario.camera
-    pose = parse_camera(args.camera) if args.camera else scenario.geodetic
-    # The camera model's pitch and the geodetic pose's pitch are one fact; take the one given.
-    if (
-        pose.pitch_deg != 0.0
-        and camera.pose.pitch_deg != 0.0
-        and (abs(pose.pitch_deg - camera.pose.pitch_deg) > 1e-9)
-    ):
-        raise ScenarioError(
-            f"camera pitch {camera.pose.pitch_deg:g} deg (scenario) contradicts the geodetic "
-            f"pitch {pose.pitch_deg:g} deg; give one of them"
-        )
-    if pose.pitch_deg != 0.0:
-        camera = dataclasses.replace(
-            camera, pose=dataclasses.replace(camera.pose, pitch_deg=pose.pitch_deg)
-        )
-    elif camera.pose.pitch_deg != 0.0:
-        pose = dataclasses.replace(pose, pitch_deg=camera.pose.pitch_deg)
-    return camera, pose
+def _camera_and_pose(
+    args: argparse.Namespace, scenario: Scenario
+) -> tuple[Any, GeodeticPose | None]:
+    """The camera model and its pose: --camera, else the scenario's [camera.geodetic], else
+    None (the runner takes the pose shared on the broker, or refuses)."""
+    if args.camera:
+        pose: GeodeticPose | None = parse_camera(args.camera)
+    elif scenario.geodetic_given:
+        pose = scenario.geodetic
+    else:
+        return scenario.camera, None
+    assert pose is not None
+    return camera_with_pose(scenario.camera, pose)
 
 
 def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
@@ -282,9 +393,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
     if args.led_modulation is not None and args.led_port is None:
-        raise ScenarioError(
-            "--led-modulation needs --led-port (the LED controller's serial port)"
-        )
+        raise ScenarioError("--led-modulation needs --led-port (the LED controller's serial port)")
     config = RunnerConfig(
         drone_id=args.drone_id,
         destination=dest,
@@ -302,6 +411,17 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         led_port=args.led_port,
         led_data=led_data,
         led_modulation=args.led_modulation,
+        link_loss=args.link_loss,
+        link_loss_after_s=args.link_loss_after,
+        peer_lost_after_s=args.peer_lost_after,
+        leftover_after_s=args.leftover_after,
+        area=(
+            (scenario.area.x_m, scenario.area.y_m, scenario.area.height_m)
+            if scenario.area_given
+            else None
+        ),
+        fence_margin_m=args.fence_margin,
+        ceiling_m=args.ceiling,
     )
     try:
         config.validate()
@@ -354,8 +474,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
+
+        def on_signal() -> None:
+            if not stop.is_set():
+                stop.set()
+                _exit_hard_after(STOP_BOUND_S, prog)
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, on_signal)
         bus = MqttStateBus.from_config(config.drone_id, broker)
         say(
             f"drone {config.drone_id}: vehicle {url}, broker {broker.url}, destination "
@@ -366,7 +492,28 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"flight run: {outcome.message}", file=stream, flush=True)
         return int(outcome.code)
 
-    return run_event_loop(main())
+    code = run_event_loop(main())
+    # Once the outcome is printed nothing may hold the exit (a thread of the executor stuck in
+    # MAVSDK or a serial port would make the interpreter wait for it): leave now.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _exit_hard_after(seconds: float, prog: str) -> None:
+    """After a stop request: end the process at ``seconds`` whatever still runs (issue 10,
+    finding 7). The vehicle then gets no more setpoints, so PX4's offboard-loss failsafe takes
+    it out of offboard if the runner could not."""
+
+    def fire() -> None:
+        print(f"{prog}: the stop did not complete within {seconds:g} s: exiting now; the "
+              "vehicle gets no more setpoints (PX4's offboard-loss failsafe takes over)",
+              file=sys.stderr, flush=True)  # fmt: skip
+        os._exit(7)
+
+    timer = threading.Timer(seconds, fire)
+    timer.daemon = True
+    timer.start()
 
 
 #: ``FLIGHT_EVENT_LOOP=asyncio`` runs the runner on asyncio's own loop even where uvloop is.
@@ -383,8 +530,7 @@ def event_loop_name() -> str:
     choice = os.environ.get(EVENT_LOOP_ENV, "").strip().lower()
     if choice not in ("", "auto", "uvloop", "asyncio"):
         raise ValueError(
-            f"{EVENT_LOOP_ENV} must be auto, uvloop or asyncio, got "
-            f"{os.environ[EVENT_LOOP_ENV]!r}"
+            f"{EVENT_LOOP_ENV} must be auto, uvloop or asyncio, got {os.environ[EVENT_LOOP_ENV]!r}"
         )
     if choice == "asyncio":
         return "asyncio"
@@ -410,9 +556,11 @@ def run_event_loop(main: Coroutine[Any, Any, int]) -> int:
 
 
 __all__ = [
+    "add_camera_pose_parser",
     "add_demo_parser",
     "add_run_parser",
     "build_runner_config",
+    "cmd_camera_pose",
     "cmd_run",
     "dispatch",
     "event_loop_name",

@@ -99,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _run_cli.add_run_parser(sub)
     _run_cli.add_demo_parser(sub)
+    _run_cli.add_camera_pose_parser(sub)
     return parser
 
 

@@ -33,7 +33,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import enum
 import json
 import logging
 import math
@@ -45,13 +44,30 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
-from flight._led import LedBeacon, stop_beacon
-from flight._state import DroneState, Mode, Peer, Vec3
+from flight._led import LedBeacon
+from flight._state import DroneState, Mode, Vec3
+from flight._wire import CameraPoseMessage
 from flight.bus import BrokerUnavailable, StateBus
 from flight.camera import Camera
 from flight.frames import CameraFrame
-from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_step
-from flight.scenario import GeodeticPose
+from flight.planner import Command, PlannerParams
+from flight.scenario import GeodeticPose, camera_with_pose
+from flight.supervisor import (
+    LINK_LOSS_POLICIES,
+    LOOP_FAILED,
+    Action,
+    Decision,
+    Envelope,
+    ExitCode,
+    Inputs,
+    LinkLossPolicy,
+    Phase,
+    SafetyConfig,
+    SupervisorState,
+    check_bounds,
+    check_envelope,
+    decide,
+)
 from flight.tracking import PositionTracker
 from flight.vehicle import (
     FailsafeTakeover,
@@ -77,6 +93,13 @@ _log = logging.getLogger(__name__)
 OnArrival = Literal["hold", "land"]
 
 _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is gone
+#: After SIGINT/SIGTERM the runner ends within this, whatever the LED controller, the broker
+#: or MAVSDK do (``flight run`` exits hard at the bound: the vehicle then leaves offboard by
+#: its own offboard-loss failsafe, as no setpoint follows).
+STOP_BOUND_S = 10.0
+#: How long a runner without --camera or a scenario pose waits for the camera's retained
+#: pose on the broker (it comes with the subscription, within milliseconds).
+CAMERA_POSE_WAIT_S = 2.0
 
 #: Margins the runner flies with at the least (the simulator's exact defaults are smaller):
 #: a hovering PX4 SIH vehicle wanders about +-0.25 m and its velocity estimate is noisy by
@@ -117,28 +140,6 @@ def flight_params(
     return dataclasses.replace(params, **changes).validate()
 
 
-class ExitCode(enum.IntEnum):
-    """``flight run``'s exit status; 0 only when the mission was flown as asked."""
-
-    OK = 0
-    REFUSED = 2
-    """Bad option or destination, or the vehicle is not where the camera frame says."""
-    VEHICLE_NOT_FOUND = 3
-    """No autopilot answered, or it never reported a global and a home position."""
-    BROKER_UNREACHABLE = 4
-    VEHICLE_REFUSED = 5
-    """The vehicle refused to arm, take off or start offboard."""
-    FAILSAFE = 6
-    """The vehicle left OFFBOARD by itself: its failsafe took over."""
-    INTERRUPTED = 7
-    """Stopped (SIGINT/SIGTERM) before the destination was reached."""
-    VEHICLE_ERROR = 8
-    """The vehicle link failed otherwise (lost telemetry, takeoff timed out)."""
-    LAND_TIMEOUT = 9
-    """Landing was commanded, but the vehicle never reported itself on the ground and
-    disarmed within ``land_timeout_s``."""
-
-
 @dataclass(frozen=True)
 class Outcome:
     code: ExitCode
@@ -159,7 +160,8 @@ class RunnerConfig:
     drone_id: int
     destination: Vec3
     camera: Camera
-    pose: GeodeticPose
+    pose: GeodeticPose | None
+    """None: the camera's pose shared on the broker (``flight camera-pose``)."""
     params: PlannerParams
     rate_hz: float = 20.0
     takeoff_alt_m: float | None = None
@@ -182,8 +184,41 @@ class RunnerConfig:
     """What the LEDs send: a file's bytes, or "telemetry" (the drone's own state)."""
     led_modulation: str | None = None
     """The LEDs' modulation, "nrz" or "pilot"; None: led_tx's default (NRZ, as ``edge decode``)."""
+    link_loss: LinkLossPolicy = "land"
+    link_loss_after_s: float = 15.0
+    leftover_after_s: float = 600.0
+    area: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] | None = None
+    """The scenario's area (x, y, height above ground), when a scenario gives one."""
+    area_margin_m: float = 2.0
+    fence_margin_m: float = 3.0
+    ceiling_m: float | None = None
+    """The altitude ceiling above home; None: the mission's highest point plus the fence
+    margin."""
+    watchdog_periods: float = 3.0
+
+    def safety(self) -> SafetyConfig:
+        return SafetyConfig(
+            rate_hz=self.rate_hz,
+            stale_after_s=self.params.stale_after_s,
+            position_lost_s=_POSITION_LOST_S,
+            peer_lost_after_s=self.peer_lost_after_s,
+            leftover_after_s=self.leftover_after_s,
+            link_loss=self.link_loss,
+            link_loss_after_s=self.link_loss_after_s,
+            watchdog_periods=self.watchdog_periods,
+        )
 
     def validate(self) -> RunnerConfig:
+        from flight._wire import check_drone_id
+
+        check_drone_id(self.drone_id)
+        self.safety().validate()
+        check_bounds("area_margin_m", self.area_margin_m)
+        check_bounds("fence_margin_m", self.fence_margin_m)
+        if self.ceiling_m is not None:
+            check_bounds("ceiling_m", self.ceiling_m)
+        if self.link_loss not in LINK_LOSS_POLICIES:
+            raise ValueError(f"link-loss policy {self.link_loss!r} is not hover, land or rtl")
         if not (math.isfinite(self.rate_hz) and 2.0 < self.rate_hz <= 100.0):
             raise ValueError(
                 f"control rate {self.rate_hz!r} Hz is not allowed: PX4 needs more than 2 Hz; "
@@ -200,7 +235,7 @@ class RunnerConfig:
         ):
             raise ValueError(f"hold time {self.hold_for_s!r} s must be a finite number >= 0")
         for name in ("connect_timeout_s", "ready_timeout_s", "broker_timeout_s",
-                     "takeoff_timeout_s", "land_timeout_s", "peer_lost_after_s"):  # fmt: skip
+                     "takeoff_timeout_s", "land_timeout_s"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {v!r}")
@@ -213,15 +248,6 @@ class RunnerConfig:
                     f"LED modulation {self.led_modulation!r} is not one of {', '.join(allowed)}"
                 )
         return self
-
-
-class _Phase(enum.Enum):
-    GROUND = "ground"
-    TAKEOFF = "takeoff"
-    FLY = "fly"
-    HOLD = "hold"  # arrived, holding the destination with position setpoints
-    LANDING = "landing"
-    DONE = "done"
 
 
 class JsonLinesLog:
@@ -285,6 +311,7 @@ class MissionRunner:
 
     ``stop`` is set by the caller on SIGINT/SIGTERM. :meth:`run` never raises for anything
     the field can cause; it returns an :class:`Outcome` with the exit code and a message.
+    The decisions are :mod:`flight.supervisor`'s; this class reads, sends and waits.
     """
 
     def __init__(
@@ -300,34 +327,71 @@ class MissionRunner:
         self.config = config.validate()
         self.vehicle = vehicle
         self.bus = bus
-        self.frame = CameraFrame(config.pose)
+        self._frame: CameraFrame | None = None
+        self.camera = config.camera
+        if config.pose is not None:
+            self._set_pose(config.pose)
         self.params = config.params
+        self.safety = config.safety()
         self._clock = clock
         self._wall = wall_clock
         self._say = say or (lambda text: _log.info("%s", text))
-        self._phase = _Phase.GROUND
-        self._memory = PlannerMemory()
+        self._sup = SupervisorState()
         self._seq = 0
         self._mode = Mode.LANDED
-        self._last_cmd: Command | None = None
         self._hold_target_ned: Vec3 | None = None
         self._tracker = PositionTracker()
         self._tracked_at: float | None = None
         self._arrived = asyncio.Event()
         self._fatal: MissionError | None = None
         self._fatal_event = asyncio.Event()
-        self._waiting_fresh = False
         self._log: JsonLinesLog | None = None
-        self._logged_phase: _Phase | None = None
+        self._logged_phase: Phase | None = None
         self._tick_task: asyncio.Task[None] | None = None
+        self._watchdog_task: asyncio.Task[None] | None = None
         self._last_own: DroneState | None = None
+        self._last_decision_at: float | None = None
+        self._envelope: Envelope | None = None
+        self._link_action: Action | None = None
         self.led: LedBeacon | None = None
         self._led_task: asyncio.Task[None] | None = None
         self.ticks = 0
         self.setpoints_sent = 0
         self.hover_ticks = 0
         """Ticks on which the loop hovered for safety (broker lost, peers not fresh, no fix)."""
+        self.wait_ticks = 0
+        """Ticks on which the planner held or waited (a peer in the way, a stale peer...)."""
+        self.fence_ticks = 0
+        """Ticks on which the fence cut the velocity."""
         self.late_ticks = 0
+        self.leftovers: set[int] = set()
+        """Peers ignored as leftovers of another mission (docs/mqtt.md)."""
+
+    @property
+    def phase(self) -> Phase:
+        return self._sup.phase
+
+    @property
+    def _phase(self) -> Phase:
+        return self._sup.phase
+
+    @_phase.setter
+    def _phase(self, phase: Phase) -> None:
+        self._sup = dataclasses.replace(self._sup, phase=phase)
+
+    @property
+    def frame(self) -> CameraFrame:
+        if self._frame is None:
+            raise MissionError(ExitCode.REFUSED, "no camera pose yet")
+        return self._frame
+
+    def _set_pose(self, pose: GeodeticPose) -> None:
+        try:
+            self.camera, pose = camera_with_pose(self.config.camera, pose)
+        except ValueError as exc:
+            raise MissionError(ExitCode.REFUSED, f"{exc}. Not arming.") from None
+        self.pose = pose
+        self._frame = CameraFrame(pose)
 
     # -- the mission -------------------------------------------------------------------------
 
@@ -339,7 +403,7 @@ class MissionRunner:
             await self.bus.start()
             if self.config.led_port is not None:
                 self.led = LedBeacon(
-                    self.config.led_port, self.config.led_data, self.config.camera,
+                    self.config.led_port, self.config.led_data, self.camera,
                     lambda: self._last_own, modulation=self.config.led_modulation,
                 )  # fmt: skip
                 self._led_task = asyncio.create_task(self.led.run(), name="led")
@@ -353,9 +417,17 @@ class MissionRunner:
                 outcome = mission.result()
             else:
                 mission.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await mission
-                outcome = await self._stop_requested()
+                await _settle_task(mission, 1.0)
+                try:
+                    async with asyncio.timeout(STOP_BOUND_S - 3.0):
+                        outcome = await self._stop_requested()
+                except TimeoutError:
+                    outcome = Outcome(
+                        ExitCode.INTERRUPTED,
+                        f"drone {self.config.drone_id}: stopped, but the vehicle did not confirm "
+                        f"leaving offboard within {STOP_BOUND_S - 3.0:g} s; no more setpoints are "
+                        "sent, so its offboard-loss failsafe takes over: check it",
+                    )
         finally:
             await self._shutdown(outcome)
         return outcome
@@ -375,19 +447,24 @@ class MissionRunner:
                 home = await v.wait_ready(cfg.ready_timeout_s)
             except VehicleError as exc:
                 raise MissionError(ExitCode.VEHICLE_NOT_FOUND, str(exc)) from None
-            takeoff_alt = self._check_before_arming(home.lat_deg, home.lon_deg, home.alt_amsl_m)
             try:
                 await self.bus.wait_connected(cfg.broker_timeout_s)
             except BrokerUnavailable as exc:
                 raise MissionError(ExitCode.BROKER_UNREACHABLE, str(exc)) from None
+            if self._frame is None:
+                await self._pose_from_bus()
+            takeoff_alt = self._check_before_arming(home.lat_deg, home.lon_deg, home.alt_amsl_m)
             self._tick_task = asyncio.create_task(self._control_loop(), name="control-loop")
+            self._tick_task.add_done_callback(self._loop_ended)
+            self._watchdog_task = asyncio.create_task(self._watchdog(), name="watchdog")
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
             await v.arm()
-            self._phase = _Phase.TAKEOFF
+            self._phase = Phase.TAKEOFF
             await v.takeoff(takeoff_alt, cfg.takeoff_timeout_s)
             await v.start_offboard()
-            self._phase = _Phase.FLY
+            self._last_decision_at = self._clock()
+            self._phase = Phase.FLY
             self._say(f"drone {cfg.drone_id}: offboard, flying to {_fmt(cfg.destination)}")
             await self._until(self._arrived)
             self._say(f"drone {cfg.drone_id}: arrived at {_fmt(cfg.destination)}")
@@ -418,6 +495,28 @@ class MissionRunner:
             return await self._abort(MissionError(ExitCode.VEHICLE_REFUSED, str(exc)))
         except VehicleError as exc:
             return await self._abort(MissionError(ExitCode.VEHICLE_ERROR, str(exc)))
+        except Exception as exc:  # a bug must not leave the vehicle flying on
+            _log.exception("mission failed")
+            return await self._abort(
+                MissionError(LOOP_FAILED, f"the runner failed: {type(exc).__name__}: {exc}")
+            )
+
+    async def _pose_from_bus(self) -> None:
+        shared = await self.bus.wait_camera_pose(CAMERA_POSE_WAIT_S)
+        if shared is None:
+            raise MissionError(
+                ExitCode.REFUSED,
+                f"no camera pose: give --camera LAT,LON,ALT,HEADING[,PITCH], a --scenario with "
+                f"a [camera.geodetic] table, or share it on the broker ({self.bus.camera_topic}, "
+                "retained) with `flight camera-pose --camera LAT,LON,ALT,HEADING[,PITCH]`. "
+                "Not arming.",
+            )
+        pose = _pose_of(shared)
+        self._set_pose(pose)
+        self._say(
+            f"drone {self.config.drone_id}: camera pose from the broker: {pose.lat_deg:.6f}, "
+            f"{pose.lon_deg:.6f}, {pose.alt_amsl_m:g} m, heading {pose.heading_deg:g} deg"
+        )
 
     def _check_before_arming(self, lat: float, lon: float, alt: float) -> float:
         """Refuse a mission the camera frame cannot support, before anything is armed."""
@@ -430,22 +529,33 @@ class MissionRunner:
                 f"the vehicle is {dist:.0f} m from the camera (at {lat:.6f}, {lon:.6f}), more than "
                 f"{cfg.max_home_distance_m:g} m allowed: is --camera right? Not arming.",
             )
-        verdict = cfg.camera.check(
+        verdict = self.camera.check(
             cfg.destination, self.params.drone_radius_m, self.params.silhouette, what="destination"
         )
         if not verdict:
             raise MissionError(ExitCode.REFUSED, "; ".join(verdict.reasons) + ". Not arming.")
         if cfg.takeoff_alt_m is not None:
-            return cfg.takeoff_alt_m
-        _, _, dest_alt = self.frame.to_geodetic(cfg.destination)
-        above_home = dest_alt - alt
-        if above_home > 120.0:
-            raise MissionError(
-                ExitCode.REFUSED,
-                f"the destination is {above_home:.0f} m above the vehicle's home, more than 120 m "
-                "allowed. Not arming.",
-            )
-        return max(1.0, above_home)
+            takeoff = cfg.takeoff_alt_m
+        else:
+            _, _, dest_alt = self.frame.to_geodetic(cfg.destination)
+            above_home = dest_alt - alt
+            if above_home > 120.0:
+                raise MissionError(
+                    ExitCode.REFUSED,
+                    f"the destination is {above_home:.0f} m above the vehicle's home, more than "
+                    "120 m allowed. Not arming.",
+                )
+            takeoff = max(1.0, above_home)
+        top = self.frame.from_geodetic(lat, lon, alt + takeoff)
+        envelope, reasons = check_envelope(
+            self.camera, self.params, home_cam, top, cfg.destination, area=cfg.area,
+            area_margin_m=cfg.area_margin_m, fence_margin_m=cfg.fence_margin_m,
+            ceiling_m=cfg.ceiling_m,
+        )  # fmt: skip
+        if envelope is None:
+            raise MissionError(ExitCode.REFUSED, "; ".join(reasons) + ". Not arming.")
+        self._envelope = envelope
+        return takeoff
 
     async def _until(self, event: asyncio.Event) -> None:
         """Wait for ``event``; raise the loop's fatal error if one comes first."""
@@ -469,30 +579,78 @@ class MissionRunner:
             self._fatal = MissionError(code, message)
             self._fatal_event.set()
 
+    def _loop_ended(self, task: asyncio.Task[None]) -> None:
+        """The control loop's done-callback: a loop that ends while flying is a failure."""
+        if task.cancelled():
+            reason = "it was cancelled"
+        elif (exc := task.exception()) is not None:
+            reason = f"{type(exc).__name__}: {exc}"
+        else:
+            reason = "it returned"
+        if self._phase in (Phase.TAKEOFF, Phase.FLY, Phase.HOLD) and self._fatal is None:
+            self.vehicle.zero_velocity_now()
+            self._fail(LOOP_FAILED, f"the control loop ended while flying ({reason})")
+
+    async def _watchdog(self) -> None:
+        """No decision for ``watchdog_periods`` control periods while flying: fail safe."""
+        period = 1.0 / self.config.rate_hz
+        limit = self.safety.watchdog_periods * period
+        while True:
+            await asyncio.sleep(period)
+            last = self._last_decision_at
+            if self._phase not in (Phase.FLY, Phase.HOLD) or last is None:
+                continue
+            stalled = self._clock() - last
+            if stalled > limit and self._fatal is None:
+                self.vehicle.zero_velocity_now()
+                self._fail(
+                    LOOP_FAILED,
+                    f"the control loop stalled: no decision for {stalled:.2f} s (more than "
+                    f"{self.safety.watchdog_periods:g} periods of {period * 1000:.0f} ms)",
+                )
+                return
+
     async def _abort(self, exc: MissionError) -> Outcome:
         """Make the vehicle safe after a failure, then report it."""
+        if exc.code == ExitCode.LINK_LOST and self._link_action is not None:
+            where = await self._link_loss_action(self._link_action)
+            return Outcome(exc.code, f"drone {self.config.drone_id}: {exc}; {where}")
         if exc.code != ExitCode.FAILSAFE and self._phase in (
-            _Phase.TAKEOFF,
-            _Phase.FLY,
-            _Phase.HOLD,
+            Phase.TAKEOFF,
+            Phase.FLY,
+            Phase.HOLD,
         ):
-            await self._make_safe()
+            if exc.code == LOOP_FAILED:
+                self.vehicle.zero_velocity_now()
+            where = await self._make_safe()
+            return Outcome(exc.code, f"drone {self.config.drone_id}: {exc}; {where}")
         return Outcome(exc.code, f"drone {self.config.drone_id}: {exc}")
+
+    async def _link_loss_action(self, action: Action) -> str:
+        try:
+            if action == Action.LAND:
+                await self._land()
+                return "the vehicle landed"
+            self._phase = Phase.DONE
+            await self.vehicle.return_to_launch()
+            return "the vehicle is returning to launch (RTL)"
+        except (VehicleError, MissionError) as exc:
+            return f"could not make the vehicle safe ({exc}): take over manually"
 
     async def _stop_requested(self) -> Outcome:
         cfg = self.config
-        if self._phase == _Phase.HOLD and cfg.on_arrival == "hold":
+        if self._phase == Phase.HOLD and cfg.on_arrival == "hold":
             await self._leave_offboard_into_hold()
             return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and held "
                            "until stopped; vehicle left in HOLD", arrived=True)  # fmt: skip
-        if self._phase == _Phase.LANDING and self._arrived.is_set():
+        if self._phase == Phase.LANDING and self._arrived.is_set():
             try:
                 await self._finish_landing()
             except LandingTimeout as exc:
                 return Outcome(ExitCode.LAND_TIMEOUT, f"drone {cfg.drone_id}: {exc}")
             return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
                            "landed: on the ground, disarmed", arrived=True)  # fmt: skip
-        if self._phase == _Phase.GROUND:
+        if self._phase == Phase.GROUND:
             return Outcome(ExitCode.INTERRUPTED, f"drone {cfg.drone_id}: stopped before take-off;"
                            " the vehicle was not armed")  # fmt: skip
         where = await self._make_safe()
@@ -511,8 +669,8 @@ class MissionRunner:
             return f"could not make the vehicle safe ({exc}): take over manually"
 
     async def _leave_offboard_into_hold(self) -> None:
-        phase, self._phase = self._phase, _Phase.DONE  # no more setpoints after this
-        if phase == _Phase.GROUND:
+        phase, self._phase = self._phase, Phase.DONE  # no more setpoints after this
+        if phase == Phase.GROUND:
             return
         try:
             await self.vehicle.hold()
@@ -549,29 +707,29 @@ class MissionRunner:
         )
 
     async def _land(self) -> None:
-        self._phase = _Phase.LANDING
+        self._phase = Phase.LANDING
         await self.vehicle.land()
         self._say(f"drone {self.config.drone_id}: landing")
         await self._finish_landing()
 
     async def _finish_landing(self) -> None:
         await self.vehicle.wait_landed(self.config.land_timeout_s)
-        self._phase = _Phase.DONE
+        self._phase = Phase.DONE
         self._mode = Mode.LANDED
 
     async def _shutdown(self, outcome: Outcome) -> None:
-        await stop_beacon(self._led_task)
-        task = self._tick_task
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        """Release everything, each step bounded: nothing here may hang the exit."""
+        for task in (self._watchdog_task, self._tick_task):
+            if task is not None:
+                task.cancel()
+                await _settle_task(task, 1.0)
+        await _settle_task(self._led_task, 1.0)
         landed = self._mode == Mode.LANDED and not self.vehicle.in_air
         with contextlib.suppress(Exception):
             # A landed drone leaves the shared picture; one still in the air stays an obstacle.
-            await self.bus.close(leave=landed)
+            await asyncio.wait_for(asyncio.shield(self.bus.close(leave=landed)), 3.0)
         with contextlib.suppress(Exception):
-            await self.vehicle.close()
+            await asyncio.wait_for(asyncio.shield(self.vehicle.close()), 4.0)
         if self._log is not None:
             self._log.write(
                 {
@@ -584,7 +742,11 @@ class MissionRunner:
                     "ticks": self.ticks,
                     "setpoints_sent": self.setpoints_sent,
                     "hover_ticks": self.hover_ticks,
+                    "hover_s": round(self.hover_ticks / self.config.rate_hz, 3),
+                    "wait_ticks": self.wait_ticks,
+                    "fence_ticks": self.fence_ticks,
                     "late_ticks": self.late_ticks,
+                    "leftovers_ignored": sorted(self.leftovers),
                     "bus": self.bus.stats.as_dict(),
                     "led": None if self.led is None else self.led.stats.as_dict(),
                 }
@@ -597,14 +759,24 @@ class MissionRunner:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.config.rate_hz
         next_at = loop.time()
-        while self._phase != _Phase.DONE:
+        while self._phase != Phase.DONE:
             try:
                 await self._tick()
             except FailsafeTakeover as exc:
                 self._fail(ExitCode.FAILSAFE, str(exc))
                 return
             except VehicleError as exc:
+                self.vehicle.zero_velocity_now()
                 self._fail(ExitCode.VEHICLE_ERROR, str(exc))
+                return
+            except Exception as exc:
+                # Whatever it is, the vehicle must not fly on on the last setpoint: zero at
+                # once (within this period), then HOLD or LAND in _abort.
+                self.vehicle.zero_velocity_now()
+                _log.exception("control loop failed")
+                self._fail(
+                    LOOP_FAILED, f"the control loop failed: {type(exc).__name__}: {exc}"
+                )
                 return
             next_at += period
             delay = next_at - loop.time()
@@ -616,15 +788,15 @@ class MissionRunner:
 
     def _own_state(self, now: float) -> DroneState | None:
         fix = self.vehicle.position
-        if fix is None or now - fix.stamp > self.params.stale_after_s:
+        stale = self.params.stale_after_s
+        if fix is None or now - fix.stamp > stale:
             return None
         pos = self.frame.from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
         vel_ned = self.vehicle.velocity_ned
-        vel = (
-            (0.0, 0.0, 0.0)
-            if vel_ned is None
-            else self.frame.vector_from_ned(vel_ned.north, vel_ned.east, vel_ned.down)
-        )
+        if vel_ned is None or now - vel_ned.stamp > stale:
+            # PX4 stops LOCAL_POSITION_NED when its estimate is invalid: no velocity, no flying.
+            return None
+        vel = self.frame.vector_from_ned(vel_ned.north, vel_ned.east, vel_ned.down)
         self._seq += 1
         return DroneState(
             self.config.drone_id,
@@ -636,16 +808,6 @@ class MissionRunner:
             self._mode,
         )
 
-    def _planning_peers(self, now: float) -> list[Peer]:
-        out = []
-        for peer in self.bus.peers(now):
-            if peer.state.online and peer.age_s > self.config.peer_lost_after_s:
-                # Gone silent without a will (it died while the broker was away): an obstacle
-                # that stays put at its last known position.
-                peer = Peer(dataclasses.replace(peer.state, online=False), peer.age_s)
-            out.append(peer)
-        return out
-
     async def _tick(self) -> None:
         now = self._clock()
         self.ticks += 1
@@ -654,79 +816,75 @@ class MissionRunner:
         if own is not None:
             self._last_own = own
         published_at: float | None = None
-        if own is not None and phase != _Phase.GROUND:
+        if own is not None and phase != Phase.GROUND:
             published_at = self._wall()
             await self.bus.publish(own)
             # Let the bus's sender write it now, before this tick plans: peers get it sooner.
             await asyncio.sleep(0)
-        peers = self._planning_peers(now)
-        cmd: Command | None = None
-        sent: Vec3 | None = None
-        if phase == _Phase.FLY:
-            cmd = self._decide(own, peers, now)
-            if cmd.mode == Mode.ARRIVED and own is not None:
-                self._start_holding(own)
-            else:
-                sent = self.frame.vector_to_ned(self._track(cmd.velocity, own, now))
-                await self.vehicle.set_velocity_ned(*sent)
-                self.setpoints_sent += 1
-            self._mode = cmd.mode
-        if self._phase == _Phase.HOLD:
-            # The hold is the tracker's too, pinned to the destination: PX4's own position
-            # hold regulates its biased velocity estimate and stands off by bias / gain.
-            sent = self.frame.vector_to_ned(self._track((0.0, 0.0, 0.0), own, now))
-            await self.vehicle.set_velocity_ned(*sent)
-            self.setpoints_sent += 1
-            self._mode = Mode.ARRIVED
-        elif phase == _Phase.TAKEOFF:
+        fix = self.vehicle.position
+        inputs = Inputs(
+            now=now,
+            own=own,
+            position_silent_s=math.inf if fix is None else now - fix.stamp,
+            bus_connected=self.bus.connected,
+            peers=self.bus.peers(now),
+            ground_z=-self.camera.pose.height_m,
+        )
+        decision = decide(
+            self._sup, inputs, self.safety, drone_id=self.config.drone_id, camera=self.camera,
+            params=self.params,
+        )  # fmt: skip
+        self._last_decision_at = now
+        sent = await self._execute(decision, own, now)
+        if phase == Phase.TAKEOFF:
             self._mode = Mode.TAKEOFF
-        elif phase == _Phase.LANDING:
+        elif phase == Phase.LANDING:
             self._mode = Mode.LANDING
         if self._log is not None:
-            self._write_log(now, phase, own, peers, cmd, sent, published_at)
+            self._write_log(now, phase, own, decision, sent, published_at)
             if phase != self._logged_phase:
                 self._log.flush()  # a reader following the log sees a new phase at once
                 self._logged_phase = phase
 
-    def _decide(self, own: DroneState | None, peers: list[Peer], now: float) -> Command:
-        if own is None:
-            fix = self.vehicle.position
-            silent = math.inf if fix is None else now - fix.stamp
-            if silent > _POSITION_LOST_S:
-                self._fail(ExitCode.VEHICLE_ERROR, f"no position from the vehicle for "
-                           f"{silent:.1f} s: telemetry link lost?")  # fmt: skip
+    async def _execute(self, d: Decision, own: DroneState | None, now: float) -> Vec3 | None:
+        """Do what the supervisor decided; returns the NED velocity sent, if any."""
+        for note in d.notes:
+            self._say(note)
+        if d.selection is not None:
+            self.leftovers.update(d.selection.leftovers)
+        if d.action == Action.NONE:
+            return None
+        if d.action == Action.FAIL:
+            assert d.exit_code is not None
+            self.vehicle.zero_velocity_now()
+            self._fail(d.exit_code, d.message)
+            return None
+        if d.action in (Action.LAND, Action.RTL):
+            assert d.exit_code is not None
+            self._sup = d.state
+            self._link_action = d.action
+            self._mode = Mode.LANDING if d.action == Action.LAND else Mode.HOLD
+            self._fail(d.exit_code, d.message)
+            return None
+        entering_hold = d.state.phase == Phase.HOLD and self._phase == Phase.FLY
+        self._sup = d.state
+        if entering_hold and own is not None:
+            self._start_holding(own)
+        assert d.command is not None
+        if d.action == Action.HOVER:
             self.hover_ticks += 1
-            return Command(
-                (0.0, 0.0, 0.0),
-                Mode.HOLD,
-                Reason(Rule.NO_FREE_DIRECTION, detail="no fresh position of our own"),
-            )
-        if not self.bus.connected:
-            if not self._waiting_fresh:
-                self._say(f"drone {self.config.drone_id}: broker lost, hovering")
-            self._waiting_fresh = True
-            self.hover_ticks += 1
-            return Command(
-                (0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.STALE_PEER, detail="broker lost, hovering")
-            )
-        if self._waiting_fresh:
-            stale = [p for p in peers if p.state.online and p.age_s > self.params.stale_after_s]
-            if stale:
-                self.hover_ticks += 1
-                ids = ", ".join(str(p.state.drone_id) for p in stale)
-                return Command(
-                    (0.0, 0.0, 0.0),
-                    Mode.HOLD,
-                    Reason(
-                        Rule.STALE_PEER, detail=f"broker back, waiting for fresh states of {ids}"
-                    ),
-                )
-            self._waiting_fresh = False
-            self._say(f"drone {self.config.drone_id}: peers fresh again, resuming")
-        cmd, self._memory = plan_step(
-            own, peers, self.config.camera, self.params, self._memory, now
-        )
-        return cmd
+        elif d.action == Action.FLY and d.command.mode in (Mode.HOLD, Mode.WAIT):
+            self.wait_ticks += 1
+        self._mode = Mode.ARRIVED if d.action == Action.HOLD_DESTINATION else d.command.mode
+        velocity = self._track(d.velocity, own, now)
+        if own is not None and self._envelope is not None:
+            velocity, cut = self._envelope.fence.clip(own.position, velocity)
+            if cut:
+                self.fence_ticks += 1
+        sent = self.frame.vector_to_ned(velocity)
+        await self.vehicle.set_velocity_ned(*sent)
+        self.setpoints_sent += 1
+        return sent
 
     def _track(self, velocity: Vec3, own: DroneState | None, now: float) -> Vec3:
         """The velocity to send for the planner's ``velocity`` (flight.tracking); without a
@@ -741,26 +899,28 @@ class MissionRunner:
         # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,
         # so go through the displacement from where it is now.
         here = self.vehicle.position_ned
-        if here is None:
-            return
-        d = self.frame.vector_to_ned(
-            tuple(
-                a - b
-                for a, b in zip(  # type: ignore[arg-type]
-                    self.config.destination, own.position, strict=True
+        if here is not None:
+            d = self.frame.vector_to_ned(
+                tuple(
+                    a - b
+                    for a, b in zip(  # type: ignore[arg-type]
+                        self.config.destination, own.position, strict=True
+                    )
                 )
             )
-        )
-        self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
+            self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
+        # The hold is the tracker's, pinned to the destination: PX4's own position hold
+        # regulates its biased velocity estimate and stands off by bias / gain.
         self._tracker.reset(self.config.destination)
-        self._phase = _Phase.HOLD
         self._arrived.set()
 
     def _write_log(
-        self, now: float, phase: _Phase, own: DroneState | None, peers: list[Peer],
-        cmd: Command | None, sent: Vec3 | None, published_at: float | None,
+        self, now: float, phase: Phase, own: DroneState | None, d: Decision,
+        sent: Vec3 | None, published_at: float | None,
     ) -> None:  # fmt: skip
         assert self._log is not None
+        cmd: Command | None = d.command
+        peers = self.bus.peers(now)
         self._log.write({
             "t": round(self._wall(), 4),
             "mono": round(now, 4),
@@ -768,6 +928,7 @@ class MissionRunner:
             "drone": self.config.drone_id,
             "phase": phase.value,
             "mode": self._mode.value,
+            "action": d.action.value,
             "own": None if own is None else {
                 "seq": own.seq, "pos": _r(own.position), "vel": _r(own.velocity)},
             "peers": [
@@ -776,12 +937,28 @@ class MissionRunner:
                  "age": round(p.age_s, 4) if math.isfinite(p.age_s) else None}
                 for p in peers
             ],
+            "ignored": [] if d.selection is None else d.selection.leftovers,
             "bus_connected": self.bus.connected,
             "reason": None if cmd is None else str(cmd.reason),
             "cmd_camera": None if cmd is None else _r(cmd.velocity),
             "cmd_ned": None if sent is None else _r(sent),
             "hold_ned": None if self._hold_target_ned is None else _r(self._hold_target_ned),
         })  # fmt: skip
+
+
+async def _settle_task(task: asyncio.Task[Any] | None, timeout_s: float) -> None:
+    """Cancel ``task`` and give it ``timeout_s`` to end; never waits longer, never raises."""
+    if task is None:
+        return
+    task.cancel()
+    with contextlib.suppress(BaseException):
+        await asyncio.wait({task}, timeout=timeout_s)
+
+
+def _pose_of(shared: CameraPoseMessage) -> GeodeticPose:
+    return GeodeticPose(
+        shared.lat_deg, shared.lon_deg, shared.alt_amsl_m, shared.heading_deg, shared.pitch_deg
+    )
 
 
 def _fmt(p: Vec3) -> str:

@@ -174,6 +174,11 @@ class Scenario:
     sim: SimSettings = field(default_factory=SimSettings)
     drones: tuple[DroneSpec, ...] = ()
     geodetic: GeodeticPose = DEFAULT_GEODETIC
+    geodetic_given: bool = False
+    """True when the file has a [camera.geodetic] table (``flight run`` uses only a given
+    pose; the default is for the simulator's pictures)."""
+    area_given: bool = False
+    """True when the file has an [area] table (``flight run`` then fences the destination)."""
 
     def validate(self) -> Scenario:
         """Check the drones' starts and destinations against the camera before anything moves."""
@@ -195,6 +200,29 @@ class Scenario:
                 if not verdict:
                     raise ScenarioError("; ".join(verdict.reasons))
         return self
+
+
+def camera_with_pose(camera: Camera, pose: GeodeticPose) -> tuple[Camera, GeodeticPose]:
+    """The camera model and its geodetic pose with one pitch: the camera model's pitch and
+    the geodetic pose's are one fact; the one given (not 0) is taken for both.
+
+    Raises ScenarioError if both are given and differ."""
+    if (
+        pose.pitch_deg != 0.0
+        and camera.pose.pitch_deg != 0.0
+        and (abs(pose.pitch_deg - camera.pose.pitch_deg) > 1e-9)
+    ):
+        raise ScenarioError(
+            f"camera pitch {camera.pose.pitch_deg:g} deg (scenario) contradicts the geodetic "
+            f"pitch {pose.pitch_deg:g} deg; give one of them"
+        )
+    if pose.pitch_deg != 0.0:
+        camera = dataclasses.replace(
+            camera, pose=dataclasses.replace(camera.pose, pitch_deg=pose.pitch_deg)
+        )
+    elif camera.pose.pitch_deg != 0.0:
+        pose = dataclasses.replace(pose, pitch_deg=camera.pose.pitch_deg)
+    return camera, pose
 
 
 def check_destination(camera: Camera, params: PlannerParams, text: str) -> Vec3:
@@ -344,9 +372,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> Sce
         missing = _DRONE_KEYS - set(d)
         if missing:
             raise ScenarioError(f"{source} drones[{k}] lacks {', '.join(sorted(missing))}")
-        if isinstance(d["id"], bool) or not isinstance(d["id"], int) or d["id"] < 1:
+        if isinstance(d["id"], bool) or not isinstance(d["id"], int) or not 1 <= d["id"] <= 255:
             raise ScenarioError(
-                f"{source} drones[{k}].id must be a whole number >= 1, got {d['id']!r}"
+                f"{source} drones[{k}].id must be a whole number from 1 to 255 (a MAVLink "
+                f"system id, as on the wire), got {d['id']!r}"
             )
         drones.append(
             DroneSpec(
@@ -355,9 +384,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> Sce
                 _vec3(f"drones[{k}].destination", d["destination"]),
             )
         )
+    cam_table = data.get("camera", {})
     scenario = Scenario(
-        camera=camera, area=area, planner=planner, sim=sim, drones=tuple(drones), geodetic=geodetic
-    )
+        camera=camera, area=area, planner=planner, sim=sim, drones=tuple(drones), geodetic=geodetic,
+        geodetic_given=isinstance(cam_table, Mapping) and "geodetic" in cam_table,
+        area_given="area" in data,
+    )  # fmt: skip
     try:
         return scenario.validate()
     except ScenarioError as e:

@@ -228,6 +228,16 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def land(self) -> None: ...
 
+    @abc.abstractmethod
+    async def return_to_launch(self) -> None:
+        """Leave offboard into PX4's RETURN_TO_LAUNCH (the link-loss policy ``rtl``)."""
+
+    @abc.abstractmethod
+    def zero_velocity_now(self) -> None:
+        """Replace the setpoint the link keeps resending with zero velocity, at once and
+        without the event loop (a stalled loop's watchdog calls it from its thread). Never
+        raises; does nothing when not in offboard."""
+
     @property
     def landed(self) -> bool:
         """On the ground by the vehicle's own land detector, and disarmed: nothing left to do.

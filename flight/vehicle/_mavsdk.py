@@ -519,6 +519,30 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("reposition", exc) from exc
 
+    async def return_to_launch(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        self._expect_offboard(False)
+        self.last_status_text = ""
+        try:
+            await self._action.return_to_launch()
+        except ActionError as exc:
+            raise await self._refused("return to launch", exc) from exc
+
+    def zero_velocity_now(self) -> None:
+        native = self._native_offboard
+        if native is None:
+            return
+        try:
+            from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
+
+            # MAVSDK's plugin keeps and resends the last setpoint by itself: replacing it is
+            # one C++ call, safe from any thread.
+            native.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg))
+        except Exception:  # never raise from a safety path
+            log.exception("could not set a zero velocity setpoint")
+
     async def land(self) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
 

@@ -213,3 +213,14 @@ class VirtualVehicle(VehicleLink):
         self._stream = None
         self._check("land", self.model.land())
         self._publish()
+
+    async def return_to_launch(self) -> None:
+        self._require()
+        self._expect_offboard(False)
+        self._stream = None
+        self._check("return to launch", self.model.set_mode(FlightMode.RETURN_TO_LAUNCH))
+        self._publish()
+
+    def zero_velocity_now(self) -> None:
+        if self._stream is not None:
+            self._stream = (None, (0.0, 0.0, 0.0), self._stream[2])

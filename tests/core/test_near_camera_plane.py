@@ -16,13 +16,15 @@ CAM = Camera.simulation()
 P = PlannerParams()
 
 
-def _fly(starts: list[tuple[float, float, float]], dests: list[tuple[float, float, float]],
-         seconds: float) -> tuple[list[list[tuple[float, float, float]]], list[list[Rule]]]:  # fmt: skip
+V3 = tuple[float, float, float]
+
+
+def _fly(starts: list[V3], dests: list[V3], seconds: float) -> tuple[list[list[V3]], list[list[Rule]]]:
     """Kinematic flight of every drone on plan_swarm's velocities (dt = one control period)."""
     dt = P.control_period_s
     pos = [tuple(s) for s in starts]
     memories = [PlannerMemory() for _ in starts]
-    track: list[list[tuple[float, float, float]]] = [[] for _ in starts]
+    track: list[list[V3]] = [[] for _ in starts]
     rules: list[list[Rule]] = [[] for _ in starts]
     t = 0.0
     while t < seconds:

@@ -187,7 +187,16 @@ def test_an_unknown_key_is_refused_with_its_name(tmp_path: Path, text: str, key:
          "drone ids must be unique, got [1, 1]"),
         ("[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\n", "drones[0] lacks destination"),
         ("[[drones]]\nid = 0\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
-         "drones[0].id must be a whole number >= 1, got 0"),
+         "drones[0].id must be a whole number from 1 to 255"),
+        # Issue 10, finding 6: the wire allows 255 at most.
+        ("[[drones]]\nid = 300\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
+         "drones[0].id must be a whole number from 1 to 255 (a MAVLink system id, as on the "
+         "wire), got 300"),
+        # Issue 10, finding 6: safety parameters have bounds; a bool is not a number.
+        ("[planner]\nstale_after_s = 1e300\n",
+         "stale_after_s = 1e+300 is out of range; allowed: [0.001, 5]"),
+        ("[planner]\nhorizon_samples = true\n", "horizon_samples must be a whole number"),
+        ("[planner]\nmargin_px = 1e9\n", "margin_px = 1000000000.0 is out of range"),
         ("[[drones]]\nid = 1\nstart = [0.0, 8.0]\ndestination = [1.0, 8.0, 3.0]\n",
          "drones[0].start must be [x, y, z] in metres, got [0.0, 8.0]"),
         ("drones = 3\n", "drones must be an array of tables"),

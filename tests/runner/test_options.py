@@ -12,7 +12,7 @@ from flight import cli
 from flight._run_cli import build_runner_config, parse_camera
 from flight.planner import PlannerParams
 from flight.runner import FLIGHT_MARGINS, RunnerConfig, flight_params
-from flight.scenario import DEFAULT_GEODETIC, ScenarioError
+from flight.scenario import ScenarioError
 
 
 def args(*argv: str) -> argparse.Namespace:
@@ -22,7 +22,10 @@ def args(*argv: str) -> argparse.Namespace:
 def test_the_users_example_is_a_valid_flight_with_the_defaults() -> None:
     config, broker, url = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4"))
     assert config.destination == (3.0, 5.0, 4.0)
-    assert config.pose == DEFAULT_GEODETIC
+    # No --camera, no scenario pose: not a silent default somewhere on Earth (issue 10, finding
+    # 6), but the pose the swarm shares on the broker (the runner refuses if there is none).
+    assert config.pose is None
+    assert config.link_loss == "land" and config.link_loss_after_s == 15.0
     assert config.rate_hz == 20.0 and config.on_arrival == "hold"
     assert url == "udpin://0.0.0.0:14540"
     assert broker.url == "mqtt://127.0.0.1:1883"
