@@ -23,7 +23,8 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   views): the wait timeout differs by drone id (``wait_timeout_s * (1 + 0.15 (id mod 5))``), so
   one of them moves first and the other sees it move.
 * **Drones that start overlapping**: the nearer moves straight apart in its x-z plane, the
-  farther holds; the command's reason says so (``Rule.STARTUP_OVERLAP``).
+  farther holds (unless the nearer stays put: arrived, holding, waiting or offline; then the
+  farther moves apart); the command's reason says so (``Rule.STARTUP_OVERLAP``).
 * **Destination blocked**: a destination inside the no-entry area of a peer that stays put is
   reported with that opponent (``Rule.DESTINATION_BLOCKED``); the drone holds clear of the
   opponent instead of circling it, and resumes when it leaves. If the opponent has arrived (or
@@ -599,7 +600,9 @@ def _plan_rows(
     overlap_now &= mode < 0
     if overlap_now.any():
         deepest = _lexmin_per_row(ov_pair, g_now, p_ids, pr, n_rows)
-        holds = any_per_row(ov_pair & nearer_pair)
+        # Hold for a nearer drone that will move apart itself; one that stays put (arrived,
+        # holding, waiting, offline) never will, so this drone moves apart instead.
+        holds = any_per_row(ov_pair & nearer_pair & ~swarm.stationary[pc])
         rows_hold = overlap_now & holds
         rows_apart = overlap_now & ~holds
         mode[rows_hold], rule[rows_hold] = _M[Mode.HOLD], _R[Rule.STARTUP_OVERLAP]

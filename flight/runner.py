@@ -350,6 +350,8 @@ class MissionRunner:
         self._tick_task: asyncio.Task[None] | None = None
         self._watchdog_task: asyncio.Task[None] | None = None
         self._last_own: DroneState | None = None
+        self._fresh_at: float | None = None
+        """When the last fresh own state (position and velocity) was read."""
         self._last_decision_at: float | None = None
         self._envelope: Envelope | None = None
         self._link_action: Action | None = None
@@ -815,17 +817,17 @@ class MissionRunner:
         own = self._own_state(now)
         if own is not None:
             self._last_own = own
+            self._fresh_at = now
         published_at: float | None = None
         if own is not None and phase != Phase.GROUND:
             published_at = self._wall()
             await self.bus.publish(own)
             # Let the bus's sender write it now, before this tick plans: peers get it sooner.
             await asyncio.sleep(0)
-        fix = self.vehicle.position
         inputs = Inputs(
             now=now,
             own=own,
-            position_silent_s=math.inf if fix is None else now - fix.stamp,
+            position_silent_s=math.inf if self._fresh_at is None else now - self._fresh_at,
             bus_connected=self.bus.connected,
             peers=self.bus.peers(now),
             ground_z=-self.camera.pose.height_m,

@@ -436,7 +436,7 @@ class Inputs:
     own: DroneState | None
     """This drone's fresh state (position and velocity younger than ``stale_after_s``)."""
     position_silent_s: float
-    """Time since the vehicle's last position (inf if none yet)."""
+    """Time since the last fresh own state, position and velocity (inf if none yet)."""
     bus_connected: bool
     peers: Sequence[Peer]
     ground_z: float = -1.0
@@ -485,8 +485,8 @@ def decide(
         if inputs.position_silent_s > cfg.position_lost_s:
             return Decision(
                 state, Action.FAIL, exit_code=ExitCode.VEHICLE_ERROR,
-                message=f"no position from the vehicle for {inputs.position_silent_s:.1f} s: "
-                "telemetry link lost?",
+                message=f"no fresh position and velocity from the vehicle for "
+                f"{inputs.position_silent_s:.1f} s: telemetry link lost, or its estimate invalid?",
             )  # fmt: skip
         return _hover(state, Rule.NO_FREE_DIRECTION, "no fresh position of our own")
     own = inputs.own

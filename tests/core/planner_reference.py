@@ -173,6 +173,7 @@ def _plan_one(
         opp = int(ids[j])
         nearer = _nearer(float(p[1]), own_id, swarm.pos[cols][overlapping, 1], ids[overlapping],
                          params.tie_epsilon_m)
+        nearer &= ~swarm.stationary[cols][overlapping]  # one that stays put will not move apart
         if nearer.any():
             return (
                 Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, "farther drone holds")),

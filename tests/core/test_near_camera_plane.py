@@ -19,7 +19,9 @@ P = PlannerParams()
 V3 = tuple[float, float, float]
 
 
-def _fly(starts: list[V3], dests: list[V3], seconds: float) -> tuple[list[list[V3]], list[list[Rule]]]:
+def _fly(
+    starts: list[V3], dests: list[V3], seconds: float
+) -> tuple[list[list[V3]], list[list[Rule]]]:
     """Kinematic flight of every drone on plan_swarm's velocities (dt = one control period)."""
     dt = P.control_period_s
     pos = [tuple(s) for s in starts]

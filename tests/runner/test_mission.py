@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import time
 from collections.abc import AsyncIterator
 
 import pytest
@@ -62,6 +63,8 @@ class Truth:
     def __init__(self, vehicle: VirtualVehicle) -> None:
         self.vehicle = vehicle
         self.samples: list[tuple[tuple[float, float, float], float, bool, bool]] = []
+        self.times: list[float] = []
+        """``time.monotonic()`` of each sample."""
 
     def now(self) -> tuple[tuple[float, float, float], float]:
         m = self.vehicle.model
@@ -75,6 +78,7 @@ class Truth:
             cam, speed = self.now()
             m = self.vehicle.model
             self.samples.append((cam, speed, m.in_air, m.armed))
+            self.times.append(time.monotonic())
             await asyncio.sleep(0.02)
 
 

@@ -1,0 +1,290 @@
+"""Issue 10's faults, in-process: ``MissionRunner`` on a ``VirtualVehicle`` and the virtual bus,
+a fault injected, the outcome judged on the vehicle model's ground truth (tests/runner/
+test_mission.py has the harness). Each test names the finding it covers."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flight import DroneState, Mode
+from flight._wire import CameraPoseMessage, camera_topic, encode_camera_pose, encode_status
+from flight.bus import VirtualBus, VirtualStateBus
+from flight.overlap import overlap_matrix
+from flight.runner import ExitCode, MissionRunner, Outcome, RunnerConfig
+from flight.vehicle import NedVector, VirtualVehicle
+from flight.vehicle._virtual import VirtualVehicle as _VV
+from sitl import FlightMode, Geodetic
+from tests.flight_sitl._tolerances import STILL_HOVERING_M
+from tests.runner.test_mission import CAMERA, DEST, FRAME, POSE, START, _config, flying
+
+PREFIX = "vlc/default"
+
+
+def _vehicle_at(start: tuple[float, float, float], **kw: Any) -> VirtualVehicle:
+    lat, lon, alt = FRAME.ground_below(start, 488.0)
+    return VirtualVehicle(Geodetic(lat, lon, alt), speed=4.0, **kw)
+
+
+async def _run(
+    config: RunnerConfig, vehicle: VirtualVehicle, hub: VirtualBus | None = None,
+    timeout_s: float = 40.0, stop: asyncio.Event | None = None,
+) -> tuple[Outcome, MissionRunner]:  # fmt: skip
+    bus = VirtualStateBus(hub or VirtualBus(), config.drone_id)
+    runner = MissionRunner(config, vehicle, bus)
+    outcome = await asyncio.wait_for(runner.run(stop or asyncio.Event()), timeout_s)
+    return outcome, runner
+
+
+# -- finding 1: any error in the loop ends safe, at once ----------------------------------------
+
+
+async def test_an_error_in_the_loop_stops_the_drone_at_once_and_ends_with_code_8() -> None:
+    vehicle = _vehicle_at(START)
+    fault: dict[str, float] = {}
+    publish = _VV._publish
+
+    def poisoned(self: _VV) -> None:
+        publish(self)
+        if self.model.mode == FlightMode.OFFBOARD and "at" not in fault:
+            fault["at"] = time.monotonic()
+        if "at" in fault and time.monotonic() - fault["at"] > 0.75:
+            # A non-finite velocity sample (the issue's example), at every update from now on.
+            v = self.velocity_ned
+            assert v is not None
+            self.velocity_ned = NedVector(math.nan, v.east, v.down, v.stamp)
+
+    vehicle._publish = poisoned.__get__(vehicle)  # type: ignore[method-assign]
+    async with flying(vehicle) as truth:
+        outcome, _ = await _run(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0), vehicle)
+        await asyncio.sleep(1.0)  # 4 simulated seconds in HOLD
+    assert outcome.code == ExitCode.VEHICLE_ERROR == 8, outcome.message
+    assert "control loop failed" in outcome.message and "ValueError" in outcome.message
+    assert "holding where it stopped" in outcome.message
+    # Ground truth: it was moving, then stopped near where the fault came (it did not fly
+    # on at cruise speed on the last setpoint), and it is left in HOLD in the air.
+    assert vehicle.model.mode == FlightMode.HOLD and vehicle.model.in_air
+    assert max(s[1] for s in truth.samples) > 0.4
+    # From the fault on it moved no more than braking from cruise and PX4's hover sway (it
+    # would have flown 5 simulated metres on the last setpoint in these 1.25 s).
+    at_fault = next(k for k, t in enumerate(truth.times) if t >= fault["at"] + 0.75)
+    assert math.dist(truth.samples[-1][0], truth.samples[at_fault][0]) < 1.0 + STILL_HOVERING_M
+    assert math.dist(truth.samples[-1][0], (-2.5, 5.0, 3.0)) > 1.0  # stopped, not arrived
+
+
+async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
+    vehicle = _vehicle_at(START)
+    hub = VirtualBus()
+    bus = VirtualStateBus(hub, 1)
+    real_publish = bus.publish
+    stall = asyncio.Event()
+    stalled_at: list[float] = []
+
+    async def hanging_publish(state: DroneState) -> None:
+        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 30:
+            stall.set()
+            stalled_at.append(time.monotonic())
+            await asyncio.sleep(3600)  # a call that never returns
+        await real_publish(state)
+
+    bus.publish = hanging_publish  # type: ignore[method-assign]
+    config = _config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0)
+    runner = MissionRunner(config, vehicle, bus)
+    async with flying(vehicle) as truth:
+        outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 40.0)
+        await asyncio.sleep(1.0)
+    assert stall.is_set()
+    assert outcome.code == ExitCode.VEHICLE_ERROR, outcome.message
+    assert "stalled" in outcome.message
+    assert vehicle.model.mode == FlightMode.HOLD and vehicle.model.in_air
+    at_stall = next(k for k, t in enumerate(truth.times) if t >= stalled_at[0])
+    assert math.dist(truth.samples[-1][0], truth.samples[at_stall][0]) < 1.0 + STILL_HOVERING_M
+    assert math.dist(truth.samples[-1][0], (-2.5, 5.0, 3.0)) > 1.0
+
+
+# -- finding 2: leftover retained states --------------------------------------------------------
+
+
+def _state_payload(drone_id: int, pos: tuple[float, float, float], mode: Mode, stamp: float,
+                   session: str) -> bytes:  # fmt: skip
+    from flight._wire import encode_state
+
+    return encode_state(DroneState(drone_id, 5, stamp, pos, (0.0, 0.0, 0.0), pos, mode), session)
+
+
+def _leave_behind(hub: VirtualBus, drone_id: int, pos: tuple[float, float, float], mode: Mode,
+                  age_s: float) -> None:  # fmt: skip
+    """What a drone that ended its mission leaves on the broker: its retained state and its
+    offline status (goodbye), ``age_s`` old by its own clock."""
+    stamp = time.time() - age_s
+    session = f"old{drone_id}"
+    hub.inject(f"{PREFIX}/drones/{drone_id}/state",
+               _state_payload(drone_id, pos, mode, stamp, session), retain=True)  # fmt: skip
+    status = encode_status(drone_id, session, stamp + 0.1, online=False)
+    hub.inject(f"{PREFIX}/drones/{drone_id}/status", status, retain=True)
+
+
+async def test_an_hour_old_leftover_state_is_ignored_and_counted() -> None:
+    hub = VirtualBus(keep_retained=True)
+    _leave_behind(hub, 9, (30.0, 20.0, 3.0), Mode.CRUISE, 3600.0)
+    vehicle = _vehicle_at(START)
+    outcome, runner = await _run(_config(drone_id=2, hold_for_s=0.5), vehicle, hub)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert runner.leftovers == {9}
+
+
+async def test_a_drone_that_ended_holding_is_a_static_obstacle_not_a_freeze() -> None:
+    # Drone 1 ended its mission with --on-arrival hold: it still hovers on drone 2's path.
+    hub = VirtualBus(keep_retained=True)
+    obstacle = (1.25, 5.0, 2.5)
+    _leave_behind(hub, 1, obstacle, Mode.ARRIVED, 5.0)
+    vehicle = _vehicle_at(START)
+    async with flying(vehicle) as truth:
+        outcome, runner = await _run(_config(drone_id=2, hold_for_s=0.5), vehicle, hub)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert runner.leftovers == set()
+    # It flew around drone 1's image: no overlap on the truth, once up in the air.
+    airborne = [s for s in truth.samples if s[2] and s[0][2] > START[2] - 0.3]
+    pos = np.array([[*s[0]] for s in airborne])
+    for p in pos:
+        both = np.array([p, obstacle])
+        assert not np.triu(overlap_matrix(both, CAMERA, 0.12, 0.0), 1).any(), p
+
+
+# -- finding 3: the envelope --------------------------------------------------------------------
+
+
+async def test_a_launch_point_behind_the_camera_is_refused_before_arming() -> None:
+    vehicle = _vehicle_at((0.0, -3.0, 2.0))
+    outcome, _ = await _run(_config(), vehicle)
+    assert outcome.code == ExitCode.REFUSED, outcome.message
+    assert "launch point" in outcome.message and "not in front of the camera" in outcome.message
+    assert "y = -3.00 m" in outcome.message and "Not arming" in outcome.message
+    assert not vehicle.model.armed
+
+
+async def test_a_destination_outside_the_scenario_area_is_refused_before_arming() -> None:
+    vehicle = _vehicle_at(START)
+    area = ((-3.0, 3.0), (6.5, 12.5), (3.0, 7.0))
+    outcome, _ = await _run(_config(area=area), vehicle)  # DEST y = 5: inside 6.5 - 2
+    assert outcome.code == ExitCode.OK, outcome.message
+    far = _vehicle_at(START)
+    outcome, _ = await _run(_config(destination=(2.5, 5.0, 3.0), area=area, area_margin_m=0.5),
+                            far)  # fmt: skip
+    assert outcome.code == ExitCode.REFUSED, outcome.message
+    assert "outside the scenario's area: y = 5.00 m, allowed [6, 13] m" in outcome.message
+    assert not far.model.armed
+
+
+async def test_no_command_leaves_the_fence_not_even_a_climb_without_end(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The planner gone mad: climb at 1 m/s for ever (what a drone at the camera plane did).
+    import flight.supervisor as sup
+    from flight.planner import Command, Reason, Rule
+
+    def climb(own: DroneState, *a: object, **k: object) -> tuple[Command, object]:
+        return Command((0.0, 0.0, 1.0), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP)), a[3]
+
+    monkeypatch.setattr("flight.planner.plan_step", climb)
+    vehicle = _vehicle_at(START)
+    stop = asyncio.Event()
+    config = _config(ceiling_m=4.5)
+    bus = VirtualStateBus(VirtualBus(), 1)
+    runner = MissionRunner(config, vehicle, bus)
+    async with flying(vehicle) as truth:
+        task = asyncio.create_task(runner.run(stop))
+        await asyncio.sleep(8.0)  # 32 simulated seconds
+        stop.set()
+        outcome = await asyncio.wait_for(task, 20.0)
+    assert outcome.code == ExitCode.INTERRUPTED, outcome.message
+    ground_z = -CAMERA.pose.height_m
+    top = max(s[0][2] for s in truth.samples)
+    assert top <= ground_z + 4.5 + 0.3, top  # the ceiling, 4.5 m above home
+    assert top > ground_z + 4.0  # it did go up to it
+    assert runner.fence_ticks > 20
+    assert sup.COLUMN_STEP_M > 0
+
+
+# -- finding 5: link loss -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("policy", ["land", "rtl"])
+async def test_a_lost_broker_means_hover_then_the_link_loss_policy(policy: str) -> None:
+    vehicle = _vehicle_at(START)
+    hub = VirtualBus()
+    config = _config(destination=(-2.5, 5.0, 3.0), link_loss=policy, link_loss_after_s=2.0,
+                     hold_for_s=30.0, land_timeout_s=30.0)  # fmt: skip
+    bus = VirtualStateBus(hub, 1)
+    runner = MissionRunner(config, vehicle, bus)
+    async with flying(vehicle):
+        task = asyncio.create_task(runner.run(asyncio.Event()))
+        while not (vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 20):
+            await asyncio.sleep(0.02)
+        hub.stop_broker()
+        outcome = await asyncio.wait_for(task, 40.0)
+    assert outcome.code == ExitCode.LINK_LOST == 10, outcome.message
+    assert "--link-loss" in outcome.message
+    # Hovered first: within the first 1.5 s after the loss (0.4 s real), then the policy.
+    assert runner.hover_ticks > 0
+    if policy == "land":
+        assert not vehicle.model.in_air and "landed" in outcome.message
+    else:
+        assert vehicle.model.mode == FlightMode.RETURN_TO_LAUNCH
+
+
+# -- finding 6: inputs to safety ----------------------------------------------------------------
+
+
+def test_safety_parameters_out_of_range_are_refused_naming_the_range() -> None:
+    with pytest.raises(ValueError, match=r"peer_lost_after_s = 1e\+300 is out of range; allowed"):
+        _config(peer_lost_after_s=1e300).validate()
+    with pytest.raises(ValueError, match=r"link_loss_after_s = 0.1 is out of range"):
+        _config(link_loss_after_s=0.1).validate()
+    with pytest.raises(ValueError, match="drone id must be an integer from 1 to 255"):
+        _config(drone_id=300).validate()
+
+
+async def test_without_a_camera_pose_anywhere_it_refuses_before_arming_naming_the_options() -> None:
+    vehicle = _vehicle_at(START)
+    outcome, _ = await _run(_config(pose=None), vehicle)
+    assert outcome.code == ExitCode.REFUSED, outcome.message
+    for option in ("--camera", "[camera.geodetic]", "flight camera-pose"):
+        assert option in outcome.message
+    assert not vehicle.model.armed
+
+
+async def test_without_a_camera_option_it_flies_on_the_pose_shared_on_the_broker() -> None:
+    hub = VirtualBus(keep_retained=True)
+    shared = CameraPoseMessage(POSE.lat_deg, POSE.lon_deg, POSE.alt_amsl_m, POSE.heading_deg,
+                               POSE.pitch_deg, time.time())  # fmt: skip
+    hub.inject(camera_topic(PREFIX), encode_camera_pose(shared), retain=True)
+    vehicle = _vehicle_at(START)
+    async with flying(vehicle) as truth:
+        outcome, _ = await _run(_config(pose=None), vehicle, hub)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert math.dist(truth.samples[-1][0], DEST) < 0.5
+
+
+async def test_an_old_velocity_sample_is_not_flown_on() -> None:
+    # PX4 stops LOCAL_POSITION_NED when its estimate is invalid: the last velocity ages.
+    vehicle = _vehicle_at(START)
+    publish = _VV._publish
+
+    def frozen_velocity(self: _VV) -> None:
+        old = self.velocity_ned
+        publish(self)
+        if self.model.mode == FlightMode.OFFBOARD and old is not None and self.setpoints_sent > 20:
+            self.velocity_ned = old  # no new sample: its stamp stays where it was
+
+    vehicle._publish = frozen_velocity.__get__(vehicle)  # type: ignore[method-assign]
+    config = _config(destination=(-2.5, 5.0, 3.0))
+    outcome, runner = await _run(config, vehicle, timeout_s=40.0)
+    # Own state not fresh: it hovered, then, with no fresh state for 3 s, gave up (exit 8).
+    assert outcome.code == ExitCode.VEHICLE_ERROR, outcome.message
+    assert runner.hover_ticks > 10
