@@ -456,6 +456,15 @@ class MissionRunner:
             if self._frame is None:
                 await self._pose_from_bus()
             takeoff_alt = self._check_before_arming(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+            # Should this runner die, its vehicle holds where it is: the peers avoid it there.
+            try:
+                await v.hold_on_offboard_loss()
+            except VehicleError as exc:
+                raise MissionError(
+                    ExitCode.VEHICLE_REFUSED,
+                    f"{exc}; without a position hold on offboard loss a dead runner's vehicle "
+                    "could wander among its peers. Not arming.",
+                ) from None
             self._tick_task = asyncio.create_task(self._control_loop(), name="control-loop")
             self._tick_task.add_done_callback(self._loop_ended)
             self._watchdog_task = asyncio.create_task(self._watchdog(), name="watchdog")
