@@ -27,6 +27,10 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
 * runners start one after another (each once the previous one's control loop runs), unless
   ``--no-stagger``: N Python start-ups at once starve the drones already flying on 2 cores;
 * ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check);
+* ``hovered_drones``, ``hover_s_total`` / ``hover_s_max``: drones that hovered for safety (the
+  runners' summaries: broker lost, peers not fresh, no fresh own state) and for how long;
+  ``planner_wait_s_total``: time the planner held or waited (a peer in the way or stale);
+  ``peer_age_max_s``: the oldest peer state any runner saw (transit time included);
 * ``event_loop``: what the runners ran on (uvloop where installed, ``FLIGHT_EVENT_LOOP=asyncio``
   turns it off), and the load average before and after (the machine is shared).
 
@@ -309,6 +313,18 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
             own, pub = t.get("own"), t.get("pub_t")
             if own and pub is not None and (d.drone_id, own["seq"]) in received:
                 latencies.append(received[(d.drone_id, own["seq"])] - pub)
+    hovers, waits, stale_seen = [], [], 0
+    for d in drones:
+        lines = (work / f"drone{d.drone_id}.jsonl").read_text().splitlines()
+        summary = next((json.loads(x) for x in reversed(lines) if '"summary"' in x), None)
+        if summary is not None:
+            hovers.append(float(summary.get("hover_s", 0.0)))
+            waits.append(float(summary.get("wait_ticks", 0)) / 20.0)
+        ticks = [json.loads(x) for x in lines if '"phase"' in x]
+        stale_seen = max([stale_seen] + [
+            max((p["age"] for p in t["peers"] if p["age"] is not None), default=0.0)
+            for t in ticks
+        ])  # fmt: skip
     cpu = [100 * (b - a) / (w1 - w0) for a, b in zip(cpu0, cpu1, strict=True)]
     flying = [(p, m) for (t, p, m) in truth if w0 <= t <= w1]
     overlap = sum(bool(np.triu(overlap_matrix(p, camera, 0.12, 0.0), 1).any())
@@ -340,6 +356,11 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         "overlap_frames": int(overlap),
         "arrived": int(sum(arrived)),
         "exit_codes": codes,
+        "hovered_drones": sum(h > 0 for h in hovers),
+        "hover_s_total": round(sum(hovers), 2),
+        "hover_s_max": round(max(hovers), 2) if hovers else 0.0,
+        "planner_wait_s_total": round(sum(waits), 2),
+        "peer_age_max_s": round(stale_seen, 2),
     }
     result["held_20hz"] = bool(
         result["setpoint_rate_hz"] >= 19.0 and result["setpoint_gap_p99_ms"] <= 75.0

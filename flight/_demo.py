@@ -347,7 +347,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
             )  # fmt: skip
         for w in warnings:
             print(f"  warning: {w}", file=sys.stderr)
-        print(f"  {n} vehicles ready; starting {n} runners")
+        # The swarm takes the camera's pose from the broker, as in the field (flight
+        # camera-pose, docs/runner.md): no runner is given --camera.
+        share = subprocess.run(
+            [sys.executable, "-m", "flight.cli", "camera-pose", "--broker", broker_url,
+             "--camera", f"{pose.lat_deg},{pose.lon_deg},{pose.alt_amsl_m},"
+                         f"{pose.heading_deg},{pose.pitch_deg}"],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        if share.returncode != 0:
+            raise RuntimeError(f"could not share the camera pose: {share.stderr.strip()}")
+        print(f"  {n} vehicles ready; camera pose shared on the broker; starting {n} runners")
         logs_dir = out / "runners"
         logs_dir.mkdir(exist_ok=True)
         for k, d in enumerate(drones):
@@ -360,8 +370,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 "--dest=" + ",".join(f"{c:.4f}" for c in d.destination),
                 "--connect", state.endpoints[k].url,
                 "--broker", broker_url,
-                "--camera", f"{pose.lat_deg},{pose.lon_deg},{pose.alt_amsl_m},"
-                            f"{pose.heading_deg},{pose.pitch_deg}",
                 "--takeoff-alt", f"{max(1.0, height):.3f}",
                 "--rate", f"{args.rate:g}",
                 "--speed", f"{params.speed_mps:g}",

@@ -490,7 +490,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         outcome = await MissionRunner(config, vehicle, bus, say=say).run(stop)
         stream = sys.stdout if outcome.code == 0 else sys.stderr
         print(f"flight run: {outcome.message}", file=stream, flush=True)
-        return int(outcome.code)
+        # Done: the vehicle is safe and the log closed. Leave now, without waiting for the
+        # event loop's executor threads (one stuck in MAVSDK or a serial port would hold the
+        # exit for ever: issue 10, finding 7).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(int(outcome.code))
 
     code = run_event_loop(main())
     # Once the outcome is printed nothing may hold the exit (a thread of the executor stuck in

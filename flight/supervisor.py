@@ -377,13 +377,12 @@ def select_peers(
             continue
         silent = peer.age_s if peer.silent_s is None else peer.silent_s
         live = not peer.replayed
-        if peer.age_s > cfg.leftover_after_s and (not s.online or not live):
+        # An infinite age is an unknown one (a stamp in our future), not an old one.
+        old = math.isfinite(peer.age_s) and peer.age_s > cfg.leftover_after_s
+        if old and (not s.online or not live):
             sel.leftovers.append(s.drone_id)
             continue
-        lost = not s.online or silent > cfg.peer_lost_after_s or (
-            not live and silent > cfg.peer_lost_after_s
-        )
-        if lost:
+        if not s.online or silent > cfg.peer_lost_after_s:
             frozen = dataclasses.replace(s, online=False, velocity=(0.0, 0.0, 0.0))
             sel.peers.append(Peer(frozen, 0.0))
             if s.mode in (Mode.ARRIVED, Mode.HOLD):

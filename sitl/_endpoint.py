@@ -195,7 +195,8 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if not m.ready:
                 return None
-            return mav.local_position_ned_encode(boot_ms, pos.n, pos.e, pos.d, vel.n, vel.e, vel.d)
+            vn = math.nan if m.velocity_fault else vel.n
+            return mav.local_position_ned_encode(boot_ms, pos.n, pos.e, pos.d, vn, vel.e, vel.d)
         geo = m.to_geodetic(pos)
         hdg = int(round(math.degrees(m.yaw_rad) % 360.0 * 100)) % 36000
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:

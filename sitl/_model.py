@@ -266,6 +266,8 @@ class VehicleModel:
         self.setpoint: Setpoint | None = None
         self._previous_setpoint_at: float | None = None
         self.setpoint_drop = False
+        self.velocity_fault = False
+        """Fault injection: LOCAL_POSITION_NED carries a NaN north velocity."""
         """Fault injection: setpoints are lost on the way in (a link fault), as if never sent."""
         self.setpoints_received = 0
         self.setpoints_rejected = 0

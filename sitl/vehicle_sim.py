@@ -185,6 +185,10 @@ class SimVehicle:
             self.model.landed_state.name,
         )
 
+    def corrupt_velocity(self, corrupt: bool = True) -> None:
+        """Fault injection: send a non-finite velocity estimate (LOCAL_POSITION_NED vx NaN)."""
+        self.model.velocity_fault = corrupt
+
     def drop_setpoints(self, drop: bool = True) -> None:
         """Fault injection: lose every setpoint on the way in, as a broken link would."""
         self.model.setpoint_drop = drop

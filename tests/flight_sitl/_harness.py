@@ -235,10 +235,24 @@ class Field:
         p = self.pose
         return f"{p.lat_deg},{p.lon_deg},{p.alt_amsl_m},{p.heading_deg},{p.pitch_deg}"
 
+    async def share_camera_pose(self) -> None:
+        """Publish the camera's pose on the broker, retained, with the documented command
+        (``flight camera-pose``), as an operator or the edge side does once per set-up."""
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "flight.cli", "camera-pose", "--broker", self.broker.url,
+            "--camera", self.camera_arg(), env=env, cwd=str(REPO),
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+        )  # fmt: skip
+        out, _ = await proc.communicate()
+        assert proc.returncode == 0, out.decode(errors="replace")
+
     async def start_runner(
         self, drone_id: int, dest: Vec3 | str, *extra: str, connect: str | None = None,
-        takeoff: bool = True,
+        takeoff: bool = True, camera: bool = True,
     ) -> Runner:  # fmt: skip
+        """``camera=False``: no --camera (the runner takes the pose shared on the broker)."""
         log = self.workdir / f"drone{drone_id}.jsonl"
         out = self.workdir / f"drone{drone_id}.out"
         dest_text = dest if isinstance(dest, str) else ",".join(f"{c:g}" for c in dest)
@@ -248,10 +262,11 @@ class Field:
             f"--dest={dest_text}",  # "=": a negative x must not read as an option
             "--connect", connect or self.url(drone_id),
             "--broker", self.broker.url,
-            "--camera", self.camera_arg(),
             "--log", str(log),
             "--connect-timeout", "15",
         ]  # fmt: skip
+        if camera:
+            argv += ["--camera", self.camera_arg()]
         if takeoff and drone_id <= len(self.starts):
             argv += ["--takeoff-alt", f"{self.takeoff_alt(drone_id - 1):.3f}"]
         argv += list(extra)

@@ -14,10 +14,16 @@ import time
 from pathlib import Path
 
 import aiomqtt
+import numpy as np
 import pytest
 
 from tests.flight_sitl._harness import Field, distance, modes_flown
-from tests.flight_sitl._tolerances import AT_DESTINATION_M, LANDED_BELOW_M, MODE_REPORTED_S
+from tests.flight_sitl._tolerances import (
+    AT_DESTINATION_M,
+    LANDED_BELOW_M,
+    MODE_REPORTED_S,
+    STILL_HOVERING_M,
+)
 from tests.mqtt_broker import MosquittoBroker, free_port
 from tests.sitl._helpers import free_udp_ports
 
@@ -152,7 +158,9 @@ async def test_stopped_before_arrival_leaves_offboard_into_hold(
         )
         await asyncio.sleep(1.0)
         runner.signal(signal.SIGTERM)
+        stopped = time.monotonic()
         assert await runner.wait(30) == 7, runner.output()
+        assert time.monotonic() - stopped < 12.0  # the stop bound (10 s) and start-up slack
         assert "stopped before reaching its destination" in runner.output()
         assert "holding" in runner.output()
         assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
@@ -176,3 +184,94 @@ async def test_a_failsafe_taking_over_ends_the_mission_with_its_own_code(
         assert await runner.wait(30) == 6, runner.output()
         assert "left OFFBOARD by itself" in runner.output()
         assert field.samples[-1].modes[0] == "HOLD"
+
+
+# -- issue 10 ------------------------------------------------------------------------------------
+
+
+async def test_the_users_command_flies_on_the_camera_pose_shared_on_the_broker(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    # `flight run --drone-id 1 --dest 2,5,3`: no --camera; the pose comes from the broker.
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
+        await field.share_camera_pose()
+        runner = await field.start_runner(1, DEST, "--hold-for", "1", camera=False)
+        assert await runner.wait(90) == 0, runner.output()
+        assert "camera pose from the broker" in runner.output()
+        assert distance(field.position(1), DEST) < AT_DESTINATION_M
+
+
+async def test_without_a_camera_pose_anywhere_it_refuses_before_arming(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
+        await field.wait_until(field.ready, 60, "vehicle ready")
+        runner = await field.start_runner(1, DEST, camera=False)
+        assert await runner.wait(60) == 2, runner.output()
+        for option in ("--camera", "[camera.geodetic]", "flight camera-pose", "Not arming"):
+            assert option in runner.output(), option
+        assert not field.ever_armed(1)
+
+
+async def test_a_launch_point_behind_the_camera_is_refused_before_arming(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    # The take-off column at y = -3 m: behind the camera (the old runner flew it, and the
+    # planner, seeing an image disk covering the whole picture, climbed without end).
+    async with Field(mosquitto, tmp_path, [(1.0, -3.0, 2.0)], backend=backend) as field:
+        await field.wait_until(field.ready, 60, "vehicle ready")
+        runner = await field.start_runner(1, DEST)
+        assert await runner.wait(60) == 2, runner.output()
+        assert "not in front of the camera" in runner.output()
+        assert "y = -3.00 m" in runner.output() and "Not arming" in runner.output()
+        assert not field.ever_armed(1)
+
+
+async def test_a_non_finite_velocity_estimate_stops_the_drone_at_once_with_code_8(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    # Fault injection needs the built-in simulator: its LOCAL_POSITION_NED starts carrying a
+    # NaN velocity. The old runner's loop died of the ValueError and MAVSDK flew the last
+    # setpoint on, out of offboard never.
+    far = (-2.5, 5.0, 3.0)
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        runner = await field.start_runner(1, far, "--speed", "0.5")
+        await field.wait_until(lambda: field.phase_reached(1, "fly"), 60, "flying")
+        await asyncio.sleep(1.0)
+        assert field.swarm is not None
+        field.swarm.vehicle(1).corrupt_velocity()
+        at_fault = field.position(1)
+        assert await runner.wait(30) == 8, runner.output()
+        assert "control loop failed" in runner.output() and "ValueError" in runner.output()
+        assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
+        await asyncio.sleep(2.0)
+        # It stopped where the fault came (braking and hover sway), not flying on.
+        assert distance(field.position(1), at_fault) < 0.5 + STILL_HOVERING_M
+        assert field.samples[-1].in_air[0]
+
+
+async def test_a_broker_lost_longer_than_the_link_loss_timeout_hovers_then_lands(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    far = (-2.5, 5.0, 3.0)
+    async with Field(mosquitto, tmp_path, [START], backend=backend) as field:
+        runner = await field.start_runner(
+            1, far, "--speed", "0.5", "--link-loss", "land", "--link-loss-after", "3"
+        )
+        await field.wait_until(lambda: field.phase_reached(1, "fly"), 60, "flying")
+        await asyncio.sleep(1.0)
+        mosquitto.kill()
+        killed_at = len(field.samples)
+        assert await runner.wait(120) == 10, runner.output()
+        assert "--link-loss land" in runner.output() and "landed" in runner.output()
+        # Ground truth: it hovered first (from 1.5 s after the loss to the policy's 3 s it
+        # did not move more than a hover), then landed, not far from where it hovered.
+        hover = field.samples[killed_at + 30 : killed_at + 55]
+        xs = np.array([s.positions[0] for s in hover])
+        assert np.ptp(xs[:, 0]) < STILL_HOVERING_M, np.ptp(xs[:, 0])
+        await field.wait_until(lambda: not field.samples[-1].in_air[0], MODE_REPORTED_S,
+                               "on the ground")  # fmt: skip
+        assert distance(field.position(1)[:2], xs[-1][:2]) < LANDED_BELOW_M
+        lost = [t for t in runner.ticks() if t["phase"] == "fly" and not t["bus_connected"]]
+        actions = [t["action"] for t in lost]
+        assert actions and set(actions[:-1]) == {"hover"} and actions[-1] == "land", actions

@@ -160,3 +160,26 @@ async def test_malformed_mqtt_payloads_are_dropped_and_counted(
             assert stats[f"dropped_{reason}"] >= 3, (reason, stats)
         assert stats["received"] == 0  # nothing bad became a peer
         assert distance(field.position(1), (2.0, 5.0, 3.0)) < AT_DESTINATION_M
+
+
+async def test_a_drone_that_ended_holding_is_flown_around_and_freezes_nobody(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    # Issue 10, finding 2, as seen: drone 1 flown to (-2, 6, 2) with --hold-for 1 ends its
+    # mission holding there (a real obstacle), its retained state left on the broker; then
+    # drone 2's runner, on the same broker, must fly past it (the old runner held on every
+    # tick: "state not finite: hold (drone 1)") without their images overlapping.
+    starts = [(-2.0, 6.0, 1.5), (-3.5, 8.0, 2.2)]
+    dests = [(-2.0, 6.0, 2.0), (0.5, 8.0, 2.8)]
+    async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
+        first = await field.start_runner(1, dests[0], "--hold-for", "1")
+        assert await first.wait(90) == 0, first.output()
+        assert await field.mode_reported(1, "HOLD", 2.5) == "HOLD"
+        second = await field.start_runner(2, dests[1], "--hold-for", "1")
+        assert await second.wait(120) == 0, second.output()
+        assert field.overlap_frames() == [], field.min_clearance_px()
+        assert len(field.flying_samples()) > 40
+        assert distance(field.position(2), dests[1]) < AT_DESTINATION_M
+        ticks = [t for t in second.ticks() if t["phase"] == "fly"]
+        assert not any("not finite" in (t["reason"] or "") for t in ticks)
+        assert any(p["id"] == 1 and not p["online"] for t in ticks for p in t["peers"])

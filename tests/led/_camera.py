@@ -19,5 +19,9 @@ def camera_samples(
     The NRZ receiver needs at least two samples per symbol; the pilot one reads one.
     """
     layout = PanelLayout()
+    if frames and frames[-1].rgb.shape[0] != layout.n_leds:
+        # Read while the emulated UNO was still clocking that frame out (a live recording):
+        # the last frame is torn, not yet a frame.
+        frames = frames[:-1]
     grids = [layout.from_chain(f.rgb) for f in frames]
     return [g for g in grids for _ in range(per_symbol)] + grids[-1:] * hold

@@ -17,10 +17,14 @@ import pytest
 from led_tx import Demodulator, Keying, NrzDemodulator, PanelLayout
 from led_tx._simavr import SimulatedUno
 from tests.flight_sitl._harness import Field, distance
+from tests.flight_sitl._tolerances import MODE_REPORTED_S
 from tests.led._camera import camera_samples
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
+
+#: flight run's stop bound (10 s, flight._run_cli.STOP_BOUND_S) and process start-up slack.
+STOP_WITHIN_S = 12.0
 
 START = (0.0, 5.0, 2.0)
 DEST = (2.0, 5.0, 3.0)
@@ -62,8 +66,13 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
             await asyncio.sleep(1.0)
             got, stats = decoded()
         runner.signal(signal.SIGINT)
+        # Ctrl-C ends the runner within a bound whatever the LED controller does (issue 10,
+        # finding 7: it sometimes never exited), out of offboard into HOLD.
+        stopped = asyncio.get_running_loop().time()
         code = await runner.wait(60)
+        assert asyncio.get_running_loop().time() - stopped < STOP_WITHIN_S, runner.output()
         assert code == 0, runner.output()
+        assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
         assert distance(field.position(1), DEST) < 0.5
     assert got[:3] == chunks, stats
     led = runner.summary()["led"]

@@ -185,16 +185,17 @@ async def test_no_command_leaves_the_fence_not_even_a_climb_without_end(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # The planner gone mad: climb at 1 m/s for ever (what a drone at the camera plane did).
-    import flight.supervisor as sup
+    import flight.runner
     from flight.planner import Command, Reason, Rule
 
     def climb(own: DroneState, *a: object, **k: object) -> tuple[Command, object]:
         return Command((0.0, 0.0, 1.0), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP)), a[3]
 
     monkeypatch.setattr("flight.planner.plan_step", climb)
+    monkeypatch.setattr(flight.runner, "plan_step", climb, raising=False)  # where it was
     vehicle = _vehicle_at(START)
     stop = asyncio.Event()
-    config = _config(ceiling_m=4.5)
+    config = _config()  # the default ceiling: the mission's highest point plus 3 m
     bus = VirtualStateBus(VirtualBus(), 1)
     runner = MissionRunner(config, vehicle, bus)
     async with flying(vehicle) as truth:
@@ -203,12 +204,11 @@ async def test_no_command_leaves_the_fence_not_even_a_climb_without_end(
         stop.set()
         outcome = await asyncio.wait_for(task, 20.0)
     assert outcome.code == ExitCode.INTERRUPTED, outcome.message
-    ground_z = -CAMERA.pose.height_m
+    ceiling = max(DEST[2], START[2]) + 3.0
     top = max(s[0][2] for s in truth.samples)
-    assert top <= ground_z + 4.5 + 0.3, top  # the ceiling, 4.5 m above home
-    assert top > ground_z + 4.0  # it did go up to it
-    assert runner.fence_ticks > 20
-    assert sup.COLUMN_STEP_M > 0
+    assert top <= ceiling + 0.3, top
+    assert top > ceiling - 0.5  # it did go up to it
+    assert getattr(runner, "fence_ticks", 0) > 20
 
 
 # -- finding 5: link loss -----------------------------------------------------------------------

@@ -1,0 +1,151 @@
+"""Each rule of ``flight.supervisor``, pure: inputs in, decision out (no vehicle, no bus)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from flight import DroneState, Mode, Peer
+from flight.camera import Camera
+from flight.planner import PlannerParams
+from flight.supervisor import (
+    COLUMN_ID_BASE,
+    Action,
+    ExitCode,
+    Fence,
+    Inputs,
+    Phase,
+    SafetyConfig,
+    SupervisorState,
+    check_bounds,
+    check_envelope,
+    decide,
+    select_peers,
+)
+
+CAM = Camera.simulation()
+P = PlannerParams(arrival_tolerance_m=0.3, position_uncertainty_m=0.3, margin_px=4.0)
+CFG = SafetyConfig(link_loss_after_s=2.0)
+FLY = SupervisorState(phase=Phase.FLY)
+
+
+def own(pos: tuple[float, float, float] = (0.0, 6.0, 2.0)) -> DroneState:
+    return DroneState(1, 1, 0.0, pos, (0.0, 0.0, 0.0), (2.0, 6.0, 2.0), Mode.CRUISE)
+
+
+def peer(drone_id: int, pos: tuple[float, float, float], *, mode: Mode = Mode.CRUISE,
+         online: bool = True, age: float = 0.0, silent: float | None = None,
+         replayed: bool = False) -> Peer:  # fmt: skip
+    s = DroneState(drone_id, 1, 0.0, pos, (0.5, 0.0, 0.0), pos, mode, online)
+    return Peer(s, age, silent, replayed)
+
+
+def step(state: SupervisorState, now: float, **kw: object) -> object:
+    inputs = Inputs(now=now, **{"own": own(), "position_silent_s": 0.0, "bus_connected": True,
+                                "peers": [], **kw})  # type: ignore[arg-type]  # fmt: skip
+    return decide(state, inputs, CFG, drone_id=1, camera=CAM, params=P)
+
+
+def test_not_flying_means_no_command() -> None:
+    d = step(SupervisorState(), 0.0)
+    assert d.action == Action.NONE  # type: ignore[attr-defined]
+
+
+def test_no_fresh_own_state_hovers_then_fails_with_code_8() -> None:
+    d = step(FLY, 0.0, own=None, position_silent_s=1.0)
+    assert d.action == Action.HOVER  # type: ignore[attr-defined]
+    d = step(FLY, 0.0, own=None, position_silent_s=3.5)
+    assert d.action == Action.FAIL and d.exit_code == ExitCode.VEHICLE_ERROR  # type: ignore[attr-defined]
+
+
+def test_broker_lost_hovers_then_applies_the_link_loss_policy() -> None:
+    d = step(FLY, 10.0, bus_connected=False)
+    assert d.action == Action.HOVER and d.notes  # type: ignore[attr-defined]
+    state = d.state  # type: ignore[attr-defined]
+    d = step(state, 11.9, bus_connected=False)
+    assert d.action == Action.HOVER  # type: ignore[attr-defined]
+    d = step(d.state, 12.0, bus_connected=False)  # type: ignore[attr-defined]
+    assert d.action == Action.LAND and d.exit_code == ExitCode.LINK_LOST  # type: ignore[attr-defined]
+    assert "2.0 s" in d.message  # type: ignore[attr-defined]
+
+
+def test_hover_policy_hovers_on() -> None:
+    cfg = SafetyConfig(link_loss="hover", link_loss_after_s=1.0)
+    inputs = Inputs(now=100.0, own=own(), position_silent_s=0.0, bus_connected=False, peers=[])
+    state = SupervisorState(phase=Phase.FLY, link_lost_since=0.0)
+    d = decide(state, inputs, cfg, drone_id=1, camera=CAM, params=P)
+    assert d.action == Action.HOVER
+
+
+def test_broker_back_waits_for_fresh_peers_but_not_for_ever() -> None:
+    lost = SupervisorState(phase=Phase.FLY, link_lost_since=5.0)
+    stale = [peer(2, (-3.0, 9.0, 2.0), age=2.0)]
+    d = step(lost, 10.0, peers=stale)
+    assert d.action == Action.HOVER and "waiting for fresh" in str(d.command.reason)  # type: ignore[attr-defined]
+    d = step(d.state, 14.9, peers=stale)  # type: ignore[attr-defined]
+    assert d.action == Action.HOVER  # type: ignore[attr-defined]
+    d = step(d.state, 15.1, peers=stale)  # type: ignore[attr-defined]
+    assert d.action == Action.FLY  # type: ignore[attr-defined]
+
+
+def test_arrival_switches_to_holding_the_destination() -> None:
+    d = step(FLY, 0.0, own=own((2.0, 6.0, 2.0)))
+    assert d.action == Action.HOLD_DESTINATION and d.state.phase == Phase.HOLD  # type: ignore[attr-defined]
+
+
+def test_peer_selection_by_what_each_peer_said() -> None:
+    peers = [
+        peer(2, (1.0, 8.0, 2.0)),  # live, fresh
+        peer(3, (2.0, 8.0, 2.0), age=3600.0, replayed=True),  # an hour-old leftover
+        peer(4, (3.0, 8.0, 2.0), mode=Mode.ARRIVED, online=False, age=math.inf),  # ended holding
+        peer(5, (4.0, 8.0, 2.0), online=False, age=7.0),  # died flying
+        peer(6, (5.0, 8.0, 2.0), age=9.0, silent=9.0),  # silent without a will
+        peer(7, (6.0, 8.0, 2.0), age=1e9, silent=0.0),  # talks, but says it is ancient
+        peer(8, (7.0, 8.0, 2.0), mode=Mode.LANDED),
+    ]
+    sel = select_peers(peers, CFG, ground_z=-1.0, own_id=1)
+    assert sel.leftovers == [3]
+    assert sel.static == [4]
+    assert sel.columns == [5, 6]
+    assert sel.stale == [7]
+    by_id = {p.state.drone_id: p for p in sel.peers}
+    assert 8 not in by_id and 3 not in by_id
+    assert by_id[4].age_s == 0.0 and not by_id[4].state.online
+    assert by_id[7].age_s == CFG.peer_lost_after_s  # no peer widens its area without bound
+    column = [p for p in sel.peers if p.state.drone_id // 100 == (COLUMN_ID_BASE + 500) // 100]
+    zs = sorted(p.state.position[2] for p in column)
+    assert zs[0] == pytest.approx(-1.0) and zs[-1] < 2.0 and len(zs) == 15
+
+
+def test_the_fence_cuts_the_velocity_that_would_leave_it() -> None:
+    fence = Fence((-5.0, 1.0, -0.5), (5.0, 20.0, 4.0), 30.0)
+    v, cut = fence.clip((0.0, 10.0, 3.9), (0.0, 0.0, 1.0))
+    assert cut and v[2] == pytest.approx(0.1)  # brakes to stop at the ceiling within 1 s
+    v, cut = fence.clip((0.0, 10.0, 4.5), (0.0, 0.0, 1.0))
+    assert cut and v[2] == pytest.approx(-0.3)  # outside: back at a walking pace
+    v, cut = fence.clip((0.0, 10.0, 2.0), (0.3, -0.2, 0.1))
+    assert not cut and v == (0.3, -0.2, 0.1)
+    v, cut = fence.clip((0.0, 29.9, 2.0), (0.0, 1.0, 0.0))
+    assert cut and v[1] < 0.2  # the sphere of the detectable range
+
+
+def test_the_envelope_refuses_with_numbers() -> None:
+    env, reasons = check_envelope(CAM, P, (0.0, -2.0, -1.0), (0.0, -2.0, 2.0), (2.0, 6.0, 2.0))
+    assert env is None and any("y = -2.00 m" in r for r in reasons)
+    env, reasons = check_envelope(CAM, P, (0.0, 5.0, -1.0), (0.0, 5.0, 2.0), (2.0, 6.0, 2.0))
+    assert env is not None and not reasons
+    assert env.ceiling_z == pytest.approx(5.0)
+    env, reasons = check_envelope(CAM, P, (0.0, 5.0, -1.0), (0.0, 5.0, 2.0), (2.0, 6.0, 2.0),
+                                  ceiling_m=2.0)  # fmt: skip
+    assert env is None and "ceiling of 2 m" in reasons[0]
+
+
+def test_bounds_name_the_value_and_the_range() -> None:
+    with pytest.raises(ValueError, match=r"stale_after_s = 1e\+300 is out of range; allowed: "
+                                         r"\[0.05, 5\] s"):  # fmt: skip
+        check_bounds("stale_after_s", 1e300)
+    with pytest.raises(ValueError, match="out of range"):
+        check_bounds("peer_lost_after_s", True)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="link-loss policy 'fly on'"):
+        SafetyConfig(link_loss="fly on").validate()  # type: ignore[arg-type]
