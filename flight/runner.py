@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 from flight._led import LedBeacon
-from flight._state import DroneState, Mode, Vec3
+from flight._state import DroneState, Mode, Peer, Vec3
 from flight._wire import CameraPoseMessage
 from flight.bus import BrokerUnavailable, StateBus
 from flight.camera import Camera
@@ -348,7 +348,9 @@ class MissionRunner:
         self._log: JsonLinesLog | None = None
         self._logged_phase: Phase | None = None
         self._tick_task: asyncio.Task[None] | None = None
-        self._watchdog_task: asyncio.Task[None] | None = None
+        self._thread_watchdog_stop = threading.Event()
+        self.stall_zeroes = 0
+        """Times the thread watchdog zeroed the setpoint of a blocked loop."""
         self._last_own: DroneState | None = None
         self._fresh_at: float | None = None
         """When the last fresh own state (position and velocity) was read."""
@@ -467,7 +469,7 @@ class MissionRunner:
                 ) from None
             self._tick_task = asyncio.create_task(self._control_loop(), name="control-loop")
             self._tick_task.add_done_callback(self._loop_ended)
-            self._watchdog_task = asyncio.create_task(self._watchdog(), name="watchdog")
+            self._start_thread_watchdog()
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
             await v.arm()
@@ -602,24 +604,39 @@ class MissionRunner:
             self.vehicle.zero_velocity_now()
             self._fail(LOOP_FAILED, f"the control loop ended while flying ({reason})")
 
-    async def _watchdog(self) -> None:
-        """No decision for ``watchdog_periods`` control periods while flying: fail safe."""
+    def _start_thread_watchdog(self) -> None:
+        """The watchdog: a thread, so that it also catches an event loop that is blocked (not
+        merely awaiting). No decision for ``watchdog_periods`` control periods while flying:
+        it replaces the setpoint MAVSDK keeps resending with zero velocity at once, and ends
+        the mission (exit 8, then HOLD or LAND) as soon as the event loop runs."""
         period = 1.0 / self.config.rate_hz
         limit = self.safety.watchdog_periods * period
-        while True:
-            await asyncio.sleep(period)
-            last = self._last_decision_at
-            if self._phase not in (Phase.FLY, Phase.HOLD) or last is None:
-                continue
-            stalled = self._clock() - last
-            if stalled > limit and self._fatal is None:
+        stop = self._thread_watchdog_stop
+        loop = asyncio.get_running_loop()
+
+        def stalled(for_s: float) -> None:
+            if self._fatal is None and self._sup.phase in (Phase.FLY, Phase.HOLD):
                 self.vehicle.zero_velocity_now()
                 self._fail(
                     LOOP_FAILED,
-                    f"the control loop stalled: no decision for {stalled:.2f} s (more than "
+                    f"the control loop stalled: no decision for {for_s:.2f} s (more than "
                     f"{self.safety.watchdog_periods:g} periods of {period * 1000:.0f} ms)",
                 )
-                return
+
+        def watch() -> None:
+            while not stop.wait(period):
+                last = self._last_decision_at
+                if self._sup.phase not in (Phase.FLY, Phase.HOLD) or last is None:
+                    continue
+                for_s = self._clock() - last
+                if for_s > limit and self._fatal is None:
+                    self.vehicle.zero_velocity_now()
+                    self.stall_zeroes += 1
+                    with contextlib.suppress(RuntimeError):  # the loop is closing
+                        loop.call_soon_threadsafe(stalled, for_s)
+                    return
+
+        threading.Thread(target=watch, name="runner-watchdog", daemon=True).start()
 
     async def _abort(self, exc: MissionError) -> Outcome:
         """Make the vehicle safe after a failure, then report it."""
@@ -730,10 +747,8 @@ class MissionRunner:
 
     async def _shutdown(self, outcome: Outcome) -> None:
         """Release everything, each step bounded: nothing here may hang the exit."""
-        for task in (self._watchdog_task, self._tick_task):
-            if task is not None:
-                task.cancel()
-                await _settle_task(task, 1.0)
+        self._thread_watchdog_stop.set()
+        await _settle_task(self._tick_task, 1.0)
         await _settle_task(self._led_task, 1.0)
         landed = self._mode == Mode.LANDED and not self.vehicle.in_air
         with contextlib.suppress(Exception):
@@ -757,6 +772,7 @@ class MissionRunner:
                     "wait_ticks": self.wait_ticks,
                     "fence_ticks": self.fence_ticks,
                     "late_ticks": self.late_ticks,
+                    "stall_zeroes": self.stall_zeroes,
                     "leftovers_ignored": sorted(self.leftovers),
                     "bus": self.bus.stats.as_dict(),
                     "led": None if self.led is None else self.led.stats.as_dict(),
@@ -841,6 +857,11 @@ class MissionRunner:
             peers=self.bus.peers(now),
             ground_z=-self.camera.pose.height_m,
         )
+        if self._fatal is not None:
+            # Failing: the vehicle keeps the zero velocity set with the failure until the
+            # mission makes it safe (HOLD or LAND); nothing new is decided meanwhile.
+            self._last_decision_at = now
+            return
         decision = decide(
             self._sup, inputs, self.safety, drone_id=self.config.drone_id, camera=self.camera,
             params=self.params,
@@ -852,7 +873,7 @@ class MissionRunner:
         elif phase == Phase.LANDING:
             self._mode = Mode.LANDING
         if self._log is not None:
-            self._write_log(now, phase, own, decision, sent, published_at)
+            self._write_log(now, phase, own, decision, sent, published_at, inputs.peers)
             if phase != self._logged_phase:
                 self._log.flush()  # a reader following the log sees a new phase at once
                 self._logged_phase = phase
@@ -927,11 +948,10 @@ class MissionRunner:
 
     def _write_log(
         self, now: float, phase: Phase, own: DroneState | None, d: Decision,
-        sent: Vec3 | None, published_at: float | None,
+        sent: Vec3 | None, published_at: float | None, peers: Sequence[Peer],
     ) -> None:  # fmt: skip
         assert self._log is not None
         cmd: Command | None = d.command
-        peers = self.bus.peers(now)
         self._log.write({
             "t": round(self._wall(), 4),
             "mono": round(now, 4),

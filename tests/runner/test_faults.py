@@ -107,6 +107,28 @@ async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
     assert math.dist(truth.samples[-1][0], (-2.5, 5.0, 3.0)) > 1.0
 
 
+async def test_a_blocked_event_loop_gets_a_zero_setpoint_from_the_thread_watchdog() -> None:
+    # A synchronous call that blocks the whole event loop for 0.6 s (12 periods): no asyncio
+    # task can run, MAVSDK would resend the last setpoint; the watchdog thread zeroes it.
+    vehicle = _vehicle_at(START)
+    bus = VirtualStateBus(VirtualBus(), 1)
+    real_publish = bus.publish
+    seen: list[object] = []
+
+    async def blocking_publish(state: DroneState) -> None:
+        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 30 and not seen:
+            time.sleep(0.6)
+            seen.append(vehicle._stream)  # what the vehicle was left to fly, meanwhile
+        await real_publish(state)
+
+    bus.publish = blocking_publish  # type: ignore[method-assign]
+    runner = MissionRunner(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0), vehicle, bus)
+    outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 40.0)
+    assert seen and seen[0] is not None and seen[0][1] == (0.0, 0.0, 0.0), seen
+    assert runner.stall_zeroes >= 1
+    assert outcome.code == ExitCode.VEHICLE_ERROR and "stalled" in outcome.message
+
+
 # -- finding 2: leftover retained states --------------------------------------------------------
 
 
