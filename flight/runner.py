@@ -195,6 +195,9 @@ class RunnerConfig:
     """The altitude ceiling above home; None: the mission's highest point plus the fence
     margin."""
     watchdog_periods: float = 3.0
+    """No decision for this many control periods: zero velocity (hover) at once."""
+    watchdog_fail_s: float = 1.0
+    """No decision for this long: the mission ends (exit 8, HOLD or LAND)."""
 
     def safety(self) -> SafetyConfig:
         return SafetyConfig(
@@ -206,6 +209,7 @@ class RunnerConfig:
             link_loss=self.link_loss,
             link_loss_after_s=self.link_loss_after_s,
             watchdog_periods=self.watchdog_periods,
+            watchdog_fail_s=self.watchdog_fail_s,
         )
 
     def validate(self) -> RunnerConfig:
@@ -607,10 +611,14 @@ class MissionRunner:
     def _start_thread_watchdog(self) -> None:
         """The watchdog: a thread, so that it also catches an event loop that is blocked (not
         merely awaiting). No decision for ``watchdog_periods`` control periods while flying:
-        it replaces the setpoint MAVSDK keeps resending with zero velocity at once, and ends
-        the mission (exit 8, then HOLD or LAND) as soon as the event loop runs."""
+        it replaces the setpoint MAVSDK keeps resending with zero velocity at once (the drone
+        hovers until the loop decides again); no decision for ``watchdog_fail_s``: it ends the
+        mission (exit 8, then HOLD or LAND) as soon as the event loop runs. A loaded machine
+        delays a tick by a few periods now and then (seen: 0.2 s with 32 runners on 2 cores);
+        that is a hover, not the end of a mission."""
         period = 1.0 / self.config.rate_hz
-        limit = self.safety.watchdog_periods * period
+        zero_after = self.safety.watchdog_periods * period
+        fail_after = max(self.safety.watchdog_fail_s, zero_after)
         stop = self._thread_watchdog_stop
         loop = asyncio.get_running_loop()
 
@@ -620,18 +628,21 @@ class MissionRunner:
                 self._fail(
                     LOOP_FAILED,
                     f"the control loop stalled: no decision for {for_s:.2f} s (more than "
-                    f"{self.safety.watchdog_periods:g} periods of {period * 1000:.0f} ms)",
+                    f"{fail_after:g} s; control period {period * 1000:.0f} ms)",
                 )
 
         def watch() -> None:
+            zeroed_for: float | None = None
             while not stop.wait(period):
                 last = self._last_decision_at
                 if self._sup.phase not in (Phase.FLY, Phase.HOLD) or last is None:
                     continue
                 for_s = self._clock() - last
-                if for_s > limit and self._fatal is None:
+                if for_s > zero_after and zeroed_for != last:
                     self.vehicle.zero_velocity_now()
                     self.stall_zeroes += 1
+                    zeroed_for = last
+                if for_s > fail_after and self._fatal is None:
                     with contextlib.suppress(RuntimeError):  # the loop is closing
                         loop.call_soon_threadsafe(stalled, for_s)
                     return

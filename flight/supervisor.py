@@ -20,7 +20,8 @@ The rules, in the order :func:`decide` applies them while flying (phase FLY or H
 
 Outside the loop: :func:`check_envelope` refuses a mission before arming (exit 2), and any
 exception in the loop or a stalled loop is :data:`ExitCode.LOOP_FAILED` (8), made safe at once
-by the runner (zero velocity, then HOLD or LAND).
+by the runner (zero velocity, then HOLD or LAND); a stall of ``watchdog_periods`` periods is
+a hover (zero velocity until the loop decides again), one of ``watchdog_fail_s`` the end.
 """
 
 from __future__ import annotations
@@ -115,6 +116,7 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "leftover_after_s": (5.0, 86400.0, "s"),
     "link_loss_after_s": (1.0, 600.0, "s"),
     "watchdog_periods": (2.0, 20.0, "periods"),
+    "watchdog_fail_s": (0.1, 10.0, "s"),
     "fence_margin_m": (0.5, 100.0, "m"),
     "ceiling_m": (1.0, 120.0, "m above home"),
     "area_margin_m": (0.0, 100.0, "m"),
@@ -150,6 +152,9 @@ class SafetyConfig:
     link_loss: LinkLossPolicy = DEFAULT_LINK_LOSS
     link_loss_after_s: float = DEFAULT_LINK_LOSS_AFTER_S
     watchdog_periods: float = 3.0
+    """No decision for this many periods: the watchdog zeroes the velocity (a hover)."""
+    watchdog_fail_s: float = 1.0
+    """No decision for this long: the watchdog ends the mission (exit 8)."""
 
     @property
     def period_s(self) -> float:
@@ -157,7 +162,8 @@ class SafetyConfig:
 
     def validate(self) -> SafetyConfig:
         for name in ("stale_after_s", "position_lost_s", "peer_lost_after_s",
-                     "leftover_after_s", "link_loss_after_s", "watchdog_periods"):  # fmt: skip
+                     "leftover_after_s", "link_loss_after_s", "watchdog_periods",
+                     "watchdog_fail_s"):  # fmt: skip
             check_bounds(name, getattr(self, name))
         if self.link_loss not in LINK_LOSS_POLICIES:
             raise ValueError(

@@ -109,7 +109,8 @@ async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
 
 async def test_a_blocked_event_loop_gets_a_zero_setpoint_from_the_thread_watchdog() -> None:
     # A synchronous call that blocks the whole event loop for 0.6 s (12 periods): no asyncio
-    # task can run, MAVSDK would resend the last setpoint; the watchdog thread zeroes it.
+    # task can run, MAVSDK would resend the last setpoint; the watchdog thread zeroes it. A
+    # stall shorter than watchdog_fail_s (1 s) is a hover: the mission then goes on.
     vehicle = _vehicle_at(START)
     bus = VirtualStateBus(VirtualBus(), 1)
     real_publish = bus.publish
@@ -122,11 +123,11 @@ async def test_a_blocked_event_loop_gets_a_zero_setpoint_from_the_thread_watchdo
         await real_publish(state)
 
     bus.publish = blocking_publish  # type: ignore[method-assign]
-    runner = MissionRunner(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0), vehicle, bus)
+    runner = MissionRunner(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=0.5), vehicle, bus)
     outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 40.0)
     assert seen and seen[0] is not None and seen[0][1] == (0.0, 0.0, 0.0), seen
     assert runner.stall_zeroes >= 1
-    assert outcome.code == ExitCode.VEHICLE_ERROR and "stalled" in outcome.message
+    assert outcome.code == ExitCode.OK, outcome.message
 
 
 # -- finding 2: leftover retained states --------------------------------------------------------
