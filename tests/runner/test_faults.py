@@ -28,7 +28,7 @@ PREFIX = "vlc/default"
 
 def _vehicle_at(start: tuple[float, float, float], **kw: Any) -> VirtualVehicle:
     lat, lon, alt = FRAME.ground_below(start, 488.0)
-    return VirtualVehicle(Geodetic(lat, lon, alt), speed=4.0, **kw)
+    return VirtualVehicle(Geodetic(lat, lon, alt), **{"speed": 4.0, **kw})
 
 
 async def _run(
@@ -86,7 +86,7 @@ async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
     stalled_at: list[float] = []
 
     async def hanging_publish(state: DroneState) -> None:
-        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 30:
+        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 10:
             stall.set()
             stalled_at.append(time.monotonic())
             await asyncio.sleep(3600)  # a call that never returns
@@ -110,8 +110,10 @@ async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
 async def test_a_blocked_event_loop_gets_a_zero_setpoint_from_the_thread_watchdog() -> None:
     # A synchronous call that blocks the whole event loop for 0.6 s (12 periods): no asyncio
     # task can run, MAVSDK would resend the last setpoint; the watchdog thread zeroes it. A
-    # stall shorter than watchdog_fail_s (1 s) is a hover: the mission then goes on.
-    vehicle = _vehicle_at(START)
+    # stall shorter than watchdog_fail_s (1 s) is a hover: the mission then goes on. (Real
+    # time: the virtual vehicle lives in the blocked loop too, and 0.6 s at 4x would be an
+    # offboard loss to it.)
+    vehicle = _vehicle_at(START, speed=1.0)
     bus = VirtualStateBus(VirtualBus(), 1)
     real_publish = bus.publish
     seen: list[object] = []
