@@ -62,7 +62,9 @@ def add_run_parser(sub: Any) -> None:
         "the drone reached its destination and held or landed as asked; 2 refused input or "
         "destination, 3 vehicle not found, 4 broker unreachable, 5 vehicle refused, "
         "6 failsafe took over, 7 stopped before arrival, 8 other vehicle failure, "
-        "9 landing commanded but the vehicle never reported itself on the ground and disarmed.",
+        "9 landing commanded but the vehicle never reported itself on the ground and disarmed, "
+        "10 the broker stayed lost and --link-loss land or rtl ended the mission. "
+        "docs/runner.md lists every fault, what the drone does, and its exit code.",
     )
     p.add_argument(
         "--drone-id",

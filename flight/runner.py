@@ -866,6 +866,7 @@ class MissionRunner:
             position_silent_s=math.inf if self._fresh_at is None else now - self._fresh_at,
             bus_connected=self.bus.connected,
             peers=self.bus.peers(now),
+            bus_silent_s=self.bus.silent_s(now),
             ground_z=-self.camera.pose.height_m,
         )
         if self._fatal is not None:

@@ -11,8 +11,10 @@ The rules, in the order :func:`decide` applies them while flying (phase FLY or H
 1. **Position lost**: no position from the vehicle for ``position_lost_s`` -> fail, exit 8.
 2. **No fresh own position** (missing, or older than ``stale_after_s``; the velocity too):
    hover, publish nothing (peers then see this drone stale).
-3. **Broker lost**: hover; after ``link_loss_after_s`` without the broker, the link-loss
-   policy (``hover`` on, ``land``, ``rtl``: exit 10 once done).
+3. **Broker lost** (not connected, or our own state not echoed within 0.5 s): hover; after
+   ``link_loss_after_s`` lost *and* silent (nothing at all arrived from the broker: a
+   congested broker is late, not gone), the link-loss policy (``hover`` on, ``land``,
+   ``rtl``: exit 10 once done).
 4. **Broker back**: hover until every online peer's state is fresh, for at most
    ``peer_lost_after_s`` (a peer that stays stale is then flown around, see :func:`select_peers`).
 5. **Plan** (``flight.planner.plan_step``) on the peers :func:`select_peers` keeps.
@@ -444,6 +446,9 @@ class Inputs:
     """Time since the last fresh own state, position and velocity (inf if none yet)."""
     bus_connected: bool
     peers: Sequence[Peer]
+    bus_silent_s: float = math.inf
+    """Time since anything last arrived from the broker: a congested link is late, not
+    silent, and only silence is a link loss."""
     ground_z: float = -1.0
 
 
@@ -501,7 +506,7 @@ def decide(
         if state.link_lost_since is None:
             notes.append(f"drone {drone_id}: broker lost, hovering")
         state = dataclasses.replace(state, link_lost_since=since, waiting_fresh_since=None)
-        lost_for = now - since
+        lost_for = min(now - since, inputs.bus_silent_s)
         if lost_for >= cfg.link_loss_after_s and cfg.link_loss != "hover":
             action = Action.LAND if cfg.link_loss == "land" else Action.RTL
             what = "landing" if action == Action.LAND else "returning to launch"

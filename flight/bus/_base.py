@@ -88,6 +88,7 @@ class StateBus(abc.ABC):
             on_own_echo=self._own_echo,
         )
         self._link_up = asyncio.Event()
+        self._heard_at = -math.inf
         self._last_seq: int | None = None
         self._last_error: str | None = None
         self._echoed_seq: int | None = None
@@ -193,7 +194,14 @@ class StateBus(abc.ABC):
         self.stats.published += 1
         return payload
 
+    def silent_s(self, now: float | None = None) -> float:
+        """Seconds since anything last arrived from the broker (our own echo included); inf
+        before the first message. A congested link is late, not silent: the link-loss policy
+        counts this, not :attr:`connected`."""
+        return (self._clock() if now is None else now) - self._heard_at
+
     def _receive(self, topic_name: str, payload: bytes, *, retained: bool) -> None:
+        self._heard_at = self._clock()
         if topic_name == self.camera_topic:
             self._camera_pose_received(payload)
             return

@@ -59,6 +59,13 @@ def test_no_fresh_own_state_hovers_then_fails_with_code_8() -> None:
     assert d.action == Action.FAIL and d.exit_code == ExitCode.VEHICLE_ERROR  # type: ignore[attr-defined]
 
 
+def test_a_congested_broker_is_a_hover_not_a_link_loss() -> None:
+    # Not connected (our echo is late) but states still arrive: late, not lost.
+    state = SupervisorState(phase=Phase.FLY, link_lost_since=0.0)
+    d = step(state, 100.0, bus_connected=False, bus_silent_s=0.3)
+    assert d.action == Action.HOVER  # type: ignore[attr-defined]
+
+
 def test_broker_lost_hovers_then_applies_the_link_loss_policy() -> None:
     d = step(FLY, 10.0, bus_connected=False)
     assert d.action == Action.HOVER and d.notes  # type: ignore[attr-defined]
