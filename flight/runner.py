@@ -495,7 +495,11 @@ class MissionRunner:
                     await asyncio.wait_for(self._until_fatal(), cfg.hold_for_s)
             else:
                 await self._until_fatal()
-            await self._leave_offboard_into_hold()
+            try:
+                await self._leave_offboard_into_hold()
+            except VehicleError as exc:
+                raise MissionError(ExitCode.VEHICLE_ERROR, f"could not leave offboard into "
+                                   f"HOLD after holding: {exc}") from None  # fmt: skip
             return Outcome(
                 ExitCode.OK,
                 f"drone {cfg.drone_id} reached its destination and held for {cfg.hold_for_s:g} s;"
@@ -679,7 +683,12 @@ class MissionRunner:
     async def _stop_requested(self) -> Outcome:
         cfg = self.config
         if self._phase == Phase.HOLD and cfg.on_arrival == "hold":
-            await self._leave_offboard_into_hold()
+            try:
+                await self._leave_offboard_into_hold()
+            except VehicleError as exc:
+                return Outcome(ExitCode.VEHICLE_ERROR, f"drone {cfg.drone_id} reached its "
+                               f"destination, but could not leave offboard into HOLD ({exc}): "
+                               "take over manually", arrived=True)  # fmt: skip
             return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and held "
                            "until stopped; vehicle left in HOLD", arrived=True)  # fmt: skip
         if self._phase == Phase.LANDING and self._arrived.is_set():
