@@ -682,6 +682,9 @@ class MissionRunner:
 
     async def _stop_requested(self) -> Outcome:
         cfg = self.config
+        if self._fatal is not None:
+            # A failure came first (or with the stop): its outcome, not "stopped".
+            return await self._abort(self._fatal)
         if self._phase == Phase.HOLD and cfg.on_arrival == "hold":
             try:
                 await self._leave_offboard_into_hold()
