@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
 _TAKEOFF_MARGIN_M = 0.3
+_TAKEOFF_DONE_SHORT_M = 1.0  # PX4 finished its take-off this far short at most: accepted
 _MODE_CONFIRM_S = 2.5  # two of PX4's 1 Hz heartbeats, and some
 
 
@@ -393,9 +394,26 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("take off", exc) from exc
 
+        seen_takeoff = False
+
         def reached() -> bool:
+            nonlocal seen_takeoff
             p = self.position_ned
-            return p is not None and -p.down >= altitude_m - _TAKEOFF_MARGIN_M
+            if p is None:
+                return False
+            height = -p.down
+            seen_takeoff = seen_takeoff or self.flight_mode == "TAKEOFF"
+            if height >= altitude_m - _TAKEOFF_MARGIN_M:
+                return True
+            # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate then
+            # reads up to about 0.3 m short of the altitude asked (recorded on PX4 SIH: the
+            # local frame's origin is not exactly home), so its word counts, within reason.
+            return (
+                seen_takeoff
+                and self.flight_mode == "HOLD"
+                and self.in_air
+                and height >= altitude_m - _TAKEOFF_DONE_SHORT_M
+            )
 
         try:
             await self.wait_until(reached, timeout_s)
