@@ -48,15 +48,16 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
 async def test_broker_killed_mid_flight_all_hover_and_resume_after_restart(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    # 6 m at 0.3 m/s: 20 s of cruise each, so both still cruise together when the broker dies
-    # although PX4's take-offs differ by several seconds.
+    # Both must still cruise when the broker dies, whatever the take-offs take (PX4's vary by
+    # seconds): drone 2 starts first and crosses its 6 m slowly (40 s), drone 1 starts once
+    # drone 2 flies and crosses at 0.3 m/s; the broker dies once both have left their starts.
     starts = [(-3.0, 5.0, 2.0), (-3.0, 7.0, 4.0)]
     dests = [(3.0, 5.0, 2.0), (3.0, 7.0, 4.0)]
     async with Field(mosquitto, tmp_path, starts, backend=backend) as field:
-        runners = [
-            await field.start_runner(k + 1, dests[k], "--hold-for", "1", "--speed", "0.3")
-            for k in range(2)
-        ]
+        second = await field.start_runner(2, dests[1], "--hold-for", "1", "--speed", "0.15")
+        await field.wait_until(lambda: field.phase_reached(2, "fly"), 90, "drone 2 flying")
+        first = await field.start_runner(1, dests[0], "--hold-for", "1", "--speed", "0.3")
+        runners = [first, second]
 
         def both_cruising() -> bool:
             s = field.samples[-1] if field.samples else None
