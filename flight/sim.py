@@ -76,6 +76,8 @@ class RunResult:
         """(N,) how far each drone's true position is from its destination at the end (where
         it arrived, by its own position, for a drone that did)."""
         dest = np.array([d.destination for d in self.drones], dtype=np.float64)
+        if self.end_positions.shape != dest.shape:  # a result without end positions (a flight)
+            return np.full(len(self.drones), np.nan)
         return np.asarray(np.linalg.norm(self.end_positions - dest, axis=1))
 
     @property
