@@ -69,6 +69,12 @@ def main() -> int:
     ap.add_argument("--clock-ppm", type=float, default=200.0)
     ap.add_argument("--distances", default="10,20,30,40,50,60,70,80")
     ap.add_argument("--detection-frames", type=int, default=60)
+    ap.add_argument(
+        "--full-detect-every",
+        default="6",
+        help="frames between whole-frame searches of the receiver, comma-separated to compare "
+        "(1: every frame, the receiver before track guidance; default 6)",
+    )
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     keyings = [Keying.OOK, Keying.COLOUR] if args.keying == "both" else [Keying(args.keying)]
@@ -82,7 +88,9 @@ def main() -> int:
         "modulation": args.modulation,
         "clock_ppm": args.clock_ppm,
     }
-    for keying in keyings:
+    everies = [int(v) for v in args.full_detect_every.split(",")]
+    out["full_detect_every"] = everies
+    for keying, every in [(k, e) for k in keyings for e in everies]:
         rows = distance_table(
             distances,
             keying=keying,
@@ -92,11 +100,12 @@ def main() -> int:
             drones_per_distance=args.drones,
             clock_ppm=args.clock_ppm,
             progress=lambda m: print("  " + m, flush=True),
+            full_detect_every=every,
         )
         print(
             f"\n{args.modulation} modulation, keying {keying.value}, {args.drones} drones x "
             f"{args.seconds:g} s per distance, {args.message_bytes}-byte messages, clocks within "
-            f"+-{args.clock_ppm:g} ppm"
+            f"+-{args.clock_ppm:g} ppm, whole-frame search every {every} frame(s)"
         )
         print(
             " dist  layout  raw b/s  net b/s  steady  /raw  /net   msgs     video /raw"
@@ -122,8 +131,9 @@ def main() -> int:
             )
         met = all(bool(r["meets_raw_target"]) for r in rows)
         print(f"target (>= 0.70 of raw, BER < 1e-4 at 95 %) at every distance: {met}")
-        out[keying.value] = rows
-        out[f"{keying.value}_meets_target"] = met
+        name = keying.value if every == everies[0] else f"{keying.value}_full_every_{every}"
+        out[name] = rows
+        out[f"{name}_meets_target"] = met
     rows = detection_table(frames=args.detection_frames)
     print(
         f"\ndetection, harder scene: 4 drones per distance at random bearings and heights 3-15 m"

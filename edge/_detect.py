@@ -63,6 +63,13 @@ class Detector(ABC):
     def detect(self, frame: BgrFrame) -> list[Detection]:
         """Drones in ``frame`` ((H, W, 3) uint8 BGR); an empty list when there are none."""
 
+    def detect_regions(
+        self, frame: BgrFrame, boxes: list[tuple[int, int, int, int]]
+    ) -> list[Detection] | None:
+        """Drones whose centres lie in ``boxes`` ((x0, y0, x1, y1) pixels), looked for there
+        only; None when this detector can only look at the whole frame (the default)."""
+        return None
+
 
 @dataclass(frozen=True)
 class BlobParams:
@@ -151,15 +158,37 @@ class BlobDetector(Detector):
             found.extend(self._verify(frame, gray, x * f, y * f, (x + bw) * f, (y + bh) * f))
         return _suppress(found)
 
-    def _verify(
-        self, frame: BgrFrame, gray: BgrFrame, x0: int, y0: int, x1: int, y1: int
+    def detect_regions(
+        self, frame: BgrFrame, boxes: list[tuple[int, int, int, int]]
     ) -> list[Detection]:
+        """The full-resolution check of :meth:`detect` run on each box alone (the region a
+        tracker predicts a drone in), without the shrunk whole-frame search: a body found in
+        a box is the one :meth:`detect` finds from a candidate of that box. Boxes are clipped
+        to the frame; an empty one finds nothing."""
+        h, w = frame.shape[:2]
+        found: list[Detection] = []
+        for x0, y0, x1, y1 in boxes:
+            x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), w), min(int(y1), h)
+            if x1 > x0 and y1 > y0:
+                found.extend(self._verify(frame, None, x0, y0, x1, y1))
+        return _suppress(found)
+
+    def _verify(
+        self, frame: BgrFrame, gray: BgrFrame | None, x0: int, y0: int, x1: int, y1: int
+    ) -> list[Detection]:
+        """Bodies whose centres lie in the box; ``gray`` is the frame's grey image, or None to
+        convert only the crop (the same pixels: the conversion is per pixel)."""
         p = self.params
-        h, w = gray.shape
+        h, w = frame.shape[:2]
         pad = max(4, (max(x1 - x0, y1 - y0)) // 2 + 2)
         cx0, cy0 = max(x0 - pad, 0), max(y0 - pad, 0)
         cx1, cy1 = min(x1 + pad, w), min(y1 + pad, h)
-        g = gray[cy0:cy1, cx0:cx1]
+        if gray is None:
+            g = np.asarray(
+                cv2.cvtColor(frame[cy0:cy1, cx0:cx1], cv2.COLOR_BGR2GRAY), dtype=np.uint8
+            )
+        else:
+            g = gray[cy0:cy1, cx0:cx1]
         if g.size < 9:
             return []
         border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from edge._pipeline import Receiver
+from edge._pipeline import DEFAULT_FULL_DETECT_EVERY, Receiver
 from edge._render import Renderer, RenderSettings
 from edge._transmit import PanelTransmitter
 from flight.camera import Camera
@@ -99,8 +99,10 @@ def run_scene(
     keying: Keying,
     settings: RenderSettings | None = None,
     receiver: Receiver | None = None,
+    full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
 ) -> list[DroneTally]:
-    """Render ``positions`` frame by frame, receive, and tally each drone."""
+    """Render ``positions`` frame by frame, receive, and tally each drone (with a receiver
+    searching the whole frame every ``full_detect_every`` frames unless one is given)."""
     settings = settings if settings is not None else RenderSettings()
     renderer = Renderer(camera, settings=settings)
     modulation = modulation_of(transmitters[0].modulator) if transmitters else Modulation.PILOT
@@ -108,7 +110,12 @@ def run_scene(
     rx = (
         receiver
         if receiver is not None
-        else Receiver(keying=keying, modulation=modulation, record_symbols=nrz)
+        else Receiver(
+            keying=keying,
+            modulation=modulation,
+            record_symbols=nrz,
+            full_detect_every=full_detect_every,
+        )
     )
     if nrz:
         rx.record_symbols = True
@@ -252,8 +259,10 @@ def distance_table(
     drones_per_distance: int = 1,
     clock_ppm: float = 0.0,
     progress: Callable[[str], None] | None = None,
+    full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
 ) -> list[dict[str, object]]:
-    """Hovering drones in the sky: layout, goodput, BER per distance.
+    """Hovering drones in the sky: layout, goodput, BER per distance (the receiver searching
+    the whole frame every ``full_detect_every`` frames, the tracks' regions in between).
 
     With ``drones_per_distance`` 1, one scene holds one drone per distance side by side (the
     original measurement). With more, each distance is its own scene of that many drones in
@@ -314,7 +323,12 @@ def distance_table(
     for dists, pos, txs in scenes:
         positions = np.repeat(pos[None], frames, axis=0)
         tallies = run_scene(
-            camera, positions, txs, keying, RenderSettings(seed=seed, street_lights=4)
+            camera,
+            positions,
+            txs,
+            keying,
+            RenderSettings(seed=seed, street_lights=4),
+            full_detect_every=full_detect_every,
         )
         groups: dict[float, list[tuple[PanelTransmitter, DroneTally]]] = {}
         for d, tx, t in zip(dists, txs, tallies, strict=True):

@@ -5,7 +5,13 @@ Per camera frame (``(H, W, 3)`` uint8 BGR, from a file or the synthetic camera):
 1. check the frame (type, dtype, shape, the stream's size); a bad one is refused, counted in
    :attr:`ReceiverStats.refused` by reason, and never reaches the decoders;
 2. detect the drones (:class:`edge.Detector`) and track them (:class:`edge.Tracker`), so each
-   drone keeps one decoder across frames;
+   drone keeps one decoder across frames. Detection is track-guided: the whole frame is
+   searched every ``full_detect_every`` frames (and on the first); in between, only the
+   region each live track predicts its drone in (its box grown by its speed and the frames
+   it has been missed) is checked at full resolution, which at 4K is a few percent of the
+   pixels. A drone entering the picture is therefore found within ``full_detect_every``
+   frames; a detector that cannot look at regions (:meth:`edge.Detector.detect_regions`
+   None, e.g. :class:`edge.OnnxDetector`) searches every frame;
 3. for each confirmed track, crop its panel: a square at the body's centre whose size is the
    physical ``panel width / body diameter`` ratio times the body's measured diameter;
 4. sample the cells at the finest grid the crop resolves (LEDs, panels, or the whole array),
@@ -52,6 +58,7 @@ class ReceiverStats:
     refused: Counter[str] = field(default_factory=Counter)
     empty_frames: int = 0  # accepted frames with no confirmed drone (not an error)
     detections: int = 0
+    full_detections: int = 0  # frames searched whole (the others: the tracks' regions only)
     filled_frames: int = 0  # samples repeated for frames missing from the stream
     messages: int = 0
 
@@ -93,6 +100,10 @@ _CENTRE: npt.NDArray[np.float64] = np.array([0.5])
 _MAX_FILL = 32
 
 
+DEFAULT_FULL_DETECT_EVERY = 6
+"""Frames between whole-frame searches of a track-guided :class:`Receiver` (0.1 s at 60 fps;
+the tracker keeps a missed track 12 frames)."""
+
 _MAX_GAP_NRZ = 256  # frames of a gap the NRZ decoder is told about one by one
 
 
@@ -122,6 +133,8 @@ class Receiver:
             ``PILOT`` (pilots and counter) or ``NRZ`` (timing recovered from transitions).
         record_symbols: keep ``(track id, frame index, grid)`` of every symbol the NRZ
             decoders read in :attr:`symbol_log` (for bit error rates); drain it as you go.
+        full_detect_every: search the whole frame every this many frames, only the tracks'
+            regions in between (1: the whole frame every frame, as before track guidance).
     """
 
     def __init__(
@@ -136,6 +149,7 @@ class Receiver:
         contrast: float = 60.0,
         modulation: Modulation = Modulation.PILOT,
         record_symbols: bool = False,
+        full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
     ) -> None:
         if frame_size is not None and not (
             len(frame_size) == 2 and all(isinstance(v, int) and v > 0 for v in frame_size)
@@ -143,6 +157,15 @@ class Receiver:
             raise ValueError(
                 f"frame_size must be (width, height) in pixels > 0, got {frame_size!r}"
             )
+        if isinstance(full_detect_every, bool) or not (
+            isinstance(full_detect_every, int) and 1 <= full_detect_every <= 1000
+        ):
+            raise ValueError(
+                f"full_detect_every must be an integer from 1 to 1000 frames, got "
+                f"{full_detect_every!r}"
+            )
+        self.full_detect_every = full_detect_every
+        self._last_full: int | None = None
         self.frame_size = frame_size
         self.layout = layout if layout is not None else PanelLayout()
         self.detector = (
@@ -225,7 +248,7 @@ class Receiver:
             self.frame_size = (frame.shape[1], frame.shape[0])
         img: BgrFrame = np.ascontiguousarray(frame)  # OpenCV refuses strided views
         try:
-            detections = self.detector.detect(img)
+            detections = self._detect(img, idx)
         except Exception as e:
             # A plugged-in detector (an ONNX model) failing on one frame costs that frame only.
             self.stats.refused["detector failed"] += 1
@@ -262,6 +285,40 @@ class Receiver:
             st.last_index, st.last_grid = idx, grid
             st.report.last_frame = idx
         return FrameResult(idx, None, tuple(detections), tuple(tracks), tuple(messages), grids)
+
+    def _detect(self, img: BgrFrame, idx: int) -> list[Detection]:
+        """The whole frame's detections, or only those in the live tracks' regions."""
+        last = self._last_full
+        if last is None or idx - last >= self.full_detect_every or idx < last:
+            found = None
+        else:
+            found = self.detector.detect_regions(img, self.regions(idx))
+        if found is None:
+            self._last_full = idx
+            self.stats.full_detections += 1
+            return self.detector.detect(img)
+        return found
+
+    def regions(self, idx: int) -> list[tuple[int, int, int, int]]:
+        """The box (x0, y0, x1, y1) each live track predicts its drone in at frame ``idx``:
+        every centre the tracker's gate accepts (1.5 radii, the track's speed times the frames
+        since it was seen, and 2 px) and 1 px more; the detector pads it with the body's
+        surroundings."""
+        out = []
+        gate = self.tracker.gate
+        for tr in self.tracker.tracks:
+            gap = max(idx - tr.last_seen, 1)
+            cx, cy = tr.predicted(gap)
+            half = gate * tr.radius_px + math.hypot(*tr.velocity_px) * gap + 3.0
+            out.append(
+                (
+                    math.floor(cx - half),
+                    math.floor(cy - half),
+                    math.ceil(cx + half),
+                    math.ceil(cy + half),
+                )
+            )
+        return out
 
     def _demodulator(self, track_id: int, first_frame: int) -> AnyDemodulator:
         if self.modulation is Modulation.PILOT:
