@@ -50,6 +50,8 @@ class PanelTransmitter:
         start_s: when the first symbol appears.
         clock_ppm: the panel's symbol clock runs this many parts per million fast (negative:
             slow) against the camera's: the two are not locked.
+        payload_for: called with the message's number (0, 1, ...) and display time, returns
+            its payload instead of random bytes (e.g. ``flight run``'s telemetry).
     """
 
     def __init__(
@@ -61,12 +63,14 @@ class PanelTransmitter:
         seed: int = 0,
         start_s: float = 0.0,
         clock_ppm: float = 0.0,
+        payload_for: Callable[[int, float], bytes] | None = None,
     ) -> None:
         if not 2 <= message_bytes <= 4096:
             raise ValueError(f"message_bytes must be in 2..4096, got {message_bytes!r}")
         self.drone_id = drone_id
         self.modulator = modulator
         self.layout_for = layout_for
+        self.payload_for = payload_for
         self.message_bytes = message_bytes
         self.start_s = float(start_s)
         if not abs(clock_ppm) < 1e5:
@@ -84,8 +88,11 @@ class PanelTransmitter:
             t = self.start_s + len(self._symbols) / self.symbol_rate_hz
             if self.layout_for is not None:
                 self.modulator.cell_layout = self.layout_for(t)
-            body = self._rng.integers(0, 256, self.message_bytes - 1, dtype=np.uint8).tobytes()
-            payload = bytes([self.drone_id & 0xFF]) + body
+            if self.payload_for is not None:
+                payload = self.payload_for(len(self.sent), t)
+            else:
+                body = self._rng.integers(0, 256, self.message_bytes - 1, dtype=np.uint8)
+                payload = bytes([self.drone_id & 0xFF]) + body.tobytes()
             first = len(self._symbols)
             self._symbols.extend(self.modulator.encode(payload))
             self.sent.append(

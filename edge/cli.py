@@ -4,7 +4,9 @@
 messages received (good CRC) and the decoder's statistics. ``edge simulate`` flies a scenario
 with the positioning policy and the straight baseline (``flight.sim``) or replays ``flight
 run --log`` files, films it with the synthetic camera and receives it: ``--json`` writes the
-metrics, ``--plots`` the figures. Exit codes: 0 done, 2 bad input (the message says why).
+metrics, ``--plots`` the figures. ``edge serve --source SRC --broker URL`` is the live edge
+server (a file, a camera or a network stream in real time; measurements, link reports and
+messages over MQTT). Exit codes: 0 done, 2 bad input (the message says why), 3 no broker.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import sys
 from pathlib import Path
 
 from edge._pipeline import Receiver
+from edge._serve import SourceError
 from edge._simulate import (
     ReplayError,
     positions_from_logs,
@@ -109,6 +112,61 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--json", type=Path, dest="json_path")
     s.add_argument("--plots", type=Path, default=None, help="write the figures into this folder")
+    v = sub.add_parser("serve", help="the live edge server: a video, camera or stream to MQTT")
+    v.add_argument(
+        "--source",
+        required=True,
+        help="a video file, a camera (/dev/videoN or N) or a stream (udp://HOST:PORT, rtsp://...)",
+    )
+    v.add_argument(
+        "--camera",
+        default="poc",
+        help="the camera model: 'poc' (default) or a scenario TOML whose [camera] it is; "
+        "scaled to the source's frame size",
+    )
+    v.add_argument("--camera-id", default="cam0", help="the camera's name on the wire (cam0)")
+    v.add_argument("--broker", default=None, help="mqtt://HOST:PORT (none: files only)")
+    v.add_argument("--topic-prefix", default=None, help="topic prefix (default vlc/default)")
+    v.add_argument(
+        "--keying",
+        choices=[k.value for k in Keying],
+        default=DEFAULT_KEYING.value,
+        help=f"the panels' keying (default {DEFAULT_KEYING.value}, flight run --led-port's)",
+    )
+    v.add_argument(
+        "--modulation",
+        choices=[m.value for m in Modulation],
+        default=DEFAULT_MODULATION.value,
+        help="the panels' modulation (default nrz)",
+    )
+    v.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="the source's frame rate (default: what it says; a file is read at this rate)",
+    )
+    v.add_argument("--symbol-rate", type=float, default=30.0, help="symbols per second (30)")
+    v.add_argument("--buffer", type=int, default=2, help="frames waiting at most (2)")
+    v.add_argument(
+        "--full-detect-every",
+        type=int,
+        default=6,
+        help="frames between whole-frame searches (6; 1: every frame)",
+    )
+    v.add_argument(
+        "--confirm-messages",
+        type=int,
+        default=2,
+        help="telemetry messages naming a drone that identify a track no shared state is "
+        "near (2; one with a shared state near it)",
+    )
+    v.add_argument("--messages", type=Path, default=None, help="append decoded messages here")
+    v.add_argument("--record", type=Path, default=None, help="append measurements here (JSONL)")
+    v.add_argument("--max-frames", type=int, default=None)
+    v.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    v.add_argument("--open-timeout", type=float, default=10.0, help="seconds to open SRC (10)")
+    v.add_argument("--json", type=Path, dest="json_path", help="write a summary here")
+    v.add_argument("--quiet", action="store_true", help="no status line")
     return parser
 
 
@@ -252,8 +310,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "decode":
             return cmd_decode(args)
+        if args.command == "serve":
+            from edge._serve_cli import cmd_serve
+
+            return cmd_serve(args)
         return cmd_simulate(args)
-    except (VideoError, ReplayError, ScenarioError, ValueError) as e:
+    except ConnectionError as e:
+        print(f"edge {args.command}: {e}", file=sys.stderr)
+        return 3
+    except (VideoError, SourceError, ReplayError, ScenarioError, ValueError) as e:
         print(f"edge {args.command}: {e}", file=sys.stderr)
         return 2
 

@@ -131,7 +131,7 @@ def test_a_detector_failing_on_one_frame_costs_that_frame_only(poc: Camera) -> N
 
     r = Renderer(poc, settings=RenderSettings(seed=1))
     pos, txs = sky_positions((10.0,)), transmitters((10.0,), poc)
-    rx = Receiver(detector=FailsOnFrame3())
+    rx = Receiver(detector=FailsOnFrame3(), full_detect_every=1)  # detect() on every frame
     results = [rx.process(r.render(k, pos, txs).image, k) for k in range(6)]
     assert results[2].refused == "frame 2: the detector failed: model output has 0 rows"
     assert all(res.refused is None for i, res in enumerate(results) if i != 2)
