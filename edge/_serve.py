@@ -53,7 +53,8 @@ def open_capture(source: str, open_timeout_s: float = 10.0) -> cv2.VideoCapture:
         SourceError: it does not exist, or OpenCV cannot open it (the message says which).
     """
     ms = int(open_timeout_s * 1000)
-    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
+    # A read waits at most 2 s (a stalled stream counts failures rather than hanging).
+    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, 2000]
     if source.isdigit() or source.startswith("/dev/video"):
         dev: int | str = int(source) if source.isdigit() else source
         cap = cv2.VideoCapture(dev, cv2.CAP_V4L2)
@@ -139,15 +140,21 @@ class FrameGrabber:
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="edge-grabber", daemon=True)
+        self._started = False
 
     def start(self) -> FrameGrabber:
+        self._started = True
         self._thread.start()
         return self
 
     def stop(self) -> None:
+        """Stop reading; the grabber's thread releases the capture when its read returns
+        (releasing it under a read in progress crashes OpenCV's FFmpeg backend)."""
         self._stop.set()
-        self._thread.join(timeout=5.0)
-        self.capture.release()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        elif not self._started:
+            self.capture.release()
 
     def _run(self) -> None:
         failures = 0
@@ -173,6 +180,7 @@ class FrameGrabber:
                 self._put(Grabbed(number, stamp, np.asarray(img, dtype=np.uint8)))
                 index = number + 1
         finally:
+            self.capture.release()
             with self._cond:
                 self.ended = True
                 self._cond.notify_all()
@@ -326,8 +334,39 @@ def serve(
     status_every_s: float = 1.0,
     on_step: Callable[[StepResult], None] | None = None,
 ) -> ServeStats:
-    """Run until the source ends, ``max_frames`` or ``duration_s``; returns the statistics."""
-    stats = ServeStats()
+    """Run until the source ends, ``max_frames``, ``duration_s`` or Ctrl-C (SIGINT); returns
+    the statistics."""
+    try:
+        return _serve(
+            core,
+            grabber,
+            link,
+            messages_file,
+            record_file,
+            max_frames,
+            duration_s,
+            status,
+            status_every_s,
+            on_step,
+            stats := ServeStats(),
+        )
+    except KeyboardInterrupt:
+        return stats
+
+
+def _serve(
+    core: LiveCore,
+    grabber: FrameGrabber,
+    link: MqttLink | None,
+    messages_file: TextIO | None,
+    record_file: TextIO | None,
+    max_frames: int | None,
+    duration_s: float | None,
+    status: TextIO | None,
+    status_every_s: float,
+    on_step: Callable[[StepResult], None] | None,
+    stats: ServeStats,
+) -> ServeStats:
     next_status = time.monotonic() + status_every_s
     window: deque[float] = deque(maxlen=120)
     tty = status is not None and status.isatty()

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -30,6 +32,10 @@ def _camera(text: str) -> Camera:
     if not path.is_file():
         raise ValueError(f"--camera {text!r}: not 'poc' nor a scenario TOML file")
     return load_scenario(path).camera
+
+
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -87,6 +93,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         messages = stack.enter_context(args.messages.open("a")) if args.messages else None
         record = stack.enter_context(args.record.open("a")) if args.record else None
         grabber.start()
+        signal.signal(signal.SIGTERM, _interrupt)
         try:
             stats = serve(
                 core,
@@ -98,8 +105,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 duration_s=args.duration,
                 status=None if args.quiet else sys.stderr,
             )
-        except KeyboardInterrupt:
-            stats = None
         finally:
             grabber.stop()
             if link is not None:
@@ -116,17 +121,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
         "frames_lost_in_stream": grabber.lost,
         "frames_failed": grabber.failed,
         "fps_processed": rx.stats.frames / wall if wall > 0 else 0.0,
-        "latency_ms_p50": stats.latency_percentile(50) if stats else None,
-        "latency_ms_p99": stats.latency_percentile(99) if stats else None,
+        "latency_ms_p50": stats.latency_percentile(50),
+        "latency_ms_p99": stats.latency_percentile(99),
         "messages": rx.stats.messages,
         "measurements": core.measurements,
         "identified": {str(d): t for t, d in core.identifier.identified().items()},
-        "identity": core.identifier.stats.__dict__,
+        "identity": dataclasses.asdict(core.identifier.stats),
         "full_detections": rx.stats.full_detections,
         "refused": dict(rx.stats.refused),
         "published": link.published if link else 0,
         "publish_failed": link.publish_failed if link else 0,
-        "bus": link.stats.__dict__ if link else None,
+        "bus": dataclasses.asdict(link.stats) if link else None,
     }
     print(json.dumps(summary, default=str), file=sys.stderr)
     if args.json_path:
