@@ -10,6 +10,7 @@ APT_PACKAGES=(
     gcc-avr avr-libc binutils-avr  # the Arduino UNO firmware toolchain
     simavr libsimavr-dev libsimavr2 libsimavrparts1 libelf-dev pkg-config  # the AVR emulator
     make gcc libc6-dev openssl     # gcc: the planner's C kernels; openssl: the TLS broker test
+    ffmpeg                         # edge serve's stream test: Debian's ffmpeg streams video to loopback UDP
 )
 
 PYTHON=${PYTHON:-python3}
