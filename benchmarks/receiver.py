@@ -6,15 +6,17 @@ Renders ``--frames`` frames of ``--drones`` drones (PoC camera, 1920x1080 by def
 from 10 m to 80 m in the sky, panels sending colour-keyed messages with ``--modulation``,
 default nrz, street lights in view) first, then times :meth:`edge.Receiver.process` alone on
 them (detection, tracking, sampling, decoding), one frame after the other on one core, as a
-camera would deliver them. Prints and writes ``fps``, ``ms_per_frame_p50`` and
-``ms_per_frame_p99``; the issue's target is 60 fps or more for 8 drones at 1920x1080 on this
-2-core machine.
+camera would deliver them; ``--full-detect-every`` (default 6) is the receiver's whole-frame
+search interval (1: every frame, the receiver before track guidance). Prints and writes
+``fps``, ``ms_per_frame_p50`` and ``ms_per_frame_p99``; the targets: 60 fps or more for 8
+drones at 1920x1080 (issue 5) and at 3840x2160 (issue 12) on this 2-core machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,6 +37,12 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--size", default="1920x1080")
     ap.add_argument("--modulation", choices=[m.value for m in Modulation], default="nrz")
+    ap.add_argument(
+        "--full-detect-every",
+        type=int,
+        default=6,
+        help="frames between whole-frame searches (6, the default; 1: every frame, as before)",
+    )
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
@@ -59,7 +67,11 @@ def main() -> int:
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
     frames = [renderer.render(k, pos, txs).image for k in range(args.frames)]
-    rx = Receiver(keying=Keying.COLOUR, modulation=Modulation(args.modulation))
+    rx = Receiver(
+        keying=Keying.COLOUR,
+        modulation=Modulation(args.modulation),
+        full_detect_every=args.full_detect_every,
+    )
     times = []
     for k, frame in enumerate(frames):
         t0 = time.perf_counter()
@@ -70,6 +82,7 @@ def main() -> int:
         "frame_size": [w, h],
         "drones": args.drones,
         "modulation": args.modulation,
+        "full_detect_every": args.full_detect_every,
         "frames": args.frames,
         "fps": float(1000 / ms.mean()),
         "ms_per_frame_mean": float(ms.mean()),
@@ -78,6 +91,7 @@ def main() -> int:
         "tracks": len(rx.reports()),
         "messages": rx.stats.messages,
         "target_fps": 60.0,
+        "loadavg": os.getloadavg(),
     }
     result["meets_target"] = result["fps"] >= 60.0
     print(

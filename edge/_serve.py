@@ -301,6 +301,14 @@ class ServeStats:
     latencies_ms: list[float] = field(default_factory=list)  # capture to publish, per frame
     measurements: int = 0
     messages: int = 0
+    first_at: float = math.nan  # monotonic time the first frame was done
+    last_at: float = math.nan
+
+    @property
+    def fps(self) -> float:
+        """Frames processed per second between the first and the last."""
+        span = self.last_at - self.first_at
+        return (self.frames - 1) / span if self.frames > 1 and span > 0 else 0.0
 
     def latency_percentile(self, q: float) -> float:
         return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms else math.nan
@@ -388,6 +396,9 @@ def _serve(
                 link.publish(o)
         stats.latencies_ms.append((time.time() - g.stamp) * 1000)
         stats.frames += 1
+        stats.last_at = time.monotonic()
+        if stats.frames == 1:
+            stats.first_at = stats.last_at
         stats.measurements += len(step.measured)
         stats.messages += len(step.messages)
         window.append(time.monotonic())

@@ -1,0 +1,178 @@
+"""The live edge server through a real loopback stream: does ``edge serve`` keep up?
+
+    .venv/bin/python benchmarks/serve_live.py --size 3840x2160 --json out/serve_live.json
+
+Renders ``--seconds`` of ``--drones`` drones (PoC camera at ``--size``, 10 m to 80 m in the sky,
+on-off keyed NRZ panels sending ``flight run``'s telemetry, street lights), encodes them once
+with Debian's ffmpeg (H.264, CRF 12, MPEG-TS), then streams the file in real time (``-re``,
+``-c copy``) to a loopback UDP port that ``edge serve`` reads (OpenCV's FFmpeg backend),
+publishing to a real Mosquitto. The shared states of the drones are published at 10 Hz, so
+tracks are identified after one telemetry message. Prints and writes what ``edge serve``
+reports: frames processed, dropped (the server behind) and lost in the stream (never reached
+it), the processing rate, capture-to-publish latency (a frame's arrival at the server to the
+publication of its measurements) p50 and p99, drones identified, measurements received.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+import paho.mqtt.client as mqtt  # noqa: E402
+from paho.mqtt.enums import CallbackAPIVersion  # noqa: E402
+
+from edge import PanelTransmitter, Renderer, RenderSettings, camera_at  # noqa: E402
+from flight._state import DroneState, Mode  # noqa: E402
+from flight._wire import encode_state, new_session_id  # noqa: E402
+from flight.camera import Camera  # noqa: E402
+from led_tx import Keying, PanelLayout, choose_cell_layout, make_modulator  # noqa: E402
+from tests.mqtt_broker import MosquittoBroker  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--size", default="3840x2160")
+    ap.add_argument("--drones", type=int, default=8)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--full-detect-every", type=int, default=6)
+    ap.add_argument("--json", type=Path, dest="json_path")
+    args = ap.parse_args()
+    w, h = (int(v) for v in args.size.split("x"))
+    fps = 60
+    poc = Camera.poc()
+    cam = camera_at(poc, w, h)
+    layout = PanelLayout()
+    distances = np.linspace(10, 80, args.drones)
+    us = np.linspace(-0.35, 0.35, args.drones)
+    pos = np.array([[u * d, d, 0.15 * d] for u, d in zip(us, distances, strict=True)])
+    ids = list(range(1, args.drones + 1))
+
+    def telemetry(i: int) -> Any:
+        def payload(k: int, t: float) -> bytes:
+            body = {"id": i, "t": round(1765432100 + t, 2), "p": [1.0, 2.0, 3.0], "m": "CR"}
+            return json.dumps(body, separators=(",", ":")).encode()[:48]
+
+        return payload
+
+    txs = [
+        PanelTransmitter(
+            i,
+            make_modulator(
+                "nrz", layout, choose_cell_layout(d, poc.intrinsics.fx_px, layout), Keying.OOK
+            ),
+            payload_for=telemetry(i),
+            start_s=-float(k),
+        )
+        for k, (i, d) in enumerate(zip(ids, distances, strict=True))
+    ]
+    renderer = Renderer(cam, settings=RenderSettings(seed=0))
+    work = Path(tempfile.mkdtemp(prefix="serve_live_"))
+    video = work / "scene.ts"
+    t0 = time.time()
+    enc = subprocess.Popen(
+        ["ffmpeg", "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"]
+        + ["-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", str(fps), "-i", "-"]
+        + ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "12", "-g", "60"]
+        + ["-pix_fmt", "yuv420p", "-f", "mpegts", str(video)],
+        stdin=subprocess.PIPE,
+    )
+    assert enc.stdin is not None
+    for k in range(int(args.seconds * fps)):
+        enc.stdin.write(renderer.render(k, pos, txs).image.tobytes())
+    enc.stdin.close()
+    enc.wait()
+    print(f"rendered and encoded {args.seconds:g} s in {time.time() - t0:.0f} s", flush=True)
+    broker = MosquittoBroker(work / "broker", verbose=False)
+    broker.start()
+    stop = threading.Event()
+
+    def swarm() -> None:
+        client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id="bench-swarm")
+        client.connect(broker.host, broker.port)
+        client.loop_start()
+        sessions = {i: new_session_id() for i in ids}
+        seq = 0
+        while not stop.is_set():
+            for i, p in zip(ids, pos, strict=True):
+                q = (float(p[0]), float(p[1]), float(p[2]))
+                state = DroneState(i, seq, time.time(), q, (0.0, 0.0, 0.0), q, Mode.CRUISE)
+                client.publish(f"vlc/default/drones/{i}/state", encode_state(state, sessions[i]))
+            seq += 1
+            stop.wait(0.1)
+        client.loop_stop()
+        client.disconnect()
+
+    received: list[str] = []
+    sub = mqtt.Client(CallbackAPIVersion.VERSION2, client_id="bench-sub")
+    sub.on_message = lambda _c, _u, m: received.append(m.topic)
+    sub.connect(broker.host, broker.port)
+    sub.subscribe("vlc/default/drones/+/measurement")
+    sub.loop_start()
+    threading.Thread(target=swarm, daemon=True).start()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    summary_path = work / "summary.json"
+    load_before = os.getloadavg()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "edge.cli", "serve", "--source", f"udp://127.0.0.1:{port}"]
+        + ["--broker", f"mqtt://{broker.host}:{broker.port}", "--fps", str(fps), "--quiet"]
+        + ["--full-detect-every", str(args.full_detect_every), "--confirm-messages", "1"]
+        + ["--json", str(summary_path), "--open-timeout", "30"],
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    time.sleep(1.5)
+    subprocess.run(
+        ["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-i", str(video)]
+        + ["-c", "copy", "-f", "mpegts", f"udp://127.0.0.1:{port}?pkt_size=1316"],
+        check=True,
+    )
+    time.sleep(1.0)
+    server.send_signal(2)
+    server.wait(60)
+    stop.set()
+    sub.loop_stop()
+    broker.stop()
+    summary = json.loads(summary_path.read_text())
+    result = {
+        "frame_size": [w, h],
+        "drones": args.drones,
+        "seconds": args.seconds,
+        "full_detect_every": args.full_detect_every,
+        "frames_sent": int(args.seconds * fps),
+        **{k: summary[k] for k in summary if k.startswith(("frames_", "fps_", "latency_"))},
+        "identified": len(summary["identified"]),
+        "messages": summary["messages"],
+        "measurements_received": len(received),
+        "loadavg_before": load_before,
+        "loadavg_after": os.getloadavg(),
+    }
+    print(
+        f"{w}x{h}, {args.drones} drones, {args.seconds:g} s at {fps} fps through udp: processed "
+        f"{result['frames_processed']} ({result['fps_processed']:.1f} fps), dropped "
+        f"{result['frames_dropped']}, lost in the stream {result['frames_lost_in_stream']}; "
+        f"latency p50 {result['latency_ms_p50']:.1f} ms, p99 {result['latency_ms_p99']:.1f} ms; "
+        f"{result['identified']} identified, {result['measurements_received']} measurements; "
+        f"load {load_before[0]:.2f} -> {os.getloadavg()[0]:.2f}"
+    )
+    if args.json_path:
+        args.json_path.parent.mkdir(parents=True, exist_ok=True)
+        args.json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
