@@ -71,7 +71,7 @@ def open_capture(source: str, open_timeout_s: float = 10.0) -> cv2.VideoCapture:
         # rather than ending the stream. A caller's own options win.
         os.environ.setdefault(
             "OPENCV_FFMPEG_CAPTURE_OPTIONS",
-            "fflags;nobuffer|flags;low_delay|overrun_nonfatal;1|fifo_size;50000000",
+            "fflags;nobuffer|flags;low_delay|overrun_nonfatal;1|fifo_size;50000000|buffer_size;16777216",
         )
         cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params)
         if not cap.isOpened():

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 
+from edge import PanelTransmitter, Receiver, Renderer, RenderSettings, camera_at
 from edge._identify import Identifier, IdentityParams, TrackSeen, telemetry_id
+from edge._live import LiveCore
 from edge._wire import (
     DecodedMessage,
     EdgeWireStats,
@@ -20,6 +24,8 @@ from edge._wire import (
     messages_topic,
 )
 from flight._wire import DropReason, WireError
+from flight.camera import Camera
+from led_tx import Keying, Modulation, PanelLayout, choose_cell_layout, make_modulator
 
 
 def telemetry(drone_id: int) -> bytes:
@@ -189,3 +195,59 @@ def test_a_subscriber_counts_every_refusal_and_never_raises() -> None:
     assert stats.dropped["id_mismatch"] == 1
     assert stats.dropped["bad_topic"] == 1
     assert stats.dropped["malformed"] == 2
+
+
+def test_live_core_publishes_a_drone_only_once_its_leds_named_it(poc: Camera) -> None:
+    """Frame by frame through the live server's step (no I/O): drone 3 has a true shared
+    state, drone 4 none, and drone 5's wrong one lies on top of drone 4. Nothing is measured
+    before a track's LEDs named its drone; then every frame, within 3 sigma of the truth;
+    drone 5 never."""
+    size = (1280, 720)
+    cam = camera_at(poc, *size)
+    layout = PanelLayout()
+    where = {3: (-0.6, 6.0, 0.9), 4: (0.8, 8.0, 1.2)}
+    ids = sorted(where)
+    pos = np.array([where[i] for i in ids])
+    txs = [
+        PanelTransmitter(
+            i,
+            make_modulator(
+                "nrz",
+                layout,
+                choose_cell_layout(float(np.linalg.norm(p)), cam.intrinsics.fx_px, layout),
+                Keying.OOK,
+            ),
+            payload_for=lambda k, t, i=i: telemetry(i),
+        )
+        for i, p in zip(ids, pos, strict=True)
+    ]
+    renderer = Renderer(cam, settings=RenderSettings(seed=2))
+    rx = Receiver(frame_size=size, keying=Keying.OOK, modulation=Modulation.NRZ)
+    core = LiveCore(rx, cam)
+    shared = {3: where[3], 5: where[4]}
+    first_named: dict[int, int] = {}
+    measured: dict[int, list[int]] = {3: [], 4: []}
+    for k in range(420):
+        frame = renderer.render(k, pos, txs)
+        step = core.step(frame.image, k, 1765432100.0 + k / 60, shared)
+        for m in step.messages:
+            named = telemetry_id(m.data)
+            assert named in (3, 4)
+            first_named.setdefault(named, k)
+        truth = {i: d.centre_px for i, d in zip(ids, frame.drones, strict=True)}
+        for o in step.outgoing:
+            if not o.topic.endswith("/measurement"):
+                continue
+            body = json.loads(o.payload)
+            drone = body["id"]
+            assert o.topic == f"vlc/default/drones/{drone}/measurement"
+            assert drone in first_named and k >= first_named[drone]
+            assert math.dist(body["px"], truth[drone]) <= 3 * math.sqrt(2) * body["sigma_px"]
+            measured[drone].append(k)
+    assert measured[3] and measured[4]
+    # Drone 3 (its shared state near) with its first message; drone 4 with its second.
+    assert measured[3][0] == first_named[3]
+    assert measured[4][0] > first_named[4]
+    # From then on, every frame.
+    assert measured[3] == list(range(measured[3][0], 420))
+    assert core.identifier.stats.conflicts == core.identifier.stats.switches == 0
