@@ -21,10 +21,12 @@ from typing import Any
 import cv2
 import numpy as np
 import paho.mqtt.client as mqtt
+import pytest
 from paho.mqtt.enums import CallbackAPIVersion
 
 from edge import PanelTransmitter, Renderer, RenderSettings, camera_at
-from edge._serve import FrameGrabber, open_capture
+from edge._serve import FrameGrabber, SourceError, open_capture
+from edge.cli import main
 from flight._state import DroneState, Mode
 from flight._wire import encode_state, new_session_id
 from flight.camera import Camera
@@ -227,3 +229,18 @@ def test_frames_the_server_cannot_take_are_dropped_and_counted(tmp_path: Path) -
     assert grabber.grabbed == 40
     assert len(got) == 3 and grabber.dropped == 37
     assert [g.index for g in got] == [37, 38, 39]  # the newest kept, numbered by position
+
+
+def test_a_source_that_cannot_be_used_is_refused_naming_it_and_what_is_allowed(
+    tmp_path: Path,
+) -> None:
+    with pytest.raises(SourceError, match=r"'nowhere\.mp4' is not a file, a camera"):
+        open_capture("nowhere.mp4")
+    with pytest.raises(SourceError, match="scheme 'ftp' is not one of udp, rtp, rtsp"):
+        open_capture("ftp://127.0.0.1/x")
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"not a video")
+    with pytest.raises(SourceError, match="not a container or codec OpenCV can read"):
+        open_capture(str(junk))
+    assert main(["serve", "--source", "nowhere.mp4"]) == 2
+    assert main(["serve", "--source", str(junk), "--buffer", "0"]) == 2
