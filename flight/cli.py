@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     _run_cli.add_run_parser(sub)
     _run_cli.add_demo_parser(sub)
+    from flight import field_report
+
+    field_report.add_parser(sub)
     return parser
 
 
@@ -190,6 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "simulate":
             return cmd_simulate(args)
+        if args.command == "report":
+            from flight.field_report import cmd_report
+
+            return cmd_report(args)
         from flight import _run_cli
 
         return _run_cli.dispatch(args)
