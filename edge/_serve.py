@@ -107,7 +107,10 @@ class FrameGrabber:
         pace_fps: deliver at most this many frames per second (a file in real time); None:
             as fast as the source gives them.
         buffer: frames waiting at most; the oldest is dropped (and counted) beyond.
-        max_failures: failed reads in a row that end the source.
+        max_failures, stall_s: the source ends after ``max_failures`` failed reads in a row
+            with no frame for ``stall_s`` seconds (a live stream whose sender paused, or that
+            a loaded machine starved for a moment, recovers; 0: at the first failure run,
+            as for a file's end).
         fps: the source's frame rate; with it, a frame's number comes from its timestamp in
             the stream (``CAP_PROP_POS_MSEC``), so a frame lost before it reached us (a UDP
             packet overrun, a decoding error) leaves a gap the receiver sees, as a dropped one
@@ -121,6 +124,7 @@ class FrameGrabber:
         buffer: int = 2,
         max_failures: int = 30,
         clock: Callable[[], float] = time.time,
+        stall_s: float = 0.0,
         fps: float | None = None,
     ) -> None:
         if buffer < 1:
@@ -129,6 +133,7 @@ class FrameGrabber:
         self.pace_fps = pace_fps if pace_fps and pace_fps > 0 else None
         self.buffer = buffer
         self.max_failures = max_failures
+        self.stall_s = stall_s
         self.clock = clock
         self.fps = fps if fps and fps > 0 else None
         self.lost = 0  # frames missing by the stream's timestamps
@@ -159,7 +164,7 @@ class FrameGrabber:
     def _run(self) -> None:
         failures = 0
         index = 0
-        t0 = time.monotonic()
+        t0 = last_frame = time.monotonic()
         try:
             while not self._stop.is_set():
                 if self.pace_fps is not None:
@@ -171,10 +176,14 @@ class FrameGrabber:
                 if not ok or img is None:
                     failures += 1
                     self.failed += 1
-                    if failures >= self.max_failures:
+                    stalled = time.monotonic() - last_frame >= self.stall_s
+                    if failures >= self.max_failures and stalled:
                         break
+                    if self.stall_s > 0:
+                        time.sleep(0.01)
                     continue
                 failures = 0
+                last_frame = time.monotonic()
                 number = self._number(index)
                 self.lost += max(number - index, 0)
                 self._put(Grabbed(number, stamp, np.asarray(img, dtype=np.uint8)))

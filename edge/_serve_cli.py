@@ -82,7 +82,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         except ConnectionError:
             cap.release()
             raise
-    grabber = FrameGrabber(cap, pace_fps=fps if is_file else None, buffer=args.buffer, fps=fps)
+    grabber = FrameGrabber(
+        cap,
+        pace_fps=fps if is_file else None,
+        buffer=args.buffer,
+        fps=fps,
+        max_failures=1 if is_file else 30,
+        stall_s=0.0 if is_file else args.stall,
+    )
     print(
         f"edge serve: {args.source} {w}x{h} at {fps:g} fps -> "
         f"{link.config.url if link else 'no broker'} ({prefix}), camera {args.camera_id}",

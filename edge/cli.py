@@ -165,6 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-frames", type=int, default=None)
     v.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     v.add_argument("--open-timeout", type=float, default=10.0, help="seconds to open SRC (10)")
+    v.add_argument(
+        "--stall",
+        type=float,
+        default=10.0,
+        help="a camera or stream ends after S seconds without a frame (10)",
+    )
     v.add_argument("--json", type=Path, dest="json_path", help="write a summary here")
     v.add_argument("--quiet", action="store_true", help="no status line")
     return parser
