@@ -48,6 +48,14 @@ def main() -> int:
     ap.add_argument("--drones", type=int, default=8)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--full-detect-every", type=int, default=6)
+    ap.add_argument(
+        "--transport",
+        choices=["udp", "tcp"],
+        default="udp",
+        help="udp (default; packets lost beyond the socket buffer are lost) or tcp (ffmpeg "
+        "listens, edge serve connects; no loss)",
+    )
+    ap.add_argument("--video", type=Path, help="reuse (or keep) the encoded scene here")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
@@ -80,8 +88,20 @@ def main() -> int:
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
     work = Path(tempfile.mkdtemp(prefix="serve_live_"))
-    video = work / "scene.ts"
+    video = args.video if args.video else work / "scene.ts"
     t0 = time.time()
+    if video.is_file():
+        print(f"reusing {video}", flush=True)
+    else:
+        render(video, renderer, pos, txs, w, h, fps, int(args.seconds * fps))
+        print(f"rendered and encoded {args.seconds:g} s in {time.time() - t0:.0f} s", flush=True)
+    run_server(args, video, work, pos, ids, w, h, fps)
+    return 0
+
+
+def render(
+    video: Path, renderer: Any, pos: Any, txs: Any, w: int, h: int, fps: int, n: int
+) -> None:
     enc = subprocess.Popen(
         ["ffmpeg", "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"]
         + ["-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", str(fps), "-i", "-"]
@@ -90,11 +110,22 @@ def main() -> int:
         stdin=subprocess.PIPE,
     )
     assert enc.stdin is not None
-    for k in range(int(args.seconds * fps)):
+    for k in range(n):
         enc.stdin.write(renderer.render(k, pos, txs).image.tobytes())
     enc.stdin.close()
     enc.wait()
-    print(f"rendered and encoded {args.seconds:g} s in {time.time() - t0:.0f} s", flush=True)
+
+
+def run_server(
+    args: argparse.Namespace,
+    video: Path,
+    work: Path,
+    pos: Any,
+    ids: list[int],
+    w: int,
+    h: int,
+    fps: int,
+) -> None:
     broker = MosquittoBroker(work / "broker", verbose=False)
     broker.start()
     stop = threading.Event()
@@ -122,24 +153,31 @@ def main() -> int:
     sub.subscribe("vlc/default/drones/+/measurement")
     sub.loop_start()
     threading.Thread(target=swarm, daemon=True).start()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    kind = socket.SOCK_DGRAM if args.transport == "udp" else socket.SOCK_STREAM
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     summary_path = work / "summary.json"
     load_before = os.getloadavg()
+    sender_cmd = ["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-i", str(video)]
+    sender_cmd += ["-c", "copy", "-f", "mpegts"]
+    sender = None
+    if args.transport == "tcp":
+        sender = subprocess.Popen([*sender_cmd, f"tcp://127.0.0.1:{port}?listen=1"])
+        time.sleep(1.0)
     server = subprocess.Popen(
-        [sys.executable, "-m", "edge.cli", "serve", "--source", f"udp://127.0.0.1:{port}"]
+        [sys.executable, "-m", "edge.cli", "serve"]
+        + ["--source", f"{args.transport}://127.0.0.1:{port}"]
         + ["--broker", f"mqtt://{broker.host}:{broker.port}", "--fps", str(fps), "--quiet"]
         + ["--full-detect-every", str(args.full_detect_every), "--confirm-messages", "1"]
         + ["--json", str(summary_path), "--open-timeout", "30"],
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
-    time.sleep(1.5)
-    subprocess.run(
-        ["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-i", str(video)]
-        + ["-c", "copy", "-f", "mpegts", f"udp://127.0.0.1:{port}?pkt_size=1316"],
-        check=True,
-    )
+    if sender is None:
+        time.sleep(1.5)
+        subprocess.run([*sender_cmd, f"udp://127.0.0.1:{port}?pkt_size=1316"], check=True)
+    else:
+        sender.wait()
     time.sleep(1.0)
     server.send_signal(2)
     server.wait(60)
@@ -152,6 +190,7 @@ def main() -> int:
         "drones": args.drones,
         "seconds": args.seconds,
         "full_detect_every": args.full_detect_every,
+        "transport": args.transport,
         "frames_sent": int(args.seconds * fps),
         **{k: summary[k] for k in summary if k.startswith(("frames_", "fps_", "latency_"))},
         "identified": len(summary["identified"]),
@@ -161,7 +200,8 @@ def main() -> int:
         "loadavg_after": os.getloadavg(),
     }
     print(
-        f"{w}x{h}, {args.drones} drones, {args.seconds:g} s at {fps} fps through udp: processed "
+        f"{w}x{h}, {args.drones} drones, {args.seconds:g} s at {fps} fps through "
+        f"{args.transport}: processed "
         f"{result['frames_processed']} ({result['fps_processed']:.1f} fps), dropped "
         f"{result['frames_dropped']}, lost in the stream {result['frames_lost_in_stream']}; "
         f"latency p50 {result['latency_ms_p50']:.1f} ms, p99 {result['latency_ms_p99']:.1f} ms; "
@@ -171,7 +211,6 @@ def main() -> int:
     if args.json_path:
         args.json_path.parent.mkdir(parents=True, exist_ok=True)
         args.json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    return 0
 
 
 if __name__ == "__main__":
