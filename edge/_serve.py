@@ -53,8 +53,9 @@ def open_capture(source: str, open_timeout_s: float = 10.0) -> cv2.VideoCapture:
         SourceError: it does not exist, or OpenCV cannot open it (the message says which).
     """
     ms = int(open_timeout_s * 1000)
-    # A read waits at most 2 s (a stalled stream counts failures rather than hanging).
-    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, 2000]
+    # A read waits as long as opening may: once OpenCV's interrupt callback has fired, every
+    # later read of that capture fails, so it must not fire on a slow first 4K frame.
+    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
     if source.isdigit() or source.startswith("/dev/video"):
         dev: int | str = int(source) if source.isdigit() else source
         cap = cv2.VideoCapture(dev, cv2.CAP_V4L2)
