@@ -45,7 +45,9 @@ class SourceError(RuntimeError):
     """A source that cannot be opened, with the reason and what is allowed."""
 
 
-def open_capture(source: str, open_timeout_s: float = 10.0) -> cv2.VideoCapture:
+def open_capture(
+    source: str, open_timeout_s: float = 10.0, read_timeout_s: float = 5.0
+) -> cv2.VideoCapture:
     """Open ``source``: a video file, a camera device (``/dev/videoN`` or its number N), or a
     network stream (``udp://``, ``rtsp://``... through OpenCV's FFmpeg backend).
 
@@ -53,9 +55,10 @@ def open_capture(source: str, open_timeout_s: float = 10.0) -> cv2.VideoCapture:
         SourceError: it does not exist, or OpenCV cannot open it (the message says which).
     """
     ms = int(open_timeout_s * 1000)
-    # A read waits as long as opening may: once OpenCV's interrupt callback has fired, every
-    # later read of that capture fails, so it must not fire on a slow first 4K frame.
-    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms]
+    # Once OpenCV's interrupt callback has fired, every later read of that capture fails, so
+    # the read timeout must outlast a slow first 4K frame (2 s did not, under load).
+    read_ms = int(read_timeout_s * 1000)
+    params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, read_ms]
     if source.isdigit() or source.startswith("/dev/video"):
         dev: int | str = int(source) if source.isdigit() else source
         cap = cv2.VideoCapture(dev, cv2.CAP_V4L2)
@@ -153,12 +156,13 @@ class FrameGrabber:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
+    def stop(self, timeout_s: float = 6.0) -> None:
         """Stop reading; the grabber's thread releases the capture when its read returns
-        (releasing it under a read in progress crashes OpenCV's FFmpeg backend)."""
+        (releasing it under a read in progress crashes OpenCV's FFmpeg backend), so wait
+        for it up to ``timeout_s`` (longer than the capture's read timeout)."""
         self._stop.set()
         if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
+            self._thread.join(timeout=timeout_s)
         elif not self._started:
             self.capture.release()
 

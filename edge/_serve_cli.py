@@ -46,7 +46,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     prefix = check_prefix(args.topic_prefix) if args.topic_prefix else default_prefix()
     camera = _camera(args.camera)
     identity = IdentityParams(confirm_messages=args.confirm_messages)
-    cap = open_capture(args.source, args.open_timeout)
+    cap = open_capture(args.source, args.open_timeout, args.read_timeout)
     w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
     h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
     fps = args.fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0) or 60.0
@@ -113,7 +113,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 status=None if args.quiet else sys.stderr,
             )
         finally:
-            grabber.stop()
+            grabber.stop(args.read_timeout + 1.0)
             if link is not None:
                 time.sleep(0.2)  # let paho's thread write what is queued
                 link.stop()

@@ -165,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-frames", type=int, default=None)
     v.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     v.add_argument("--open-timeout", type=float, default=10.0, help="seconds to open SRC (10)")
+    v.add_argument("--read-timeout", type=float, default=5.0, help="seconds one frame may take (5)")
     v.add_argument(
         "--stall",
         type=float,
