@@ -6,8 +6,8 @@ Beside the swarm's topics (``flight._wire``, docs/mqtt.md), under the same ``<pr
     <prefix>/edge/<camera>/link/<id>   retained, QoS 0: the LED link of drone <id>, once a second
     <prefix>/edge/<camera>/messages    not retained, QoS 1: every message decoded, as it arrives
 
-The measurement payload is the swarm's version 2 camera measurement (issue 11,
-``flight._wire.encode_measurement`` on branch issue11), byte for byte::
+The measurement payload is the swarm's version 2 camera measurement (issue 11), made by
+``flight._wire.encode_measurement`` itself::
 
     {"v":2,"kind":"measurement","id":1,"camera":"cam0","frame":1234,
      "stamp":1765432100.100,"px":[1012.5,433.0],"size":[24.0,23.5],"sigma_px":1.0}
@@ -37,7 +37,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal
 
+from flight._state import CameraMeasurement
 from flight._wire import MAX_PAYLOAD_BYTES, MAX_SEQ, DropReason, WireError, check_drone_id
+from flight._wire import encode_measurement as _encode_measurement
+from flight._wire import measurement_topic as _measurement_topic
 
 MEASUREMENT_VERSION: Final = 2
 """The swarm's payload version that carries camera measurements (issue 11)."""
@@ -71,8 +74,8 @@ def check_camera_id(camera: object) -> str:
 
 
 def measurement_topic(prefix: str, drone_id: int) -> str:
-    """The topic of drone ``drone_id``'s camera measurements (issue 11's)."""
-    return f"{prefix}/drones/{check_drone_id(drone_id)}/measurement"
+    """The topic of drone ``drone_id``'s camera measurements (``flight._wire``'s)."""
+    return _measurement_topic(prefix, drone_id)
 
 
 def link_topic(prefix: str, camera: str, drone_id: int) -> str:
@@ -148,21 +151,11 @@ def encode_measurement(
     size_px: tuple[float, float],
     sigma_px: float,
 ) -> bytes:
-    """Issue 11's measurement payload (``flight._wire.encode_measurement`` of a
-    ``CameraMeasurement`` with these fields gives the same bytes); WireError if a value is
+    """The swarm's measurement payload: ``flight._wire.encode_measurement`` of a
+    :class:`flight._state.CameraMeasurement` with these fields; WireError if a value is
     invalid."""
-    return _dump(
-        {
-            "v": MEASUREMENT_VERSION,
-            "kind": "measurement",
-            "id": _id(drone_id),
-            "camera": _camera(camera),
-            "frame": _count("frame", frame),
-            "stamp": _number("stamp", stamp, low=0.0),
-            "px": _pair("px", centre_px, positive=False),
-            "size": _pair("size", size_px, positive=True),
-            "sigma_px": _number("sigma_px", sigma_px, positive=True),
-        }
+    return _encode_measurement(
+        CameraMeasurement(drone_id, camera, frame, stamp, centre_px, size_px, sigma_px)
     )
 
 

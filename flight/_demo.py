@@ -193,6 +193,12 @@ def read_truth(path: Path, frame: CameraFrame, n: int) -> Truth:
                  np.array(in_air, dtype=bool).reshape(-1, n))  # fmt: skip
 
 
+#: How near its destination a vehicle must end, on ground truth, to count as arrived: the
+#: runner's 0.3 m arrival tolerance plus the largest hover sway recorded on PX4 v1.16 SIH
+#: (0.64 m from its mean, tests/data/px4/figures.json), which the stand-in reproduces.
+DEMO_ARRIVAL_M = 1.0
+
+
 def evaluate_flight(
     truth: Truth,
     drones: Sequence[DroneSpec],
@@ -201,7 +207,7 @@ def evaluate_flight(
     *,
     seed: int,
     rate_hz: float,
-    arrival_m: float = 0.5,
+    arrival_m: float = DEMO_ARRIVAL_M,
 ) -> Any:
     """A :class:`flight.sim.RunResult` from ground truth, judged like ``flight simulate``.
 
@@ -271,6 +277,7 @@ def evaluate_flight(
         detoured=detoured,
         wait_s=waited,
         sim_seconds=float(t[-1] - t[0]) if t.size else 0.0,
+        end_positions=truth.positions[-1] if t.size else np.zeros((n, 3)),
     )
 
 
@@ -347,7 +354,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
             )  # fmt: skip
         for w in warnings:
             print(f"  warning: {w}", file=sys.stderr)
-        print(f"  {n} vehicles ready; starting {n} runners")
+        # The swarm takes the camera's pose from the broker, as in the field (flight
+        # camera-pose, docs/runner.md): no runner is given --camera.
+        share = subprocess.run(
+            [sys.executable, "-m", "flight.cli", "camera-pose", "--broker", broker_url,
+             "--camera", f"{pose.lat_deg},{pose.lon_deg},{pose.alt_amsl_m},"
+                         f"{pose.heading_deg},{pose.pitch_deg}"],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        if share.returncode != 0:
+            raise RuntimeError(f"could not share the camera pose: {share.stderr.strip()}")
+        print(f"  {n} vehicles ready; camera pose shared on the broker; starting {n} runners")
         logs_dir = out / "runners"
         logs_dir.mkdir(exist_ok=True)
         for k, d in enumerate(drones):
@@ -360,8 +377,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 "--dest=" + ",".join(f"{c:.4f}" for c in d.destination),
                 "--connect", state.endpoints[k].url,
                 "--broker", broker_url,
-                "--camera", f"{pose.lat_deg},{pose.lon_deg},{pose.alt_amsl_m},"
-                            f"{pose.heading_deg},{pose.pitch_deg}",
                 "--takeoff-alt", f"{max(1.0, height):.3f}",
                 "--rate", f"{args.rate:g}",
                 "--speed", f"{params.speed_mps:g}",

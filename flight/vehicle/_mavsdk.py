@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
 _TAKEOFF_MARGIN_M = 0.3
+_TAKEOFF_DONE_SHORT_M = 1.0  # PX4 finished its take-off this far short at most: accepted
 _MODE_CONFIRM_S = 2.5  # two of PX4's 1 Hz heartbeats, and some
 
 
@@ -393,9 +394,26 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("take off", exc) from exc
 
+        seen_takeoff = False
+
         def reached() -> bool:
+            nonlocal seen_takeoff
             p = self.position_ned
-            return p is not None and -p.down >= altitude_m - _TAKEOFF_MARGIN_M
+            if p is None:
+                return False
+            height = -p.down
+            seen_takeoff = seen_takeoff or self.flight_mode == "TAKEOFF"
+            if height >= altitude_m - _TAKEOFF_MARGIN_M:
+                return True
+            # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate then
+            # reads up to about 0.3 m short of the altitude asked (recorded on PX4 SIH: the
+            # local frame's origin is not exactly home), so its word counts, within reason.
+            return (
+                seen_takeoff
+                and self.flight_mode == "HOLD"
+                and self.in_air
+                and height >= altitude_m - _TAKEOFF_DONE_SHORT_M
+            )
 
         try:
             await self.wait_until(reached, timeout_s)
@@ -520,6 +538,30 @@ class MavsdkVehicle(VehicleLink):
             await self._action.goto_location(lat_deg, lon_deg, alt_amsl_m, math.nan)
         except ActionError as exc:
             raise await self._refused("reposition", exc) from exc
+
+    async def return_to_launch(self) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        self._require()
+        self._expect_offboard(False)
+        self.last_status_text = ""
+        try:
+            await self._action.return_to_launch()
+        except ActionError as exc:
+            raise await self._refused("return to launch", exc) from exc
+
+    def zero_velocity_now(self) -> None:
+        native = self._native_offboard
+        if native is None:
+            return
+        try:
+            from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
+
+            # MAVSDK's plugin keeps and resends the last setpoint by itself: replacing it is
+            # one C++ call, safe from any thread.
+            native.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg))
+        except Exception:  # never raise from a safety path
+            log.exception("could not set a zero velocity setpoint")
 
     async def set_param_int(self, name: str, value: int) -> None:
         from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
