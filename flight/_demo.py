@@ -277,6 +277,7 @@ def evaluate_flight(
         detoured=detoured,
         wait_s=waited,
         sim_seconds=float(t[-1] - t[0]) if t.size else 0.0,
+        end_positions=truth.positions[-1] if t.size else np.zeros((n, 3)),
     )
 
 
