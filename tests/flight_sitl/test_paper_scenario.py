@@ -44,7 +44,9 @@ async def test_eight_drones_all_arrive_with_zero_overlap(
             r.signal(signal.SIGTERM)  # the operator ends the mission: leave offboard into HOLD
         for r in runners:
             assert await r.wait(30) == 0, r.output()
-        assert len(field.flying_samples()) > 100
+        # At least 2 s (20 Hz) with all 8 in the air past take-off: the overlap check is not
+        # vacuous. (Take-offs as slow as PX4's, 7 to 13 s, overlap the first arrivals.)
+        assert len(field.flying_samples()) > 40
         assert field.overlap_frames() == [], field.min_clearance_px()
         for k, (_, dest) in enumerate(drones):
             assert await field.mode_reported(k + 1, "HOLD", MODE_REPORTED_S) == "HOLD", k + 1
