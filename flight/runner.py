@@ -932,6 +932,12 @@ class MissionRunner:
         elif d.action == Action.FLY and d.command.mode in (Mode.HOLD, Mode.WAIT):
             self.wait_ticks += 1
         self._mode = Mode.ARRIVED if d.action == Action.HOLD_DESTINATION else d.command.mode
+        if d.action == Action.HOLD_DESTINATION and self._hold_target_ned is not None:
+            # PX4's own position hold, on its own estimate: in a minute-long hold on PX4 SIH
+            # the tracker's bounded correction saturated and the drone drifted 2 to 3 m.
+            await self.vehicle.set_position_ned(*self._hold_target_ned)
+            self.setpoints_sent += 1
+            return None
         velocity = self._track(d.velocity, own, now)
         if own is not None and self._envelope is not None:
             velocity, cut = self._envelope.fence.clip(own.position, velocity)
@@ -965,8 +971,7 @@ class MissionRunner:
                 )
             )
             self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
-        # The hold is the tracker's, pinned to the destination: PX4's own position hold
-        # regulates its biased velocity estimate and stands off by bias / gain.
+        # Without a local position the hold falls back to the tracker pinned to the destination.
         self._tracker.reset(self.config.destination)
         self._arrived.set()
 
