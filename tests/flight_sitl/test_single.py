@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import re
 import signal
 import time
 from pathlib import Path
@@ -20,6 +21,7 @@ import pytest
 from tests.flight_sitl._harness import Field, distance, modes_flown
 from tests.flight_sitl._tolerances import (
     AT_DESTINATION_M,
+    FIGURES,
     LANDED_BELOW_M,
     MODE_REPORTED_S,
     STILL_HOVERING_M,
@@ -223,7 +225,14 @@ async def test_a_launch_point_behind_the_camera_is_refused_before_arming(
         runner = await field.start_runner(1, DEST)
         assert await runner.wait(60) == 2, runner.output()
         assert "not in front of the camera" in runner.output()
-        assert "y = -3.00 m" in runner.output() and "Not arming" in runner.output()
+        assert "Not arming" in runner.output()
+        # The y it names is the vehicle's own estimate of its launch point: PX4's is off the
+        # truth on the ground by up to its recorded horizontal error.
+        said = re.search(r"behind the camera: y = (-?[0-9.]+) m", runner.output())
+        assert said is not None, runner.output()
+        assert float(said.group(1)) == pytest.approx(
+            -3.0, abs=0.05 + FIGURES["ground_estimate_error_horizontal_m"]
+        )
         assert not field.ever_armed(1)
 
 
