@@ -179,24 +179,53 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
             runner = await fly_runner(d / "runner", broker, "--hold-for", "15")
             px4 = await fly_px4(d / "px4")
             land = await fly_runner(d / "runner_land", broker, "--on-arrival", "land")
-            row = {
-                "pair": k,
-                "runner_hold": _stats(hold_errors(runner)),
-                "px4_hold": _stats(hold_errors(px4)),
-                "runner_touchdown_m": touchdown_error(land),
-                "px4_touchdown_m": touchdown_error(px4),
-            }
-            rows.append(row)
-            print(
-                f"pair {k}: hold error median/p95 runner {row['runner_hold']['median']:.2f}/"
-                f"{row['runner_hold']['p95']:.2f} m, PX4 {row['px4_hold']['median']:.2f}/"
-                f"{row['px4_hold']['p95']:.2f} m; touchdown runner "
-                f"{row['runner_touchdown_m']:.2f} m, PX4 {row['px4_touchdown_m']:.2f} m",
-                flush=True,
-            )
+            rows.append(judge_pair(k, runner, px4, land))
     finally:
         broker.close()
+    print(f"recordings kept in {base} (judge them again with --rejudge {base})")
+    return summarise(rows)
 
+
+def judge_pair(
+    k: int,
+    runner: list[dict[str, Any]],
+    px4: list[dict[str, Any]],
+    land: list[dict[str, Any]],
+) -> dict[str, Any]:
+    row = {
+        "pair": k,
+        "runner_hold": _stats(hold_errors(runner)),
+        "px4_hold": _stats(hold_errors(px4)),
+        "runner_touchdown_m": touchdown_error(land),
+        "px4_touchdown_m": touchdown_error(px4),
+    }
+    print(
+        f"pair {k}: hold error median/p95 runner {row['runner_hold']['median']:.2f}/"
+        f"{row['runner_hold']['p95']:.2f} m, PX4 {row['px4_hold']['median']:.2f}/"
+        f"{row['px4_hold']['p95']:.2f} m; touchdown runner "
+        f"{row['runner_touchdown_m']:.2f} m, PX4 {row['px4_touchdown_m']:.2f} m",
+        flush=True,
+    )
+    return row
+
+
+def rejudge(base: Path) -> dict[str, Any]:
+    """The figures of a kept run folder (``pair<k>/{runner,px4,runner_land}/gcs.jsonl``)."""
+    rows = []
+    pairs = sorted(base.glob("pair*"), key=lambda p: int(p.name[4:]))
+    if not pairs:
+        raise SystemExit(f"px4_hold: no pair<k> folders in {base}")
+    for d in pairs:
+        samples = []
+        for sub in ("runner", "px4", "runner_land"):
+            run = Run.__new__(Run)
+            run.gcs = d / sub / "gcs.jsonl"
+            samples.append(run.samples())
+        rows.append(judge_pair(int(d.name[4:]), *samples))
+    return summarise(rows)
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     def med(key: str, stat: str) -> float:
         return float(np.median([r[key][stat] for r in rows]))
 
@@ -204,7 +233,7 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
         return float(np.nanmedian([r[key] for r in rows]))
 
     summary = {
-        "pairs": args.pairs,
+        "pairs": len(rows),
         "start": START,
         "target": TARGET,
         "hold_window_s": HOLD_WINDOW_S,
@@ -225,7 +254,7 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
     summary["hold_target_met"] = bool(worse_hold <= 0.1)
     summary["touchdown_target_met"] = bool(worse_land <= 0.1)
     print(
-        f"\nmedian over {args.pairs} pairs | hold error median / p95 | touchdown\n"
+        f"\nmedian over {len(rows)} pairs | hold error median / p95 | touchdown\n"
         f"runner | {summary['runner_hold_median_m']:.2f} / {summary['runner_hold_p95_m']:.2f} m"
         f" | {summary['runner_touchdown_m']:.2f} m\n"
         f"PX4    | {summary['px4_hold_median_m']:.2f} / {summary['px4_hold_p95_m']:.2f} m"
@@ -241,7 +270,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pairs", type=int, default=3, help="pairs of runs (default 3)")
     ap.add_argument("--json", type=Path, help="write the figures here")
+    ap.add_argument(
+        "--rejudge", type=Path, metavar="DIR",
+        help="judge the recordings a previous run kept in DIR again, without flying",
+    )  # fmt: skip
     args = ap.parse_args()
+    if args.rejudge is not None:
+        summary = rejudge(args.rejudge)
+        summary["rejudged_from"] = str(args.rejudge)
+        summary["load_before"] = None  # not known from the recordings
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        return 0
     if not os.environ.get("PX4_DIR"):
         print("px4_hold: set PX4_DIR to a PX4 v1.16 SITL build folder", file=sys.stderr)
         return 2
