@@ -150,7 +150,7 @@ def scenario_for(n: int) -> Scenario:
     return scenario
 
 
-async def run(args: argparse.Namespace) -> dict[str, Any]:
+async def run(args: argparse.Namespace) -> dict[str, Any]:  # noqa: C901 - one linear benchmark script: start, fly, measure, tear down
     n = args.drones
     load_before = round(os.getloadavg()[0], 2)
     scenario = scenario_for(n)

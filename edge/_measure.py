@@ -92,7 +92,7 @@ def _cell_bits(
     return np.asarray(on)
 
 
-def run_scene(
+def run_scene(  # noqa: C901 - one frame loop; its branches are the tally's cases side by side
     camera: Camera,
     positions: npt.NDArray[np.float64],  # (T, N, 3) per frame
     transmitters: list[PanelTransmitter],
@@ -248,7 +248,7 @@ def _compare_reads(
     rx.symbol_log.clear()
 
 
-def distance_table(
+def distance_table(  # noqa: PLR0913 - the distance table's knobs, all keyword defaults a CLI maps one to one
     distances: tuple[float, ...] = (10, 20, 30, 40, 50, 60, 70, 80),
     keying: Keying = Keying.COLOUR,
     seconds: float = 10.0,

@@ -137,7 +137,7 @@ class Receiver:
             regions in between (1: the whole frame every frame, as before track guidance).
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - the receiver's settings, each with a default (the CLI's options)
         self,
         frame_size: tuple[int, int] | None = None,
         detector: Detector | None = None,

@@ -343,7 +343,7 @@ def status_line(core: LiveCore, grabber: FrameGrabber, stats: ServeStats, fps: f
     )
 
 
-def serve(
+def serve(  # noqa: PLR0913 - keyword-only options of `edge serve`, each with a default
     core: LiveCore,
     grabber: FrameGrabber,
     link: MqttLink | None,
@@ -376,7 +376,7 @@ def serve(
         return stats
 
 
-def _serve(
+def _serve(  # noqa: C901,PLR0913 - the serve loop: stop conditions and outputs side by side in one place; serve()'s options passed through unchanged
     core: LiveCore,
     grabber: FrameGrabber,
     link: MqttLink | None,

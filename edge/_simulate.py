@@ -56,7 +56,7 @@ def replay_frames(
     return out
 
 
-def positions_from_logs(
+def positions_from_logs(  # noqa: C901 - one pass over log lines; each branch is one kind of malformed line
     paths: Sequence[Path],
 ) -> tuple[FloatArray, FloatArray, list[int], int]:
     """Trajectories from ``flight run --log`` files (docs/runner.md): one drone per file or
@@ -203,7 +203,7 @@ def summarise(tallies: list[DroneTally], fps: float, policy: str) -> dict[str, o
     }
 
 
-def simulate(
+def simulate(  # noqa: PLR0913 - the simulation's knobs, all keyword defaults a CLI maps one to one
     scenario: Scenario,
     drone_counts: Sequence[int],
     policies: Sequence[Policy] = POLICIES,

@@ -308,7 +308,7 @@ def _scenario(args: argparse.Namespace) -> tuple[Scenario, tuple[DroneSpec, ...]
     return scenario, drones, params
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
+def cmd_demo(args: argparse.Namespace) -> int:  # noqa: C901 - the demo's one linear flow: launch, fly, judge, report
     from flight.report import comparison_table, write_plots
     from flight.sim import Evaluation
     from sitl import Geodetic, launch

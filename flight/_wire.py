@@ -467,7 +467,7 @@ def _check_keys(obj: dict[str, Any], expected: frozenset[str], kind: str) -> Non
         raise WireError(DropReason.MALFORMED, f"{kind} payload: {', '.join(parts)}")
 
 
-def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:
+def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:  # noqa: C901 - one check per refusal reason, in the order the wire spec lists them
     """Decode one payload; raise WireError (only) with the reason it is refused."""
     if not isinstance(payload, bytes | bytearray):
         raise WireError(

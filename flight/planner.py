@@ -192,7 +192,7 @@ class PlannerParams:
     """A drone whose own widening (``k sigma``, in pixels at its distance) exceeds this holds
     and says so (``Rule.POSITION_UNCERTAIN``)."""
 
-    def validate(self) -> PlannerParams:
+    def validate(self) -> PlannerParams:  # noqa: C901 - one check per parameter, each with its own error message
         def positive(name: str) -> None:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -514,7 +514,7 @@ def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) 
     return np.asarray(r / (y * _cos_edge(safe, r)), dtype=np.float64)
 
 
-def _plan_rows(
+def _plan_rows(  # noqa: C901 - split into named stages in the next commit
     rows: npt.NDArray[np.int64],
     swarm: _Swarm,
     memories: Sequence[PlannerMemory],
@@ -976,7 +976,7 @@ def _away_per_row(
     return np.stack([u[:, 0], np.zeros(n_rows), u[:, 1]], axis=1)
 
 
-def _detour_batch(
+def _detour_batch(  # noqa: PLR0913 - split into named stages in the next commit
     drows: npt.NDArray[np.intp],
     own: FloatArray,
     dest: FloatArray,
@@ -1218,7 +1218,7 @@ _PairScan = tuple[
 ]
 
 
-def _scan_pairs(
+def _scan_pairs(  # noqa: PLR0913 - split into named stages in the next commit
     rows: npt.NDArray[np.int64],
     swarm: _Swarm,
     w_peer: FloatArray,
@@ -1292,7 +1292,7 @@ def _scan_pairs(
     return pr.astype(np.int64), pc.astype(np.int64), g_now, conf_pair, first_k
 
 
-def _search_detours(
+def _search_detours(  # noqa: PLR0913 - split into named stages in the next commit
     p: FloatArray,
     cand: FloatArray,
     cost: FloatArray,

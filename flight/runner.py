@@ -440,7 +440,7 @@ class MissionRunner:
             await self._shutdown(outcome)
         return outcome
 
-    async def _mission(self) -> Outcome:
+    async def _mission(self) -> Outcome:  # noqa: C901 - the mission's phases in order, each mapping its errors to an exit code
         cfg = self.config
         v = self.vehicle
         try:

@@ -184,7 +184,7 @@ class SimSettings:
             self.gnss_noise_v_m, self.gnss_smoothing_s,
         )
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # noqa: C901 - one range check per field, each with its own error message
         for name in ("share_uncertainty", "camera_feedback"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(

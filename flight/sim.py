@@ -94,7 +94,7 @@ class RunResult:
         return np.asarray(self.wait_s[self.wait_s > 0])
 
 
-def simulate_run(
+def simulate_run(  # noqa: C901 - the simulation's one time loop; splitting it would hide the order of events
     scenario: Scenario,
     seed: int,
     policy: Policy = "paper",

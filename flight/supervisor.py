@@ -240,7 +240,7 @@ class Envelope:
     """The highest camera-frame z any command may reach (the altitude ceiling)."""
 
 
-def check_envelope(
+def check_envelope(  # noqa: PLR0913 - the envelope's inputs; the optional ones are keyword-only
     camera: Camera,
     params: PlannerParams,
     launch: Vec3,

@@ -113,7 +113,7 @@ class VirtualUno:
             return self._nak(decoded[1], NakReason.OVERFLOW)
         return self._nak(decoded[1] if len(decoded) > 1 else 0, NakReason.INCOMPLETE)
 
-    def handle(self, raw_frame: bytes) -> tuple[bytes, bool]:
+    def handle(self, raw_frame: bytes) -> tuple[bytes, bool]:  # noqa: C901 - one branch per firmware reply, as in firmware/ (the twin it mirrors)
         """Reply to one received COBS frame; the flag says whether LEDs were updated."""
         if self._overrun:
             self._overrun = False

@@ -397,7 +397,7 @@ class _Parser:
         """The symbol timing jumped: symbols may be missing or doubled."""
         self.erase()
 
-    def push(self, sym: _Symbol) -> list[bytes]:
+    def push(self, sym: _Symbol) -> list[bytes]:  # noqa: C901 - the frame reader's state machine, its states side by side
         self._buf.append(sym)
         out: list[bytes] = []
         while True:

@@ -285,7 +285,7 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             self.counters.not_for_us += 1
         return ok
 
-    def _handle(self, msg: Any) -> None:
+    def _handle(self, msg: Any) -> None:  # noqa: C901 - one branch per MAVLink message kind the endpoint answers
         kind = msg.get_type()
         if kind == "COMMAND_LONG":
             if self._for_us(msg.target_system, msg.target_component):

@@ -187,7 +187,7 @@ def _refuse_if_running(run_dir: Path) -> None:
 # -- readiness ---------------------------------------------------------------------------------
 
 
-def wait_ready(
+def wait_ready(  # noqa: C901 - one wait loop: heartbeats, pre-arm checks, dead processes, timeout
     endpoints: Sequence[Endpoint],
     timeout_s: float,
     *,
@@ -271,7 +271,7 @@ def _check_starts(count: int, starts: Sequence[Geodetic] | None) -> list[Geodeti
     return list(starts)
 
 
-def up_builtin(
+def up_builtin(  # noqa: PLR0913 - keyword-only launch options of `sitl up`, each with a default
     count: int,
     *,
     starts: Sequence[Geodetic] | None = None,
@@ -334,7 +334,7 @@ def up_builtin(
     return state, warnings
 
 
-def up_px4(
+def up_px4(  # noqa: PLR0913 - keyword-only launch options of `sitl up --px4`, each with a default
     count: int,
     *,
     px4_dir: str | os.PathLike[str] | None = None,
@@ -412,7 +412,7 @@ class DownReport:
         return out
 
 
-def down(run_dir: Path | None = None, *, grace_s: float = 10.0) -> DownReport:
+def down(run_dir: Path | None = None, *, grace_s: float = 10.0) -> DownReport:  # noqa: C901 - one pass over the state file's processes; each branch is one process state
     """Stop every process the state file names that is still the process we started:
     SIGTERM, then SIGKILL after ``grace_s``. Removes the state file."""
     run_dir = run_dir if run_dir is not None else default_run_dir()

@@ -197,7 +197,7 @@ class SimVehicle:
 class SimSwarm:
     """Many simulated vehicles in one event loop, at real time times ``speed``."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - keyword-only simulator settings, each with a default
         self,
         specs: Sequence[InstanceSpec],
         *,

@@ -36,7 +36,7 @@ class BrokerConfig:
         return f"{scheme}://{host}:{self.port}"
 
     @classmethod
-    def from_url(
+    def from_url(  # noqa: C901 - one check per option, each with its own error message
         cls,
         url: str,
         *,

@@ -47,7 +47,7 @@ class MqttStateBus(StateBus):
     without closing the socket is noticed in that time, not after MQTT keepalive.
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - keyword-only connection settings, as aiomqtt.Client's
         self,
         drone_id: int,
         host: str = "127.0.0.1",

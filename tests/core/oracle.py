@@ -146,7 +146,7 @@ def _image_gap(
     return math.sqrt(du * du + dv * dv) - (rho_a + rho_b + margin_norm)
 
 
-def planner_conflicts(
+def planner_conflicts(  # noqa: PLR0913 - the oracle takes the planner's parameters one by one, by design
     drones: Sequence[ScalarDrone],
     *,
     speed_mps: float,

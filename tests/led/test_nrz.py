@@ -146,7 +146,7 @@ def test_timing_recovery_reads_every_symbol_from_an_unblended_frame(
     p_flip=st.floats(0, 0.01),
     unknown_drops=st.booleans(),
 )
-def test_a_rough_camera_never_yields_a_wrong_message_nor_loses_one_silently(
+def test_a_rough_camera_never_yields_a_wrong_message_nor_loses_one_silently(  # noqa: PLR0913 - hypothesis draws each parameter
     keying: Keying,
     layouts: list[CellLayout],
     size: int,
