@@ -250,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
             "paper": paper,
             "straight": straight,
             "failing_seeds": bad,
+            # Seed by seed, so that two runs (before and after a change) can be compared.
+            "per_seed": rows,
         }
         args.json_path.parent.mkdir(parents=True, exist_ok=True)
         args.json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")

@@ -514,7 +514,119 @@ def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) 
     return np.asarray(r / (y * _cos_edge(safe, r)), dtype=np.float64)
 
 
-def _plan_rows(  # noqa: C901 - split into named stages in the next commit
+# --------------------------------------------------------------------------------------------
+# One step in the paper's flowchart order. First the look-ahead (each drone's straight line
+# against every neighbour's predicted motion), then the rules, each deciding the drones still
+# open: invalid state, too uncertain, overlapping now, arrived, path clear, destination blocked,
+# wait for a nearer drone, go around; then the detours, all at once; then commands and memories.
+# --------------------------------------------------------------------------------------------
+
+
+class MemoryOutcome(enum.IntEnum):
+    """What a step does with a drone's :class:`PlannerMemory` (decided with its command)."""
+
+    RESET = 0  # nothing to remember: a fresh memory
+    START_WAIT = 1  # keep it, the wait's start set (now, or when the wait began)
+    CLEAR_WAIT = 2  # keep it, with no wait going on
+    DETOUR = 3  # a detour in a free direction: remember its side and opponent, to keep to them
+    HOVER = 4  # nowhere free: hover, remembering whether the detour was forced
+    ESCAPE = 5  # nowhere free nor safe to hover: back away, the same
+
+
+@dataclass(frozen=True, slots=True)
+class _Situation:
+    """What one step sees before it decides anything. Rows are the planning drones (R), columns
+    the swarm (N); pairs are (row ``pr``, neighbour column ``pc``), sorted by row, then by the
+    neighbour's drone id. Peers are predicted under two hypotheses side by side on the time
+    axis (2K samples): they keep their reported velocity, or they stop where they are."""
+
+    rows: npt.NDArray[np.int64]
+    swarm: _Swarm
+    margin: float  # the safety margin in the normalised image
+    t_single: FloatArray  # (K,) the look-ahead instants
+    t: FloatArray  # (2K,) the instants of both hypotheses
+    widen: FloatArray  # (N,) metres each sphere is widened by for its shared uncertainty
+    base_r: FloatArray  # (R,) the planning drones' own sphere radii
+    peer_r: FloatArray  # (N,) every drone's radius as a peer (a stale one's grown)
+    moving: FloatArray  # (N, K, 3) every drone's predicted path
+    w_peer: FloatArray  # (N, 2K, 2) image centres under both hypotheses
+    rho_peer: FloatArray  # (N, 2K) image radii under both hypotheses
+    own: FloatArray  # (R, 3)
+    own_ids: npt.NDArray[np.int64]  # (R,)
+    dest: FloatArray  # (R, 3)
+    dist: FloatArray  # (R,) distance to the destination
+    v_straight: FloatArray  # (R, 3) the straight line's velocity
+    interior: npt.NDArray[np.bool_]  # (R,) detectable whatever it does within the horizon
+    detectable_now: npt.NDArray[np.bool_]  # (R,)
+    range_ok: npt.NDArray[np.bool_]  # (R,) the straight path keeps a detectable drone so
+    arrived: npt.NDArray[np.bool_]  # (R,)
+    pr: npt.NDArray[np.int64]  # (P,)
+    pc: npt.NDArray[np.int64]  # (P,)
+    p_ids: npt.NDArray[np.int64]  # (P,) the neighbour's drone id
+    g_now: FloatArray  # (P,) image clearance now
+    conf_pair: npt.NDArray[np.bool_]  # (P,) the straight path enters its no-entry area
+    first_k: FloatArray  # (P,) the first conflicting sample (K if none)
+    ov_pair: npt.NDArray[np.bool_]  # (P,) the images touch now
+    nearer_pair: npt.NDArray[np.bool_]  # (P,) the neighbour is nearer the camera (ties by id)
+    moving_pair: npt.NDArray[np.bool_]  # (P,) the neighbour will move on its own
+    stale_pair: npt.NDArray[np.bool_]  # (P,) the neighbour's state is stale
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.rows.size)
+
+    def any_per_row(self, mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        """Per row, whether any of its pairs is in ``mask``."""
+        return np.bincount(self.pr[mask], minlength=self.rows.size) > 0
+
+
+@dataclass(slots=True)
+class _Decisions:
+    """The decisions so far, per row. A rule decides only rows still open (``mode < 0``)."""
+
+    mode: npt.NDArray[np.int64]  # index into _MODES; -1: open
+    rule: npt.NDArray[np.int64]  # index into _RULES
+    opp_pair: npt.NDArray[np.int64]  # the opponent's pair index; -1: none
+    opp_override: npt.NDArray[np.int64]  # an opponent's drone id given directly; -1: none
+    vel: FloatArray  # (R, 3)
+    detail: dict[int, str]  # row -> the detail of its reason (few rows have one)
+    outcome: npt.NDArray[np.int64]  # a MemoryOutcome per row
+    wait_started: FloatArray  # when the remembered wait began; now where none did
+    forced_memory: npt.NDArray[np.bool_]  # a wait timed out before: the forced detour goes on
+    make_way_from: FloatArray  # (R, 3) the destination a drone makes way from; NaN: none
+    side: npt.NDArray[np.int64]  # the side a detour goes round (+1, -1), 0: none
+
+    @classmethod
+    def open(cls, memories: Sequence[PlannerMemory], now: float) -> _Decisions:
+        n_rows = len(memories)
+        remembered = np.array(
+            [(np.nan if m.wait_started is None else m.wait_started, m.forced_detour)
+             for m in memories],
+            dtype=np.float64,
+        ).reshape(n_rows, 2)
+        wait_started = remembered[:, 0]
+        return cls(
+            mode=np.full(n_rows, -1, dtype=np.int64),
+            rule=np.full(n_rows, -1, dtype=np.int64),
+            opp_pair=np.full(n_rows, -1, dtype=np.int64),
+            opp_override=np.full(n_rows, -1, dtype=np.int64),
+            vel=np.zeros((n_rows, 3)),
+            detail={},
+            outcome=np.zeros(n_rows, dtype=np.int64),
+            wait_started=np.where(np.isnan(wait_started), now, wait_started),
+            forced_memory=remembered[:, 1] != 0.0,
+            make_way_from=np.full((n_rows, 3), np.nan),
+            side=np.zeros(n_rows, dtype=np.int64),
+        )
+
+    def undecided(self) -> npt.NDArray[np.bool_]:
+        return self.mode < 0
+
+    def decide(self, which: npt.NDArray[np.bool_] | int, mode: Mode, rule: Rule) -> None:
+        self.mode[which], self.rule[which] = _M[mode], _R[rule]
+
+
+def _plan_rows(
     rows: npt.NDArray[np.int64],
     swarm: _Swarm,
     memories: Sequence[PlannerMemory],
@@ -530,31 +642,82 @@ def _plan_rows(  # noqa: C901 - split into named stages in the next commit
     so a drone's result does not depend on which other rows are planned in the same call, nor
     on the order of its peers: :func:`plan_step` and :func:`plan_swarm` agree bit for bit.
     """
-    n_rows = rows.size
+    s = _look_ahead(rows, swarm, camera, params)
+    d = _Decisions.open(memories, now)
+    _hold_on_invalid_state(s, d)
+    _hold_when_too_uncertain(s, d, camera, params)
+    _resolve_overlap_now(s, d, params)
+    _arrive_or_cruise(s, d)
+    detour_rows = _resolve_conflicts(s, d, params, now)
+    # Known before a detour may turn a timed-out wait into a hover or an escape.
+    forced = d.rule == _R[Rule.WAIT_TIMEOUT]
+    if detour_rows.any():
+        _detour(s, d, np.nonzero(detour_rows)[0], memories, camera, params)
+    return _commands_and_memories(s, d, memories, forced)
+
+
+def _look_ahead(
+    rows: npt.NDArray[np.int64], swarm: _Swarm, camera: Camera, params: PlannerParams
+) -> _Situation:
+    """Every planning drone's straight line, checked against each neighbour now and ahead."""
     t_single = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
     widen = _widening_m(swarm, params)
     # Every drone's sphere radius, widened by its own uncertainty (exactly the fixed radius
     # where it shares none: x + 0.0 is x).
     col_r = (params.drone_radius_m + params.position_uncertainty_m) + widen
-    base_r = col_r[rows]  # (R,) the planning drones' own
+    base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
     peer_r = col_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
-    # Two hypotheses per peer, side by side on the time axis: it keeps its reported velocity,
-    # or it stops where it is. A peer may change its mind at any tick (it plans too), and a
-    # path must be clear under both for this drone to take it.
+    # A peer may change its mind at any tick (it plans too): a path must be clear under both
+    # hypotheses for this drone to take it.
     k_half = t_single.size
     moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
-    t = np.concatenate([t_single, t_single])
+    w_peer, rho_peer, peer_reach = _peer_images(swarm, moving, peer_r, params)
+    own = swarm.pos[rows]
+    own_reach, interior = _reach(
+        own, w_peer[:, 0][rows], params.speed_mps * params.horizon_s, base_r, camera, params
+    )
+    dest = swarm.dest[rows]
+    dist, v_straight = _straight_line(swarm, rows, own, dest, params)
+    own_paths = _predict(own, v_straight, dest, t_single)  # (R, K, 3); the same for both halves
+    w_half, rho_half = _image(own_paths, base_r[:, None], params)
+    w_path = np.concatenate([w_half, w_half], axis=1)
+    rho_path = np.concatenate([rho_half, rho_half], axis=1)
+    pr, pc, g_now, conf_pair, first_k = _scan_pairs(
+        rows, swarm, w_peer, rho_peer, peer_reach, own_reach, w_path, rho_path, margin, k_half
+    )
+    p_ids = swarm.ids[pc]
+    own_ids = swarm.ids[rows]
+    y_r, y_c = own[pr, 1], swarm.pos[pc, 1]
+    eps = params.tie_epsilon_m
+    detectable_now, path_inside = _detectable_along(own_paths, interior, camera, params)
+    return _Situation(
+        rows=rows, swarm=swarm, margin=margin, t_single=t_single,
+        t=np.concatenate([t_single, t_single]), widen=widen, base_r=base_r, peer_r=peer_r,
+        moving=moving, w_peer=w_peer, rho_peer=rho_peer, own=own, own_ids=own_ids, dest=dest,
+        dist=dist, v_straight=v_straight, interior=interior, detectable_now=detectable_now,
+        range_ok=~detectable_now | path_inside, arrived=_arrived(swarm, rows, dist, params),
+        pr=pr, pc=pc, p_ids=p_ids, g_now=g_now, conf_pair=conf_pair, first_k=first_k,
+        ov_pair=g_now <= 0.0,
+        nearer_pair=(y_c < y_r - eps) | ((np.abs(y_c - y_r) <= eps) & (p_ids < own_ids[pr])),
+        moving_pair=~swarm.stationary[pc], stale_pair=stale[pc],
+    )
 
-    # Broad phase: a peer is a neighbour of a planning drone if their images could come
-    # within reach over the horizon, whatever velocity (up to the cruise speed) the drone
-    # picks. Only neighbours can conflict, so the rest is left out of every later test.
-    # Images along both hypotheses (N, 2K, 2) and (N, 2K); a stopped peer's is computed once.
+
+def _peer_images(
+    swarm: _Swarm, moving: FloatArray, peer_r: FloatArray, params: PlannerParams
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every drone's image as a peer under both hypotheses, (N, 2K, 2) and (N, 2K), and how far
+    it reaches from its image now over the horizon (N,), for the broad phase: a peer is a
+    neighbour of a planning drone if their images could come within reach, whatever velocity
+    (up to the cruise speed) the drone picks; only neighbours can conflict."""
+    k_half = moving.shape[1]
     w_move, rho_move = _image(moving, peer_r[:, None], params)
+    # A stopped peer's image is computed once.
     w_stop, rho_stop = _image(swarm.pos, peer_r, params)
     w_peer = np.concatenate([w_move, np.repeat(w_stop[:, None, :], k_half, 1)], axis=1)
     rho_peer = np.concatenate([rho_move, np.repeat(rho_stop[:, None], k_half, 1)], axis=1)
@@ -564,13 +727,18 @@ def _plan_rows(  # noqa: C901 - split into named stages in the next commit
     d_u = w_move[..., 0] - w_all[:, None, 0]
     d_v = w_move[..., 1] - w_all[:, None, 1]
     peer_reach = np.sqrt((d_u * d_u + d_v * d_v).max(1)) + rho_move.max(1)
-    own = swarm.pos[rows]
-    own_ids = swarm.ids[rows]
-    travel = params.speed_mps * params.horizon_s
-    w_own = w_all[rows]
-    own_reach, interior = _reach(own, w_own, travel, base_r, camera, params)
-    # Every drone's straight line, checked against each neighbour now and ahead.
-    dest = swarm.dest[rows]
+    return w_peer, rho_peer, peer_reach
+
+
+def _straight_line(
+    swarm: _Swarm,
+    rows: npt.NDArray[np.int64],
+    own: FloatArray,
+    dest: FloatArray,
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The distance to the destination (R,) and the straight line's velocity (R, 3): cruise
+    speed, slowed to arrive within a control period and by the approach gain."""
     to_go = dest - own
     dist = np.sqrt((to_go**2).sum(1))
     speed = np.minimum(params.speed_mps, dist / params.control_period_s)
@@ -580,26 +748,13 @@ def _plan_rows(  # noqa: C901 - split into named stages in the next commit
     v_straight = np.where(
         (dist > 0)[:, None], to_go / np.maximum(dist, 1e-12)[:, None] * speed[:, None], 0.0
     )
-    own_paths = _predict(own, v_straight, dest, t_single)  # (R, K, 3); the same for both halves
-    w_half, rho_half = _image(own_paths, base_r[:, None], params)
-    w_path = np.concatenate([w_half, w_half], axis=1)
-    rho_path = np.concatenate([rho_half, rho_half], axis=1)
-    pr, pc, g_now, conf_pair, first_k = _scan_pairs(
-        rows, swarm, w_peer, rho_peer, peer_reach, own_reach, w_path, rho_path, margin, k_half
-    )
-    p_ids = swarm.ids[pc]
-    ov_pair = g_now <= 0.0
-    y_r, y_c = own[pr, 1], swarm.pos[pc, 1]
-    eps = params.tie_epsilon_m
-    nearer_pair = (y_c < y_r - eps) | ((np.abs(y_c - y_r) <= eps) & (p_ids < own_ids[pr]))
-    moving_pair = ~swarm.stationary[pc]
-    stale_pair = stale[pc]
+    return dist, v_straight
 
-    def any_per_row(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-        return np.bincount(pr[mask], minlength=n_rows) > 0
 
-    overlap_now = any_per_row(ov_pair)
-    conflict = any_per_row(conf_pair)
+def _detectable_along(
+    own_paths: FloatArray, interior: npt.NDArray[np.bool_], camera: Camera, params: PlannerParams
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Per row, whether the drone is detectable now and along its whole straight path."""
     # A drone whose whole reach is inside the detectable region is detectable now, too.
     detectable_now = interior.copy()
     path_inside = interior.copy()
@@ -609,260 +764,506 @@ def _plan_rows(  # noqa: C901 - split into named stages in the next commit
         along = camera.detectable_mask(own_paths[edge], params.drone_radius_m, params.silhouette)
         detectable_now[edge] = along[:, 0]
         path_inside[edge] = along.all(1)
-    range_ok = ~detectable_now | path_inside
+    return detectable_now, path_inside
+
+
+def _arrived(
+    swarm: _Swarm, rows: npt.NDArray[np.int64], dist: FloatArray, params: PlannerParams
+) -> npt.NDArray[np.bool_]:
     arrived = dist <= params.arrival_tolerance_m
     if params.arrival_speed_mps > 0:
         own_vel = swarm.reported_vel[rows]
         # (A NaN speed is not slow: an invalid own state never arrives.)
         arrived &= ~(np.sqrt(_dot3(own_vel, own_vel)) > params.arrival_speed_mps)
+    return arrived
 
-    # Decisions, as arrays: mode, rule, opponent pair (-1 none), velocity, detail.
-    mode = np.full(n_rows, -1, dtype=np.int64)  # index into _MODES; -1: to be decided
-    rule = np.full(n_rows, -1, dtype=np.int64)  # index into _RULES
-    opp_pair = np.full(n_rows, -1, dtype=np.int64)
-    vel = np.zeros((n_rows, 3))
-    detail: dict[int, str] = {}  # row -> detail of its reason (few rows have one)
-    remembered = np.array(
-        [(np.nan if m.wait_started is None else m.wait_started, m.forced_detour) for m in memories],
-        dtype=np.float64,
-    ).reshape(n_rows, 2)
-    wait_started = remembered[:, 0]
-    forced_mem = remembered[:, 1] != 0.0
-    ws_eff = np.where(np.isnan(wait_started), now, wait_started)
-    # New memory: 0 reset, 1 keep with wait_started set, 2 keep (wait cleared), 3 detour.
-    mem_kind = np.zeros(n_rows, dtype=np.int64)
 
-    make_way_from = np.full((n_rows, 3), np.nan)
-    opp_override = np.full(n_rows, -1, dtype=np.int64)
+def _hold_on_invalid_state(s: _Situation, d: _Decisions) -> None:
+    """A state that is not finite, own or a peer's: hold (it is parked out of every test)."""
+    swarm = s.swarm
+    if not swarm.invalid.any():
+        return
+    bad_cols = np.nonzero(swarm.invalid & ~swarm.ignore)[0]
+    bad_ids = swarm.ids[bad_cols]
+    for k, row in enumerate(s.rows.tolist()):
+        others_bad = bad_ids[bad_cols != row]
+        if swarm.invalid[row] or others_bad.size:
+            d.decide(k, Mode.HOLD, Rule.INVALID_STATE)
+            d.opp_override[k] = -1 if swarm.invalid[row] else int(others_bad.min())
+            d.detail[k] = "own state" if swarm.invalid[row] else "a peer's state"
+            d.outcome[k] = MemoryOutcome.CLEAR_WAIT
 
-    # 0. A state that is not finite, own or a peer's: hold (parked out of every other test).
-    if swarm.invalid.any():
-        bad_cols = np.nonzero(swarm.invalid & ~swarm.ignore)[0]
-        bad_ids = swarm.ids[bad_cols]
-        for k, row in enumerate(rows.tolist()):
-            others_bad = bad_ids[bad_cols != row]
-            if swarm.invalid[row] or others_bad.size:
-                mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.INVALID_STATE]
-                opp_override[k] = -1 if swarm.invalid[row] else int(others_bad.min())
-                detail[k] = "own state" if swarm.invalid[row] else "a peer's state"
-                mem_kind[k] = 2
 
-    # 0b. A drone whose own uncertainty is more than its position allows: hold, saying why.
-    if widen.any():
-        y_own = np.maximum(own[:, 1], 1e-6)
-        widen_px = camera.intrinsics.fx_px * widen[rows] / y_own
-        too_uncertain = (mode < 0) & (widen_px > params.max_uncertainty_px)
-        for k in np.nonzero(too_uncertain)[0].tolist():
-            mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.POSITION_UNCERTAIN]
-            mem_kind[k] = 2
-            k_sigma = params.uncertainty_sigmas * float(swarm.sigma[rows[k]])
-            detail[k] = (
-                f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
-                f"{widen_px[k]:.0f} px at {own[k, 1]:.1f} m from the camera; allowed "
-                f"{params.max_uncertainty_px:g} px (max_uncertainty_px)"
-            )
-
-    # 1. Drones whose images touch now (start-up overlap, or closer than the margin).
-    overlap_now &= mode < 0
-    if overlap_now.any():
-        deepest = _lexmin_per_row(ov_pair, g_now, p_ids, pr, n_rows)
-        # Hold for a nearer drone that will move apart itself; one that stays put (arrived,
-        # holding, waiting, offline) never will, so this drone moves apart instead.
-        holds = any_per_row(ov_pair & nearer_pair & ~swarm.stationary[pc])
-        rows_hold = overlap_now & holds
-        rows_apart = overlap_now & ~holds
-        mode[rows_hold], rule[rows_hold] = _M[Mode.HOLD], _R[Rule.STARTUP_OVERLAP]
-        mode[rows_apart], rule[rows_apart] = _M[Mode.DETOUR], _R[Rule.STARTUP_OVERLAP]
-        opp_pair[overlap_now] = deepest[overlap_now]
-        for i in np.nonzero(rows_hold)[0].tolist():
-            detail[i] = "farther drone holds"
-        for i in np.nonzero(rows_apart)[0].tolist():
-            detail[i] = "nearer drone moves apart"
-        mem_kind[overlap_now] = 2
-        sel = ov_pair & rows_apart[pr]
-        away = _away_per_row(own, swarm.pos, pr, pc, sel, n_rows)
-        vel[rows_apart] = away[rows_apart] * params.speed_mps
-
-    # 2. Arrived.
-    todo = mode < 0
-    done = todo & arrived
-    mode[done], rule[done] = _M[Mode.ARRIVED], _R[Rule.ARRIVED]
-    # 3. Straight line clear.
-    todo = mode < 0
-    done = todo & ~conflict & range_ok
-    mode[done], rule[done] = _M[Mode.CRUISE], _R[Rule.PATH_CLEAR]
-    vel[done] = v_straight[done]
-
-    # 4. Conflicts ahead: the paper's rule and the decisions of the module docstring.
-    todo = mode < 0
-    detour_rows = np.zeros(n_rows, dtype=bool)
-    if todo.any():
-        live = todo[pr]
-        opp_all = _lexmin_per_row(conf_pair & live, first_k, p_ids, pr, n_rows)
-        # Destination blocked by a peer that stays put.
-        still = live & swarm.stationary[pc]
-        g_dest = np.full(pr.size, np.inf)
-        if still.any():
-            g_dest[still] = _gap(
-                dest[pr[still]], swarm.pos[pc[still]], base_r[pr[still]], peer_r[pc[still]],
-                params, margin,
-            )
-        blocker = _lexmin_per_row(still & (g_dest <= 0.0), g_dest, p_ids, pr, n_rows)
-        near_dest = dist < 4 * (params.drone_radius_m + base_r) + 0.5
-        blocked = todo & (blocker >= 0) & ((opp_all == blocker) | near_dest)
-        # opp_all == blocker compares pair indices: both are pairs of the same row.
-        # Make way: a blocked drone that sits on the destination of a holding peer moves off
-        # it when its own blocker will never leave (arrived or offline), or when the two
-        # block each other and the peer has the lower id: one gives way, the other gets home.
-        sits = live & swarm.holding[pc]
-        g_sit = np.full(pr.size, np.inf)
-        if sits.any():
-            g_sit[sits] = _gap(
-                swarm.dest[pc[sits]], own[pr[sits]], peer_r[pc[sits]], base_r[pr[sits]], params,
-                margin,
-            )
-        target = _lexmin_per_row(sits & (g_sit <= 0.0), g_sit, p_ids, pr, n_rows)
-        b_col = pc[np.maximum(blocker, 0)] if pc.size else np.zeros(n_rows, dtype=np.intp)
-        genuine = (blocker >= 0) & (swarm.arrived[b_col] | swarm.offline[b_col])
-        t_ids = np.where(target >= 0, p_ids[np.maximum(target, 0)] if pc.size else -1, -1)
-        make_way = blocked & (target >= 0) & (genuine | (t_ids < own_ids))
-        rule[make_way], opp_pair[make_way] = _R[Rule.MAKE_WAY], target[make_way]
-        if make_way.any():
-            make_way_from[make_way] = swarm.dest[pc[target[make_way]]]
-        held = blocked & ~make_way
-        mode[held], rule[held] = _M[Mode.HOLD], _R[Rule.DESTINATION_BLOCKED]
-        opp_pair[held] = blocker[held]
-        mem_kind[held] = 2
-        for i in np.nonzero(held)[0].tolist():
-            detail[i] = "destination lies in its no-entry area"
-        todo &= ~held
-        todo &= ~make_way
-
-        yield_pair = conf_pair & ((nearer_pair & moving_pair) | stale_pair)
-        t_first = np.append(t_single, np.inf)[first_k.astype(np.int64)]
-        soon_pair = t_first <= params.wait_horizon_s + 1e-12
-        wait_pair = yield_pair & soon_pair & todo[pr]
-        has_wait = any_per_row(wait_pair)
-        timeout = params.wait_timeout_s * (1 + 0.15 * (own_ids % 5))
-        # forced detour (the wait timed out before) goes on
-        f_rows = todo & forced_mem
-        rule[f_rows], opp_pair[f_rows] = _R[Rule.WAIT_TIMEOUT], opp_all[f_rows]
-        w_rows = todo & ~forced_mem & has_wait
-        waiting = w_rows & (now - ws_eff < timeout)
-        waited_for = _lexmin_per_row(wait_pair, first_k, p_ids, pr, n_rows)
-        mode[waiting] = _M[Mode.WAIT]
-        opp_pair[waiting] = waited_for[waiting]
-        stale_opp = np.zeros(n_rows, dtype=bool)
-        stale_opp[waiting] = stale_pair[waited_for[waiting]]
-        rule[waiting] = np.where(stale_opp[waiting], _R[Rule.STALE_PEER], _R[Rule.FARTHER_WAITS])
-        mem_kind[waiting] = 1
-        timed_out = w_rows & ~waiting
-        rule[timed_out], opp_pair[timed_out] = _R[Rule.WAIT_TIMEOUT], opp_all[timed_out]
-        rest = todo & ~forced_mem & ~has_wait
-        around_pair = conf_pair & ~yield_pair & rest[pr]
-        around = _lexmin_per_row(around_pair, first_k, p_ids, pr, n_rows)
-        r_around = rest & (around >= 0)
-        opp_pair[r_around] = around[r_around]
-        mv = np.zeros(n_rows, dtype=bool)
-        mv[r_around] = moving_pair[around[r_around]]
-        rule[r_around] = np.where(
-            mv[r_around], _R[Rule.NEARER_DETOURS], _R[Rule.OPPONENT_STATIONARY]
+def _hold_when_too_uncertain(
+    s: _Situation, d: _Decisions, camera: Camera, params: PlannerParams
+) -> None:
+    """A drone whose own uncertainty is more than its position allows: hold, saying why."""
+    if not s.widen.any():
+        return
+    y_own = np.maximum(s.own[:, 1], 1e-6)
+    widen_px = camera.intrinsics.fx_px * s.widen[s.rows] / y_own
+    too_uncertain = d.undecided() & (widen_px > params.max_uncertainty_px)
+    for k in np.nonzero(too_uncertain)[0].tolist():
+        d.decide(k, Mode.HOLD, Rule.POSITION_UNCERTAIN)
+        d.outcome[k] = MemoryOutcome.CLEAR_WAIT
+        k_sigma = params.uncertainty_sigmas * float(s.swarm.sigma[s.rows[k]])
+        d.detail[k] = (
+            f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
+            f"{widen_px[k]:.0f} px at {s.own[k, 1]:.1f} m from the camera; allowed "
+            f"{params.max_uncertainty_px:g} px (max_uncertainty_px)"
         )
-        r_ahead = rest & (around < 0) & range_ok
-        # Only conflicts beyond the wait horizon, with nearer drones that will detour.
-        mode[r_ahead], rule[r_ahead] = _M[Mode.CRUISE], _R[Rule.PATH_CLEAR]
-        opp_pair[r_ahead] = opp_all[r_ahead]
-        vel[r_ahead] = v_straight[r_ahead]
-        for i in np.nonzero(r_ahead)[0].tolist():
-            detail[i] = "the nearer drone detours ahead"
-        r_range = rest & (around < 0) & ~range_ok
-        rule[r_range], opp_pair[r_range] = _R[Rule.DETECTABLE_RANGE], opp_all[r_range]
-        detour_rows = (todo & (mode < 0)) | make_way
 
-    # 5. Detours, all at once.
-    side_out = np.zeros(n_rows, dtype=np.int64)
-    forced_out = rule == _R[Rule.WAIT_TIMEOUT]  # before a detour may turn it into HOLD/ESCAPE
-    if detour_rows.any():
-        _detour_batch(
-            np.nonzero(detour_rows)[0],
-            own,
-            dest,
-            v_straight,
-            memories,
-            swarm,
-            pr,
-            pc,
-            opp_pair,
-            rule,
-            mode,
-            vel,
-            side_out,
-            mem_kind,
-            moving,
-            peer_r,
-            t,
-            margin,
-            base_r[detour_rows],
-            camera,
+
+def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) -> None:
+    """Drones whose images touch now (start-up overlap, or closer than the margin): the
+    farther holds for a nearer drone that will move apart itself; one that stays put
+    (arrived, holding, waiting, offline) never will, so the farther moves apart instead."""
+    overlap_now = s.any_per_row(s.ov_pair) & d.undecided()
+    if not overlap_now.any():
+        return
+    deepest = _lexmin_per_row(s.ov_pair, s.g_now, s.p_ids, s.pr, s.n_rows)
+    holds = s.any_per_row(s.ov_pair & s.nearer_pair & s.moving_pair)
+    rows_hold = overlap_now & holds
+    rows_apart = overlap_now & ~holds
+    d.decide(rows_hold, Mode.HOLD, Rule.STARTUP_OVERLAP)
+    d.decide(rows_apart, Mode.DETOUR, Rule.STARTUP_OVERLAP)
+    d.opp_pair[overlap_now] = deepest[overlap_now]
+    for i in np.nonzero(rows_hold)[0].tolist():
+        d.detail[i] = "farther drone holds"
+    for i in np.nonzero(rows_apart)[0].tolist():
+        d.detail[i] = "nearer drone moves apart"
+    d.outcome[overlap_now] = MemoryOutcome.CLEAR_WAIT
+    sel = s.ov_pair & rows_apart[s.pr]
+    away = _away_per_row(s.own, s.swarm.pos, s.pr, s.pc, sel, s.n_rows)
+    d.vel[rows_apart] = away[rows_apart] * params.speed_mps
+
+
+def _arrive_or_cruise(s: _Situation, d: _Decisions) -> None:
+    """Arrived; else the straight line, where it is clear and keeps the drone detectable."""
+    done = d.undecided() & s.arrived
+    d.decide(done, Mode.ARRIVED, Rule.ARRIVED)
+    done = d.undecided() & ~s.any_per_row(s.conf_pair) & s.range_ok
+    d.decide(done, Mode.CRUISE, Rule.PATH_CLEAR)
+    d.vel[done] = s.v_straight[done]
+
+
+def _resolve_conflicts(
+    s: _Situation, d: _Decisions, params: PlannerParams, now: float
+) -> npt.NDArray[np.bool_]:
+    """Conflicts ahead: the paper's rule and the decisions of the module docstring. Returns the
+    rows that must detour."""
+    todo = d.undecided()
+    if not todo.any():
+        return np.zeros(s.n_rows, dtype=bool)
+    live = todo[s.pr]
+    opp_all = _lexmin_per_row(s.conf_pair & live, s.first_k, s.p_ids, s.pr, s.n_rows)
+    held, make_way = _blocked_destination(s, d, params, todo, live, opp_all)
+    todo = todo & ~held & ~make_way
+    _wait_or_go_around(s, d, params, now, todo, opp_all)
+    return (todo & d.undecided()) | make_way
+
+
+def _blocked_destination(
+    s: _Situation,
+    d: _Decisions,
+    params: PlannerParams,
+    todo: npt.NDArray[np.bool_],
+    live: npt.NDArray[np.bool_],
+    opp_all: npt.NDArray[np.int64],
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """A destination inside the no-entry area of a peer that stays put: hold clear of it. A
+    blocked drone that sits on the destination of a holding peer makes way instead when its
+    own blocker will never leave (arrived or offline), or when the two block each other and
+    the peer has the lower id: one gives way, the other gets home. Returns (held, make way)."""
+    swarm, pr, pc, p_ids, n_rows = s.swarm, s.pr, s.pc, s.p_ids, s.n_rows
+    still = live & swarm.stationary[pc]
+    g_dest = np.full(pr.size, np.inf)
+    if still.any():
+        g_dest[still] = _gap(
+            s.dest[pr[still]], swarm.pos[pc[still]], s.base_r[pr[still]], s.peer_r[pc[still]],
+            params, s.margin,
+        )
+    blocker = _lexmin_per_row(still & (g_dest <= 0.0), g_dest, p_ids, pr, n_rows)
+    near_dest = s.dist < 4 * (params.drone_radius_m + s.base_r) + 0.5
+    # opp_all == blocker compares pair indices: both are pairs of the same row.
+    blocked = todo & (blocker >= 0) & ((opp_all == blocker) | near_dest)
+    sits = live & swarm.holding[pc]
+    g_sit = np.full(pr.size, np.inf)
+    if sits.any():
+        g_sit[sits] = _gap(
+            swarm.dest[pc[sits]], s.own[pr[sits]], s.peer_r[pc[sits]], s.base_r[pr[sits]],
+            params, s.margin,
+        )
+    target = _lexmin_per_row(sits & (g_sit <= 0.0), g_sit, p_ids, pr, n_rows)
+    b_col = pc[np.maximum(blocker, 0)] if pc.size else np.zeros(n_rows, dtype=np.intp)
+    genuine = (blocker >= 0) & (swarm.arrived[b_col] | swarm.offline[b_col])
+    t_ids = np.where(target >= 0, p_ids[np.maximum(target, 0)] if pc.size else -1, -1)
+    make_way = blocked & (target >= 0) & (genuine | (t_ids < s.own_ids))
+    d.rule[make_way], d.opp_pair[make_way] = _R[Rule.MAKE_WAY], target[make_way]
+    if make_way.any():
+        d.make_way_from[make_way] = swarm.dest[pc[target[make_way]]]
+    held = blocked & ~make_way
+    d.decide(held, Mode.HOLD, Rule.DESTINATION_BLOCKED)
+    d.opp_pair[held] = blocker[held]
+    d.outcome[held] = MemoryOutcome.CLEAR_WAIT
+    for i in np.nonzero(held)[0].tolist():
+        d.detail[i] = "destination lies in its no-entry area"
+    return held, make_way
+
+
+def _wait_or_go_around(
+    s: _Situation,
+    d: _Decisions,
+    params: PlannerParams,
+    now: float,
+    todo: npt.NDArray[np.bool_],
+    opp_all: npt.NDArray[np.int64],
+) -> None:
+    """The farther drone waits for a nearer one that will move (or for a stale one) if the
+    conflict comes within the wait horizon, until its wait times out; a forced detour goes on;
+    otherwise it goes around (:func:`_go_around`)."""
+    pr, p_ids, n_rows = s.pr, s.p_ids, s.n_rows
+    yield_pair = s.conf_pair & ((s.nearer_pair & s.moving_pair) | s.stale_pair)
+    t_first = np.append(s.t_single, np.inf)[s.first_k.astype(np.int64)]
+    soon_pair = t_first <= params.wait_horizon_s + 1e-12
+    wait_pair = yield_pair & soon_pair & todo[pr]
+    has_wait = s.any_per_row(wait_pair)
+    timeout = params.wait_timeout_s * (1 + 0.15 * (s.own_ids % 5))
+    forced = todo & d.forced_memory
+    d.rule[forced], d.opp_pair[forced] = _R[Rule.WAIT_TIMEOUT], opp_all[forced]
+    w_rows = todo & ~d.forced_memory & has_wait
+    waiting = w_rows & (now - d.wait_started < timeout)
+    waited_for = _lexmin_per_row(wait_pair, s.first_k, p_ids, pr, n_rows)
+    d.mode[waiting] = _M[Mode.WAIT]
+    d.opp_pair[waiting] = waited_for[waiting]
+    stale_opp = np.zeros(n_rows, dtype=bool)
+    stale_opp[waiting] = s.stale_pair[waited_for[waiting]]
+    d.rule[waiting] = np.where(
+        stale_opp[waiting], _R[Rule.STALE_PEER], _R[Rule.FARTHER_WAITS]
+    )
+    d.outcome[waiting] = MemoryOutcome.START_WAIT
+    timed_out = w_rows & ~waiting
+    d.rule[timed_out], d.opp_pair[timed_out] = _R[Rule.WAIT_TIMEOUT], opp_all[timed_out]
+    _go_around(s, d, todo & ~d.forced_memory & ~has_wait, yield_pair, opp_all)
+
+
+def _go_around(
+    s: _Situation,
+    d: _Decisions,
+    rest: npt.NDArray[np.bool_],
+    yield_pair: npt.NDArray[np.bool_],
+    opp_all: npt.NDArray[np.int64],
+) -> None:
+    """The nearer drone (or one whose opponent stays put) goes around; with only conflicts
+    beyond the wait horizon, with nearer drones that will detour, it cruises on; a drone the
+    straight line would take out of the detectable range detours to stay in it."""
+    around_pair = s.conf_pair & ~yield_pair & rest[s.pr]
+    around = _lexmin_per_row(around_pair, s.first_k, s.p_ids, s.pr, s.n_rows)
+    r_around = rest & (around >= 0)
+    d.opp_pair[r_around] = around[r_around]
+    mv = np.zeros(s.n_rows, dtype=bool)
+    mv[r_around] = s.moving_pair[around[r_around]]
+    d.rule[r_around] = np.where(
+        mv[r_around], _R[Rule.NEARER_DETOURS], _R[Rule.OPPONENT_STATIONARY]
+    )
+    r_ahead = rest & (around < 0) & s.range_ok
+    d.decide(r_ahead, Mode.CRUISE, Rule.PATH_CLEAR)
+    d.opp_pair[r_ahead] = opp_all[r_ahead]
+    d.vel[r_ahead] = s.v_straight[r_ahead]
+    for i in np.nonzero(r_ahead)[0].tolist():
+        d.detail[i] = "the nearer drone detours ahead"
+    r_range = rest & (around < 0) & ~s.range_ok
+    d.rule[r_range], d.opp_pair[r_range] = _R[Rule.DETECTABLE_RANGE], opp_all[r_range]
+
+
+class _Headings(NamedTuple):
+    """The image directions the detouring drones (D rows) may take, (D, A)."""
+
+    p: FloatArray  # (D, 3) the drones' positions
+    w: FloatArray  # (D, 2) their images
+    base: FloatArray  # (D,) the goal's direction in the image (or away, or +x)
+    angles: FloatArray  # (D, A) two tangents, then a ring of directions from ``base``
+    tangent_ok: npt.NDArray[np.bool_]  # (D,) the tangents exist (an opponent, not touching)
+    has_opp: npt.NDArray[np.bool_]  # (D,)
+    opp_col: npt.NDArray[np.intp]  # (D,) the opponent's column (a placeholder where none)
+
+
+def _detour(
+    s: _Situation,
+    d: _Decisions,
+    drows: npt.NDArray[np.intp],
+    memories: Sequence[PlannerMemory],
+    camera: Camera,
+    params: PlannerParams,
+) -> None:
+    """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
+
+    Moving in the x-z plane at a given depth speed is moving the drone's image: with
+    ``w = (x, z) / y``, ``dw/dt = (v_xz - w v_y) / y``. The candidates are therefore image
+    directions around the drone's image, converted back to x-z velocities; the straight path's
+    image is the segment from ``w`` to the destination's image, so the free direction that
+    turns least from that segment goes the shorter way around the no-entry area. Candidates
+    are tried cheapest first, a few at a time, which picks the same one as trying them all.
+    """
+    base_r = s.base_r[drows]  # the detouring drones' own radii (their widened spheres)
+    h = _detour_headings(s, d, drows, base_r, params)
+    cand = _candidate_velocities(s, drows, h, params)
+    cost, side, mem_side = _candidate_costs(s, d, drows, h, memories, params)
+    # The drones' pairs (their neighbours), grouped by detour row.
+    nd = drows.size
+    slot = np.full(s.n_rows, -1, dtype=np.int64)
+    slot[drows] = np.arange(nd)
+    in_d = slot[s.pr] >= 0
+    dpr, dpc = slot[s.pr[in_d]], s.pc[in_d]  # sorted by detour row (pairs were sorted by row)
+    ranked = np.argsort(cost, axis=1, kind="stable")
+    near_edge = s.detectable_now[drows] & ~s.interior[drows]
+    # The opponent's pair in each row, tested first (where most candidates fail).
+    first_pair = np.full(nd, -1, dtype=np.int64)
+    is_opp = h.has_opp[dpr] & (dpc == h.opp_col[dpr])
+    first_pair[dpr[is_opp]] = np.nonzero(is_opp)[0]
+    chosen, worst = _search_detours(
+        h.p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, s.w_peer, s.rho_peer, s.t,
+        base_r, s.margin, camera, params,
+    )
+    rows_ok = chosen >= 0
+    k_rows = drows[rows_ok]
+    ch = chosen[rows_ok]
+    d.vel[k_rows] = cand[np.nonzero(rows_ok)[0], ch]
+    d.mode[k_rows] = _M[Mode.DETOUR]
+    s_ch = side[np.nonzero(rows_ok)[0], ch].astype(np.int64)
+    d.side[k_rows] = np.where(
+        s_ch != 0, s_ch, np.where(mem_side[rows_ok] != 0, mem_side[rows_ok], 1)
+    )
+    d.outcome[k_rows] = MemoryOutcome.DETOUR
+    for i in np.nonzero(~rows_ok)[0]:
+        _nowhere_free(s, d, int(drows[i]), h.p[i], base_r[i], dpc[dpr == i], cand[i],
+                      cost[i], worst[i], params)
+
+
+def _detour_headings(
+    s: _Situation,
+    d: _Decisions,
+    drows: npt.NDArray[np.intp],
+    base_r: FloatArray,
+    params: PlannerParams,
+) -> _Headings:
+    """The exact image tangents to the opponent's disk, widened a little (the shorter way
+    around), and a ring of directions starting at the goal's direction."""
+    nd = drows.size
+    p = s.own[drows]
+    y = p[:, 1]
+    w = p[:, [0, 2]] / y[:, None]
+    d_img = s.dest[drows]
+    w_dest = d_img[:, [0, 2]] / np.maximum(d_img[:, 1], 1e-6)[:, None]
+    to_goal = w_dest - w
+    has_opp = d.opp_pair[drows] >= 0
+    # Rows without an opponent (a detour only to stay detectable) carry a placeholder column,
+    # masked by has_opp wherever it matters.
+    opp_col = s.pc[np.maximum(d.opp_pair[drows], 0)] if s.pc.size else np.zeros(nd, np.intp)
+    q = s.swarm.pos[opp_col]
+    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
+    # Degenerate goal direction: away from the opponent (or +x).
+    away = p[:, [0, 2]] - q[:, [0, 2]] * (y / np.maximum(q[:, 1], 1e-6))[:, None]
+    n_away = np.hypot(away[:, 0], away[:, 1])
+    away_angle = np.where(n_away > 1e-9, np.arctan2(away[:, 1], away[:, 0]), 0.0)
+    goal_ok = np.hypot(to_goal[:, 0], to_goal[:, 1]) > 1e-9
+    base = np.where(
+        goal_ok, np.arctan2(to_goal[:, 1], to_goal[:, 0]), np.where(has_opp, away_angle, 0.0)
+    )
+    # Making way: away from the image of the destination being freed.
+    mw = np.isfinite(d.make_way_from[drows, 0])
+    if mw.any():
+        fr = d.make_way_from[drows[mw]]
+        off = w[mw] - fr[:, [0, 2]] / np.maximum(fr[:, 1], 1e-6)[:, None]
+        base[mw] = np.where(
+            np.hypot(off[:, 0], off[:, 1]) > 1e-9, np.arctan2(off[:, 1], off[:, 0]), 0.0
+        )
+    n_dir = params.detour_directions
+    ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
+    reach = (_radius(p, base_r, params) + _radius(q, s.peer_r[opp_col], params) + s.margin) * 1.1
+    dq = wq - w
+    dn = np.hypot(dq[:, 0], dq[:, 1])
+    a0 = np.arctan2(dq[:, 1], dq[:, 0])
+    da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
+    angles = np.concatenate([(a0 + da)[:, None], (a0 - da)[:, None], ring], axis=1)  # (D, A)
+    return _Headings(p, w, base, angles, has_opp & (dn > reach), has_opp, opp_col)
+
+
+def _candidate_velocities(
+    s: _Situation, drows: npt.NDArray[np.intp], h: _Headings, params: PlannerParams
+) -> FloatArray:
+    """The candidate velocities (D, 4A, 3): each heading at four depth speeds (the straight
+    line's, keeping the depth motion around no-entry areas as the paper does; none; away from
+    and toward the camera, to stay detectable), within the cruise speed."""
+    speed = params.speed_mps
+    nd = drows.size
+    y = h.p[:, 1]
+    n_a = h.angles.shape[1]
+    v_y = s.v_straight[drows, 1]
+    s_img = np.hypot(*((s.v_straight[drows][:, [0, 2]] - h.w * v_y[:, None]) / y[:, None]).T)
+    img_speed = np.maximum(s_img, params.min_detour_speed_fraction * speed / y)
+    cos_a, sin_a = np.cos(h.angles), np.sin(h.angles)  # image directions (D, A)
+    depth = params.min_detour_speed_fraction * speed
+    # Four groups of candidates by depth speed, (D, 4, A) at once, component by component.
+    vy = np.stack([v_y, np.zeros(nd), np.full(nd, depth), np.full(nd, -depth)], axis=1)[
+        :, :, None
+    ]
+    a_img = y * img_speed
+    if _C is not None:
+        cand = np.empty((nd, 4 * n_a, 3))
+        _C.detour_candidates(
+            nd, 4, n_a, a_img, np.ascontiguousarray(h.w), np.ascontiguousarray(vy[:, :, 0]),
+            cos_a, sin_a, float(speed), cand,
+        )
+        return cand
+    w = h.w
+    cx = a_img[:, None, None] * cos_a[:, None, :] + w[:, None, None, 0] * vy
+    cz = a_img[:, None, None] * sin_a[:, None, :] + w[:, None, None, 1] * vy
+    cy = np.broadcast_to(vy, cx.shape)
+    sp = np.sqrt(cx * cx + cy * cy + cz * cz)
+    scale = np.where(sp > speed, speed / np.maximum(sp, 1e-12), 1.0)
+    return np.stack([cx * scale, cy * scale, cz * scale], axis=-1).reshape(nd, 4 * n_a, 3)
+
+
+def _candidate_costs(
+    s: _Situation,
+    d: _Decisions,
+    drows: npt.NDArray[np.intp],
+    h: _Headings,
+    memories: Sequence[PlannerMemory],
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    """Each candidate's cost (D, 4A; inf where it may not be taken): its turn away from the
+    goal's direction, a penalty for leaving the side committed to, and a little for dropping
+    the depth motion. Also each candidate's side (+1, -1, 0) and each row's committed side."""
+    nd = drows.size
+    n_a = h.angles.shape[1]
+    n_c = 4 * n_a
+    n_dir = params.detour_directions
+    valid = np.concatenate(
+        [h.tangent_ok[:, None], h.tangent_ok[:, None], np.ones((nd, n_dir), bool)], 1
+    )
+    # Moving in depth only to stay detectable.
+    for_range = (d.rule[drows] == _R[Rule.DETECTABLE_RANGE])[:, None]
+    valid = np.concatenate([valid, valid, valid & for_range, valid & for_range], axis=1)
+    dev = np.tile(np.angle(np.exp(1j * (h.angles - h.base[:, None]))), (1, 4))
+    side = np.sign(dev)
+    group = np.arange(n_c) // n_a
+    cost = np.abs(dev) + 0.05 * (group >= 1)[None, :] + 0.1 * (group >= 2)[None, :]
+    mem_side = np.array([memories[k].detour_side for k in drows], dtype=np.int64)
+    mem_opp = np.array(
+        [-1 if memories[k].detour_opponent is None else memories[k].detour_opponent for k in drows],
+        dtype=np.int64,
+    )
+    opp_id = np.where(h.has_opp, s.swarm.ids[h.opp_col], -2)
+    committed = (mem_side != 0) & h.has_opp & (mem_opp == opp_id)
+    cost = cost + np.where(committed[:, None] & (side == -mem_side[:, None]), math.pi, 0.0)
+    return np.where(valid, cost, np.inf), side, mem_side
+
+
+def _nowhere_free(  # noqa: PLR0913 - one detouring drone's share of _detour's arrays
+    s: _Situation,
+    d: _Decisions,
+    k: int,
+    p: FloatArray,
+    radius_m: float,
+    cols: npt.NDArray[np.int64],
+    cand: FloatArray,
+    cost: FloatArray,
+    worst: FloatArray,
+    params: PlannerParams,
+) -> None:
+    """No free direction (rare: a drone boxed in): hover if hovering is safe against the
+    neighbours ``cols``, else back away along the candidate whose worst clearance is largest."""
+    if cols.size:
+        # Only here are the peers' two hypotheses put together as positions.
+        still = np.repeat(s.swarm.pos[cols][:, None, :], s.moving.shape[1], 1)
+        hover = _gap(
+            p[None, None, :],
+            np.concatenate([s.moving[cols], still], axis=1),
+            radius_m,
+            s.peer_r[cols][:, None],
             params,
-            detectable_now,
-            w_peer,
-            rho_peer,
-            make_way_from,
-            interior,
+            s.margin,
         )
-
-    # Plain Python values once for all rows: per-row numpy scalar access is slow.
-    if pc.size:
-        opp_id = np.where(opp_pair >= 0, p_ids[np.maximum(opp_pair, 0)], -1)
+        safe = bool(hover.min() > 0.0)
     else:
-        opp_id = np.full(n_rows, -1, dtype=np.int64)
-    opp_id = np.where(opp_override >= 0, opp_override, opp_id)
-    vels, modes_l, rules_l = vel.tolist(), mode.tolist(), rule.tolist()
+        safe = True
+    if safe:
+        d.decide(k, Mode.HOLD, Rule.NO_FREE_DIRECTION)
+        d.vel[k] = 0.0
+        d.outcome[k] = MemoryOutcome.HOVER
+    else:
+        wv = np.where(np.isfinite(cost) & np.isfinite(worst), worst, -np.inf)
+        d.decide(k, Mode.DETOUR, Rule.ESCAPE)
+        d.vel[k] = cand[int(np.argmax(wv))]
+        d.outcome[k] = MemoryOutcome.ESCAPE
+
+
+def _commands_and_memories(
+    s: _Situation,
+    d: _Decisions,
+    memories: Sequence[PlannerMemory],
+    forced: npt.NDArray[np.bool_],
+) -> list[tuple[Command, PlannerMemory]]:
+    """The decisions as a command and a new memory per row. ``forced``: the row's detour
+    (or hover or escape) is forced by a wait that timed out."""
+    if s.pc.size:
+        opp_id = np.where(d.opp_pair >= 0, s.p_ids[np.maximum(d.opp_pair, 0)], -1)
+    else:
+        opp_id = np.full(s.n_rows, -1, dtype=np.int64)
+    opp_id = np.where(d.opp_override >= 0, d.opp_override, opp_id)
+    # Plain Python values once for all rows: per-row numpy scalar access is slow.
+    vels, modes_l, rules_l = d.vel.tolist(), d.mode.tolist(), d.rule.tolist()
     # Most drones cruise with a plain reason and a fresh memory: built in one pass.
     make = tuple.__new__  # Command's own constructor, without its Python-level wrapper
     results: list[tuple[Command, PlannerMemory]] = [
         (make(Command, ((v[0], v[1], v[2]), _MODES[m_k], _PLAIN_BY_INDEX[r_k])), _FRESH)
         for v, m_k, r_k in zip(vels, modes_l, rules_l, strict=True)
     ]
-    special = (opp_id >= 0) | (mem_kind != 0)
-    if detail:
-        special[list(detail)] = True
+    special = (opp_id >= 0) | (d.outcome != MemoryOutcome.RESET)
+    if d.detail:
+        special[list(d.detail)] = True
     opp_l, kind_l, forced_l, side_l = (
-        opp_id.tolist(), mem_kind.tolist(), forced_out.tolist(), side_out.tolist()
+        opp_id.tolist(), d.outcome.tolist(), forced.tolist(), d.side.tolist()
     )
     for k in np.nonzero(special)[0].tolist():
-        o_k, kind, forced_k = opp_l[k], kind_l[k], forced_l[k]
+        o_k = opp_l[k]
         opponent: int | None = o_k if o_k >= 0 else None
         r = _RULES[rules_l[k]]
         reason = (
             _PLAIN_REASONS[r]
-            if opponent is None and k not in detail
-            else Reason(r, opponent, detail.get(k, ""))
+            if opponent is None and k not in d.detail
+            else Reason(r, opponent, d.detail.get(k, ""))
         )
         v = vels[k]
         command = Command((v[0], v[1], v[2]), _MODES[modes_l[k]], reason)
-        memory = memories[k]
-        if kind == 0:
-            new_memory = _FRESH
-        elif kind == 1:
-            new_memory = replace(memory, wait_started=float(ws_eff[k]))
-        elif kind == 2:
-            new_memory = (
-                memory if memory.wait_started is None else replace(memory, wait_started=None)
-            )
-        elif kind == 3:  # a detour with a free direction
-            new_memory = PlannerMemory(None, forced_k, side_l[k], opponent)
-        elif kind == 4:  # nowhere free: hover
-            new_memory = replace(
-                memory,
-                forced_detour=forced_k,
-                wait_started=memory.wait_started or None,
-            )
-        else:  # escape
-            new_memory = replace(memory, forced_detour=forced_k)
-        results[k] = (command, new_memory)
+        memory = _new_memory(
+            kind_l[k], memories[k], float(d.wait_started[k]), forced_l[k], side_l[k], opponent
+        )
+        results[k] = (command, memory)
     return results
+
+
+def _new_memory(
+    outcome: int,
+    memory: PlannerMemory,
+    wait_started: float,
+    forced: bool,
+    side: int,
+    opponent: int | None,
+) -> PlannerMemory:
+    if outcome == MemoryOutcome.RESET:
+        return _FRESH
+    if outcome == MemoryOutcome.START_WAIT:
+        return replace(memory, wait_started=wait_started)
+    if outcome == MemoryOutcome.CLEAR_WAIT:
+        return memory if memory.wait_started is None else replace(memory, wait_started=None)
+    if outcome == MemoryOutcome.DETOUR:
+        return PlannerMemory(None, forced, side, opponent)
+    if outcome == MemoryOutcome.HOVER:
+        return replace(memory, forced_detour=forced, wait_started=memory.wait_started or None)
+    return replace(memory, forced_detour=forced)  # ESCAPE
 
 
 _MODES: tuple[Mode, ...] = tuple(Mode)
@@ -976,190 +1377,6 @@ def _away_per_row(
     return np.stack([u[:, 0], np.zeros(n_rows), u[:, 1]], axis=1)
 
 
-def _detour_batch(  # noqa: PLR0913 - split into named stages in the next commit
-    drows: npt.NDArray[np.intp],
-    own: FloatArray,
-    dest: FloatArray,
-    v_straight: FloatArray,
-    memories: Sequence[PlannerMemory],
-    swarm: _Swarm,
-    pr: npt.NDArray[np.intp],
-    pc: npt.NDArray[np.intp],
-    opp_pair: npt.NDArray[np.int64],
-    rule: npt.NDArray[np.int64],
-    mode: npt.NDArray[np.int64],
-    vel: FloatArray,
-    side_out: npt.NDArray[np.int64],
-    mem_kind: npt.NDArray[np.int64],
-    moving: FloatArray,
-    peer_r: FloatArray,
-    t: FloatArray,
-    margin: float,
-    base_r: FloatArray,
-    camera: Camera,
-    params: PlannerParams,
-    detectable_now: npt.NDArray[np.bool_],
-    w_peer: FloatArray,
-    rho_peer: FloatArray,
-    make_way_from: FloatArray,
-    interior: npt.NDArray[np.bool_],
-) -> None:
-    """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
-
-    Moving in the x-z plane at a given depth speed is moving the drone's image: with
-    ``w = (x, z) / y``, ``dw/dt = (v_xz - w v_y) / y``. The candidates are therefore image
-    directions around the drone's image, converted back to x-z velocities; the straight path's
-    image is the segment from ``w`` to the destination's image, so the free direction that
-    turns least from that segment goes the shorter way around the no-entry area. Candidates
-    are tried cheapest first, a few at a time, which picks the same one as trying them all.
-    ``base_r`` holds the detouring drones' own radii (their widened spheres), row by row.
-    """
-    speed = params.speed_mps
-    nd = drows.size
-    p = own[drows]
-    y = p[:, 1]
-    w = p[:, [0, 2]] / y[:, None]
-    d_img = dest[drows]
-    w_dest = d_img[:, [0, 2]] / np.maximum(d_img[:, 1], 1e-6)[:, None]
-    to_goal = w_dest - w
-    has_opp = opp_pair[drows] >= 0
-    # Rows without an opponent (a detour only to stay detectable) carry a placeholder column,
-    # masked by has_opp wherever it matters.
-    opp_col = pc[np.maximum(opp_pair[drows], 0)] if pc.size else np.zeros(nd, dtype=np.intp)
-    q = swarm.pos[opp_col]
-    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
-    # Degenerate goal direction: away from the opponent (or +x).
-    away = p[:, [0, 2]] - q[:, [0, 2]] * (y / np.maximum(q[:, 1], 1e-6))[:, None]
-    n_away = np.hypot(away[:, 0], away[:, 1])
-    away_angle = np.where(n_away > 1e-9, np.arctan2(away[:, 1], away[:, 0]), 0.0)
-    goal_ok = np.hypot(to_goal[:, 0], to_goal[:, 1]) > 1e-9
-    base = np.where(
-        goal_ok, np.arctan2(to_goal[:, 1], to_goal[:, 0]), np.where(has_opp, away_angle, 0.0)
-    )
-    # Making way: away from the image of the destination being freed.
-    mw = np.isfinite(make_way_from[drows, 0])
-    if mw.any():
-        fr = make_way_from[drows[mw]]
-        off = w[mw] - fr[:, [0, 2]] / np.maximum(fr[:, 1], 1e-6)[:, None]
-        base[mw] = np.where(
-            np.hypot(off[:, 0], off[:, 1]) > 1e-9, np.arctan2(off[:, 1], off[:, 0]), 0.0
-        )
-    n_dir = params.detour_directions
-    ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
-    # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
-    reach = (_radius(p, base_r, params) + _radius(q, peer_r[opp_col], params) + margin) * 1.1
-    dq = wq - w
-    dn = np.hypot(dq[:, 0], dq[:, 1])
-    tangent_ok = has_opp & (dn > reach)
-    a0 = np.arctan2(dq[:, 1], dq[:, 0])
-    da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
-    angles = np.concatenate([(a0 + da)[:, None], (a0 - da)[:, None], ring], axis=1)  # (D, A)
-    n_a = angles.shape[1]
-    v_y = v_straight[drows, 1]
-    s_img = np.hypot(*((v_straight[drows][:, [0, 2]] - w * v_y[:, None]) / y[:, None]).T)
-    img_speed = np.maximum(s_img, params.min_detour_speed_fraction * speed / y)
-    cos_a, sin_a = np.cos(angles), np.sin(angles)  # image directions (D, A)
-    # Keeping the depth motion around no-entry areas (the paper); to stay detectable the drone
-    # may also move away from or toward the camera.
-    depth = params.min_detour_speed_fraction * speed
-    # Four groups of candidates by depth speed, (D, 4, A) at once, component by component.
-    vy = np.stack([v_y, np.zeros(nd), np.full(nd, depth), np.full(nd, -depth)], axis=1)[
-        :, :, None
-    ]
-    a_img = y * img_speed
-    if _C is not None:
-        cand = np.empty((nd, 4 * n_a, 3))
-        _C.detour_candidates(
-            nd, 4, n_a, a_img, np.ascontiguousarray(w), np.ascontiguousarray(vy[:, :, 0]),
-            cos_a, sin_a, float(speed), cand,
-        )
-    else:
-        cx = a_img[:, None, None] * cos_a[:, None, :] + w[:, None, None, 0] * vy
-        cz = a_img[:, None, None] * sin_a[:, None, :] + w[:, None, None, 1] * vy
-        cy = np.broadcast_to(vy, cx.shape)
-        s = np.sqrt(cx * cx + cy * cy + cz * cz)
-        scale = np.where(s > speed, speed / np.maximum(s, 1e-12), 1.0)
-        cand = np.stack([cx * scale, cy * scale, cz * scale], axis=-1).reshape(nd, 4 * n_a, 3)
-    n_c = cand.shape[1]
-    valid = np.concatenate(
-        [tangent_ok[:, None], tangent_ok[:, None], np.ones((nd, n_dir), bool)], 1
-    )
-    for_range = (rule[drows] == _R[Rule.DETECTABLE_RANGE])[:, None]
-    valid = np.concatenate([valid, valid, valid & for_range, valid & for_range], axis=1)
-    # Cost: turn away from the goal direction, a penalty for leaving the committed side, and a
-    # little for dropping the depth motion.
-    dev = np.tile(np.angle(np.exp(1j * (angles - base[:, None]))), (1, 4))
-    side = np.sign(dev)
-    group = np.arange(n_c) // n_a
-    cost = np.abs(dev) + 0.05 * (group >= 1)[None, :] + 0.1 * (group >= 2)[None, :]
-    mem_side = np.array([memories[k].detour_side for k in drows], dtype=np.int64)
-    mem_opp = np.array(
-        [-1 if memories[k].detour_opponent is None else memories[k].detour_opponent for k in drows],
-        dtype=np.int64,
-    )
-    opp_id = np.where(has_opp, swarm.ids[opp_col], -2)
-    committed = (mem_side != 0) & has_opp & (mem_opp == opp_id)
-    cost = cost + np.where(committed[:, None] & (side == -mem_side[:, None]), math.pi, 0.0)
-    cost = np.where(valid, cost, np.inf)
-
-    # The drone's pairs (its neighbours), grouped by detour row.
-    slot = np.full(own.shape[0], -1, dtype=np.int64)
-    slot[drows] = np.arange(nd)
-    in_d = slot[pr] >= 0
-    dpr, dpc = slot[pr[in_d]], pc[in_d]  # sorted by detour row (pairs were sorted by row)
-    ranked = np.argsort(cost, axis=1, kind="stable")
-    near_edge = detectable_now[drows] & ~interior[drows]
-    # The opponent's pair in each row, tested first (where most candidates fail).
-    first_pair = np.full(nd, -1, dtype=np.int64)
-    is_opp = has_opp[dpr] & (dpc == opp_col[dpr])
-    first_pair[dpr[is_opp]] = np.nonzero(is_opp)[0]
-    chosen, worst = _search_detours(
-        p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, w_peer, rho_peer, t, base_r,
-        margin, camera, params,
-    )
-
-    rows_ok = chosen >= 0
-    k_rows = drows[rows_ok]
-    ch = chosen[rows_ok]
-    vel[k_rows] = cand[np.nonzero(rows_ok)[0], ch]
-    mode[k_rows] = _M[Mode.DETOUR]
-    s_ch = side[np.nonzero(rows_ok)[0], ch].astype(np.int64)
-    side_out[k_rows] = np.where(
-        s_ch != 0, s_ch, np.where(mem_side[rows_ok] != 0, mem_side[rows_ok], 1)
-    )
-    mem_kind[k_rows] = 3
-    # Nowhere free: hover if hovering is safe, else back away from whatever closes in.
-    stuck = np.nonzero(~rows_ok)[0]
-    for i in stuck:
-        k = int(drows[i])
-        mine = dpr == i
-        if mine.any():
-            # Rare (a drone boxed in): the peers' two hypotheses are put together only here.
-            cols = dpc[mine]
-            still = np.repeat(swarm.pos[cols][:, None, :], moving.shape[1], 1)
-            hover = _gap(
-                p[i][None, None, :],
-                np.concatenate([moving[cols], still], axis=1),
-                base_r[i],
-                peer_r[cols][:, None],
-                params,
-                margin,
-            )
-            safe = bool(hover.min() > 0.0)
-        else:
-            safe = True
-        if safe:
-            mode[k], rule[k] = _M[Mode.HOLD], _R[Rule.NO_FREE_DIRECTION]
-            vel[k] = 0.0
-            mem_kind[k] = 4
-        else:
-            wv = np.where(np.isfinite(cost[i]) & np.isfinite(worst[i]), worst[i], -np.inf)
-            j = int(np.argmax(wv))
-            mode[k], rule[k] = _M[Mode.DETOUR], _R[Rule.ESCAPE]
-            vel[k] = cand[i, j]
-            mem_kind[k] = 5
-
-
 # --------------------------------------------------------------------------------------------
 # The two hot loops, in numpy and in C (flight/_kernels.c). Both compute every value with the
 # same operations in the same order, so they agree bit for bit (tests/core/test_kernels.py);
@@ -1218,7 +1435,7 @@ _PairScan = tuple[
 ]
 
 
-def _scan_pairs(  # noqa: PLR0913 - split into named stages in the next commit
+def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its numpy twin takes too
     rows: npt.NDArray[np.int64],
     swarm: _Swarm,
     w_peer: FloatArray,
@@ -1292,7 +1509,7 @@ def _scan_pairs(  # noqa: PLR0913 - split into named stages in the next commit
     return pr.astype(np.int64), pc.astype(np.int64), g_now, conf_pair, first_k
 
 
-def _search_detours(  # noqa: PLR0913 - split into named stages in the next commit
+def _search_detours(  # noqa: PLR0913 - the C kernel detour_search's inputs, as its numpy twin's
     p: FloatArray,
     cand: FloatArray,
     cost: FloatArray,
@@ -1353,8 +1570,32 @@ def _search_detours(  # noqa: PLR0913 - split into named stages in the next comm
             worst,
         )
         return chosen, worst
+    return _search_detours_numpy(
+        p, cand, cost, ranked, near_edge, dpr, dpc, w_peer, rho_peer, t, base_r, margin,
+        camera, params,
+    )
 
-    # numpy: candidates a block at a time, cheapest first (the same choice as one by one).
+
+def _search_detours_numpy(  # noqa: PLR0913 - the C kernel detour_search's inputs
+    p: FloatArray,
+    cand: FloatArray,
+    cost: FloatArray,
+    ranked: npt.NDArray[np.int64],
+    near_edge: npt.NDArray[np.bool_],
+    dpr: npt.NDArray[np.int64],
+    dpc: npt.NDArray[np.int64],
+    w_peer: FloatArray,
+    rho_peer: FloatArray,
+    t: FloatArray,
+    base_r: FloatArray,
+    margin: float,
+    camera: Camera,
+    params: PlannerParams,
+) -> tuple[npt.NDArray[np.int64], FloatArray]:
+    """:func:`_search_detours` in numpy: candidates a block at a time, cheapest first (the same
+    choice as one by one)."""
+    nd, n_c = cost.shape
+    k_half = t.size // 2
     worst = np.full((nd, n_c), np.inf)
     inside = np.ones((nd, n_c), dtype=bool)
     chosen = np.full(nd, -1, dtype=np.int64)

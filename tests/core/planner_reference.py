@@ -11,17 +11,132 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from flight._state import DroneState, Mode, Peer, Vec3
-from flight.camera import Camera, FloatArray, _cos_edge
-from flight.planner import (
-    Command, PlannerMemory, PlannerParams, Reason, Rule, _Swarm, _gap, _limit_rows, _predict,
-    _radius, _sample_times, _swarm_from, _vec,
-)
+from flight.camera import Camera, FloatArray
+from flight.planner import NEAR_PLANE_M, Command, PlannerMemory, PlannerParams, Reason, Rule
+
+# Only the planner's public names: its private helpers may be restructured at will, so the
+# reference has its own (the planner's numpy arithmetic, without its C kernels).
+
+_STATIONARY = frozenset({Mode.WAIT, Mode.ARRIVED, Mode.HOLD, Mode.LANDED})
+
+
+@dataclass
+class _Swarm:
+    ids: npt.NDArray[np.int64]
+    pos: FloatArray
+    vel: FloatArray  # zero when stationary
+    dest: FloatArray
+    stationary: npt.NDArray[np.bool_]
+    offline: npt.NDArray[np.bool_]
+    age: FloatArray
+    ignore: npt.NDArray[np.bool_]  # landed
+    arrived: npt.NDArray[np.bool_]
+    holding: npt.NDArray[np.bool_]
+    invalid: npt.NDArray[np.bool_]
+    reported_vel: FloatArray
+    sigma: FloatArray  # max(sigma_h, sigma_v)
+
+
+def _swarm_from(states, ages):
+    n = len(states)
+    table = np.array(
+        [(*s.position, *s.velocity, *s.destination, s.sigma_h_m, s.sigma_v_m) for s in states],
+        dtype=np.float64,
+    ).reshape(n, 11)
+    ids = np.array([s.drone_id for s in states], dtype=np.int64)
+    modes = [s.mode for s in states]
+    offline = np.array([not s.online for s in states], dtype=bool)
+    pos = table[:, 0:3].copy()
+    pos[:, 1] = np.maximum(pos[:, 1], NEAR_PLANE_M)  # seen from the near plane, never nearer
+    dest = table[:, 6:9]
+    stationary = np.array([m in _STATIONARY for m in modes], dtype=bool) | offline
+    vel = np.where(stationary[:, None], 0.0, table[:, 3:6])
+    age = np.asarray(ages, np.float64)
+    sig = table[:, 9:11]
+    invalid = ~(np.isfinite(pos).all(1) & np.isfinite(vel).all(1) & np.isfinite(dest).all(1))
+    invalid |= ~np.isfinite(age)
+    invalid |= ~(np.isfinite(sig).all(1) & (sig >= 0).all(1))
+    sigma = np.maximum(sig[:, 0], sig[:, 1])
+    parked = np.array([0.0, 1e9, 0.0])  # far behind every test
+    return _Swarm(
+        ids=ids,
+        pos=np.where(invalid[:, None], parked, pos),
+        vel=np.where(invalid[:, None], 0.0, vel),
+        dest=np.where(invalid[:, None], parked, dest),
+        stationary=stationary,
+        offline=offline,
+        age=np.where(invalid, 0.0, age),
+        ignore=np.array([m is Mode.LANDED for m in modes], dtype=bool),
+        arrived=np.array([m is Mode.ARRIVED for m in modes], dtype=bool),
+        holding=np.array([m is Mode.HOLD for m in modes], dtype=bool),
+        invalid=invalid,
+        reported_vel=table[:, 3:6],
+        sigma=np.where(invalid, 0.0, sigma),
+    )
+
+
+def _sample_times(params):
+    """Now, one control period ahead, then evenly to the horizon."""
+    k = np.arange(params.horizon_samples + 1, dtype=np.float64)
+    return np.insert(k * (params.horizon_s / params.horizon_samples), 1, params.control_period_s)
+
+
+def _predict(pos, vel, dest, t):
+    """Positions (..., K, 3) along straight motion that stops at the destination."""
+    to_go = dest - pos
+    speed = np.sqrt(vel[..., 0] * vel[..., 0] + vel[..., 1] * vel[..., 1] + vel[..., 2] * vel[..., 2])
+    remaining = np.sqrt(
+        to_go[..., 0] * to_go[..., 0] + to_go[..., 1] * to_go[..., 1] + to_go[..., 2] * to_go[..., 2]
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(speed > 0, remaining / speed, 0.0)
+    tt = np.minimum(t[None, :] if pos.ndim == 2 else t, t_stop[..., None])
+    return pos[..., None, :] + vel[..., None, :] * tt[..., None]
+
+
+def _cos_edge(p, r):
+    """cos(theta + alpha): theta off the optical axis, alpha the sphere's angular radius."""
+    lateral2 = p[..., 0] ** 2 + p[..., 2] ** 2
+    r2 = lateral2 + p[..., 1] ** 2
+    sin_a2 = np.minimum(np.asarray(r) ** 2 / r2, 1.0)
+    cos = (p[..., 1] * np.sqrt(1.0 - sin_a2) - np.sqrt(lateral2) * np.sqrt(sin_a2)) / np.sqrt(r2)
+    return np.maximum(cos, 1e-9)
+
+
+def _radius(p, radius_m, params):
+    """Normalised image radius: d_r / y (the paper's silhouette) or the sphere's bounding
+    disk, d_r / (y cos(theta + alpha))."""
+    y = np.maximum(p[..., 1], 1e-6)
+    r = np.asarray(radius_m, dtype=np.float64)
+    if params.silhouette == "paper":
+        return r / y
+    safe = np.where((p[..., 1] > 1e-6)[..., None], p, np.array([0.0, 1e-6, 0.0]))
+    return r / (y * _cos_edge(safe, r))
+
+
+def _gap(a, b, ra_m, rb_m, params, margin):
+    """Image clearance between drones at a and b (..., 3); <= 0 means overlap."""
+    ya = np.maximum(a[..., 1], 1e-6)
+    yb = np.maximum(b[..., 1], 1e-6)
+    du = a[..., 0] / ya - b[..., 0] / yb
+    dv = a[..., 2] / ya - b[..., 2] / yb
+    return np.sqrt(du * du + dv * dv) - (_radius(a, ra_m, params) + _radius(b, rb_m, params) + margin)
+
+
+def _limit_rows(v, limit):
+    s = np.sqrt(np.einsum("ij,ij->i", v, v))
+    return v * np.where(s > limit, limit / np.maximum(s, 1e-12), 1.0)[:, None]
+
+
+def _vec(v):
+    a = np.asarray(v, dtype=np.float64)
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def plan_step_reference(own, peers, camera, params, memory, now):
