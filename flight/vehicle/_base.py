@@ -120,6 +120,12 @@ class FailsafeTakeover(VehicleError):
 FailsafeCallback = Callable[[FailsafeEvent], None]
 
 
+TAKEOFF_ALTITUDE_RANGE_M = (0.5, 120.0)
+"""The take-off altitudes above home a link accepts (metres)."""
+TAKEOFF_MARGIN_M = 0.3
+"""A take-off has reached its altitude within this (metres)."""
+
+
 def check_finite(name: str, *values: float | None) -> None:
     for v in values:
         if v is not None and not math.isfinite(v):
@@ -202,9 +208,48 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def arm(self) -> None: ...
 
-    @abc.abstractmethod
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
-        """Take off to ``altitude_m`` above home and return once there (in HOLD)."""
+        """Take off to ``altitude_m`` above home and return once there (in HOLD).
+
+        The checks and the wait are every vehicle's; a backend only sends the command
+        (:meth:`_send_takeoff`) and may take its vehicle's word that it is done
+        (:meth:`_takeoff_done`)."""
+        self._require()
+        check_finite("takeoff altitude", altitude_m)
+        low, high = TAKEOFF_ALTITUDE_RANGE_M
+        if not low <= altitude_m <= high:
+            raise ValueError(
+                f"takeoff altitude {altitude_m:g} m is not in [{low:g}, {high:g}] m"
+            )
+        await self._send_takeoff(altitude_m)
+
+        def reached() -> bool:
+            p = self.position_ned
+            if p is None:
+                return False
+            return -p.down >= altitude_m - TAKEOFF_MARGIN_M or self._takeoff_done(altitude_m)
+
+        try:
+            await self.wait_until(reached, timeout_s)
+        except TimeoutError:
+            height = -self.position_ned.down if self.position_ned else float("nan")
+            raise VehicleError(
+                f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
+                f" (at {height:.1f} m, mode {self.flight_mode})"
+            ) from None
+
+    @abc.abstractmethod
+    def _require(self) -> None:
+        """Raise VehicleError unless connected."""
+
+    @abc.abstractmethod
+    async def _send_takeoff(self, altitude_m: float) -> None:
+        """Ask the vehicle to take off to ``altitude_m`` (checked); VehicleRefused if it won't."""
+
+    def _takeoff_done(self, altitude_m: float) -> bool:
+        """Whether the vehicle itself says its take-off is done (below the margin); called
+        with each new telemetry sample while :meth:`takeoff` waits."""
+        return False
 
     @abc.abstractmethod
     async def start_offboard(self) -> None:

@@ -33,7 +33,6 @@ log = logging.getLogger(__name__)
 
 _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
-_TAKEOFF_MARGIN_M = 0.3
 _TAKEOFF_DONE_SHORT_M = 1.0  # PX4 finished its take-off this far short at most: accepted
 _MODE_CONFIRM_S = 2.5  # two of PX4's 1 Hz heartbeats, and some
 
@@ -63,6 +62,7 @@ class MavsdkVehicle(VehicleLink):
         self._mavsdk: Any = None
         self._telemetry: Any = None
         self._action: Any = None
+        self._seen_takeoff = False  # PX4 has been in TAKEOFF since the last take-off asked
         self._offboard: Any = None
         self._param: Any = None
         self.telemetry_rate_hz = telemetry_rate_hz
@@ -377,14 +377,11 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("arm", exc) from exc
 
-    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
+    async def _send_takeoff(self, altitude_m: float) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
 
-        self._require()
-        check_finite("takeoff altitude", altitude_m)
-        if not 0.5 <= altitude_m <= 120.0:
-            raise ValueError(f"takeoff altitude {altitude_m:g} m is not in [0.5, 120] m")
         self.last_status_text = ""
+        self._seen_takeoff = False
         try:
             await self._action.set_takeoff_altitude(altitude_m)
         except ActionError as exc:
@@ -394,35 +391,19 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("take off", exc) from exc
 
-        seen_takeoff = False
-
-        def reached() -> bool:
-            nonlocal seen_takeoff
-            p = self.position_ned
-            if p is None:
-                return False
-            height = -p.down
-            seen_takeoff = seen_takeoff or self.flight_mode == "TAKEOFF"
-            if height >= altitude_m - _TAKEOFF_MARGIN_M:
-                return True
-            # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate then
-            # reads up to about 0.3 m short of the altitude asked (recorded on PX4 SIH: the
-            # local frame's origin is not exactly home), so its word counts, within reason.
-            return (
-                seen_takeoff
-                and self.flight_mode == "HOLD"
-                and self.in_air
-                and height >= altitude_m - _TAKEOFF_DONE_SHORT_M
-            )
-
-        try:
-            await self.wait_until(reached, timeout_s)
-        except TimeoutError:
-            height = -self.position_ned.down if self.position_ned else float("nan")
-            raise VehicleError(
-                f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
-                f" (at {height:.1f} m, mode {self.flight_mode})"
-            ) from None
+    def _takeoff_done(self, altitude_m: float) -> bool:
+        # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate then reads
+        # up to about 0.3 m short of the altitude asked (recorded on PX4 SIH: the local
+        # frame's origin is not exactly home), so its word counts, within reason.
+        self._seen_takeoff = self._seen_takeoff or self.flight_mode == "TAKEOFF"
+        p = self.position_ned
+        return (
+            self._seen_takeoff
+            and self.flight_mode == "HOLD"
+            and self.in_air
+            and p is not None
+            and -p.down >= altitude_m - _TAKEOFF_DONE_SHORT_M
+        )
 
     async def _read_heading(self) -> None:
         """The vehicle's latest heading, which offboard setpoints keep. Read when needed, not

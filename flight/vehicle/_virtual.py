@@ -149,24 +149,9 @@ class VirtualVehicle(VehicleLink):
         self.last_status_text = ""
         self._check("arm", self.model.arm())
 
-    async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
-        self._require()
-        check_finite("takeoff altitude", altitude_m)
-        if not 0.5 <= altitude_m <= 120.0:
-            raise ValueError(f"takeoff altitude {altitude_m:g} m is not in [0.5, 120] m")
+    async def _send_takeoff(self, altitude_m: float) -> None:
         self.model.params.set("MIS_TAKEOFF_ALT", altitude_m)
         self._check("take off", self.model.takeoff())
-
-        def reached() -> bool:
-            p = self.position_ned
-            return p is not None and -p.down >= altitude_m - 0.3
-
-        try:
-            await self.wait_until(reached, timeout_s)
-        except TimeoutError:
-            raise VehicleError(
-                f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
-            ) from None
 
     async def start_offboard(self) -> None:
         self._require()

@@ -1,22 +1,19 @@
-"""The MQTT bus against a real Mosquitto broker on a free loopback port."""
+"""The MQTT bus against a real Mosquitto broker on a free loopback port: what only MQTT does
+(latency through a broker, reconnects, a hung broker). The contract every bus keeps is
+tests/bus/test_contract.py's, run over this bus too."""
 
 from __future__ import annotations
 
 import asyncio
-import json
 import statistics
-import subprocess
-import sys
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
-import aiomqtt
 import pytest
 
 from flight import DroneState, Mode
-from flight._wire import encode_state
 from flight.bus import BrokerUnavailable, MqttStateBus
 from tests.mqtt_broker import BrokerFactory, MosquittoBroker, free_port
 
@@ -68,113 +65,29 @@ async def buses(mosquitto: MosquittoBroker) -> AsyncIterator[Buses]:
         await bus.close()
 
 
-async def test_two_buses_exchange_states_within_a_control_period(buses: Buses) -> None:
+async def test_a_state_arrives_within_a_control_period(buses: Buses) -> None:
+    # What the states are and who sees them is the contract (tests/bus/test_contract.py);
+    # here only how long they take through a real broker.
     latencies: list[float] = []
     a = await buses(1)
     b = await buses(2, on_state=lambda s: latencies.append(time.time() - s.stamp))
     for seq in range(40):
         await a.publish(state(1, seq, pos=(1.0, 5.0 + seq * 0.01, 3.0)))
-        await b.publish(state(2, seq))
         await asyncio.sleep(0.05)
     await eventually(lambda: b.stats.received == 40, "all 40 states of drone 1 at drone 2")
-    await eventually(lambda: a.stats.received == 40, "all 40 states of drone 2 at drone 1")
-    assert [p.state.drone_id for p in a.peers()] == [2]
-    assert [p.state.drone_id for p in b.peers()] == [1]
-    assert peer_of(b, 1).state.position == pytest.approx((1.0, 5.39, 3.0))
-    assert a.stats.sent == 40 and a.stats.dropped == 0 and b.stats.dropped == 0
     # Publish to receive through the broker, well inside one 20 Hz control period (50 ms);
     # benchmarks/bus_latency.py measures it properly.
     assert statistics.median(latencies) < 0.05
 
 
-async def test_late_joiner_gets_the_retained_state_but_not_as_fresh(buses: Buses) -> None:
+async def test_a_retained_state_is_aged_by_its_stamp(buses: Buses) -> None:
     a = await buses(1)
     await a.publish(state(1, 0, pos=(2.0, 8.0, 3.0)))
     await eventually(lambda: a.stats.own_echoes >= 2, "drone 1's own state back")
     late = await buses(2)
     await eventually(lambda: peer_of(late, 1) is not None, "the retained state of drone 1")
-    peer = peer_of(late, 1)
-    assert peer.state.position == (2.0, 8.0, 3.0)
-    # Known only from a replay: never fresh (stale_peers lists it), aged by its stamp.
-    assert peer.replayed and [p.state.drone_id for p in late.stale_peers(0.5)] == [1]
-    assert 0.0 <= peer.age_s < 5.0
-    assert late.stats.retained_received == 1
-    await a.publish(state(1, 1, pos=(2.0, 8.1, 3.0)))
-    await eventually(lambda: peer_of(late, 1).age_s < 1.0, "a live state of drone 1")
-
-
-async def test_last_will_marks_a_killed_drone_offline_at_its_last_position(
-    buses: Buses, mosquitto: MosquittoBroker
-) -> None:
-    b = await buses(2)
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tests.bus._peer_process",
-            "--port",
-            str(mosquitto.port),
-            "--drone-id",
-            "1",
-            "--pos",
-            "1.5,6.0,3.0",
-        ],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert process.stdout is not None
-        line = await asyncio.wait_for(asyncio.to_thread(process.stdout.readline), 20.0)
-        assert line.strip() == "ready"
-        await eventually(lambda: peer_of(b, 1) is not None, "drone 1's state")
-        assert peer_of(b, 1).state.online
-    finally:
-        process.kill()  # SIGKILL: no DISCONNECT, the broker sees the socket close
-        process.wait(10.0)
-    await eventually(lambda: not peer_of(b, 1).state.online, "drone 1's last will")
-    peer = peer_of(b, 1)
-    assert peer.state.position == (1.5, 6.0, 3.0)
-    assert b.stale_peers(0.5) == []  # offline peers are obstacles, not waited for
-    late = await buses(3)
-    await eventually(lambda: peer_of(late, 1) is not None, "retained state for a late joiner")
-    await eventually(lambda: not peer_of(late, 1).state.online, "retained will for a late joiner")
-    assert peer_of(late, 1).state.position == (1.5, 6.0, 3.0)
-
-
-async def test_bad_payloads_published_raw_are_dropped_counted_and_harmless(
-    buses: Buses, mosquitto: MosquittoBroker
-) -> None:
-    b = await buses(2)
-    good = json.loads(encode_state(state(1, 100, pos=(9.0, 9.0, 9.0)), "r4w"))
-    bad: list[tuple[str, bytes, str]] = [
-        ("vlc/default/drones/1/state", b"{not json", "dropped_malformed"),
-        ("vlc/default/drones/1/state", b"{" + b" " * 2000 + b"}", "dropped_oversized"),
-        ("vlc/default/drones/1/state", json.dumps({**good, "v": 3}).encode(), "dropped_version"),
-        (
-            "vlc/default/drones/1/state",
-            json.dumps({**good, "id": 3}).encode(),
-            "dropped_id_mismatch",
-        ),
-        (
-            "vlc/default/drones/1/state",
-            json.dumps({**good, "vel": [float("nan"), 0, 0]}).encode(),
-            "dropped_non_finite",
-        ),
-        ("vlc/default/drones/007/state", json.dumps(good).encode(), "dropped_bad_topic"),
-    ]
-    async with aiomqtt.Client(mosquitto.host, mosquitto.port) as raw:
-        for name, payload, _ in bad:
-            await raw.publish(name, payload, qos=1)
-    await eventually(lambda: b.stats.dropped == len(bad), f"{len(bad)} dropped messages")
-    for _, _, counter in bad:
-        assert getattr(b.stats, counter) == 1, counter
-    assert b.peers() == []
-    a = await buses(1)
-    await a.publish(state(1, 0, pos=(1.0, 6.0, 3.0)))
-    await eventually(lambda: peer_of(b, 1) is not None, "a good state after the bad ones")
-    assert peer_of(b, 1).state.position == (1.0, 6.0, 3.0)
-    assert b.connected
+    # Replayed, so stale whatever its age (the contract); the age is the sender's stamp's.
+    assert 0.0 <= peer_of(late, 1).age_s < 5.0
 
 
 @pytest.mark.parametrize("how", ["stop", "kill"])
@@ -265,24 +178,6 @@ async def test_states_waiting_through_an_outage_are_not_sent_late(
     assert peer_of(b, 1) is None
 
 
-async def test_clean_close_leaves_an_offline_obstacle_and_leave_forgets(buses: Buses) -> None:
-    a = await buses(1)
-    c = await buses(3)
-    b = await buses(2)
-    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0)))
-    await c.publish(state(3, 0, pos=(-1.0, 5.0, 3.0)))
-    await eventually(lambda: len(b.peers()) == 2, "both peers")
-    await a.close()
-    await c.close(leave=True)
-    await eventually(lambda: not peer_of(b, 1).state.online, "drone 1's goodbye")
-    await eventually(lambda: peer_of(b, 3) is None, "drone 3 leaving")
-    assert peer_of(b, 1).state.position == (1.0, 5.0, 3.0)
-    late = await buses(4)
-    await eventually(lambda: peer_of(late, 1) is not None, "drone 1's retained state")
-    await asyncio.sleep(0.2)
-    assert [p.state.drone_id for p in late.peers()] == [1]
-    assert not peer_of(late, 1).state.online
-
 
 async def test_unreachable_broker_gives_a_clear_error() -> None:
     port = free_port()
@@ -297,16 +192,3 @@ async def test_unreachable_broker_gives_a_clear_error() -> None:
     assert bus.stats.connect_failures >= 1
 
 
-async def test_a_restarted_peer_counting_from_zero_again_is_accepted(buses: Buses) -> None:
-    b = await buses(2)
-    first = await buses(1)
-    for seq in range(5):
-        await first.publish(state(1, seq, pos=(1.0, 5.0, 3.0)))
-        await asyncio.sleep(0.05)  # at the control rate: back to back, the outbox keeps one
-    await eventually(lambda: b.stats.received == 5, "the first run's states")
-    await first.close()
-    again = await buses(1)
-    await again.publish(state(1, 0, pos=(2.0, 6.0, 3.0)))
-    await eventually(lambda: peer_of(b, 1).state.position == (2.0, 6.0, 3.0), "the new run")
-    assert peer_of(b, 1).state.online
-    assert b.stats.dropped_stale_seq == 0

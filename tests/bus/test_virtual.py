@@ -1,21 +1,19 @@
-"""The receive rules of every bus, driven through the in-process virtual bus with a test clock.
+"""The receive rules of the in-process virtual bus, driven with a test clock.
 
-These are the rules the runner depends on: ages by the receiver's clock, stale and duplicate
-messages dropped, restarts accepted, offline peers kept as obstacles, outages that never make
-an old state look fresh, and bad payloads counted without harm.
+What every bus does is tests/bus/test_contract.py's (run over this bus and MQTT); here what
+the virtual bus's hand-moved clock and broker switch make testable: ages by the receiver's
+clock, stale and duplicate messages dropped, outages that never make an old state look fresh.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any
 
 import pytest
 
 from flight import DroneState, Mode
-from flight._state import CameraMeasurement
-from flight._wire import encode_measurement, encode_state, encode_status
+from flight._wire import encode_state, encode_status
 from flight.bus import BrokerUnavailable, StateBus, VirtualBus, VirtualStateBus, WireError
 
 
@@ -75,16 +73,6 @@ def only_peer(bus: StateBus) -> Any:
     return peers[0]
 
 
-async def test_states_are_exchanged_and_own_ones_ignored(hub: VirtualBus, clock: Clock) -> None:
-    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    await a.publish(state(1, 0, pos=(1.0, 6.0, 3.0)))
-    await b.publish(state(2, 0, pos=(-1.0, 6.0, 3.0)))
-    assert [p.state.drone_id for p in a.peers()] == [2]
-    assert [p.state.drone_id for p in b.peers()] == [1]
-    assert only_peer(b).state.position == (1.0, 6.0, 3.0)
-    assert only_peer(b).age_s == 0.0
-    assert a.stats.own_echoes >= 1 and a.stats.received == 1
-
 
 async def test_age_is_by_the_receivers_clock_not_the_senders_stamp(
     hub: VirtualBus, clock: Clock
@@ -113,51 +101,17 @@ async def test_old_and_duplicate_seq_are_dropped_and_counted(hub: VirtualBus, cl
     assert peer.age_s == pytest.approx(0.2)  # a replay does not refresh the state
 
 
-async def test_a_restarted_peer_counting_from_zero_is_accepted(
-    hub: VirtualBus, clock: Clock
-) -> None:
-    first, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    for seq in range(10):
-        await first.publish(state(1, seq))
-    first.kill()
-    again = await make(hub, 1, clock)
-    await again.publish(state(1, 0, pos=(2.0, 7.0, 3.0)))
-    peer = only_peer(b)
-    assert peer.state.seq == 0 and peer.state.position == (2.0, 7.0, 3.0)
-    assert peer.state.online  # the old run's will does not mark the new run offline
-    assert b.stats.dropped_stale_seq == 0
 
-
-async def test_late_joiner_sees_retained_state_as_of_unknown_age(
-    hub: VirtualBus, clock: Clock
-) -> None:
+async def test_a_retained_state_is_of_unknown_age(hub: VirtualBus, clock: Clock) -> None:
+    # Replayed, so stale (the contract, tests/bus/test_contract.py); the virtual bus knows no
+    # transit time for it at all.
     a = await make(hub, 1, clock)
     await a.publish(state(1, 3, pos=(1.0, 6.0, 2.0)))
     clock.advance(10.0)
     late = await make(hub, 2, clock)
-    peer = only_peer(late)
-    assert peer.state.position == (1.0, 6.0, 2.0)
-    assert peer.age_s == math.inf  # where it was, not when: never fresh
-    assert [p.state.drone_id for p in late.stale_peers(0.5)] == [1]
+    assert only_peer(late).age_s == math.inf  # where it was, not when: never fresh
     await a.publish(state(1, 4))
     assert only_peer(late).age_s == 0.0
-    assert late.stats.retained_received == 1
-
-
-async def test_killed_peer_stays_an_obstacle_at_its_last_position(
-    hub: VirtualBus, clock: Clock
-) -> None:
-    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    await a.publish(state(1, 0, pos=(1.5, 6.0, 3.0)))
-    a.kill()
-    peer = only_peer(b)
-    assert not peer.state.online
-    assert peer.state.position == (1.5, 6.0, 3.0)
-    assert b.stale_peers(0.5) == []  # offline: not waited for, but still in peers()
-    # A drone joining later learns both its last position and that it is offline.
-    late = await make(hub, 3, clock)
-    peer = only_peer(late)
-    assert not peer.state.online and peer.state.position == (1.5, 6.0, 3.0)
 
 
 async def test_an_offline_peer_returns(hub: VirtualBus, clock: Clock) -> None:
@@ -193,28 +147,6 @@ async def test_an_offline_marker_newer_than_the_state_applies_whatever_its_run(
     hub.inject(a.status_topic, encode_status(1, "newrun", 2100.0, online=False), retain=True)
     assert not only_peer(b).state.online
 
-
-async def test_clean_close_keeps_the_drone_as_an_offline_obstacle(
-    hub: VirtualBus, clock: Clock
-) -> None:
-    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0), mode=Mode.HOLD))
-    await a.close()
-    assert not a.connected
-    peer = only_peer(b)
-    assert not peer.state.online and peer.state.position == (1.0, 5.0, 3.0)
-
-
-async def test_leaving_removes_the_drone_from_the_shared_picture(
-    hub: VirtualBus, clock: Clock
-) -> None:
-    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    await a.publish(state(1, 0, mode=Mode.LANDED))
-    await a.close(leave=True)
-    assert b.peers() == []
-    assert b.stats.peers_left == 1
-    late = await make(hub, 3, clock)
-    assert late.peers() == []
 
 
 async def test_broker_outage_and_return(clock: Clock) -> None:
@@ -256,43 +188,6 @@ async def test_wait_connected_names_the_cause(hub: VirtualBus, clock: Clock) -> 
     hub.start_broker()
     await bus.wait_connected(0.01)
 
-
-def raw_state(**changes: Any) -> bytes:
-    obj = json.loads(encode_state(state(1, 50), "1nject"))
-    obj.update(changes)
-    return json.dumps(obj).encode()
-
-
-@pytest.mark.parametrize(
-    ("topic", "payload", "counter"),
-    [
-        ("vlc/default/drones/1/state", b"{garbage", "dropped_malformed"),
-        ("vlc/default/drones/1/state", b" " * 2000, "dropped_oversized"),
-        ("vlc/default/drones/1/state", raw_state(v=3), "dropped_version"),
-        ("vlc/default/drones/1/state", raw_state(pos=[float("nan"), 0, 0]), "dropped_non_finite"),
-        ("vlc/default/drones/1/state", raw_state(id=7), "dropped_id_mismatch"),
-        ("vlc/default/drones/01/state", raw_state(), "dropped_bad_topic"),
-        ("vlc/default/drones/1/status", raw_state(), "dropped_malformed"),
-        ("vlc/default/drones/1/state", raw_state(sigma=[-1.0, 0.0]), "dropped_malformed"),
-        ("vlc/default/drones/1/state", raw_state(sigma=[float("nan"), 0]), "dropped_non_finite"),
-        (
-            "vlc/default/drones/1/state",
-            encode_measurement(CameraMeasurement(1, "cam0", 1, 1.0, (1.0, 2.0), (3.0, 3.0), 1.0)),
-            "dropped_malformed",
-        ),
-    ],
-)
-async def test_bad_payloads_are_dropped_counted_and_harmless(
-    hub: VirtualBus, clock: Clock, topic: str, payload: bytes, counter: str
-) -> None:
-    a, b = await make(hub, 1, clock), await make(hub, 2, clock)
-    await a.publish(state(1, 0, pos=(1.0, 5.0, 3.0)))
-    hub.inject(topic, payload)
-    assert getattr(b.stats, counter) == 1
-    assert b.stats.dropped == 1
-    assert only_peer(b).state.position == (1.0, 5.0, 3.0)
-    await a.publish(state(1, 1, pos=(1.1, 5.0, 3.0)))
-    assert only_peer(b).state.position == (1.1, 5.0, 3.0)
 
 
 async def test_another_drone_with_our_id_is_noticed(hub: VirtualBus, clock: Clock) -> None:

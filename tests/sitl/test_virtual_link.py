@@ -1,4 +1,5 @@
-"""The in-process virtual vehicle link: same interface, same PX4 rules, no sockets."""
+"""The in-process virtual vehicle link: what only it shows (its model's switches). The contract
+every link keeps is tests/sitl/test_link_contract.py's, run over this link too."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import asyncio
 
 import pytest
 
-from flight.vehicle import FailsafeTakeover, VehicleNotFound, VehicleRefused, VirtualVehicle
+from flight.vehicle import FailsafeTakeover, VehicleRefused, VirtualVehicle
 from tests.sitl._helpers import ORIGIN
 
 
@@ -18,25 +19,6 @@ async def flying(speed: float = 5.0) -> VirtualVehicle:
     await v.takeoff(3.0, 20.0)
     return v
 
-
-async def test_virtual_flight_offboard_hold_land() -> None:
-    v = await flying()
-    try:
-        home = await v.wait_ready(1.0)
-        assert (home.lat_deg, home.lon_deg) == (ORIGIN.lat_deg, ORIGIN.lon_deg)
-        await v.start_offboard()
-        assert v.flight_mode == "OFFBOARD"
-        for _ in range(20):
-            await v.set_velocity_ned(0.0, 2.0, 0.0)
-            await asyncio.sleep(0.05)
-        assert v.position_ned is not None and v.position_ned.east > 2.0
-        await v.hold()
-        assert v.flight_mode == "HOLD"
-        await v.land()
-        await v.wait_landed(30.0)
-        assert not v.in_air
-    finally:
-        await v.close()
 
 
 async def test_virtual_offboard_refused_without_setpoints_stream() -> None:
@@ -73,7 +55,12 @@ async def test_virtual_arm_refused_until_ready() -> None:
         await v.close()
 
 
-async def test_absent_virtual_vehicle_is_not_found() -> None:
-    v = VirtualVehicle(ORIGIN, present=False)
-    with pytest.raises(VehicleNotFound):
-        await v.connect(0.2)
+
+
+async def test_the_virtual_vehicles_home_is_the_one_it_was_given() -> None:
+    v = await flying()
+    try:
+        home = await v.wait_ready(1.0)
+        assert (home.lat_deg, home.lon_deg) == (ORIGIN.lat_deg, ORIGIN.lon_deg)
+    finally:
+        await v.close()
