@@ -8,7 +8,7 @@ For every cell layout (WHOLE, PANELS, LEDS) and keying (OOK, COLOUR) it prints:
 * data bit/s: what is left for frames after pilots, the symbol counter and line code;
 * net bit/s: payload of back-to-back messages of ``--message-bytes`` pseudo-random bytes,
   after sync word, header, CRCs, padding and preamble;
-* the distance band in which :func:`led_tx.modulation.choose_cell_layout` picks the layout
+* the distance band in which :func:`led_tx.pilot.choose_cell_layout` picks the layout
   for the PoC camera (1920 px, 70 degrees);
 * CPU time of the pure encoder and decoder per symbol on this machine (the decoder fed two
   camera frames per symbol, as at 60 fps), which must stay far below the 33 ms a symbol lasts.
@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from led_tx.layout import PanelLayout  # noqa: E402
-from led_tx.modulation import (  # noqa: E402
+from led_tx.pilot import (  # noqa: E402
     MIN_CELL_PX,
     CellLayout,
     Demodulator,

@@ -40,7 +40,7 @@ from led_tx import (
     modulation_of,
     nrz_bit_rates,
 )
-from led_tx.modulation import cell_shape
+from led_tx.pilot import cell_shape
 
 PAPER_RECOGNITION = {10: 93.2, 20: 91.8, 30: 98.3, 40: 95.6, 50: 99.6, 60: 97.8, 70: 99.3, 80: 97.2}
 """The paper's Table "Recognition rate" (percent, YOLOv3 on 100 test images per distance)."""

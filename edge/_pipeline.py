@@ -43,8 +43,8 @@ from edge._detect import BlobDetector, Detection, Detector, panel_ratio
 from edge._render import DEFAULT_DRONE_RADIUS_M
 from edge._track import Track, Tracker, TrackLost
 from led_tx import CellLayout, Keying, Modulation, PanelLayout, cells_to_grid, make_demodulator
-from led_tx.modulation import DemodStats, symbol_map
 from led_tx.modulations import AnyDemodulator
+from led_tx.pilot import DemodStats, symbol_map
 
 BgrFrame = npt.NDArray[np.uint8]
 Grid = npt.NDArray[np.uint8]

@@ -15,6 +15,7 @@ from flight.camera import (
     DetectableRange,
     Intrinsics,
 )
+from flight.errors import UsageError
 from flight.overlap import no_entry_areas, overlap_matrix, overlapping_pairs, separation_matrix
 from flight.planner import (
     Command,
@@ -51,6 +52,7 @@ __all__ = [
     "RunResult",
     "Scenario",
     "ScenarioError",
+    "UsageError",
     "Vec3",
     "evaluate",
     "load_scenario",

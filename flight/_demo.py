@@ -17,7 +17,6 @@ import contextlib
 import dataclasses
 import json
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -31,13 +30,13 @@ from typing import IO, Any
 
 import numpy as np
 
+from flight._mosquitto import MosquittoBroker, find_mosquitto
 from flight._state import Mode
 from flight.camera import Camera
+from flight.errors import UsageError
 from flight.frames import CameraFrame
 from flight.overlap import overlap_matrix
-from flight.scenario import DroneSpec, Scenario, ScenarioError, load_scenario
-
-_MOSQUITTO_PLACES = ("/usr/sbin", "/usr/local/sbin", "/sbin")
+from flight.scenario import DroneSpec, Scenario, load_scenario
 
 
 def add_parser(sub: Any) -> None:
@@ -84,72 +83,22 @@ def add_parser(sub: Any) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def find_mosquitto() -> str:
-    """Path of Debian's ``mosquitto`` (on PATH or in /usr/sbin); ScenarioError naming the fix."""
-    found = shutil.which("mosquitto")
-    if found:
-        return found
-    for folder in _MOSQUITTO_PLACES:
-        candidate = Path(folder, "mosquitto")
-        if candidate.is_file() and os.access(candidate, os.X_OK):
-            return str(candidate)
-    raise ScenarioError(
-        "the Mosquitto broker is not installed (no 'mosquitto' on PATH nor in /usr/sbin): "
-        "install it (apt-get install mosquitto) or give --broker mqtt://HOST:PORT"
-    )
-
-
-class EmbeddedBroker:
-    """Debian's ``mosquitto`` on a free loopback port, anonymous, with a temporary config."""
+class EmbeddedBroker(MosquittoBroker):
+    """The demo's broker: anonymous, no persistence, on a free loopback port, configured in a
+    temporary folder, logging to ``log_path``, in a session of its own (the demo's Ctrl-C is
+    the demo's to handle)."""
 
     def __init__(self, log_path: Path) -> None:
-        self.binary = find_mosquitto()
-        self.log_path = log_path
+        self.binary = find_mosquitto()  # refused at once, before anything starts
         self._dir = tempfile.TemporaryDirectory(prefix="flight-demo-mqtt-")
-        self.port = 0
-        self._process: subprocess.Popen[bytes] | None = None
-        self._log: IO[bytes] | None = None
+        super().__init__(Path(self._dir.name), verbose=False, log_path=log_path,
+                         new_session=True)
 
-    @property
-    def url(self) -> str:
-        return f"mqtt://127.0.0.1:{self.port}"
-
-    def start(self, timeout_s: float = 10.0) -> None:
-        for _ in range(5):
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", 0))
-                self.port = s.getsockname()[1]
-            conf = Path(self._dir.name, "mosquitto.conf")
-            conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
-                            "persistence false\nlog_dest stdout\n")  # fmt: skip
-            self.log_path.parent.mkdir(parents=True, exist_ok=True)
-            self._log = self.log_path.open("ab")
-            self._process = subprocess.Popen(
-                [self.binary, "-c", str(conf)], stdin=subprocess.DEVNULL, stdout=self._log,
-                stderr=subprocess.STDOUT, start_new_session=True,
-            )  # fmt: skip
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline and self._process.poll() is None:
-                try:
-                    with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
-                        return
-                except OSError:
-                    time.sleep(0.05)
-            self.stop()  # the port was taken between probe and bind, or it failed: retry
-        raise ScenarioError(f"the embedded mosquitto did not start; see {self.log_path}")
-
-    def stop(self) -> None:
-        proc, self._process = self._process, None
-        if proc is not None and proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        if self._log is not None:
-            self._log.close()
-            self._log = None
+    def start(self, timeout_s: float = 10.0, *, port_wait_s: float = 5.0) -> None:
+        try:
+            super().start(timeout_s, port_wait_s=port_wait_s)
+        except RuntimeError:
+            raise UsageError(f"the embedded mosquitto did not start; see {self.log_path}") from None
 
     def close(self) -> None:
         self.stop()
@@ -297,13 +246,13 @@ def _scenario(args: argparse.Namespace) -> tuple[Scenario, tuple[DroneSpec, ...]
     scenario = dataclasses.replace(scenario, planner=params)
     if scenario.drones:
         if args.drones is not None and args.drones != len(scenario.drones):
-            raise ScenarioError(f"--drones {args.drones} contradicts the scenario's "
+            raise UsageError(f"--drones {args.drones} contradicts the scenario's "
                                 f"{len(scenario.drones)} drones")  # fmt: skip
         drones = scenario.drones
     else:
         n = args.drones if args.drones is not None else scenario.sim.drones
         if not 1 <= n <= 64:
-            raise ScenarioError(f"--drones {n} is not allowed: 1 to 64")
+            raise UsageError(f"--drones {n} is not allowed: 1 to 64")
         drones = random_drones(scenario, n, np.random.default_rng(args.seed))
     return scenario, drones, params
 

@@ -6,7 +6,7 @@ messages, over and over, or (``telemetry``) the drone's own state once a second,
 modulation by default (:data:`led_tx.modulations.DEFAULT_MODULATION`, what ``edge decode``
 expects by default) or the pilot one. Before each
 message the cell layout is chosen from the drone's distance to the camera and the camera's
-focal length (:func:`led_tx.modulation.choose_cell_layout`), so the receiver can resolve
+focal length (:func:`led_tx.pilot.choose_cell_layout`), so the receiver can resolve
 every cell; the layout is signalled in-band.
 
 The flight never depends on the LEDs: a controller that is missing, unplugged or answering
@@ -28,7 +28,7 @@ from flight._state import DroneState
 from flight.camera import Camera
 
 if TYPE_CHECKING:
-    from led_tx.modulation import CellLayout
+    from led_tx.pilot import CellLayout
 
 _log = logging.getLogger("flight.led")
 
@@ -120,7 +120,7 @@ class LedBeacon:
         return json.dumps(body, separators=(",", ":")).encode()[:MESSAGE_BYTES]
 
     def _layout(self) -> CellLayout:
-        from led_tx.modulation import CellLayout, choose_cell_layout
+        from led_tx.pilot import CellLayout, choose_cell_layout
 
         state = self.own_state()
         if state is None:

@@ -21,15 +21,16 @@ from pathlib import Path
 from typing import Any
 
 from flight._led import check_led_source
+from flight.errors import UsageError
 from flight.scenario import (
     GeodeticPose,
     Scenario,
-    ScenarioError,
     camera_with_pose,
     check_destination,
     load_scenario,
 )
 from led_tx.modulations import DEFAULT_MODULATION, Modulation
+from sitl.conventions import DRONE_IDS
 
 DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
 #: SIGINT/SIGTERM: the runner exits within this (flight.runner.STOP_BOUND_S, hard exit here).
@@ -68,7 +69,8 @@ def add_run_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--drone-id",
-        type=_number("drone id", "a whole number from 1 to 250", 1, 250, integer=True),
+        type=_number("drone id", f"a whole number from {DRONE_IDS[0]} to {DRONE_IDS[1]}",
+                     *DRONE_IDS, integer=True),
         required=True,
         help="this drone's id (= MAVLink system id; PX4 SITL instance N-1)",
     )
@@ -275,7 +277,7 @@ def cmd_camera_pose(args: argparse.Namespace) -> int:
     prog = "flight camera-pose"
     try:
         if args.clear == bool(args.camera):
-            raise ScenarioError("give --camera LAT,LON,ALT,HEADING[,PITCH] or --clear")
+            raise UsageError("give --camera LAT,LON,ALT,HEADING[,PITCH] or --clear")
         broker = BrokerConfig.from_url(
             args.broker, username=args.username, password_file=args.password_file,
             tls_ca=args.tls_ca, topic_prefix=args.topic_prefix, swarm=args.swarm,
@@ -287,7 +289,7 @@ def cmd_camera_pose(args: argparse.Namespace) -> int:
                 pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, pose.heading_deg, pose.pitch_deg,
                 time.time(),
             ))  # fmt: skip
-    except (ScenarioError, BrokerConfigError, ValueError) as exc:
+    except (UsageError, BrokerConfigError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2
     topic = camera_topic(broker.prefix)
@@ -331,14 +333,14 @@ def dispatch(args: argparse.Namespace) -> int:
 def parse_camera(text: str) -> GeodeticPose:
     parts = text.split(",")
     if len(parts) not in (4, 5):
-        raise ScenarioError(
+        raise UsageError(
             f"--camera {text!r} must be LAT,LON,ALT,HEADING[,PITCH] (degrees, degrees, metres "
             "AMSL, degrees clockwise from north, degrees up), e.g. 35.6833,139.4833,60,0"
         )
     try:
         values = [float(p) for p in parts]
     except ValueError:
-        raise ScenarioError(
+        raise UsageError(
             f"--camera {text!r} must be numbers LAT,LON,ALT,HEADING[,PITCH]"
         ) from None
     return GeodeticPose(*values)
@@ -373,7 +375,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
     else:
         spec = next((d for d in scenario.drones if d.drone_id == args.drone_id), None)
         if spec is None:
-            raise ScenarioError(
+            raise UsageError(
                 "no destination: give --dest X,Y,Z (metres, camera frame), or a --scenario "
                 f"whose [[drones]] list drone {args.drone_id}"
             )
@@ -384,18 +386,18 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
             tls_ca=args.tls_ca, topic_prefix=args.topic_prefix, swarm=args.swarm,
         )  # fmt: skip
     except BrokerConfigError as exc:
-        raise ScenarioError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     url = args.connect or default_connection_url(args.drone_id)
     led_data: str | Path = "telemetry"
     if args.led_data is not None:
         if args.led_port is None:
-            raise ScenarioError("--led-data needs --led-port (the LED controller's serial port)")
+            raise UsageError("--led-data needs --led-port (the LED controller's serial port)")
         try:
             led_data = check_led_source(args.led_data)
         except ValueError as exc:
-            raise ScenarioError(str(exc)) from None
+            raise UsageError(str(exc)) from None
     if args.led_modulation is not None and args.led_port is None:
-        raise ScenarioError("--led-modulation needs --led-port (the LED controller's serial port)")
+        raise UsageError("--led-modulation needs --led-port (the LED controller's serial port)")
     config = RunnerConfig(
         drone_id=args.drone_id,
         destination=dest,
@@ -428,7 +430,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
     try:
         config.validate()
     except ValueError as exc:
-        raise ScenarioError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     return config, broker, url
 
 
@@ -459,7 +461,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             )
         vehicle = MavsdkVehicle(url, system_id=system_id, telemetry_rate_hz=config.rate_hz)
         event_loop_name()  # a bad FLIGHT_EVENT_LOOP is refused here, before anything connects
-    except (ScenarioError, ValueError) as exc:
+    except (UsageError, ValueError) as exc:
         print(f"{prog}: refused: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,

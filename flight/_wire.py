@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any, Final, Literal
 
 from flight._state import CameraMeasurement, DroneState, Mode, Vec3
+from sitl.conventions import MAVLINK_SYSTEM_IDS
 
 WIRE_VERSION: Final = 2
 """Version of the payload format that is sent. Version 2 added the state's ``sigma`` and the
@@ -51,9 +52,8 @@ state has no ``sigma``: it decodes with ``sigma_h_m = sigma_v_m = 0`` (not known
 MAX_PAYLOAD_BYTES: Final = 1024
 """Largest payload accepted (a version-1 state is about 250 bytes)."""
 
-MIN_DRONE_ID: Final = 1
-MAX_DRONE_ID: Final = 255
-"""Drone ids are MAVLink system ids, 1 to 255."""
+MIN_DRONE_ID, MAX_DRONE_ID = MAVLINK_SYSTEM_IDS
+"""Drone ids are MAVLink system ids, 1 to 255 (``sitl.conventions``)."""
 
 MAX_SEQ: Final = 2**53 - 1
 """Largest sequence number: the largest integer every JSON reader holds exactly."""

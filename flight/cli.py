@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
-from flight.scenario import Scenario, ScenarioError, load_scenario
+from flight.errors import UsageError
+from flight.scenario import Scenario, load_scenario
 from flight.sim import POLICIES, Evaluation, evaluate, simulate_run
 
 
@@ -160,7 +161,7 @@ def _scenario_for(args: argparse.Namespace) -> Scenario:
         sim = dataclasses.replace(sim, dt_s=args.dt)
     if args.drones is not None:
         if scenario.drones:
-            raise ScenarioError(
+            raise UsageError(
                 f"--drones {args.drones} contradicts the scenario's {len(scenario.drones)} fixed "
                 "drones; leave one of them out"
             )
@@ -261,7 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from flight import _run_cli
 
         return _run_cli.dispatch(args)
-    except ScenarioError as e:
+    except UsageError as e:
         print(f"flight {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

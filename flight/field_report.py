@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from flight.camera import Camera
-from flight.scenario import DroneSpec, ScenarioError, load_scenario
+from flight.errors import UsageError
+from flight.scenario import DroneSpec, load_scenario
 
 FLYING_PHASES = ("fly", "hold")
 
@@ -265,7 +266,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             rate_hz=args.rate,
         )  # fmt: skip
     except ReportError as e:
-        raise ScenarioError(str(e)) from None
+        raise UsageError(str(e)) from None
     print(comparison_table(summary, None))
     print(f"overlap frames on the drones' believed positions: {summary['believed_overlap_frames']}")
     if "camera" in summary:

@@ -25,7 +25,8 @@ from pathlib import Path
 
 from flight._state import CameraMeasurement
 from flight._wire import WireError, check_prefix, decode_measurement, default_prefix
-from flight.scenario import Scenario, ScenarioError, load_scenario
+from flight.errors import UsageError
+from flight.scenario import Scenario, load_scenario
 
 
 def measurements_from_scenario(scenario: Scenario, seed: int) -> list[CameraMeasurement]:
@@ -48,7 +49,7 @@ def measurements_from_file(path: Path) -> tuple[list[CameraMeasurement], list[st
     try:
         lines = path.read_bytes().splitlines()
     except OSError as e:
-        raise ScenarioError(f"cannot read {path}: {e.strerror}") from None
+        raise UsageError(f"cannot read {path}: {e.strerror}") from None
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -90,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = BrokerConfig.from_url(args.broker)
         prefix = check_prefix(args.topic_prefix)
         if not args.speed >= 0:
-            raise ScenarioError(f"--speed must be >= 0, got {args.speed}")
+            raise UsageError(f"--speed must be >= 0, got {args.speed}")
         if args.file is not None:
             measurements, refused = measurements_from_file(args.file)
             for note in refused:
@@ -98,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             scenario = load_scenario(args.scenario) if args.scenario else Scenario()
             measurements = measurements_from_scenario(scenario, args.seed)
-    except (BrokerConfigError, ScenarioError, ValueError) as e:
+    except (BrokerConfigError, UsageError, ValueError) as e:
         print(f"replay_camera: error: {e}", file=sys.stderr)
         return 2
     offset = time.time() - measurements[0].stamp if args.now and measurements else 0.0

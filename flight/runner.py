@@ -147,6 +147,17 @@ class Outcome:
     arrived: bool = False
 
 
+def exit_code_of(exc: VehicleError) -> ExitCode:
+    """The exit status a mission ends with when the vehicle link raises ``exc``."""
+    if isinstance(exc, FailsafeTakeover):
+        return ExitCode.FAILSAFE
+    if isinstance(exc, LandingTimeout):
+        return ExitCode.LAND_TIMEOUT
+    if isinstance(exc, VehicleRefused):
+        return ExitCode.VEHICLE_REFUSED
+    return ExitCode.VEHICLE_ERROR
+
+
 class MissionError(Exception):
     def __init__(self, code: ExitCode, message: str) -> None:
         super().__init__(message)
@@ -508,14 +519,8 @@ class MissionRunner:
             )
         except MissionError as exc:
             return await self._abort(exc)
-        except FailsafeTakeover as exc:
-            return await self._abort(MissionError(ExitCode.FAILSAFE, str(exc)))
-        except LandingTimeout as exc:
-            return await self._abort(MissionError(ExitCode.LAND_TIMEOUT, str(exc)))
-        except VehicleRefused as exc:
-            return await self._abort(MissionError(ExitCode.VEHICLE_REFUSED, str(exc)))
         except VehicleError as exc:
-            return await self._abort(MissionError(ExitCode.VEHICLE_ERROR, str(exc)))
+            return await self._abort(MissionError(exit_code_of(exc), str(exc)))
         except Exception as exc:  # a bug must not leave the vehicle flying on
             _log.exception("mission failed")
             return await self._abort(
@@ -812,12 +817,10 @@ class MissionRunner:
         while self._phase != Phase.DONE:
             try:
                 await self._tick()
-            except FailsafeTakeover as exc:
-                self._fail(ExitCode.FAILSAFE, str(exc))
-                return
             except VehicleError as exc:
-                self.vehicle.zero_velocity_now()
-                self._fail(ExitCode.VEHICLE_ERROR, str(exc))
+                if not isinstance(exc, FailsafeTakeover):  # the failsafe flies the vehicle now
+                    self.vehicle.zero_velocity_now()
+                self._fail(exit_code_of(exc), str(exc))
                 return
             except Exception as exc:
                 # Whatever it is, the vehicle must not fly on on the last setpoint: zero at

@@ -55,12 +55,13 @@ import numpy as np
 
 from flight._state import Vec3
 from flight.camera import Camera, CameraModelError, CameraPose, DetectableRange, Intrinsics
+from flight.errors import UsageError
 from flight.gnss import DEFAULT_TAU_S, GnssErrorModel, GnssModelError
 from flight.overlap import overlap_matrix
 from flight.planner import PlannerConfigError, PlannerParams
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UsageError):
     """A scenario that cannot be used, with where and why."""
 
 

@@ -72,7 +72,7 @@ _HEAD_BITS = SYNC_BITS + 8 * HEADER_BYTES + 16
 
 @dataclass
 class ParserStats:
-    """Counts kept by :class:`FrameParser` (see :class:`led_tx.modulation.DemodStats`)."""
+    """Counts kept by :class:`FrameParser` (see :class:`led_tx.pilot.DemodStats`)."""
 
     messages: int = 0
     crc_failures: int = 0

@@ -29,8 +29,8 @@ from led_tx._link import LinkError
 from led_tx._ports import find_ports
 from led_tx._serial_link import SerialLink
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, Keying
 from led_tx.modulations import DEFAULT_KEYING, DEFAULT_MODULATION, Modulation, make_modulator
+from led_tx.pilot import CellLayout, Keying
 from led_tx.power import DEFAULT_BUDGET_A
 from led_tx.protocol import BAUD_RATE
 

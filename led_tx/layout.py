@@ -67,7 +67,7 @@ class PanelLayout:
     order and the wiring inside each panel serpentine, no panel rotated. ``led_pitch_m``
     (8 mm) and ``panel_gap_m`` (2 mm) are configuration: they decide what a camera can
     resolve and therefore which cell layout the modulator picks
-    (:func:`led_tx.modulation.choose_cell_layout`).
+    (:func:`led_tx.pilot.choose_cell_layout`).
 
     Raises:
         ValueError: a count below 1, a rotation other than 0/90/180/270, a rotations tuple

@@ -1,6 +1,6 @@
 """The two modulations, selectable by configuration.
 
-* :attr:`Modulation.PILOT` (:mod:`led_tx.modulation`, issue 4): pilots, tear guard and a
+* :attr:`Modulation.PILOT` (:mod:`led_tx.pilot`, issue 4): pilots, tear guard and a
   symbol counter in every multi-cell symbol, line codes in WHOLE; every grid decodes on its
   own. 24-36 % of the raw ceiling.
 * :attr:`Modulation.NRZ` (:mod:`led_tx.nrz`): every cell carries whitened data in every
@@ -19,8 +19,8 @@ import enum
 from typing import Any
 
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, Demodulator, Keying, Modulator
 from led_tx.nrz import NrzDemodulator, NrzModulator
+from led_tx.pilot import CellLayout, Demodulator, Keying, Modulator
 
 __all__ = [
     "AnyDemodulator",

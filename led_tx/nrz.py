@@ -1,6 +1,6 @@
 """A high-efficiency modulation: scrambled NRZ cells, symbol timing recovered from transitions.
 
-The first modulation (:mod:`led_tx.modulation`, "pilot") makes every symbol self-describing:
+The first modulation (:mod:`led_tx.pilot`, "pilot") makes every symbol self-describing:
 pilots, a tear guard and a symbol counter in 5 of the 9 PANELS cells, run-length and
 differential line codes in WHOLE. It decodes from any single grid, but carries 24 % (PANELS
 colour) to 36 % (WHOLE colour) of the raw ceiling. This one spends almost nothing per symbol:
@@ -48,7 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, DemodStats, Keying, cell_shape
+from led_tx.pilot import CellLayout, DemodStats, Keying, cell_shape
 
 __all__ = [
     "LOOKAHEAD",

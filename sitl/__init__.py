@@ -8,6 +8,7 @@
 
 from sitl._model import CommandResult, Geodetic, LandedState, NoiseSpec, VehicleModel
 from sitl._modes import FlightMode, decode_custom_mode, encode_custom_mode
+from sitl.conventions import client_url, px4_local_port, px4_remote_port
 from sitl.vehicle_sim import (
     InstanceSpec,
     SimSwarm,
@@ -15,11 +16,8 @@ from sitl.vehicle_sim import (
     TruthSample,
     VehicleTruth,
     build_specs,
-    client_url,
     default_starts,
     parse_start,
-    px4_local_port,
-    px4_remote_port,
 )
 
 __all__ = [

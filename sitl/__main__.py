@@ -11,7 +11,8 @@ from pathlib import Path
 from sitl import launch
 from sitl._model import Geodetic
 from sitl._px4 import PX4_DIR_ENV, Px4NotFound
-from sitl.vehicle_sim import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE, parse_start
+from sitl.conventions import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE
+from sitl.vehicle_sim import parse_start
 
 
 def _parser() -> argparse.ArgumentParser:

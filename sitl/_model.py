@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 from sitl._modes import FlightMode
 from sitl._params import Params
+from sitl.conventions import DRONE_IDS
 
 GRAVITY = 9.80665
 
@@ -209,8 +210,9 @@ class VehicleModel:
         velocity_tau_s: float = 0.35,
         slow_fraction: float = SLOW_FRACTION,
     ) -> None:
-        if not 1 <= sys_id <= 250:
-            raise ValueError(f"MAVLink system id {sys_id} is not in [1, 250]")
+        low, high = DRONE_IDS
+        if not low <= sys_id <= high:
+            raise ValueError(f"MAVLink system id {sys_id} is not in [{low}, {high}]")
         if not (math.isfinite(ready_delay_s) and ready_delay_s >= 0.0):
             raise ValueError(f"ready_delay_s {ready_delay_s!r} must be a finite number >= 0")
         self.sys_id = sys_id

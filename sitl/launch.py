@@ -26,11 +26,8 @@ from typing import Any
 from sitl import _px4
 from sitl._model import Geodetic
 from sitl._px4 import NO_PX4_REASON, Px4NotFound
-from sitl.vehicle_sim import (
-    PX4_LOCAL_PORT_BASE,
-    PX4_REMOTE_PORT_BASE,
-    default_starts,
-)
+from sitl.conventions import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE, shares_port
+from sitl.vehicle_sim import default_starts
 
 STATE_FILE = "sitl-state.json"
 RUN_DIR_ENV = "SITL_RUN_DIR"
@@ -256,11 +253,6 @@ def wait_ready(  # noqa: C901 - one wait loop: heartbeats, pre-arm checks, dead 
 # -- up ----------------------------------------------------------------------------------------
 
 
-def _shares_port(k: int, count: int) -> bool:
-    """Instance k sends to the port shared from instance 9 on, with others listening there."""
-    return k >= 10 or (k == 9 and count > 10)
-
-
 def _check_starts(count: int, starts: Sequence[Geodetic] | None) -> list[Geodetic]:
     if not 1 <= count <= 64:
         raise LaunchError(f"drone count {count} is not in [1, 64]")
@@ -315,7 +307,7 @@ def up_builtin(  # noqa: PLR0913 - keyword-only launch options of `sitl up`, eac
     for k in range(count):
         remote = remote_port_base + k if k < 10 else remote_port_base + 9
         url = (
-            f"udpin://0.0.0.0:{remote}" if not _shares_port(k, count)
+            f"udpin://0.0.0.0:{remote}" if not shares_port(k, count)
             else f"udpout://127.0.0.1:{local_port_base + k}"
         )  # fmt: skip
         endpoints.append(Endpoint(k + 1, url, remote))
@@ -382,7 +374,7 @@ def up_px4(  # noqa: PLR0913 - keyword-only launch options of `sitl up --px4`, e
             _write_state(run_dir, state)  # after each start: a crash here still leaves a record
             remote = remote_port_base + k if k < 10 else remote_port_base + 9
             url = (
-                f"udpin://0.0.0.0:{remote}" if not _shares_port(k, first_instance + count)
+                f"udpin://0.0.0.0:{remote}" if not shares_port(k, first_instance + count)
                 else f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
             )  # fmt: skip
             endpoints.append(Endpoint(k + 1, url, remote))

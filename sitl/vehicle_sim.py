@@ -29,37 +29,18 @@ from typing import IO, Any
 
 from sitl._endpoint import MavlinkEndpoint
 from sitl._model import Geodetic, NoiseSpec, VehicleModel
-
-PX4_LOCAL_PORT_BASE = 14580
-PX4_REMOTE_PORT_BASE = 14540
-PX4_SHARED_REMOTE_PORT = 14549
-PX4_GCS_LOCAL_PORT_BASE = 18570
-GCS_PORT = 14550
+from sitl.conventions import (
+    GCS_PORT,
+    PX4_GCS_LOCAL_PORT_BASE,
+    PX4_LOCAL_PORT_BASE,
+    PX4_REMOTE_PORT_BASE,
+    px4_local_port,
+    px4_remote_port,
+)
 
 # PX4's default SITL home (Zurich), the origin of the default start line.
 DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
 DEFAULT_SPACING_M = 3.0
-
-
-def px4_local_port(k: int) -> int:
-    """The UDP port PX4 SITL instance k binds (and a client may send to)."""
-    return PX4_LOCAL_PORT_BASE + k
-
-
-def px4_remote_port(k: int) -> int:
-    """The UDP port PX4 SITL instance k sends to: 14540+k, and 14549 from k = 10 on."""
-    return PX4_REMOTE_PORT_BASE + k if k < 10 else PX4_SHARED_REMOTE_PORT
-
-
-def client_url(k: int, count: int | None = None) -> str:
-    """The MAVSDK connection URL that reaches instance k of ``count``, as with PX4 SITL.
-
-    Instance 9 sends to 14549 like every instance from 10 on, so in a swarm of more than 10 it
-    is reached by ``udpout`` too: a client listening on the shared port would hear them all.
-    """
-    if k < 9 or (k == 9 and (count is None or count <= 10)):
-        return f"udpin://0.0.0.0:{px4_remote_port(k)}"
-    return f"udpout://127.0.0.1:{px4_local_port(k)}"
 
 
 def default_starts(count: int, origin: Geodetic = DEFAULT_ORIGIN) -> list[Geodetic]:

@@ -19,18 +19,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from aiomqtt import Topic
+
 from flight._state import DroneState
 from flight._wire import DEFAULT_SWARM, encode_status, subscriptions
 from flight.bus._base import Clock, StateBus
-
-
-def _matches(topic_filter: str, name: str) -> bool:
-    """MQTT topic matching for the filters the buses use ('+' wildcards only)."""
-    levels = name.split("/")
-    wanted = topic_filter.split("/")
-    return len(levels) == len(wanted) and all(
-        w in ("+", n) for w, n in zip(wanted, levels, strict=True)
-    )
 
 
 class VirtualBus:
@@ -84,7 +77,7 @@ class VirtualBus:
         self._attached.append(bus)
         filters = (*subscriptions(bus.prefix), bus.camera_topic)
         for name, payload in list(self._retained.items()):
-            if any(_matches(f, name) for f in filters):
+            if any(Topic(name).matches(f) for f in filters):
                 bus._receive(name, payload, retained=True)
         bus._link_restored()
 
@@ -106,7 +99,7 @@ class VirtualBus:
                 self._retained.pop(name, None)
         for bus in list(self._attached):
             if name == bus.camera_topic or any(
-                _matches(f, name) for f in subscriptions(bus.prefix)
+                Topic(name).matches(f) for f in subscriptions(bus.prefix)
             ):
                 bus._receive(name, payload, retained=False)
         return True

@@ -15,9 +15,8 @@ import time
 from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass
 
-#: PX4 SITL instance k sends to 14540+k; from k = 10 on, every instance sends to 14549.
-PX4_REMOTE_PORT_BASE = 14540
-PX4_LOCAL_PORT_BASE = 14580
+from sitl.conventions import DRONE_IDS, client_url
+
 #: PX4's ``COM_OBL_RC_ACT`` value for "Hold mode" (commander_params.c, v1.16).
 OFFBOARD_LOSS_HOLD = 5
 
@@ -30,15 +29,12 @@ def default_connection_url(drone_id: int, swarm_size: int | None = None) -> str:
     Drone 10 also sends to 14549, so in a swarm of more than 10 (``swarm_size``) it shares that
     port with the 11th and later and is reached by ``udpout`` too.
     """
-    if not isinstance(drone_id, int) or not 1 <= drone_id <= 250:
-        raise ValueError(f"drone id {drone_id!r} is not an integer in [1, 250]")
+    low, high = DRONE_IDS
+    if not isinstance(drone_id, int) or not low <= drone_id <= high:
+        raise ValueError(f"drone id {drone_id!r} is not an integer in [{low}, {high}]")
     if swarm_size is not None and (not isinstance(swarm_size, int) or swarm_size < drone_id):
         raise ValueError(f"swarm size {swarm_size!r} is not an integer >= drone id {drone_id}")
-    k = drone_id - 1
-    shared = k >= 10 or (k == 9 and swarm_size is not None and swarm_size > 10)
-    if not shared:
-        return f"udpin://0.0.0.0:{PX4_REMOTE_PORT_BASE + k}"
-    return f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
+    return client_url(drone_id - 1, swarm_size)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from led_tx.layout import ChainOrder, PanelLayout
-from led_tx.modulation import (
+from led_tx.pilot import (
     MIN_CELL_PX,
     CellLayout,
     Demodulator,
@@ -276,7 +276,7 @@ def test_a_header_disagreeing_with_the_symbols_is_refused(layout_id: int, keying
     """PANELS OOK symbols whose header claims another layout or keying: bits read with the
     wrong map must not be believed."""
     from led_tx._mod_framing import frame_bits
-    from led_tx.modulation import _expand
+    from led_tx.pilot import _expand
 
     mod = Modulator(cell_layout=CellLayout.PANELS)
     cells = mod._multi_cells(CellLayout.PANELS, frame_bits(layout_id, keying_id, 7, b"lie"))

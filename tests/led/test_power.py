@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from led_tx.layout import PanelLayout
-from led_tx.modulation import CellLayout, Demodulator, Keying, Modulator
+from led_tx.pilot import CellLayout, Demodulator, Keying, Modulator
 from led_tx.power import DEFAULT_BUDGET_A, cap_current, estimate_current_a
 
 frames = arrays(np.uint8, (144, 3))

@@ -10,9 +10,9 @@ import pytest
 
 from flight import cli
 from flight._run_cli import build_runner_config, parse_camera
+from flight.errors import UsageError
 from flight.planner import PlannerParams
 from flight.runner import FLIGHT_MARGINS, RunnerConfig, flight_params
-from flight.scenario import ScenarioError
 
 
 def args(*argv: str) -> argparse.Namespace:
@@ -52,7 +52,7 @@ def test_drone_n_listens_where_px4_instance_n_minus_1_sends() -> None:
     ],
 )
 def test_a_bad_destination_is_refused_naming_the_value(dest: str, says: str) -> None:
-    with pytest.raises(ScenarioError, match=says) as info:
+    with pytest.raises(UsageError, match=says) as info:
         build_runner_config(args("--drone-id", "1", f"--dest={dest}"))
     assert dest.split(",")[0] in str(info.value)
 
@@ -69,9 +69,9 @@ def test_flight_margins_are_a_floor_over_the_scenarios_planner() -> None:
 def test_camera_pose_parsing() -> None:
     pose = parse_camera("47.4,8.5,489,30,10")
     assert (pose.lat_deg, pose.heading_deg, pose.pitch_deg) == (47.4, 30.0, 10.0)
-    with pytest.raises(ScenarioError, match="LAT,LON,ALT,HEADING"):
+    with pytest.raises(UsageError, match="LAT,LON,ALT,HEADING"):
         parse_camera("47.4,8.5,489")
-    with pytest.raises(ScenarioError, match="latitude"):
+    with pytest.raises(UsageError, match="latitude"):
         parse_camera("147.4,8.5,489,0")
 
 
@@ -87,14 +87,14 @@ def test_the_destination_may_come_from_the_scenario(tmp_path: Path) -> None:
     toml.write_text("[[drones]]\nid = 2\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 9.0, 3.0]\n")
     config, _, _ = build_runner_config(args("--drone-id", "2", "--scenario", str(toml)))
     assert config.destination == (1.0, 9.0, 3.0)
-    with pytest.raises(ScenarioError, match="no destination"):
+    with pytest.raises(UsageError, match="no destination"):
         build_runner_config(args("--drone-id", "3", "--scenario", str(toml)))
 
 
 def test_bad_broker_options_are_refused_before_connecting(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match="scheme"):
+    with pytest.raises(UsageError, match="scheme"):
         build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--broker", "http://x"))
-    with pytest.raises(ScenarioError, match="password"):
+    with pytest.raises(UsageError, match="password"):
         build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--broker",
                                  "mqtt://u:secret@host:1883"))  # fmt: skip
 
@@ -135,7 +135,7 @@ def test_the_led_modulation_defaults_to_what_edge_decode_expects() -> None:
 def test_the_led_modulation_is_refused_without_led_port_or_when_unknown(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    with pytest.raises(ScenarioError, match="--led-modulation needs --led-port"):
+    with pytest.raises(UsageError, match="--led-modulation needs --led-port"):
         build_runner_config(args("--drone-id", "1", "--dest", "3,5,4", "--led-modulation", "nrz"))
     assert cli.main(["run", "--drone-id", "1", "--dest", "3,5,4", "--led-modulation", "nrz"]) == 2
     assert "--led-modulation needs --led-port" in capsys.readouterr().err

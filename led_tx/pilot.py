@@ -1,4 +1,6 @@
-"""Data to LED symbols for a camera receiver, and the matching pure decoder.
+"""The pilot modulation (:attr:`led_tx.modulations.Modulation.PILOT`): data to LED symbols for a
+camera receiver, and the matching pure decoder; and what both modulations share (cell layouts,
+keying, demodulator counts).
 
 The panels are too small for a distant camera to resolve single LEDs, so the modulator works
 on *cells*: the whole array as one cell (:attr:`CellLayout.WHOLE`), one cell per panel
