@@ -7,7 +7,8 @@ loads ``flight/planner.py`` of ``--before`` beside this checkout's (both on this
 ``flight`` package and C kernels), checks on ``benchmarks/planner_tick.py``'s random swarms
 (``--drones``, ``--geometry``) that both give equal results with the C kernels and with numpy
 alone, then times one ``plan_swarm`` tick of each, interleaved tick by tick (so both see the
-same load), pinned to one core. Prints and writes the medians; the exit code is 1 if the
+same load, each first in turn), pinned to one core; medians of wall time and of the
+thread's CPU time. Prints and writes the medians; the exit code is 1 if the
 results differ. Not a timed test.
 """
 
@@ -87,20 +88,24 @@ def main(argv: list[str] | None = None) -> int:
             )
             same &= equal
             print(f"N={n} {backend}: results {'equal' if equal else 'DIFFER'}")
-        times: dict[str, list[float]] = {"before": [], "after": []}
-        for _ in range(args.repeats):
-            for name, module in (("before", before), ("after", after)):
-                t0 = time.perf_counter()
+        wall: dict[str, list[float]] = {"before": [], "after": []}
+        cpu: dict[str, list[float]] = {"before": [], "after": []}
+        pair = [("before", before), ("after", after)]
+        for i in range(args.repeats):
+            # Each first in turn; the CPU time of this thread counts less of the others' load.
+            for name, module in pair if i % 2 == 0 else pair[::-1]:
+                c0, t0 = time.thread_time(), time.perf_counter()
                 module.plan_swarm(states, cam, PARAMS, memories, 0.0)
-                times[name].append(time.perf_counter() - t0)
-        row = {
-            "drones": n,
-            "before_ms": statistics.median(times["before"]) * 1e3,
-            "after_ms": statistics.median(times["after"]) * 1e3,
-        }
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.thread_time() - c0)
+        row = {"drones": n}
+        for name in ("before", "after"):
+            row[f"{name}_ms"] = statistics.median(wall[name]) * 1e3
+            row[f"{name}_cpu_ms"] = statistics.median(cpu[name]) * 1e3
         rows.append(row)
-        print(f"N={n}: before {row['before_ms']:.3f} ms, after {row['after_ms']:.3f} ms "
-              f"(medians of {args.repeats}, C kernels)")
+        print(f"N={n}: before {row['before_ms']:.3f} ms ({row['before_cpu_ms']:.3f} CPU), "
+              f"after {row['after_ms']:.3f} ms ({row['after_cpu_ms']:.3f} CPU); medians of "
+              f"{args.repeats}, C kernels")
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if args.json_path:

@@ -533,7 +533,12 @@ class MemoryOutcome(enum.IntEnum):
     ESCAPE = 5  # nowhere free nor safe to hover: back away, the same
 
 
-@dataclass(frozen=True, slots=True)
+# The outcomes as plain ints where the step is hot: each access to an IntEnum member costs
+# about 150 ns (Python 3.11), and numpy takes a slow path for one; the names are the enum's.
+_RESET, _START_WAIT, _CLEAR_WAIT, _DETOUR, _HOVER, _ESCAPE = (int(o) for o in MemoryOutcome)
+
+
+@dataclass(slots=True)  # not frozen: its 33 fields are set once, and frozen costs a call each
 class _Situation:
     """What one step sees before it decides anything. Rows are the planning drones (R), columns
     the swarm (N); pairs are (row ``pr``, neighbour column ``pc``), sorted by row, then by the
@@ -571,9 +576,10 @@ class _Situation:
     moving_pair: npt.NDArray[np.bool_]  # (P,) the neighbour will move on its own
     stale_pair: npt.NDArray[np.bool_]  # (P,) the neighbour's state is stale
 
-    @property
-    def n_rows(self) -> int:
-        return int(self.rows.size)
+    n_rows: int = 0  # rows.size
+
+    def __post_init__(self) -> None:
+        self.n_rows = int(self.rows.size)
 
     def any_per_row(self, mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
         """Per row, whether any of its pairs is in ``mask``."""
@@ -791,7 +797,7 @@ def _hold_on_invalid_state(s: _Situation, d: _Decisions) -> None:
             d.decide(k, Mode.HOLD, Rule.INVALID_STATE)
             d.opp_override[k] = -1 if swarm.invalid[row] else int(others_bad.min())
             d.detail[k] = "own state" if swarm.invalid[row] else "a peer's state"
-            d.outcome[k] = MemoryOutcome.CLEAR_WAIT
+            d.outcome[k] = _CLEAR_WAIT
 
 
 def _hold_when_too_uncertain(
@@ -805,7 +811,7 @@ def _hold_when_too_uncertain(
     too_uncertain = d.undecided() & (widen_px > params.max_uncertainty_px)
     for k in np.nonzero(too_uncertain)[0].tolist():
         d.decide(k, Mode.HOLD, Rule.POSITION_UNCERTAIN)
-        d.outcome[k] = MemoryOutcome.CLEAR_WAIT
+        d.outcome[k] = _CLEAR_WAIT
         k_sigma = params.uncertainty_sigmas * float(s.swarm.sigma[s.rows[k]])
         d.detail[k] = (
             f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
@@ -832,7 +838,7 @@ def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) ->
         d.detail[i] = "farther drone holds"
     for i in np.nonzero(rows_apart)[0].tolist():
         d.detail[i] = "nearer drone moves apart"
-    d.outcome[overlap_now] = MemoryOutcome.CLEAR_WAIT
+    d.outcome[overlap_now] = _CLEAR_WAIT
     sel = s.ov_pair & rows_apart[s.pr]
     away = _away_per_row(s.own, s.swarm.pos, s.pr, s.pc, sel, s.n_rows)
     d.vel[rows_apart] = away[rows_apart] * params.speed_mps
@@ -905,7 +911,7 @@ def _blocked_destination(
     held = blocked & ~make_way
     d.decide(held, Mode.HOLD, Rule.DESTINATION_BLOCKED)
     d.opp_pair[held] = blocker[held]
-    d.outcome[held] = MemoryOutcome.CLEAR_WAIT
+    d.outcome[held] = _CLEAR_WAIT
     for i in np.nonzero(held)[0].tolist():
         d.detail[i] = "destination lies in its no-entry area"
     return held, make_way
@@ -941,7 +947,7 @@ def _wait_or_go_around(
     d.rule[waiting] = np.where(
         stale_opp[waiting], _R[Rule.STALE_PEER], _R[Rule.FARTHER_WAITS]
     )
-    d.outcome[waiting] = MemoryOutcome.START_WAIT
+    d.outcome[waiting] = _START_WAIT
     timed_out = w_rows & ~waiting
     d.rule[timed_out], d.opp_pair[timed_out] = _R[Rule.WAIT_TIMEOUT], opp_all[timed_out]
     _go_around(s, d, todo & ~d.forced_memory & ~has_wait, yield_pair, opp_all)
@@ -1034,7 +1040,7 @@ def _detour(
     d.side[k_rows] = np.where(
         s_ch != 0, s_ch, np.where(mem_side[rows_ok] != 0, mem_side[rows_ok], 1)
     )
-    d.outcome[k_rows] = MemoryOutcome.DETOUR
+    d.outcome[k_rows] = _DETOUR
     for i in np.nonzero(~rows_ok)[0]:
         _nowhere_free(s, d, int(drows[i]), h.p[i], base_r[i], dpc[dpr == i], cand[i],
                       cost[i], worst[i], params)
@@ -1192,12 +1198,12 @@ def _nowhere_free(  # noqa: PLR0913 - one detouring drone's share of _detour's a
     if safe:
         d.decide(k, Mode.HOLD, Rule.NO_FREE_DIRECTION)
         d.vel[k] = 0.0
-        d.outcome[k] = MemoryOutcome.HOVER
+        d.outcome[k] = _HOVER
     else:
         wv = np.where(np.isfinite(cost) & np.isfinite(worst), worst, -np.inf)
         d.decide(k, Mode.DETOUR, Rule.ESCAPE)
         d.vel[k] = cand[int(np.argmax(wv))]
-        d.outcome[k] = MemoryOutcome.ESCAPE
+        d.outcome[k] = _ESCAPE
 
 
 def _commands_and_memories(
@@ -1221,11 +1227,12 @@ def _commands_and_memories(
         (make(Command, ((v[0], v[1], v[2]), _MODES[m_k], _PLAIN_BY_INDEX[r_k])), _FRESH)
         for v, m_k, r_k in zip(vels, modes_l, rules_l, strict=True)
     ]
-    special = (opp_id >= 0) | (d.outcome != MemoryOutcome.RESET)
+    special = (opp_id >= 0) | (d.outcome != _RESET)
     if d.detail:
         special[list(d.detail)] = True
-    opp_l, kind_l, forced_l, side_l = (
-        opp_id.tolist(), d.outcome.tolist(), forced.tolist(), d.side.tolist()
+    opp_l, kind_l, forced_l, side_l, started_l = (
+        opp_id.tolist(), d.outcome.tolist(), forced.tolist(), d.side.tolist(),
+        d.wait_started.tolist(),
     )
     for k in np.nonzero(special)[0].tolist():
         o_k = opp_l[k]
@@ -1239,7 +1246,7 @@ def _commands_and_memories(
         v = vels[k]
         command = Command((v[0], v[1], v[2]), _MODES[modes_l[k]], reason)
         memory = _new_memory(
-            kind_l[k], memories[k], float(d.wait_started[k]), forced_l[k], side_l[k], opponent
+            kind_l[k], memories[k], started_l[k], forced_l[k], side_l[k], opponent
         )
         results[k] = (command, memory)
     return results
@@ -1253,15 +1260,15 @@ def _new_memory(
     side: int,
     opponent: int | None,
 ) -> PlannerMemory:
-    if outcome == MemoryOutcome.RESET:
+    if outcome == _RESET:
         return _FRESH
-    if outcome == MemoryOutcome.START_WAIT:
+    if outcome == _START_WAIT:
         return replace(memory, wait_started=wait_started)
-    if outcome == MemoryOutcome.CLEAR_WAIT:
+    if outcome == _CLEAR_WAIT:
         return memory if memory.wait_started is None else replace(memory, wait_started=None)
-    if outcome == MemoryOutcome.DETOUR:
+    if outcome == _DETOUR:
         return PlannerMemory(None, forced, side, opponent)
-    if outcome == MemoryOutcome.HOVER:
+    if outcome == _HOVER:
         return replace(memory, forced_detour=forced, wait_started=memory.wait_started or None)
     return replace(memory, forced_detour=forced)  # ESCAPE
 
