@@ -1028,8 +1028,9 @@ def _detour(
     is_opp = h.has_opp[dpr] & (dpc == h.opp_col[dpr])
     first_pair[dpr[is_opp]] = np.nonzero(is_opp)[0]
     chosen, worst = _search_detours(
-        h.p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, s.w_peer, s.rho_peer, s.t,
-        base_r, s.margin, camera, params,
+        _DetourSearch(h.p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, s.w_peer,
+                      s.rho_peer, s.t, base_r, s.margin),
+        camera, params,
     )
     rows_ok = chosen >= 0
     k_rows = drows[rows_ok]
@@ -1516,22 +1517,27 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
     return pr.astype(np.int64), pc.astype(np.int64), g_now, conf_pair, first_k
 
 
-def _search_detours(  # noqa: PLR0913 - the C kernel detour_search's inputs, as its numpy twin's
-    p: FloatArray,
-    cand: FloatArray,
-    cost: FloatArray,
-    ranked: npt.NDArray[np.int64],
-    near_edge: npt.NDArray[np.bool_],
-    dpr: npt.NDArray[np.int64],
-    dpc: npt.NDArray[np.int64],
-    first_pair: npt.NDArray[np.int64],
-    w_peer: FloatArray,
-    rho_peer: FloatArray,
-    t: FloatArray,
-    base_r: FloatArray,
-    margin: float,
-    camera: Camera,
-    params: PlannerParams,
+class _DetourSearch(NamedTuple):
+    """One detour search: the detouring drones (D rows), their candidates (C each) and their
+    neighbours' images."""
+
+    p: FloatArray  # (D, 3) the drones' positions
+    cand: FloatArray  # (D, C, 3) candidate velocities
+    cost: FloatArray  # (D, C); inf where one may not be taken
+    ranked: npt.NDArray[np.int64]  # (D, C) the candidates, cheapest first
+    near_edge: npt.NDArray[np.bool_]  # (D,) near the edge of the detectable region
+    dpr: npt.NDArray[np.int64]  # (P,) the neighbour pairs' detour rows, grouped by row ...
+    dpc: npt.NDArray[np.int64]  # (P,) ... and neighbour columns
+    first_pair: npt.NDArray[np.int64]  # (D,) the opponent's pair (or -1), tested first in C
+    w_peer: FloatArray  # (N, 2K, 2) the peers' images under both hypotheses
+    rho_peer: FloatArray  # (N, 2K)
+    t: FloatArray  # (2K,) the instants of both hypotheses
+    base_r: FloatArray  # (D,) the drones' own radii
+    margin: float
+
+
+def _search_detours(
+    job: _DetourSearch, camera: Camera, params: PlannerParams
 ) -> tuple[npt.NDArray[np.int64], FloatArray]:
     """Per detouring drone, the cheapest candidate (in ``ranked`` order) with a finite cost,
     inside the detectable region where the drone is near its edge (``near_edge``), whose path
@@ -1539,6 +1545,9 @@ def _search_detours(  # noqa: PLR0913 - the C kernel detour_search's inputs, as 
     hypotheses; -1 where none is. ``worst`` is each candidate's worst clearance, valid in the
     rows with no choice (for the escape rule). ``first_pair`` (per row, a pair index or -1)
     only orders the C code's tests."""
+    p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, w_peer, rho_peer, t, base_r, margin = (
+        job
+    )
     nd, n_c = cost.shape
     k_half = t.size // 2
     if _C is not None:
@@ -1577,30 +1586,15 @@ def _search_detours(  # noqa: PLR0913 - the C kernel detour_search's inputs, as 
             worst,
         )
         return chosen, worst
-    return _search_detours_numpy(
-        p, cand, cost, ranked, near_edge, dpr, dpc, w_peer, rho_peer, t, base_r, margin,
-        camera, params,
-    )
+    return _search_detours_numpy(job, camera, params)
 
 
-def _search_detours_numpy(  # noqa: PLR0913 - the C kernel detour_search's inputs
-    p: FloatArray,
-    cand: FloatArray,
-    cost: FloatArray,
-    ranked: npt.NDArray[np.int64],
-    near_edge: npt.NDArray[np.bool_],
-    dpr: npt.NDArray[np.int64],
-    dpc: npt.NDArray[np.int64],
-    w_peer: FloatArray,
-    rho_peer: FloatArray,
-    t: FloatArray,
-    base_r: FloatArray,
-    margin: float,
-    camera: Camera,
-    params: PlannerParams,
+def _search_detours_numpy(
+    job: _DetourSearch, camera: Camera, params: PlannerParams
 ) -> tuple[npt.NDArray[np.int64], FloatArray]:
     """:func:`_search_detours` in numpy: candidates a block at a time, cheapest first (the same
     choice as one by one)."""
+    p, cand, cost, ranked, near_edge, dpr, dpc, _, w_peer, rho_peer, t, base_r, margin = job
     nd, n_c = cost.shape
     k_half = t.size // 2
     worst = np.full((nd, n_c), np.inf)

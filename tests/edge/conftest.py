@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -43,3 +45,23 @@ def poc() -> Camera:
 @pytest.fixture(scope="module")
 def renderer(poc: Camera) -> Renderer:
     return Renderer(poc, settings=RenderSettings(seed=3))
+
+
+def film_two_drones(path: Path, frames: int = 200) -> set[bytes]:
+    """Write an MJPG .avi of two drones at 10 and 12 m sending pilot OOK messages, 1920x1080
+    at 60 fps; returns the messages their panels sent during it."""
+    import cv2
+
+    poc = Camera.poc()
+    distances = (10.0, 12.0)
+    txs = transmitters(distances, poc, Keying.OOK, message_bytes=6)
+    r = Renderer(poc, settings=RenderSettings(seed=4))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+    assert writer.isOpened()
+    pos = sky_positions(distances)
+    for k in range(frames):
+        writer.write(r.render(k, pos, txs).image)
+    writer.release()
+    return {m.payload for tx in txs for m in tx.sent_by(frames / 60)}
+

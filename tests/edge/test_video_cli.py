@@ -13,25 +13,14 @@ from edge import PanelTransmitter, Renderer, RenderSettings
 from edge.cli import main
 from flight.camera import Camera
 from led_tx import CellLayout, Keying, NrzModulator
-from tests.edge.conftest import sky_positions, transmitters
+from tests.edge.conftest import film_two_drones, sky_positions
 
 
 @pytest.fixture(scope="module")
 def video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, set[bytes]]:
     """An MJPG .avi of two drones at 10 and 12 m sending OOK messages, 1920x1080 at 60 fps."""
-    poc = Camera.poc()
     path = tmp_path_factory.mktemp("video") / "drones.avi"
-    distances = (10.0, 12.0)
-    txs = transmitters(distances, poc, Keying.OOK, message_bytes=6)
-    r = Renderer(poc, settings=RenderSettings(seed=4))
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
-    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
-    assert writer.isOpened()
-    pos = sky_positions(distances)
-    for k in range(200):
-        writer.write(r.render(k, pos, txs).image)
-    writer.release()
-    sent = {m.payload for tx in txs for m in tx.sent_by(200 / 60)}
+    sent = film_two_drones(path)
     return path, sent
 
 

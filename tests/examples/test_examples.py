@@ -7,14 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import pytest
 
-from edge import Renderer, RenderSettings
-from flight.camera import Camera
-from led_tx import Keying
 from led_tx._simavr import SimulatedUno
-from tests.edge.conftest import sky_positions, transmitters
+from tests.edge.conftest import film_two_drones
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLES = REPO / "examples"
@@ -48,20 +44,8 @@ def test_fly_one_drone_on_the_virtual_vehicle() -> None:
 
 
 def test_read_a_video_with_the_receiver(tmp_path: Path) -> None:
-    # Two drones at 10 and 12 m sending pilot OOK messages, filmed at 60 fps (MJPG).
-    poc = Camera.poc()
     path = tmp_path / "drones.avi"
-    distances = (10.0, 12.0)
-    txs = transmitters(distances, poc, Keying.OOK, message_bytes=6)
-    renderer = Renderer(poc, settings=RenderSettings(seed=4))
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (1920, 1080))
-    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
-    assert writer.isOpened()
-    positions = sky_positions(distances)
-    for k in range(200):
-        writer.write(renderer.render(k, positions, txs).image)
-    writer.release()
-    sent = {m.payload for tx in txs for m in tx.sent_by(200 / 60)}
+    sent = film_two_drones(path)  # two drones sending pilot OOK messages, filmed at 60 fps
     out = run("read_a_video_with_the_receiver.py", str(path), "--modulation", "pilot",
               "--keying", "ook")
     assert out.count("track ") == 2
