@@ -43,8 +43,8 @@ from edge._detect import BlobDetector, Detection, Detector, panel_ratio
 from edge._render import DEFAULT_DRONE_RADIUS_M
 from edge._track import Track, Tracker, TrackLost
 from led_tx import CellLayout, Keying, Modulation, PanelLayout, cells_to_grid, make_demodulator
-from led_tx.modulation import DemodStats, symbol_map
 from led_tx.modulations import AnyDemodulator
+from led_tx.pilot import DemodStats, symbol_map
 
 BgrFrame = npt.NDArray[np.uint8]
 Grid = npt.NDArray[np.uint8]
@@ -137,7 +137,7 @@ class Receiver:
             regions in between (1: the whole frame every frame, as before track guidance).
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - the receiver's settings, each with a default (the CLI's options)
         self,
         frame_size: tuple[int, int] | None = None,
         detector: Detector | None = None,

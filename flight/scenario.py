@@ -55,12 +55,13 @@ import numpy as np
 
 from flight._state import Vec3
 from flight.camera import Camera, CameraModelError, CameraPose, DetectableRange, Intrinsics
+from flight.errors import UsageError
 from flight.gnss import DEFAULT_TAU_S, GnssErrorModel, GnssModelError
 from flight.overlap import overlap_matrix
 from flight.planner import PlannerConfigError, PlannerParams
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UsageError):
     """A scenario that cannot be used, with where and why."""
 
 
@@ -184,7 +185,7 @@ class SimSettings:
             self.gnss_noise_v_m, self.gnss_smoothing_s,
         )
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # noqa: C901 - one range check per field, each with its own error message
         for name in ("share_uncertainty", "camera_feedback"):
             if not isinstance(getattr(self, name), bool):
                 raise ScenarioError(

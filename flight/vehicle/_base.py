@@ -15,9 +15,8 @@ import time
 from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass
 
-#: PX4 SITL instance k sends to 14540+k; from k = 10 on, every instance sends to 14549.
-PX4_REMOTE_PORT_BASE = 14540
-PX4_LOCAL_PORT_BASE = 14580
+from sitl.conventions import DRONE_IDS, client_url
+
 #: PX4's ``COM_OBL_RC_ACT`` value for "Hold mode" (commander_params.c, v1.16).
 OFFBOARD_LOSS_HOLD = 5
 
@@ -30,15 +29,12 @@ def default_connection_url(drone_id: int, swarm_size: int | None = None) -> str:
     Drone 10 also sends to 14549, so in a swarm of more than 10 (``swarm_size``) it shares that
     port with the 11th and later and is reached by ``udpout`` too.
     """
-    if not isinstance(drone_id, int) or not 1 <= drone_id <= 250:
-        raise ValueError(f"drone id {drone_id!r} is not an integer in [1, 250]")
+    low, high = DRONE_IDS
+    if not isinstance(drone_id, int) or not low <= drone_id <= high:
+        raise ValueError(f"drone id {drone_id!r} is not an integer in [{low}, {high}]")
     if swarm_size is not None and (not isinstance(swarm_size, int) or swarm_size < drone_id):
         raise ValueError(f"swarm size {swarm_size!r} is not an integer >= drone id {drone_id}")
-    k = drone_id - 1
-    shared = k >= 10 or (k == 9 and swarm_size is not None and swarm_size > 10)
-    if not shared:
-        return f"udpin://0.0.0.0:{PX4_REMOTE_PORT_BASE + k}"
-    return f"udpout://127.0.0.1:{PX4_LOCAL_PORT_BASE + k}"
+    return client_url(drone_id - 1, swarm_size)
 
 
 @dataclass(frozen=True)
@@ -118,6 +114,12 @@ class FailsafeTakeover(VehicleError):
 
 
 FailsafeCallback = Callable[[FailsafeEvent], None]
+
+
+TAKEOFF_ALTITUDE_RANGE_M = (0.5, 120.0)
+"""The take-off altitudes above home a link accepts (metres)."""
+TAKEOFF_MARGIN_M = 0.3
+"""A take-off has reached its altitude within this (metres)."""
 
 
 def check_finite(name: str, *values: float | None) -> None:
@@ -202,9 +204,48 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def arm(self) -> None: ...
 
-    @abc.abstractmethod
     async def takeoff(self, altitude_m: float, timeout_s: float) -> None:
-        """Take off to ``altitude_m`` above home and return once there (in HOLD)."""
+        """Take off to ``altitude_m`` above home and return once there (in HOLD).
+
+        The checks and the wait are every vehicle's; a backend only sends the command
+        (:meth:`_send_takeoff`) and may take its vehicle's word that it is done
+        (:meth:`_takeoff_done`)."""
+        self._require()
+        check_finite("takeoff altitude", altitude_m)
+        low, high = TAKEOFF_ALTITUDE_RANGE_M
+        if not low <= altitude_m <= high:
+            raise ValueError(
+                f"takeoff altitude {altitude_m:g} m is not in [{low:g}, {high:g}] m"
+            )
+        await self._send_takeoff(altitude_m)
+
+        def reached() -> bool:
+            p = self.position_ned
+            if p is None:
+                return False
+            return -p.down >= altitude_m - TAKEOFF_MARGIN_M or self._takeoff_done(altitude_m)
+
+        try:
+            await self.wait_until(reached, timeout_s)
+        except TimeoutError:
+            height = -self.position_ned.down if self.position_ned else float("nan")
+            raise VehicleError(
+                f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
+                f" (at {height:.1f} m, mode {self.flight_mode})"
+            ) from None
+
+    @abc.abstractmethod
+    def _require(self) -> None:
+        """Raise VehicleError unless connected."""
+
+    @abc.abstractmethod
+    async def _send_takeoff(self, altitude_m: float) -> None:
+        """Ask the vehicle to take off to ``altitude_m`` (checked); VehicleRefused if it won't."""
+
+    def _takeoff_done(self, altitude_m: float) -> bool:
+        """Whether the vehicle itself says its take-off is done (below the margin); called
+        with each new telemetry sample while :meth:`takeoff` waits."""
+        return False
 
     @abc.abstractmethod
     async def start_offboard(self) -> None:
