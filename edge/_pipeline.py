@@ -11,7 +11,11 @@ Per camera frame (``(H, W, 3)`` uint8 BGR, from a file or the synthetic camera):
    it has been missed) is checked at full resolution, which at 4K is a few percent of the
    pixels. A drone entering the picture is therefore found within ``full_detect_every``
    frames; a detector that cannot look at regions (:meth:`edge.Detector.detect_regions`
-   None, e.g. :class:`edge.OnnxDetector`) searches every frame;
+   None, e.g. :class:`edge.OnnxDetector`) searches every frame. With ``background_search``
+   the whole-frame search runs in a worker process (:mod:`edge._search`: the other core),
+   so no frame waits for it: its detections, of the frame it was given, join a later frame
+   as extra regions to check there, and at most one search is in flight (a search falling
+   due while the worker is busy waits for it, counted, never queued);
 3. for each confirmed track, crop its panel: a square at the body's centre whose size is the
    physical ``panel width / body diameter`` ratio times the body's measured diameter;
 4. sample the cells at the finest grid the crop resolves (LEDs, panels, or the whole array),
@@ -41,6 +45,7 @@ import numpy.typing as npt
 
 from edge._detect import BlobDetector, Detection, Detector, panel_ratio
 from edge._render import DEFAULT_DRONE_RADIUS_M
+from edge._search import SearchWorker
 from edge._track import Track, Tracker, TrackLost
 from led_tx import CellLayout, Keying, Modulation, PanelLayout, cells_to_grid, make_demodulator
 from led_tx.modulation import DemodStats, symbol_map
@@ -59,6 +64,12 @@ class ReceiverStats:
     empty_frames: int = 0  # accepted frames with no confirmed drone (not an error)
     detections: int = 0
     full_detections: int = 0  # frames searched whole (the others: the tracks' regions only)
+    # Background search only: frames at which a whole-frame search was due while the worker
+    # was still busy with the previous one (the machine is behind), searches that raised,
+    # and how many frames later the latest search's result joined the tracks.
+    full_detect_overdue: int = 0
+    full_detect_failures: int = 0
+    full_detect_lag_frames: int = 0
     filled_frames: int = 0  # samples repeated for frames missing from the stream
     messages: int = 0
 
@@ -135,6 +146,9 @@ class Receiver:
             decoders read in :attr:`symbol_log` (for bit error rates); drain it as you go.
         full_detect_every: search the whole frame every this many frames, only the tracks'
             regions in between (1: the whole frame every frame, as before track guidance).
+        background_search: run the whole-frame search in a worker process off the frame
+            path (see the module docstring; a detector without regions searches inline
+            anyway; the detector must be picklable). :meth:`close` ends the worker.
     """
 
     def __init__(
@@ -150,6 +164,7 @@ class Receiver:
         modulation: Modulation = Modulation.PILOT,
         record_symbols: bool = False,
         full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
+        background_search: bool = False,
     ) -> None:
         if frame_size is not None and not (
             len(frame_size) == 2 and all(isinstance(v, int) and v > 0 for v in frame_size)
@@ -166,6 +181,9 @@ class Receiver:
             )
         self.full_detect_every = full_detect_every
         self._last_full: int | None = None
+        self.background_search = bool(background_search)
+        self._worker: SearchWorker | None = None
+        self._pending_index = 0
         self.frame_size = frame_size
         self.layout = layout if layout is not None else PanelLayout()
         self.detector = (
@@ -203,6 +221,12 @@ class Receiver:
         self._panel_v: npt.NDArray[np.float64] = (
             np.asarray(np.arange(lay.panel_rows) * step + lay.panel_width_m / 2) / lay.height_m
         )
+        if self.background_search and (
+            self.detector.detect_regions(np.zeros((16, 16, 3), np.uint8), []) is None
+        ):
+            self.background_search = False  # it searches every frame whole anyway
+        if self.background_search and frame_size is not None:
+            self._start_worker(frame_size)
 
     # -- frames -----------------------------------------------------------------------------
 
@@ -289,15 +313,101 @@ class Receiver:
     def _detect(self, img: BgrFrame, idx: int) -> list[Detection]:
         """The whole frame's detections, or only those in the live tracks' regions."""
         last = self._last_full
-        if last is None or idx - last >= self.full_detect_every or idx < last:
-            found = None
-        else:
+        due = last is None or idx - last >= self.full_detect_every or idx < last
+        if self.background_search:
+            found = self._detect_background(img, idx, due)
+            if found is not None:
+                return found
+        elif not due:
             found = self.detector.detect_regions(img, self.regions(idx))
+            if found is not None:
+                return found
+        self._last_full = idx
+        self.stats.full_detections += 1
+        return self.detector.detect(img)
+
+    def _detect_background(self, img: BgrFrame, idx: int, due: bool) -> list[Detection] | None:
+        """The tracks' regions and those of the latest finished background search, checked in
+        this frame; the next search handed to the worker when one is due and it is free. None
+        for a detector that cannot look at regions (it searches this frame inline)."""
+        extra: list[tuple[int, int, int, int]] = []
+        worker = self._worker
+        if worker is not None and worker.done():
+            lag = idx - self._pending_index
+            self.stats.full_detect_lag_frames = lag
+            try:
+                extra = self._joining_regions(worker.result(), lag, idx)
+            except Exception:
+                # A failed search costs that search only: the next one falls due at once.
+                self.stats.full_detect_failures += 1
+                self._last_full = None
+                due = True
+        found = self.detector.detect_regions(img, self.regions(idx) + extra)
         if found is None:
-            self._last_full = idx
-            self.stats.full_detections += 1
-            return self.detector.detect(img)
+            return None
+        if due:
+            if self._worker is None:
+                self._worker = self._start_worker((img.shape[1], img.shape[0]))
+            if not self._worker.busy:
+                try:
+                    self._worker.submit(img)
+                except RuntimeError:
+                    # The worker died (killed, out of memory): search inline from now on.
+                    self.stats.full_detect_failures += 1
+                    self.close()
+                    self.background_search = False
+                    return None
+                self._pending_index = idx
+                self._last_full = idx
+                self.stats.full_detections += 1
+            else:
+                self.stats.full_detect_overdue += 1
         return found
+
+    def _joining_regions(
+        self, detections: list[Detection], lag: int, idx: int
+    ) -> list[tuple[int, int, int, int]]:
+        """Boxes at frame ``idx`` for a search's detections made ``lag`` frames earlier that no
+        live track's region holds: each body may have moved the tracker's gate (1.5 radii and
+        2 px) per frame since, so a new drone becomes a track in this frame's own pixels."""
+        covered = self.regions(idx)
+        gate = self.tracker.gate
+        out = []
+        for det in detections:
+            cx, cy = det.centre_px
+            if any(x0 <= cx < x1 and y0 <= cy < y1 for x0, y0, x1, y1 in covered):
+                continue
+            reach = gate * det.radius_px + 2.0
+            half = reach + max(lag, 0) * reach + 1.0
+            out.append(
+                (
+                    math.floor(cx - half),
+                    math.floor(cy - half),
+                    math.ceil(cx + half),
+                    math.ceil(cy + half),
+                )
+            )
+        return out
+
+    def _start_worker(self, frame_size: tuple[int, int]) -> SearchWorker:
+        self._worker = SearchWorker(self.detector, (frame_size[1], frame_size[0], 3))
+        return self._worker
+
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """Block until the background search's worker has started (True), or ``timeout_s``
+        (False); True at once without one. Until then frames see the tracks' regions only."""
+        return self._worker is None or self._worker.wait_ready(timeout_s)
+
+    def wait_search(self, timeout_s: float = 30.0) -> bool:
+        """Block until the background search in flight has finished (its result joins the
+        next frame), or ``timeout_s`` (False); for runs that must not depend on timing."""
+        return self._worker is None or self._worker.wait_done(timeout_s)
+
+    def close(self) -> None:
+        """End the background search's worker (after the search in flight); idempotent."""
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            worker.close()
 
     def regions(self, idx: int) -> list[tuple[int, int, int, int]]:
         """The box (x0, y0, x1, y1) each live track predicts its drone in at frame ``idx``:

@@ -329,7 +329,9 @@ class ServeStats:
 
 
 def status_line(core: LiveCore, grabber: FrameGrabber, stats: ServeStats, fps: float) -> str:
-    """fps, drones tracked and identified, messages, BER, frames dropped."""
+    """fps, drones tracked and identified, messages, BER, frames dropped, and with the
+    background search how many frames its latest result came after its frame and how many
+    frames found it still busy when the next search fell due (the machine behind)."""
     rx = core.receiver
     tracked = len(rx.reports()) - sum(1 for r in rx.reports() if r.lost is not None)
     reports = rx.reports()
@@ -340,6 +342,11 @@ def status_line(core: LiveCore, grabber: FrameGrabber, stats: ServeStats, fps: f
         f"messages {rx.stats.messages}  {ber_text}  measurements {stats.measurements}  "
         f"dropped {grabber.dropped + grabber.lost}/{grabber.grabbed + grabber.lost}  "
         f"p99 {stats.latency_percentile(99):.0f} ms"
+        + (
+            f"  search lag {rx.stats.full_detect_lag_frames} overdue {rx.stats.full_detect_overdue}"
+            if rx.background_search
+            else ""
+        )
     )
 
 

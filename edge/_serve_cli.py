@@ -66,6 +66,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         modulation=Modulation(args.modulation),
         samples_per_symbol=fps / args.symbol_rate,
         full_detect_every=args.full_detect_every,
+        background_search=args.search == "background",
     )
     core = LiveCore(
         rx,
@@ -99,6 +100,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         messages = stack.enter_context(args.messages.open("a")) if args.messages else None
         record = stack.enter_context(args.record.open("a")) if args.record else None
+        stack.callback(rx.close)
+        # A search worker still importing would leave the first frames to regions alone.
+        rx.wait_ready(args.open_timeout)
         grabber.start()
         signal.signal(signal.SIGTERM, _interrupt)
         try:
@@ -136,6 +140,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         "identified": {str(d): t for t, d in core.identifier.identified().items()},
         "identity": dataclasses.asdict(core.identifier.stats),
         "full_detections": rx.stats.full_detections,
+        "search": args.search,
+        "full_detect_overdue": rx.stats.full_detect_overdue,
+        "full_detect_failures": rx.stats.full_detect_failures,
         "refused": dict(rx.stats.refused),
         "published": link.published if link else 0,
         "publish_failed": link.publish_failed if link else 0,

@@ -154,6 +154,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="frames between whole-frame searches (6; 1: every frame)",
     )
     v.add_argument(
+        "--search",
+        choices=["background", "inline"],
+        default="background",
+        help="the whole-frame search in a worker process off the frame path (default), or on it",
+    )
+    v.add_argument(
         "--confirm-messages",
         type=int,
         default=2,
