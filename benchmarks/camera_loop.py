@@ -39,12 +39,15 @@ ACCURACY = [
     for sigma in (0.02, 0.05, 0.1, 0.2)
     for case in ("a", "b")
 ]  # (b) at 0.5 m and 1 m: every drone holds (paper_quality.py --gnss-bias 1.0)
-EDGE = [{"case": "c", "gnss_bias_h_m": 1.0, "camera_feedback": True, **change} for change in (
-    {"camera_latency_s": 0.3},
-    {"camera_sigma_px": 4.0},
-    {"camera_rate_hz": 5.0},
-    {"camera_miss_rate": 0.7},
-)]  # the defaults (0.1 s, 1 px, 20 Hz, 5 %): paper_quality.py --gnss-bias 1.0
+EDGE = [
+    {"case": "c", "gnss_bias_h_m": 1.0, "camera_feedback": True, **change}
+    for change in (
+        {"camera_latency_s": 0.3},
+        {"camera_sigma_px": 4.0},
+        {"camera_rate_hz": 5.0},
+        {"camera_miss_rate": 0.7},
+    )
+]  # the defaults (0.1 s, 1 px, 20 Hz, 5 %): paper_quality.py --gnss-bias 1.0
 
 
 def _one(job: tuple[dict[str, Any], int]) -> dict[str, Any]:
@@ -97,9 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     with ctx.Pool(args.workers) as pool:
         for name in chosen:
             rows = []
-            print(f"{name}: {args.seeds} seeds per row; overlap frames (runs), arrived, "
-                  "deadlocks, held (too uncertain), detours < 1 m, image error (px, median of "
-                  "each run's worst), camera-corrected", flush=True)
+            print(
+                f"{name}: {args.seeds} seeds per row; overlap frames (runs), arrived, "
+                "deadlocks, held (too uncertain), detours < 1 m, image error (px, median of "
+                "each run's worst), camera-corrected",
+                flush=True,
+            )
             for config in sweeps[name]:
                 runs = pool.map(_one, [(config, s) for s in range(args.seeds)], chunksize=2)
                 row = _row(config, runs)
@@ -113,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"{row['held_uncertain']:>5} "
                     f"{'-' if under is None else f'{100 * under:.1f} %':>8} "
                     f"{row['image_error_px_max_median']:7.1f} "
-                    f"{'-' if cam is None else f'{100 * cam:.1f} %'}", flush=True)
+                    f"{'-' if cam is None else f'{100 * cam:.1f} %'}",
+                    flush=True,
+                )
             out[name] = rows
     out["wall_seconds"] = time.perf_counter() - t0
     if args.json_path:

@@ -75,6 +75,12 @@ def main() -> int:
         help="frames between whole-frame searches of the receiver, comma-separated to compare "
         "(1: every frame, the receiver before track guidance; default 6)",
     )
+    ap.add_argument(
+        "--search",
+        default="inline",
+        help="where the whole-frame search runs: inline (on the frame path, default) or "
+        "background (a worker process, as edge serve runs it); comma-separated to compare",
+    )
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     keyings = [Keying.OOK, Keying.COLOUR] if args.keying == "both" else [Keying(args.keying)]
@@ -90,7 +96,12 @@ def main() -> int:
     }
     everies = [int(v) for v in args.full_detect_every.split(",")]
     out["full_detect_every"] = everies
-    for keying, every in [(k, e) for k in keyings for e in everies]:
+    searches = args.search.split(",")
+    if not set(searches) <= {"inline", "background"}:
+        ap.error(f"--search {args.search!r}: each must be inline or background")
+    out["search"] = searches
+    runs = [(k, e, s) for k in keyings for e in everies for s in searches]
+    for keying, every, search in runs:
         rows = distance_table(
             distances,
             keying=keying,
@@ -101,11 +112,12 @@ def main() -> int:
             clock_ppm=args.clock_ppm,
             progress=lambda m: print("  " + m, flush=True),
             full_detect_every=every,
+            background_search=search == "background",
         )
         print(
             f"\n{args.modulation} modulation, keying {keying.value}, {args.drones} drones x "
             f"{args.seconds:g} s per distance, {args.message_bytes}-byte messages, clocks within "
-            f"+-{args.clock_ppm:g} ppm, whole-frame search every {every} frame(s)"
+            f"+-{args.clock_ppm:g} ppm, whole-frame search every {every} frame(s), {search}"
         )
         print(
             " dist  layout  raw b/s  net b/s  steady  /raw  /net   msgs     video /raw"
@@ -132,6 +144,8 @@ def main() -> int:
         met = all(bool(r["meets_raw_target"]) for r in rows)
         print(f"target (>= 0.70 of raw, BER < 1e-4 at 95 %) at every distance: {met}")
         name = keying.value if every == everies[0] else f"{keying.value}_full_every_{every}"
+        if search != searches[0]:
+            name += f"_{search}"
         out[name] = rows
         out[f"{name}_meets_target"] = met
     rows = detection_table(frames=args.detection_frames)

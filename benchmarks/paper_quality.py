@@ -154,16 +154,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--scenario", type=str, help="scenario TOML (default: the paper's)")
     ap.add_argument("--json", type=Path, dest="json_path")
-    ap.add_argument("--gnss-bias", type=float, default=0.0, metavar="SIGMA_M",
-                    help="GNSS bias sigma per horizontal axis (vertical: half); 0: none")
-    ap.add_argument("--gnss-tau", type=float, default=60.0, metavar="S",
-                    help="the bias's time constant (default 60 s)")
+    ap.add_argument(
+        "--gnss-bias",
+        type=float,
+        default=0.0,
+        metavar="SIGMA_M",
+        help="GNSS bias sigma per horizontal axis (vertical: half); 0: none",
+    )
+    ap.add_argument(
+        "--gnss-tau",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="the bias's time constant (default 60 s)",
+    )
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.workers < 1:
         ap.error("--seeds and --workers must be >= 1")
     if not args.gnss_bias >= 0 or not args.gnss_tau > 0:
-        ap.error(f"--gnss-bias must be >= 0 and --gnss-tau > 0, got {args.gnss_bias} and "
-                 f"{args.gnss_tau}")
+        ap.error(
+            f"--gnss-bias must be >= 0 and --gnss-tau > 0, got {args.gnss_bias} and {args.gnss_tau}"
+        )
     if args.gnss_bias > 0:
         return _main_gnss(args)
 
@@ -268,8 +279,11 @@ def _main_gnss(args: argparse.Namespace) -> int:
         for row in pool.imap(_one, seeds, chunksize=4):
             rows.append(row)
             if len(rows) % 50 == 0 or len(rows) == len(seeds):
-                print(f"{len(rows)}/{len(seeds)} seeds, {time.perf_counter() - t0:.0f} s",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"{len(rows)}/{len(seeds)} seeds, {time.perf_counter() - t0:.0f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
     wall = time.perf_counter() - t0
     table = {case: _summary(rows, case) for case in CASES_WITH_GNSS}
 
@@ -278,23 +292,36 @@ def _main_gnss(args: argparse.Namespace) -> int:
 
     c, a = table["c"], table["a"]
     targets = [
-        ("(c) zero overlap frames on the truth", c["overlap_frames"] == 0,
-         f"{c['overlap_frames']} frames in {c['runs_with_overlap']} runs"),
-        ("(c) >= 99 % of drones arrive", c["arrived_fraction"] >= 0.99,
-         f"{frac(c['arrived_fraction'])} arrived, {c['destination_blocked']} blocked"),
-        ("(c) added distance < 1 m for >= 90 % of detouring drones",
-         c["added_under_1m_fraction"] is not None and c["added_under_1m_fraction"] >= 0.9,
-         f"{frac(c['added_under_1m_fraction'])} of {c['detouring_drones']}"),
-        ("(a) shows overlap frames (the error is real)", a["overlap_frames"] > 0,
-         f"{a['overlap_frames']} frames in {a['runs_with_overlap']} runs"),
+        (
+            "(c) zero overlap frames on the truth",
+            c["overlap_frames"] == 0,
+            f"{c['overlap_frames']} frames in {c['runs_with_overlap']} runs",
+        ),
+        (
+            "(c) >= 99 % of drones arrive",
+            c["arrived_fraction"] >= 0.99,
+            f"{frac(c['arrived_fraction'])} arrived, {c['destination_blocked']} blocked",
+        ),
+        (
+            "(c) added distance < 1 m for >= 90 % of detouring drones",
+            c["added_under_1m_fraction"] is not None and c["added_under_1m_fraction"] >= 0.9,
+            f"{frac(c['added_under_1m_fraction'])} of {c['detouring_drones']}",
+        ),
+        (
+            "(a) shows overlap frames (the error is real)",
+            a["overlap_frames"] > 0,
+            f"{a['overlap_frames']} frames in {a['runs_with_overlap']} runs",
+        ),
     ]
     print(
         f"paper's scenario with GNSS bias sigma {args.gnss_bias} m horizontal, "
         f"{args.gnss_bias / 2} m vertical, tau {args.gnss_tau} s; {len(seeds)} seeds "
         f"({seeds[0]}..{seeds[-1]}), {args.workers} workers, {wall:.0f} s wall"
     )
-    header = f"  {'case':32} {'overlap frames (runs)':>22} {'arrived':>8} {'deadlocks':>9} " \
-             f"{'detoured':>8} {'added<1m':>9} {'p90 m':>6} {'held':>5} {'img err px':>10}"
+    header = (
+        f"  {'case':32} {'overlap frames (runs)':>22} {'arrived':>8} {'deadlocks':>9} "
+        f"{'detoured':>8} {'added<1m':>9} {'p90 m':>6} {'held':>5} {'img err px':>10}"
+    )
     print(header)
     for case, label in CASES_WITH_GNSS.items():
         t = table[case]
@@ -311,16 +338,24 @@ def _main_gnss(args: argparse.Namespace) -> int:
         print(f"  {'PASS' if ok else 'FAIL'}  {name.ljust(width)}  {figure}")
     if args.json_path:
         out = {
-            "seeds": len(seeds), "first_seed": seeds[0], "workers": args.workers,
-            "wall_seconds": wall, "scenario": args.scenario or "default (paper)",
-            "gnss": {"bias_sigma_h_m": args.gnss_bias, "bias_sigma_v_m": args.gnss_bias / 2,
-                     "tau_s": args.gnss_tau, "smoothing_s": 1.0},
+            "seeds": len(seeds),
+            "first_seed": seeds[0],
+            "workers": args.workers,
+            "wall_seconds": wall,
+            "scenario": args.scenario or "default (paper)",
+            "gnss": {
+                "bias_sigma_h_m": args.gnss_bias,
+                "bias_sigma_v_m": args.gnss_bias / 2,
+                "tau_s": args.gnss_tau,
+                "smoothing_s": 1.0,
+            },
             "targets": [{"target": n, "pass": ok, "figure": f} for n, ok, f in targets],
             **{case: table[case] for case in CASES_WITH_GNSS},
             "failing_seeds_c": {
                 "overlap": [r["seed"] for r in rows if r["c"]["overlap_frames"] > 0],
-                "not_all_arrived": [r["seed"] for r in rows
-                                    if r["c"]["arrived"] < r["c"]["drones"]],
+                "not_all_arrived": [
+                    r["seed"] for r in rows if r["c"]["arrived"] < r["c"]["drones"]
+                ],
             },
         }
         args.json_path.parent.mkdir(parents=True, exist_ok=True)

@@ -100,9 +100,11 @@ def run_scene(
     settings: RenderSettings | None = None,
     receiver: Receiver | None = None,
     full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
+    background_search: bool = False,
 ) -> list[DroneTally]:
     """Render ``positions`` frame by frame, receive, and tally each drone (with a receiver
-    searching the whole frame every ``full_detect_every`` frames unless one is given)."""
+    searching the whole frame every ``full_detect_every`` frames, in a worker process with
+    ``background_search``, unless one is given)."""
     settings = settings if settings is not None else RenderSettings()
     renderer = Renderer(camera, settings=settings)
     modulation = modulation_of(transmitters[0].modulator) if transmitters else Modulation.PILOT
@@ -111,12 +113,33 @@ def run_scene(
         receiver
         if receiver is not None
         else Receiver(
+            frame_size=(camera.intrinsics.width_px, camera.intrinsics.height_px),
             keying=keying,
             modulation=modulation,
             record_symbols=nrz,
             full_detect_every=full_detect_every,
+            background_search=background_search,
         )
     )
+    # A camera films before the receiver starts: a worker still importing is not a loss of
+    # the link.
+    rx.wait_ready(120.0)
+    try:
+        return _run_scene(rx, renderer, positions, transmitters, keying, settings, nrz)
+    finally:
+        if receiver is None:
+            rx.close()
+
+
+def _run_scene(
+    rx: Receiver,
+    renderer: Renderer,
+    positions: npt.NDArray[np.float64],
+    transmitters: list[PanelTransmitter],
+    keying: Keying,
+    settings: RenderSettings,
+    nrz: bool,
+) -> list[DroneTally]:
     if nrz:
         rx.record_symbols = True
     # (track id, frame) -> (transmitter index, distance): whose symbols a track read then
@@ -260,6 +283,7 @@ def distance_table(
     clock_ppm: float = 0.0,
     progress: Callable[[str], None] | None = None,
     full_detect_every: int = DEFAULT_FULL_DETECT_EVERY,
+    background_search: bool = False,
 ) -> list[dict[str, object]]:
     """Hovering drones in the sky: layout, goodput, BER per distance (the receiver searching
     the whole frame every ``full_detect_every`` frames, the tracks' regions in between).
@@ -329,6 +353,7 @@ def distance_table(
             keying,
             RenderSettings(seed=seed, street_lights=4),
             full_detect_every=full_detect_every,
+            background_search=background_search,
         )
         groups: dict[float, list[tuple[PanelTransmitter, DroneTally]]] = {}
         for d, tx, t in zip(dists, txs, tallies, strict=True):
