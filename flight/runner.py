@@ -47,9 +47,11 @@ from typing import Any, Literal, TextIO
 from flight._led import LedBeacon
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight._wire import CameraPoseMessage
-from flight.bus import BrokerUnavailable, StateBus
+from flight.bus import BrokerUnavailable, MeasurementTable, StateBus
 from flight.camera import Camera
+from flight.estimate import Estimate, FusionParams, GnssFix, fix_at, fuse
 from flight.frames import CameraFrame
+from flight.gnss import GnssErrorModel
 from flight.planner import Command, PlannerParams
 from flight.scenario import GeodeticPose, camera_with_pose
 from flight.supervisor import (
@@ -198,6 +200,23 @@ class RunnerConfig:
     """No decision for this many control periods: zero velocity (hover) at once."""
     watchdog_fail_s: float = 1.0
     """No decision for this long: the mission ends (exit 8, HOLD or LAND)."""
+    receiver: GnssErrorModel | None = None
+    """What the drone knows of its GNSS receiver's error (flight.gnss): the sigma of a fix
+    goes with every shared state, and the planners widen this drone's no-entry area by it.
+    None: no sigma shared (0, as a version-1 peer: the fixed ``position_uncertainty_m`` alone)."""
+    camera_feedback: bool = False
+    """Fuse the camera's measurements of this drone (``<prefix>/drones/<id>/measurement``)
+    with its GNSS (flight.estimate) and share the corrected position and its smaller sigma;
+    GNSS alone, with its sigma, while there is no usable measurement. Needs ``receiver``."""
+    camera_max_age_s: float = 0.5
+    """A measurement older than this (its frame's stamp against this drone's clock) is not
+    used: GNSS alone."""
+
+    def fusion(self) -> FusionParams:
+        return FusionParams(
+            max_age_s=self.camera_max_age_s,
+            receiver=self.receiver if self.receiver is not None else GnssErrorModel(),
+        ).validate()
 
     def safety(self) -> SafetyConfig:
         return SafetyConfig(
@@ -221,6 +240,13 @@ class RunnerConfig:
         check_bounds("fence_margin_m", self.fence_margin_m)
         if self.ceiling_m is not None:
             check_bounds("ceiling_m", self.ceiling_m)
+        self.fusion()
+        if self.camera_feedback and (self.receiver is None or not self.receiver.enabled):
+            raise ValueError(
+                "camera feedback needs the GNSS receiver's error model (receiver, flight run "
+                "--gnss-sigma): the fusion trusts the camera against the fix's sigma and shares "
+                "GNSS's sigma when the camera's measurement is missing"
+            )
         if self.link_loss not in LINK_LOSS_POLICIES:
             raise ValueError(f"link-loss policy {self.link_loss!r} is not hover, land or rtl")
         if not (math.isfinite(self.rate_hz) and 2.0 < self.rate_hz <= 100.0):
@@ -374,6 +400,17 @@ class MissionRunner:
         self.late_ticks = 0
         self.leftovers: set[int] = set()
         """Peers ignored as leftovers of another mission (docs/mqtt.md)."""
+        self._fusion = config.fusion()
+        self._fixes: list[GnssFix] = []
+        """The GNSS fixes of the last moments (camera frame, stamps on the wall clock), to
+        find the fix of a measurement's frame time."""
+        self.measurements: MeasurementTable | None = None
+        self.estimate: Estimate | None = None
+        """How the last shared position was made (camera feedback only)."""
+        self.camera_ticks = 0
+        """States shared corrected by the camera."""
+        self.gnss_ticks = 0
+        """States shared from GNSS alone while camera feedback was on."""
 
     @property
     def phase(self) -> Phase:
@@ -408,6 +445,8 @@ class MissionRunner:
             self._log = JsonLinesLog(self.config.log_path)
         outcome = Outcome(ExitCode.VEHICLE_ERROR, "the runner ended unexpectedly")
         try:
+            if self.config.camera_feedback:
+                self.measurements = self.bus.listen_measurements()
             await self.bus.start()
             if self.config.led_port is not None:
                 self.led = LedBeacon(
@@ -798,6 +837,11 @@ class MissionRunner:
                     "stall_zeroes": self.stall_zeroes,
                     "leftovers_ignored": sorted(self.leftovers),
                     "bus": self.bus.stats.as_dict(),
+                    "camera": None if self.measurements is None else {
+                        "corrected_ticks": self.camera_ticks,
+                        "gnss_ticks": self.gnss_ticks,
+                        "measurements": self.measurements.stats.as_dict(),
+                    },
                     "led": None if self.led is None else self.led.stats.as_dict(),
                 }
             )
@@ -847,16 +891,58 @@ class MissionRunner:
             # PX4 stops LOCAL_POSITION_NED when its estimate is invalid: no velocity, no flying.
             return None
         vel = self.frame.vector_from_ned(vel_ned.north, vel_ned.east, vel_ned.down)
+        wall = self._wall()
+        stamp = wall - (now - fix.stamp)
+        rx = self.config.receiver
+        sigma_h, sigma_v = (0.0, 0.0) if rx is None else (rx.sigma_h_m, rx.sigma_v_m)
+        if self.config.camera_feedback:
+            est = self._fused(GnssFix(pos, sigma_h, sigma_v, stamp), wall)
+            pos, sigma_h, sigma_v = est.position, est.sigma_h_m, est.sigma_v_m
         self._seq += 1
         return DroneState(
             self.config.drone_id,
             self._seq,
-            self._wall() - (now - fix.stamp),
+            stamp,
             pos,
             vel,
             self.config.destination,
             self._mode,
+            sigma_h_m=sigma_h,
+            sigma_v_m=sigma_v,
         )
+
+    def _fused(self, fix: GnssFix, wall: float) -> Estimate:
+        """The GNSS fix corrected by the camera's latest measurement of this drone (GNSS
+        alone without a usable one); says so when the source changes."""
+        fixes = self._fixes
+        if not fixes or fix.stamp > fixes[-1].stamp:
+            fixes.append(fix)
+        keep_from = wall - self._fusion.max_age_s - 1.0
+        while len(fixes) > 2 and fixes[1].stamp < keep_from:
+            fixes.pop(0)
+        m = None if self.measurements is None else self.measurements.latest(self.config.drone_id)
+        then = None
+        if m is not None:
+            then = fix_at(fixes, m.stamp)
+            if then is None and fixes and fixes[-1].stamp < m.stamp <= wall:
+                # A frame newer than the newest fix (the fix is as old as the telemetry's
+                # delay): the drone has moved at most one fix interval since, as good as none.
+                then = fixes[-1]
+        est = fuse(fix, then, m, self.camera, wall, self._fusion, self.config.drone_id)
+        previous = self.estimate
+        self.estimate = est
+        if est.source == "camera":
+            self.camera_ticks += 1
+        else:
+            self.gnss_ticks += 1
+        if previous is None or previous.source != est.source:
+            if est.source == "camera":
+                self._say(f"drone {self.config.drone_id}: position corrected by the camera "
+                          f"(sigma {est.sigma_h_m:.3f} m across the line of sight)")  # fmt: skip
+            elif previous is not None:
+                self._say(f"drone {self.config.drone_id}: GNSS alone ({est.reason}); sigma "
+                          f"{est.sigma_h_m:.2f} m, so a wider margin")  # fmt: skip
+        return est
 
     async def _tick(self) -> None:
         now = self._clock()
@@ -990,7 +1076,9 @@ class MissionRunner:
             "mode": self._mode.value,
             "action": d.action.value,
             "own": None if own is None else {
-                "seq": own.seq, "pos": _r(own.position), "vel": _r(own.velocity)},
+                "seq": own.seq, "pos": _r(own.position), "vel": _r(own.velocity),
+                "sigma": [round(own.sigma_h_m, 4), round(own.sigma_v_m, 4)]},
+            "source": None if self.estimate is None or own is None else self.estimate.source,
             "peers": [
                 {"id": p.state.drone_id, "pos": _r(p.state.position), "mode": p.state.mode.value,
                  "online": p.state.online,

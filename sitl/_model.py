@@ -27,6 +27,7 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from flight.gnss import GnssErrorModel, GnssErrorProcess
 from sitl._modes import FlightMode
 from sitl._params import Params
 
@@ -208,6 +209,7 @@ class VehicleModel:
         ready_delay_s: float = 5.0,
         velocity_tau_s: float = 0.35,
         slow_fraction: float = SLOW_FRACTION,
+        gnss: GnssErrorModel | None = None,
     ) -> None:
         if not 1 <= sys_id <= 250:
             raise ValueError(f"MAVLink system id {sys_id} is not in [1, 250]")
@@ -252,6 +254,14 @@ class VehicleModel:
         self._pos_err = Vec()
         self._drift = self._drift_init
         """Slow estimate error: the controller holds the estimate, so it moves the truth."""
+        self.gnss = gnss if gnss is not None and gnss.enabled else None
+        """The receiver's error model (flight.gnss), or None: no GNSS bias (the default)."""
+        # A generator of its own, so that a vehicle without GNSS bias draws what it always drew.
+        self._gnss = (
+            None if self.gnss is None else GnssErrorProcess(self.gnss, 1, seed=seed * 7919 + sys_id)
+        )
+        self._gnss_err = self._gnss_ned(0.0)
+        """The GNSS error in the estimate (NED), like the drift: held, so it moves the truth."""
         self._vel_slow = Vec()
         """The slow part of the horizontal velocity response."""
         self._takeoff_at: float | None = None
@@ -289,7 +299,7 @@ class VehicleModel:
         # Telemetry asks many times per step; compute once per simulated instant.
         if self._cache is None or self._cache_at != self.time:
             pos, vel = self._true_ned()
-            e, f = self._pos_err, self._drift
+            e, f = self._pos_err, self._slow_error()
             est = (
                 Vec(pos.n + e.n + f.n, pos.e + e.e + f.e, pos.d + e.d + f.d),
                 Vec(vel.n + self._vel_err.n, vel.e + self._vel_err.e, vel.d + self._vel_err.d),
@@ -314,9 +324,19 @@ class VehicleModel:
     def _ctl(self) -> Vec:
         """Where the controller believes the vehicle is: the estimate without its wander and
         fast noise (the ideal vehicle plus the estimate's slow error)."""
-        return Vec(
-            self._pos.n + self._drift.n, self._pos.e + self._drift.e, self._pos.d + self._drift.d
-        )
+        f = self._slow_error()
+        return Vec(self._pos.n + f.n, self._pos.e + f.e, self._pos.d + f.d)
+
+    def _slow_error(self) -> Vec:
+        """The estimate's slow error: the drift plus the GNSS bias."""
+        d, g = self._drift, self._gnss_err
+        return Vec(d.n + g.n, d.e + g.e, d.d + g.d)
+
+    def _gnss_ned(self, dt: float) -> Vec:
+        if self._gnss is None:
+            return Vec()
+        east, north, up = (float(x) for x in self._gnss.advance(dt)[0])
+        return Vec(north, east, -up)
 
     def estimated_ned(self) -> tuple[Vec, Vec]:
         """What the vehicle reports: ground truth plus estimate error."""
@@ -484,6 +504,8 @@ class VehicleModel:
         self._integrate(v_sp, dt)
         self._update_landed(dt)
         self._update_noise(dt)
+        if self._gnss is not None:
+            self._gnss_err = self._gnss_ned(dt)
 
     def _check_failsafes(self) -> None:
         if self.mode == FlightMode.OFFBOARD:

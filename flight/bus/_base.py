@@ -23,9 +23,12 @@ from flight._wire import (
     decode_camera_pose,
     default_prefix,
     encode_state,
+    measurement_topic,
     new_session_id,
+    subscriptions,
     topic,
 )
+from flight.bus._camera import MeasurementTable
 from flight.bus._peers import BusStats, PeerTable
 
 Clock = Callable[[], float]
@@ -75,6 +78,10 @@ class StateBus(abc.ABC):
         self.camera_topic = camera_topic(self.prefix)
         self.camera_pose: CameraPoseMessage | None = None
         """The camera's pose as last shared on the broker (retained), if any."""
+        self.measurement_topic = measurement_topic(self.prefix, self.drone_id)
+        self.measurements = MeasurementTable(self.prefix)
+        """The camera's measurements of this drone, once :meth:`listen_measurements` asked."""
+        self._listening = False
         self._camera_pose_event = asyncio.Event()
         self.stats = BusStats()
         self._clock = clock
@@ -164,6 +171,18 @@ class StateBus(abc.ABC):
         """Where this bus connects to, for messages a field operator reads."""
         return type(self).__name__
 
+    def listen_measurements(self) -> MeasurementTable:
+        """Also receive the camera's measurements of this drone
+        (``<prefix>/drones/<own id>/measurement``) into :attr:`measurements`. Call it before
+        :meth:`start`: the subscription is made with every connection."""
+        self._listening = True
+        return self.measurements
+
+    def filters(self) -> tuple[str, ...]:
+        """The topic filters this bus subscribes to on every connection."""
+        own = (self.measurement_topic,) if self._listening else ()
+        return (*subscriptions(self.prefix), self.camera_topic, *own)
+
     async def __aenter__(self) -> Self:
         await self.start()
         return self
@@ -204,6 +223,10 @@ class StateBus(abc.ABC):
         self._heard_at = self._clock()
         if topic_name == self.camera_topic:
             self._camera_pose_received(payload)
+            return
+        if topic_name == self.measurement_topic:
+            if self._listening:
+                self.measurements.handle(topic_name, payload)
             return
         self._table.handle(
             topic_name, payload, retained=retained, now=self._clock(), wall=self._wall_clock()

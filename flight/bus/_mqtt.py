@@ -17,7 +17,7 @@ from typing import Any
 import aiomqtt
 
 from flight._state import DroneState
-from flight._wire import DEFAULT_SWARM, encode_status, subscriptions
+from flight._wire import DEFAULT_SWARM, encode_status
 from flight.bus._base import Clock, StateBus
 from flight.bus._config import BrokerConfig
 
@@ -220,7 +220,7 @@ class MqttStateBus(StateBus):
             try:
                 async with self._client() as client:
                     await client.subscribe(
-                        [(name, 1) for name in (*subscriptions(self.prefix), self.camera_topic)],
+                        [(name, 1) for name in self.filters()],
                         timeout=self._connect_timeout_s,
                     )
                     await client.publish(

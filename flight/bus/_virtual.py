@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 
 from flight._state import DroneState
-from flight._wire import DEFAULT_SWARM, encode_status, subscriptions
+from flight._wire import DEFAULT_SWARM, encode_status
 from flight.bus._base import Clock, StateBus
 
 
@@ -82,7 +82,7 @@ class VirtualBus:
     def _attach(self, bus: VirtualStateBus) -> None:
         bus._connecting()
         self._attached.append(bus)
-        filters = (*subscriptions(bus.prefix), bus.camera_topic)
+        filters = bus.filters()
         for name, payload in list(self._retained.items()):
             if any(_matches(f, name) for f in filters):
                 bus._receive(name, payload, retained=True)
@@ -105,9 +105,7 @@ class VirtualBus:
             else:
                 self._retained.pop(name, None)
         for bus in list(self._attached):
-            if name == bus.camera_topic or any(
-                _matches(f, name) for f in subscriptions(bus.prefix)
-            ):
+            if any(_matches(f, name) for f in bus.filters()):
                 bus._receive(name, payload, retained=False)
         return True
 

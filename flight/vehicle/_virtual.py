@@ -12,6 +12,7 @@ import contextlib
 import math
 import time
 
+from flight.gnss import GnssErrorModel
 from flight.vehicle._base import (
     GeodeticFix,
     Health,
@@ -32,6 +33,7 @@ class VirtualVehicle(VehicleLink):
 
     ``present=False`` makes a vehicle that never answers (connect raises VehicleNotFound).
     ``speed`` scales simulated time against the event loop's clock, like PX4_SIM_SPEED_FACTOR.
+    ``gnss`` biases its reported position by that receiver model (its ground truth stays true).
     """
 
     def __init__(
@@ -45,6 +47,7 @@ class VirtualVehicle(VehicleLink):
         ready_delay_s: float = 0.0,
         params: dict[str, float] | None = None,
         present: bool = True,
+        gnss: GnssErrorModel | None = None,
     ) -> None:
         super().__init__()
         if not (math.isfinite(speed) and 0.1 <= speed <= 50.0):
@@ -56,6 +59,7 @@ class VirtualVehicle(VehicleLink):
             noise=noise if noise is not None else NoiseSpec.off(),
             seed=seed,
             ready_delay_s=ready_delay_s,
+            gnss=gnss,
         )
         self.model.on_status_text = self._status
         self.system_id = system_id

@@ -1,0 +1,276 @@
+"""The runner uses the camera (issue 11): ``MissionRunner`` on a ``VirtualVehicle`` whose GNSS is
+biased (flight.gnss in the vehicle model, its ground truth true), the camera's measurements of
+the vehicle's truth published on the virtual bus as the edge server publishes them, judged on
+the truth: where the shared position puts the drone in the image, and what it shares as sigma.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight import DroneState
+from flight._state import CameraMeasurement, Vec3
+from flight._wire import encode_measurement, measurement_topic
+from flight.bus import VirtualBus, VirtualStateBus
+from flight.camera import Camera
+from flight.gnss import GnssErrorModel
+from flight.planner import PlannerParams
+from flight.runner import ExitCode, MissionRunner, Outcome, RunnerConfig, flight_params
+from flight.supervisor import Phase
+from flight.vehicle import VirtualVehicle
+from sitl import Geodetic
+from tests.runner.test_mission import FRAME, START, _config
+
+PREFIX = "vlc/default"
+RECEIVER = GnssErrorModel.from_bias(1.0, smoothing_s=1.0)
+SPEED = 2.0
+
+
+def _biased_vehicle() -> VirtualVehicle:
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    return VirtualVehicle(Geodetic(lat, lon, alt), speed=SPEED, gnss=RECEIVER)
+
+
+def _truth(vehicle: VirtualVehicle) -> Vec3:
+    m = vehicle.model
+    geo = m.to_geodetic(m.true_ned()[0])
+    return FRAME.from_geodetic(geo.lat_deg, geo.lon_deg, geo.alt_amsl_m)
+
+
+def _px(camera: Camera, p: Vec3) -> np.ndarray:
+    return np.asarray(camera.to_pixels(camera.normalised(np.array(p))), dtype=np.float64)
+
+
+@dataclass
+class Shared:
+    """Every state the runner shared, with the truth and the GNSS fix of that moment."""
+
+    states: list[DroneState] = field(default_factory=list)
+    truth: list[Vec3] = field(default_factory=list)
+    gnss: list[Vec3] = field(default_factory=list)
+    sources: list[str | None] = field(default_factory=list)
+    at: list[float] = field(default_factory=list)
+
+    def image_error_px(self, camera: Camera, k: int, which: str = "shared") -> float:
+        p = self.states[k].position if which == "shared" else self.gnss[k]
+        return float(np.hypot(*(_px(camera, p) - _px(camera, self.truth[k]))))
+
+
+class Camera_:
+    """The edge server: every 50 ms (real time) a measurement of the vehicle's true position,
+    1 px of noise per axis, stamped with the frame's time on the drones' clock."""
+
+    def __init__(self, hub: VirtualBus, vehicle: VirtualVehicle, camera: Camera) -> None:
+        self.hub, self.vehicle, self.camera = hub, vehicle, camera
+        self.rng = np.random.default_rng(11)
+        self.on = asyncio.Event()
+        self.on.set()
+        self.frame = 0
+
+    async def run(self) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            fix = self.vehicle.position
+            if not self.on.is_set() or fix is None:
+                continue
+            # The truth of the vehicle's last step, stamped with that step's time.
+            stamp = time.time() - (time.monotonic() - fix.stamp)
+            centre, radius = self.camera.project(np.array(_truth(self.vehicle)), 0.12)
+            noise = self.rng.normal(0.0, 1.0, 2)
+            self.frame += 1
+            m = CameraMeasurement(
+                1, "cam0", self.frame, stamp,
+                (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
+                (float(2 * radius), float(2 * radius)), 1.0,
+            )  # fmt: skip
+            self.hub.inject(measurement_topic(PREFIX, 1), encode_measurement(m))
+
+
+@contextlib.asynccontextmanager
+async def filming(cam: Camera_) -> AsyncIterator[Camera_]:
+    task = asyncio.create_task(cam.run())
+    try:
+        yield cam
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+def _recording(runner: MissionRunner, vehicle: VirtualVehicle, shared: Shared) -> None:
+    publish = runner.bus.publish
+
+    async def recorded(state: DroneState) -> None:
+        # Nothing yields between the runner's reading of the fix and this call, so the
+        # vehicle's model is still at that fix's instant.
+        shared.states.append(state)
+        shared.truth.append(_truth(vehicle))
+        shared.gnss.append(runner._fixes[-1].position if runner._fixes else state.position)
+        shared.sources.append(None if runner.estimate is None else runner.estimate.source)
+        shared.at.append(time.monotonic())
+        await publish(state)
+
+    runner.bus.publish = recorded  # type: ignore[method-assign]
+
+
+def _feedback_config(**changes: object) -> RunnerConfig:
+    base: dict[str, object] = {
+        "receiver": RECEIVER, "camera_feedback": True, "hold_for_s": 1.0,
+        "params": flight_params(PlannerParams(), 20.0),
+    }  # fmt: skip
+    base.update(changes)
+    return _config(**base)
+
+
+async def _start(config: RunnerConfig, vehicle: VirtualVehicle, hub: VirtualBus
+                 ) -> tuple[MissionRunner, Shared, Camera_]:  # fmt: skip
+    notes: list[str] = []
+    runner = MissionRunner(config, vehicle, VirtualStateBus(hub, 1), say=notes.append)
+    runner.notes = notes  # type: ignore[attr-defined]
+    shared = Shared()
+    _recording(runner, vehicle, shared)
+    return runner, shared, Camera_(hub, vehicle, runner.camera)
+
+
+async def test_the_camera_corrects_the_shared_position_and_its_sigma_on_the_truth() -> None:
+    vehicle = _biased_vehicle()
+    hub = VirtualBus()
+    runner, shared, cam = await _start(_feedback_config(), vehicle, hub)
+    async with filming(cam):
+        outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    fused = [k for k, s in enumerate(shared.sources) if s == "camera"]
+    assert len(fused) > 0.9 * len(shared.states), (len(fused), len(shared.states))
+    errors = [shared.image_error_px(runner.camera, k) for k in fused]
+    gnss_errors = [shared.image_error_px(runner.camera, k, "gnss") for k in fused]
+    # GNSS alone puts the drone tens of pixels off its true image (a 1 m bias at 5 m); the
+    # fused position is within the camera's noise of it.
+    assert float(np.median(gnss_errors)) > 20.0, float(np.median(gnss_errors))
+    assert float(np.median(errors)) < 2.0, float(np.median(errors))
+    # The tail: the camera's 3-sigma noise, and on a loaded machine a stalled step of the
+    # vehicle between the frame and the fix (seen: 7.5 px once at load average 30).
+    assert float(np.percentile(errors, 95)) < 4.0, float(np.percentile(errors, 95))
+    assert max(errors) < 12.0, max(errors)
+    # The shared sigma is the camera's at the drone's depth (1 px at 5 m: 1 cm) plus the
+    # drift over the measurement's age, not the receiver's metre.
+    sigmas = [shared.states[k].sigma_h_m for k in fused]
+    assert max(sigmas) < 0.05, max(sigmas)
+    assert runner.measurements is not None and runner.measurements.stats.dropped == 0
+    assert runner.camera_ticks == len(fused)
+
+
+async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until_they_return(
+) -> None:  # fmt: skip
+    # A 1 m sigma widens the drone's area by 3 sigma: far beyond what its position allows
+    # (max_uncertainty_px), so on GNSS alone it hovers, saying why; once the camera's
+    # measurements come back it flies on and arrives.
+    vehicle = _biased_vehicle()
+    hub = VirtualBus()
+    dest = (3.0, 6.0, 3.0)
+    runner, shared, cam = await _start(_feedback_config(destination=dest), vehicle, hub)
+    async with filming(cam):
+        task = asyncio.create_task(runner.run(asyncio.Event()))
+        async with asyncio.timeout(60.0):
+            while runner.phase != Phase.FLY:
+                await asyncio.sleep(0.02)
+        await asyncio.sleep(0.3)  # under way, corrected by the camera
+        assert runner.estimate is not None and runner.estimate.source == "camera"
+        assert math.dist(_truth(vehicle), dest) > 1.5
+        cam.on.clear()
+        cut_at = time.monotonic()
+        await asyncio.sleep(2.0)  # 4 simulated seconds without the camera
+        cam.on.set()
+        outcome = await asyncio.wait_for(task, 90.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    max_age = runner.config.camera_max_age_s
+    # From max_age (plus one frame of the camera and one tick) after the cut: GNSS alone.
+    late = [k for k, t in enumerate(shared.at)
+            if cut_at + max_age / SPEED + 0.15 < t < cut_at + 2.0]
+    assert late
+    for k in late:
+        assert shared.sources[k] == "gnss", k
+        assert shared.states[k].sigma_h_m == RECEIVER.sigma_h_m
+        assert shared.states[k].position == shared.gnss[k]
+    # ...and the drone hovered (PX4's sway aside): it did not fly on into the unknown.
+    held = [shared.truth[k] for k in late if shared.at[k] > shared.at[late[0]] + 0.5]
+    assert max(math.dist(p, held[0]) for p in held) < 0.3
+    notes = runner.notes  # type: ignore[attr-defined]
+    assert any("GNSS alone" in n and "old" in n for n in notes), notes
+    # After the camera is back it is corrected again and arrives.
+    assert shared.sources[-1] == "camera"
+
+
+async def test_malformed_measurements_are_dropped_and_counted_and_the_flight_goes_on() -> None:
+    vehicle = _biased_vehicle()
+    hub = VirtualBus()
+    runner, shared, cam = await _start(_feedback_config(), vehicle, hub)
+    topic = measurement_topic(PREFIX, 1)
+    good = CameraMeasurement(1, "cam0", 1, time.time(), (320.0, 240.0), (10.0, 10.0), 1.0)
+    of_another = encode_measurement(CameraMeasurement(2, "cam0", 1, time.time(), (320.0, 240.0),
+                                                      (10.0, 10.0), 1.0))  # fmt: skip
+    bad = [
+        b"not json",
+        b'{"v":2,"kind":"measurement","id":1}',
+        encode_measurement(good).replace(b'"sigma_px":1.0', b'"sigma_px":NaN'),
+        b"x" * 5000,
+        of_another,
+    ]
+
+    async def spoil() -> None:
+        while True:
+            await asyncio.sleep(0.1)
+            for payload in bad:
+                hub.inject(topic, payload)
+            # Another drone's measurements are not this runner's business: not even received.
+            hub.inject(measurement_topic(PREFIX, 2), of_another)
+
+    async with filming(cam):
+        spoiler = asyncio.create_task(spoil())
+        try:
+            outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
+        finally:
+            spoiler.cancel()
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert runner.measurements is not None
+    stats = runner.measurements.stats
+    # Each round is injected at once, so a round is counted whole or not at all.
+    rounds = stats.dropped_id_mismatch
+    assert rounds > 10
+    assert stats.dropped_malformed == 2 * rounds, stats
+    assert stats.dropped_non_finite == rounds, stats
+    assert stats.dropped_oversized == rounds, stats
+    assert stats.dropped == 5 * rounds, stats
+    fused = [k for k, s in enumerate(shared.sources) if s == "camera"]
+    assert len(fused) > 0.9 * len(shared.states)
+    errors = [shared.image_error_px(runner.camera, k) for k in fused]
+    assert float(np.median(errors)) < 2.0
+
+
+async def test_camera_feedback_without_a_receiver_model_is_refused_naming_what_is_needed(
+) -> None:  # fmt: skip
+    try:
+        _config(camera_feedback=True)
+    except ValueError as exc:
+        assert "receiver" in str(exc) and "--gnss-sigma" in str(exc)
+    else:
+        raise AssertionError("camera feedback without a receiver model was accepted")
+
+
+async def test_without_camera_feedback_the_runner_shares_the_receiver_sigma_and_gnss() -> None:
+    vehicle = _biased_vehicle()
+    hub = VirtualBus()
+    # A receiver of 2 cm: the widening stays within what the positions allow.
+    receiver = GnssErrorModel.from_bias(0.02)
+    runner, shared, _ = await _start(_config(receiver=receiver), vehicle, hub)
+    outcome: Outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert shared.states and all(s.sigma_h_m == receiver.sigma_h_m for s in shared.states)
+    assert all(s.sigma_v_m == receiver.sigma_v_m for s in shared.states)
+    assert runner.measurements is None and runner.estimate is None
