@@ -4,8 +4,9 @@
 
 Renders ``--seconds`` of ``--drones`` drones (PoC camera at ``--size``, 10 m to 80 m in the sky,
 on-off keyed NRZ panels sending ``flight run``'s telemetry, street lights), encodes them once
-with Debian's ffmpeg (H.264, CRF 12, MPEG-TS), then streams the file in real time (``-re``,
-``-c copy``) to a loopback UDP port that ``edge serve`` reads (OpenCV's FFmpeg backend),
+with Debian's ffmpeg (``--codec``: H.264 CRF 12 in MPEG-TS by default; MJPEG, or raw frames,
+yuv420p or BGR, in NUT), then streams the file in real time (``-re``, ``-c copy``) to a
+loopback UDP port (or TCP, ``--transport``) that ``edge serve`` reads (OpenCV's FFmpeg backend),
 publishing to a real Mosquitto. The shared states of the drones are published at 10 Hz, so
 tracks are identified after one telemetry message. Prints and writes what ``edge serve``
 reports: frames processed, dropped (the server behind) and lost in the stream (never reached
@@ -55,6 +56,27 @@ def main() -> int:
         help="udp (default; packets lost beyond the socket buffer are lost) or tcp (ffmpeg "
         "listens, edge serve connects; no loss)",
     )
+    ap.add_argument(
+        "--codec",
+        choices=sorted(CODECS),
+        default="h264",
+        help="what the stream carries: h264 (MPEG-TS, the default), mjpeg (NUT), or raw frames "
+        "(NUT): rawvideo (yuv420p, converted to BGR by the reader) or bgr24 (no conversion); "
+        "raw frames need --transport tcp (UDP loses most of them beyond the socket buffer)",
+    )
+    ap.add_argument(
+        "--loop",
+        type=int,
+        default=0,
+        help="send the encoded scene this many extra times back to back (ffmpeg -stream_loop): "
+        "a long stream from a short raw file; messages cut at the seam are lost",
+    )
+    ap.add_argument(
+        "--decode-only",
+        action="store_true",
+        help="only read the encoded scene through OpenCV's FFmpeg backend as fast as it goes "
+        "(what edge serve's grabber does per frame): frames per second and CPU per frame",
+    )
     ap.add_argument("--video", type=Path, help="reuse (or keep) the encoded scene here")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
@@ -88,25 +110,98 @@ def main() -> int:
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
     work = Path(tempfile.mkdtemp(prefix="serve_live_"))
-    video = args.video if args.video else work / "scene.ts"
+    video = args.video if args.video else work / f"scene.{CODECS[args.codec][1]}"
     t0 = time.time()
     if video.is_file():
         print(f"reusing {video}", flush=True)
     else:
-        render(video, renderer, pos, txs, w, h, fps, int(args.seconds * fps))
+        render(video, renderer, pos, txs, w, h, fps, int(args.seconds * fps), args.codec)
         print(f"rendered and encoded {args.seconds:g} s in {time.time() - t0:.0f} s", flush=True)
+    if args.decode_only:
+        decode_only(args, video, w, h)
+        return 0
     run_server(args, video, work, pos, ids, w, h, fps)
     return 0
 
 
+def decode_only(args: argparse.Namespace, video: Path, w: int, h: int) -> None:
+    import cv2
+
+    load_before = os.getloadavg()
+    cap = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        raise SystemExit(f"OpenCV cannot open {video}")
+    n = 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        n += 1
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    cap.release()
+    result = {
+        "frame_size": [w, h],
+        "codec": args.codec,
+        "frames": n,
+        "fps": n / wall if wall > 0 else 0.0,
+        "cpu_ms_per_frame": 1000 * cpu / max(n, 1),
+        "cpu_limited_fps_per_core": n / cpu if cpu > 0 else 0.0,
+        "file_bytes": video.stat().st_size,
+        "loadavg_before": load_before,
+        "loadavg_after": os.getloadavg(),
+    }
+    print(
+        f"{w}x{h} {args.codec}: {n} frames read by OpenCV at {result['fps']:.1f} fps, "
+        f"{result['cpu_ms_per_frame']:.1f} ms CPU per frame (all threads), "
+        f"{result['file_bytes'] / max(n, 1) / 1e6:.2f} MB per frame; load "
+        f"{load_before[0]:.2f} -> {os.getloadavg()[0]:.2f}"
+    )
+    if args.json_path:
+        args.json_path.parent.mkdir(parents=True, exist_ok=True)
+        args.json_path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+
+
+CODECS: dict[str, tuple[list[str], str]] = {
+    # name: (ffmpeg encoder options, container)
+    "h264": (
+        [
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+            "-crf",
+            "12",
+            "-g",
+            "60",
+            "-pix_fmt",
+            "yuv420p",
+        ],
+        "mpegts",
+    ),
+    "mjpeg": (["-c:v", "mjpeg", "-q:v", "3", "-pix_fmt", "yuvj420p"], "nut"),
+    "rawvideo": (["-c:v", "rawvideo", "-pix_fmt", "yuv420p"], "nut"),
+    "bgr24": (["-c:v", "rawvideo", "-pix_fmt", "bgr24"], "nut"),
+}
+
+
 def render(
-    video: Path, renderer: Any, pos: Any, txs: Any, w: int, h: int, fps: int, n: int
+    video: Path,
+    renderer: Any,
+    pos: Any,
+    txs: Any,
+    w: int,
+    h: int,
+    fps: int,
+    n: int,
+    codec: str = "h264",
 ) -> None:
+    options, container = CODECS[codec]
     enc = subprocess.Popen(
         ["ffmpeg", "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"]
         + ["-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", str(fps), "-i", "-"]
-        + ["-c:v", "libx264", "-preset", "ultrafast", "-crf", "12", "-g", "60"]
-        + ["-pix_fmt", "yuv420p", "-f", "mpegts", str(video)],
+        + options
+        + ["-f", container, str(video)],
         stdin=subprocess.PIPE,
     )
     assert enc.stdin is not None
@@ -159,8 +254,10 @@ def run_server(
         port = s.getsockname()[1]
     summary_path = work / "summary.json"
     load_before = os.getloadavg()
-    sender_cmd = ["ffmpeg", "-hide_banner", "-loglevel", "error", "-re", "-i", str(video)]
-    sender_cmd += ["-c", "copy", "-f", "mpegts"]
+    sender_cmd = ["ffmpeg", "-hide_banner", "-loglevel", "error", "-nostdin", "-re"]
+    if args.loop:
+        sender_cmd += ["-stream_loop", str(args.loop)]
+    sender_cmd += ["-i", str(video), "-c", "copy", "-f", CODECS[args.codec][1]]
     sender = None
     if args.transport == "tcp":
         sender = subprocess.Popen([*sender_cmd, f"tcp://127.0.0.1:{port}?listen=1"])
@@ -191,7 +288,8 @@ def run_server(
         "seconds": args.seconds,
         "full_detect_every": args.full_detect_every,
         "transport": args.transport,
-        "frames_sent": int(args.seconds * fps),
+        "codec": args.codec,
+        "frames_sent": int(args.seconds * fps) * (1 + args.loop),
         **{k: summary[k] for k in summary if k.startswith(("frames_", "fps_", "latency_"))},
         "identified": len(summary["identified"]),
         "messages": summary["messages"],
@@ -201,7 +299,7 @@ def run_server(
     }
     print(
         f"{w}x{h}, {args.drones} drones, {args.seconds:g} s at {fps} fps through "
-        f"{args.transport}: processed "
+        f"{args.transport} ({args.codec}, {result['frames_sent']} frames sent): processed "
         f"{result['frames_processed']} ({result['fps_processed']:.1f} fps), dropped "
         f"{result['frames_dropped']}, lost in the stream {result['frames_lost_in_stream']}; "
         f"latency p50 {result['latency_ms_p50']:.1f} ms, p99 {result['latency_ms_p99']:.1f} ms; "

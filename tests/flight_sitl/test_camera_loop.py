@@ -1,0 +1,88 @@
+"""The closed loop of issue 12: runners fly, the synthetic camera films the vehicles' truth,
+Debian's ffmpeg streams it to loopback UDP, ``edge serve`` reads the stream, identifies the
+drones by their LEDs' telemetry and publishes measurements on the flight's broker; judged on
+the truth, and ``flight report`` turns the runners' logs and the edge record into the paper's
+table.
+
+The runners' fusion of those measurements (issue 11's ``RunnerConfig.camera_feedback``) has no
+``flight run`` option yet, so the runners here fly on GNSS; the test checks everything up to
+the measurement topic the runners would read: both flying drones identified by their own
+LEDs, measurements published for them only, each where that drone truly was in the image.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.flight_sitl._camera_loop import SCENARIO, LiveCamera
+from tests.flight_sitl._harness import REPO, Field
+from tests.mqtt_broker import MosquittoBroker
+
+pytestmark = pytest.mark.slow
+
+# Drone 1 (nearer) flies slowly along its line of sight; drone 2 (farther) crosses the whole
+# image through drone 1's image, slowly enough that both are filmed for tens of seconds (a
+# WHOLE-layout telemetry message takes about 16 s): the nearer detours, the farther waits.
+NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
+FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
+
+
+async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and_measures_them(
+    mosquitto: MosquittoBroker, tmp_path: Path, backend: str
+) -> None:
+    async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
+        camera = LiveCamera(field, [1, 2])
+        await asyncio.to_thread(camera.start)
+        try:
+            near = await field.start_runner(1, NEAR_DEST, "--hold-for", "3", "--speed", "0.1")
+            far = await field.start_runner(2, FAR_DEST, "--hold-for", "3", "--speed", "0.25")
+            assert await near.wait(240) == 0, near.output()
+            assert await far.wait(240) == 0, far.output()
+        finally:
+            summary = await asyncio.to_thread(camera.stop)
+        assert field.overlap_frames() == [], field.min_clearance_px()
+        assert len(field.flying_samples()) > 200  # they flew together for 10 s and more
+
+    assert summary, camera.server_output()[-3000:]
+    assert camera.frames_rendered > 600, camera.frames_rendered
+    # Both drones identified by the telemetry their own panels sent, and no other id.
+    measured = camera.measurements()
+    ids = {m.drone_id for m in measured}
+    assert ids == {1, 2}, (ids, json.dumps(summary)[:2000])
+    # Every measurement is of the drone it names: near where that drone truly was in the image
+    # in the moments before the frame reached the server (rendering, encoding, the stream and
+    # decoding lie between), and nearer to it than to the other.
+    wrong = []
+    for m in measured:
+        truth = camera.truth_px(m.stamp, window_s=1.0)
+        own = min((math.dist(m.centre_px, c) for c in truth[m.drone_id]), default=math.inf)
+        other_id = 3 - m.drone_id
+        other = min((math.dist(m.centre_px, c) for c in truth[other_id]), default=math.inf)
+        if not (own <= 3 * m.sigma_px + 6.0 and own < other):
+            wrong.append((m, own, other))
+    assert not wrong, wrong[:5]
+    assert len(measured) > 300  # measured through much of the flight, not once
+
+    # flight report: the paper's table from the runners' logs and the edge record.
+    out = tmp_path / "report"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run(
+        [sys.executable, "-m", "flight.cli", "report", "--logs", str(near.log), str(far.log)]
+        + ["--camera-record", str(camera.record), "--scenario", str(SCENARIO)]
+        + ["--out", str(out)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["drones"] == 2
+    assert metrics["camera_overlap_frames"] == 0
+    assert metrics["camera"]["frames_two_or_more"] > 0  # both filmed together, apart
+    assert "overlap frames on the drones' believed positions: 0" in proc.stdout, proc.stdout
