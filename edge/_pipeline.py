@@ -13,9 +13,10 @@ Per camera frame (``(H, W, 3)`` uint8 BGR, from a file or the synthetic camera):
    frames; a detector that cannot look at regions (:meth:`edge.Detector.detect_regions`
    None, e.g. :class:`edge.OnnxDetector`) searches every frame. With ``background_search``
    the whole-frame search runs in a worker process (:mod:`edge._search`: the other core),
-   so no frame waits for it: its detections, of the frame it was given, join a later frame
-   as extra regions to check there, and at most one search is in flight (a search falling
-   due while the worker is busy waits for it, counted, never queued);
+   so no frame waits for it (but the stream's first, which has no track to publish): its
+   detections, of the frame it was given, join a later frame as extra regions to check
+   there, and at most one search is in flight (a search falling due while the worker is
+   busy waits for it, counted, never queued);
 3. for each confirmed track, crop its panel: a square at the body's centre whose size is the
    physical ``panel width / body diameter`` ratio times the body's measured diameter;
 4. sample the cells at the finest grid the crop resolves (LEDs, panels, or the whole array),
@@ -314,7 +315,9 @@ class Receiver:
         """The whole frame's detections, or only those in the live tracks' regions."""
         last = self._last_full
         due = last is None or idx - last >= self.full_detect_every or idx < last
-        if self.background_search:
+        if self.background_search and last is not None:
+            # The stream's first frame is searched here: no track exists yet, so nothing waits
+            # to be published, and the drones become tracks at once instead of a search later.
             found = self._detect_background(img, idx, due)
             if found is not None:
                 return found

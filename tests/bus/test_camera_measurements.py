@@ -28,15 +28,19 @@ camera_miss_rate = 0.2
 """
 
 
-async def _collect(broker: MosquittoBroker, table: MeasurementTable, command: list[str],
-                   quiet_s: float = 1.0) -> subprocess.CompletedProcess[bytes]:
+async def _collect(
+    broker: MosquittoBroker, table: MeasurementTable, command: list[str], quiet_s: float = 1.0
+) -> subprocess.CompletedProcess[bytes]:
     """Subscribe, run ``command`` (the publisher), and feed every message to ``table`` until
     none has come for ``quiet_s``."""
     async with aiomqtt.Client(broker.host, broker.port) as client:
         await client.subscribe(measurement_subscription(PREFIX), qos=0)
         proc = await asyncio.create_subprocess_exec(
-            *command, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+            *command,
+            cwd=REPO,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
         )
         messages = client.messages
 
@@ -60,11 +64,23 @@ async def test_the_simulator_s_camera_model_is_replayed_over_mqtt(
     made = measurements_from_scenario(load_scenario(scenario_path), seed=3)
     assert {m.drone_id for m in made} == {1, 2, 3}
     table = MeasurementTable(PREFIX)
-    proc = await _collect(mosquitto, table, [
-        sys.executable, "-m", "flight.replay_camera", "--broker",
-        f"mqtt://{mosquitto.host}:{mosquitto.port}", "--scenario", str(scenario_path),
-        "--seed", "3", "--speed", "4",
-    ])
+    proc = await _collect(
+        mosquitto,
+        table,
+        [
+            sys.executable,
+            "-m",
+            "flight.replay_camera",
+            "--broker",
+            f"mqtt://{mosquitto.host}:{mosquitto.port}",
+            "--scenario",
+            str(scenario_path),
+            "--seed",
+            "3",
+            "--speed",
+            "4",
+        ],
+    )
     assert proc.returncode == 0, proc.stderr.decode()
     assert f"{len(made)} measurements published" in proc.stdout.decode()
     assert table.stats.received == len(made) and table.stats.dropped == 0
@@ -77,18 +93,32 @@ async def test_a_recording_is_replayed_and_its_bad_lines_reported(
 ) -> None:
     from flight._state import CameraMeasurement
 
-    good = [CameraMeasurement(2, "cam0", k, 100.0 + 0.05 * k, (900.0 + k, 500.0), (20.0, 20.0),
-                              1.0) for k in range(5)]
+    good = [
+        CameraMeasurement(2, "cam0", k, 100.0 + 0.05 * k, (900.0 + k, 500.0), (20.0, 20.0), 1.0)
+        for k in range(5)
+    ]
     lines = [encode_measurement(m) for m in good]
     lines.insert(2, b'{"v":2,"kind":"measurement","id":2}')  # missing fields
     lines.insert(4, b"not json")
     recording = tmp_path / "frames.jsonl"
     recording.write_bytes(b"\n".join(lines) + b"\n")
     table = MeasurementTable(PREFIX)
-    proc = await _collect(mosquitto, table, [
-        sys.executable, "-m", "flight.replay_camera", "--broker",
-        f"mqtt://{mosquitto.host}:{mosquitto.port}", "--file", str(recording), "--speed", "0",
-    ], quiet_s=0.5)
+    proc = await _collect(
+        mosquitto,
+        table,
+        [
+            sys.executable,
+            "-m",
+            "flight.replay_camera",
+            "--broker",
+            f"mqtt://{mosquitto.host}:{mosquitto.port}",
+            "--file",
+            str(recording),
+            "--speed",
+            "0",
+        ],
+        quiet_s=0.5,
+    )
     assert proc.returncode == 0, proc.stderr.decode()
     err = proc.stderr.decode()
     assert "frames.jsonl:3: malformed" in err and "frames.jsonl:5: malformed" in err
@@ -125,8 +155,13 @@ async def test_malformed_measurements_are_refused_and_counted(mosquitto: Mosquit
                 if got == len(bad) + 1:
                     break
     s = table.stats
-    assert (s.dropped_malformed, s.dropped_non_finite, s.dropped_version, s.dropped_id_mismatch,
-            s.dropped_oversized) == (3, 1, 1, 1, 1)
+    assert (
+        s.dropped_malformed,
+        s.dropped_non_finite,
+        s.dropped_version,
+        s.dropped_id_mismatch,
+        s.dropped_oversized,
+    ) == (3, 1, 1, 1, 1)
     assert s.received == 1 and table.latest(1) == m
     # an older frame than the one held is not taken
     older = json.dumps({**good, "stamp": 49.0}).encode()

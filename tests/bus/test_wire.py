@@ -348,8 +348,13 @@ measurements = st.builds(
 
 def a_measurement(**changes: Any) -> CameraMeasurement:
     fields: dict[str, Any] = {
-        "drone_id": 3, "camera_id": "cam0", "frame": 1234, "stamp": 1765432100.1,
-        "centre_px": (1012.5, 433.0), "size_px": (24.0, 23.5), "sigma_px": 1.0,
+        "drone_id": 3,
+        "camera_id": "cam0",
+        "frame": 1234,
+        "stamp": 1765432100.1,
+        "centre_px": (1012.5, 433.0),
+        "size_px": (24.0, 23.5),
+        "sigma_px": 1.0,
     }
     fields.update(changes)
     return CameraMeasurement(**fields)
@@ -379,8 +384,7 @@ def test_example_measurement_payload_decodes() -> None:
         b'"stamp":1765432100.100,"px":[1012.5,433.0],"size":[24.0,23.5],"sigma_px":1.0}'
     )
     m = decode_measurement(payload)
-    assert m == CameraMeasurement(1, "cam0", 1234, 1765432100.1, (1012.5, 433.0), (24.0, 23.5),
-                                  1.0)
+    assert m == CameraMeasurement(1, "cam0", 1234, 1765432100.1, (1012.5, 433.0), (24.0, 23.5), 1.0)
 
 
 @pytest.mark.parametrize(
@@ -403,8 +407,9 @@ def test_example_measurement_payload_decodes() -> None:
         (measurement_with(frame=...), DropReason.MALFORMED, "missing ['frame']"),
     ],
 )
-def test_measurement_refusals_name_their_reason(payload: bytes, reason: DropReason, names: str
-                                                ) -> None:
+def test_measurement_refusals_name_their_reason(
+    payload: bytes, reason: DropReason, names: str
+) -> None:
     exc = refusal(payload)
     assert exc.reason is reason
     assert names in str(exc)
@@ -417,11 +422,16 @@ def test_a_state_on_a_measurement_topic_is_refused() -> None:
 
 @pytest.mark.parametrize(
     ("changes", "field"),
-    [({"sigma_px": -1.0}, "sigma_px"), ({"centre_px": (math.nan, 0.0)}, "px"),
-     ({"camera_id": ""}, "camera"), ({"drone_id": 300}, "drone id")],
+    [
+        ({"sigma_px": -1.0}, "sigma_px"),
+        ({"centre_px": (math.nan, 0.0)}, "px"),
+        ({"camera_id": ""}, "camera"),
+        ({"drone_id": 300}, "drone id"),
+    ],
 )
-def test_encode_measurement_refuses_what_decode_would_refuse(changes: dict[str, Any], field: str
-                                                             ) -> None:
+def test_encode_measurement_refuses_what_decode_would_refuse(
+    changes: dict[str, Any], field: str
+) -> None:
     with pytest.raises(WireError, match=field):
         encode_measurement(a_measurement(**changes))
 
@@ -432,8 +442,11 @@ def test_measurement_topics() -> None:
     assert measurement_subscription(prefix, 4) == "vlc/default/drones/4/measurement"
     assert measurement_subscription(prefix) == "vlc/default/drones/+/measurement"
     assert parse_measurement_topic(prefix, "vlc/default/drones/4/measurement") == 4
-    for bad in ("vlc/default/drones/4/state", "vlc/default/drones/04/measurement",
-                "vlc/other/drones/4/measurement"):
+    for bad in (
+        "vlc/default/drones/4/state",
+        "vlc/default/drones/04/measurement",
+        "vlc/other/drones/4/measurement",
+    ):
         with pytest.raises(WireError) as info:
             parse_measurement_topic(prefix, bad)
         assert info.value.reason is DropReason.BAD_TOPIC

@@ -42,7 +42,11 @@ def effective_radius(p: Point, d_r: float, silhouette: str) -> float:
 
 
 def no_entry_area(
-    p_i: Point, p_j: Point, d_r: float, margin_px: float = 0.0, fx_px: float = 1.0,
+    p_i: Point,
+    p_j: Point,
+    d_r: float,
+    margin_px: float = 0.0,
+    fx_px: float = 1.0,
     silhouette: str = "paper",
 ) -> tuple[tuple[float, float], float]:
     """The no-entry area of drone i caused by drone j in i's x-z plane: (centre, radius)."""
@@ -57,7 +61,11 @@ def no_entry_area(
 
 
 def clearance(
-    p_i: Point, p_j: Point, d_r: float, margin_px: float = 0.0, fx_px: float = 1.0,
+    p_i: Point,
+    p_j: Point,
+    d_r: float,
+    margin_px: float = 0.0,
+    fx_px: float = 1.0,
     silhouette: str = "paper",
 ) -> float:
     """``delta_ij - (d_r + d'_j + margin)`` in metres in i's plane; <= 0 is overlap."""
@@ -67,7 +75,11 @@ def clearance(
 
 
 def overlaps(
-    p_i: Point, p_j: Point, d_r: float, margin_px: float = 0.0, fx_px: float = 1.0,
+    p_i: Point,
+    p_j: Point,
+    d_r: float,
+    margin_px: float = 0.0,
+    fx_px: float = 1.0,
     silhouette: str = "paper",
 ) -> bool:
     """The paper's constraint violated: not ``delta_ij > d_r + d'_j`` (eq. 9)."""
@@ -75,8 +87,13 @@ def overlaps(
 
 
 def box_clearance(
-    p_i: Point, p_j: Point, d_r: float, margin_px: float = 0.0, fx_px: float = 1.0,
-    fy_px: float | None = None, silhouette: str = "paper",
+    p_i: Point,
+    p_j: Point,
+    d_r: float,
+    margin_px: float = 0.0,
+    fx_px: float = 1.0,
+    fy_px: float | None = None,
+    silhouette: str = "paper",
 ) -> float:
     """The larger per-axis gap between the squares around the two disks, in i's plane."""
     fy = fx_px if fy_px is None else fy_px
@@ -91,8 +108,13 @@ def box_clearance(
 
 
 def overlap_pairs(
-    points: Sequence[Point], d_r: float, margin_px: float = 0.0, fx_px: float = 1.0,
-    silhouette: str = "paper", box: bool = False, fy_px: float | None = None,
+    points: Sequence[Point],
+    d_r: float,
+    margin_px: float = 0.0,
+    fx_px: float = 1.0,
+    silhouette: str = "paper",
+    box: bool = False,
+    fy_px: float | None = None,
 ) -> list[list[bool]]:
     """The full N x N overlap relation by a double loop over pairs (False on the diagonal)."""
     n = len(points)

@@ -19,8 +19,19 @@ import numpy.typing as npt
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight.camera import Camera, FloatArray, _cos_edge
 from flight.planner import (
-    Command, PlannerMemory, PlannerParams, Reason, Rule, _Swarm, _gap, _limit_rows, _predict,
-    _radius, _sample_times, _swarm_from, _vec,
+    Command,
+    PlannerMemory,
+    PlannerParams,
+    Reason,
+    Rule,
+    _Swarm,
+    _gap,
+    _limit_rows,
+    _predict,
+    _radius,
+    _sample_times,
+    _swarm_from,
+    _vec,
 )
 
 
@@ -69,7 +80,10 @@ def _plan_rows(
     # path must be clear under both for this drone to take it.
     k_half = t.size
     peer_paths = np.concatenate(
-        [_predict(swarm.pos, swarm.vel, swarm.dest, t), np.repeat(swarm.pos[:, None, :], k_half, 1)],
+        [
+            _predict(swarm.pos, swarm.vel, swarm.dest, t),
+            np.repeat(swarm.pos[:, None, :], k_half, 1),
+        ],
         axis=1,
     )  # (N, 2K, 3)
     t = np.concatenate([t, t])
@@ -104,7 +118,9 @@ def _plan_rows(
     dist = np.sqrt((to_go**2).sum(1))
     speed = np.minimum(params.speed_mps, dist / params.control_period_s)
     if params.approach_gain_per_s > 0:
-        closing = np.where(dist > 0, (swarm.reported_vel[rows] * to_go).sum(1) / np.maximum(dist, 1e-300), 0.0)
+        closing = np.where(
+            dist > 0, (swarm.reported_vel[rows] * to_go).sum(1) / np.maximum(dist, 1e-300), 0.0
+        )
         lead = np.maximum(dist - params.approach_lag_s * np.maximum(closing, 0.0), 0.0)
         speed = np.minimum(speed, params.approach_gain_per_s * lead)
     v_straight = np.where(
@@ -117,8 +133,14 @@ def _plan_rows(
     if r_idx.size:
         g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r[r_idx], peer_r[c_idx], params, margin)
         overlap_now[r_idx[g_now <= 0.0]] = True
-        g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r[r_idx][:, None],
-                      peer_r[c_idx][:, None], params, margin)
+        g_path = _gap(
+            own_paths[r_idx],
+            peer_paths[c_idx],
+            base_r[r_idx][:, None],
+            peer_r[c_idx][:, None],
+            params,
+            margin,
+        )
         conflict[r_idx[(g_path <= 0.0).any(1)]] = True
     detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
     path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
@@ -134,32 +156,58 @@ def _plan_rows(
     for k, (row, memory) in enumerate(zip(rows.tolist(), memories, strict=True)):
         if widen_px[k] > params.max_uncertainty_px:
             k_sigma = params.uncertainty_sigmas * float(sigma[row])
-            why = (f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
-                   f"{widen_px[k]:.0f} px at {own[k, 1]:.1f} m from the camera; allowed "
-                   f"{params.max_uncertainty_px:g} px (max_uncertainty_px)")
-            results.append((Command((0.0, 0.0, 0.0), Mode.HOLD,
-                                    Reason(Rule.POSITION_UNCERTAIN, None, why)),
-                            replace(memory, wait_started=None)))
+            why = (
+                f"{params.uncertainty_sigmas:g} sigma ({k_sigma:.2f} m) widens its area by "
+                f"{widen_px[k]:.0f} px at {own[k, 1]:.1f} m from the camera; allowed "
+                f"{params.max_uncertainty_px:g} px (max_uncertainty_px)"
+            )
+            results.append(
+                (
+                    Command((0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.POSITION_UNCERTAIN, None, why)),
+                    replace(memory, wait_started=None),
+                )
+            )
             continue
         if simple_arrived[k]:
-            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
+            results.append(
+                (Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory())
+            )
             continue
         if simple_cruise[k]:
             results.append(
-                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), PlannerMemory())
+                (
+                    Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)),
+                    PlannerMemory(),
+                )
             )
             continue
         cols = np.nonzero(neighbour[k])[0]
         cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
         results.append(
-            _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
-                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now)
+            _plan_one(
+                int(swarm.ids[row]),
+                swarm.pos[row],
+                swarm.dest[row],
+                memory,
+                swarm,
+                cols,
+                peer_paths,
+                peer_r,
+                stale,
+                t,
+                margin,
+                float(base_r[k]),
+                camera,
+                params,
+                now,
+            )
         )
     return results
 
 
-def _nearer(y_a: float, id_a: int, y_b: npt.NDArray[np.float64], id_b: npt.NDArray[np.int64],
-            eps: float) -> npt.NDArray[np.bool_]:
+def _nearer(
+    y_a: float, id_a: int, y_b: npt.NDArray[np.float64], id_b: npt.NDArray[np.int64], eps: float
+) -> npt.NDArray[np.bool_]:
     """Is b nearer the camera than a? Ties (within eps) go to the lower drone id."""
     return np.asarray((y_b < y_a - eps) | ((np.abs(y_b - y_a) <= eps) & (id_b < id_a)), bool)
 
@@ -172,10 +220,21 @@ def _first_by_time_then_id(times: FloatArray, ids: npt.NDArray[np.int64]) -> int
 
 
 def _plan_one(
-    own_id: int, p: FloatArray, dest: FloatArray, memory: PlannerMemory, swarm: _Swarm,
-    cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
-    stale: npt.NDArray[np.bool_], t: FloatArray, margin: float, base_r: float,
-    camera: Camera, params: PlannerParams, now: float,
+    own_id: int,
+    p: FloatArray,
+    dest: FloatArray,
+    memory: PlannerMemory,
+    swarm: _Swarm,
+    cols: npt.NDArray[np.intp],
+    peer_paths: FloatArray,
+    peer_r: FloatArray,
+    stale: npt.NDArray[np.bool_],
+    t: FloatArray,
+    margin: float,
+    base_r: float,
+    camera: Camera,
+    params: PlannerParams,
+    now: float,
 ) -> tuple[Command, PlannerMemory]:
     zero: Vec3 = (0.0, 0.0, 0.0)
     to_go = dest - p
@@ -188,8 +247,13 @@ def _plan_one(
     if overlapping.any():
         j = _first_by_time_then_id(gap_now, ids)  # the deepest overlap
         opp = int(ids[j])
-        nearer = _nearer(float(p[1]), own_id, swarm.pos[cols][overlapping, 1], ids[overlapping],
-                         params.tie_epsilon_m)
+        nearer = _nearer(
+            float(p[1]),
+            own_id,
+            swarm.pos[cols][overlapping, 1],
+            ids[overlapping],
+            params.tie_epsilon_m,
+        )
         nearer &= ~swarm.stationary[cols][overlapping]  # one that stays put will not move apart
         if nearer.any():
             return (
@@ -199,7 +263,9 @@ def _plan_one(
         away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])
         v = away * params.speed_mps
         return (
-            Command(_vec(v), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP, opp, "nearer drone moves apart")),
+            Command(
+                _vec(v), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP, opp, "nearer drone moves apart")
+            ),
             replace(memory, wait_started=None),
         )
 
@@ -214,17 +280,23 @@ def _plan_one(
     speed = min(params.speed_mps, dist / params.control_period_s)
     if params.approach_gain_per_s > 0:
         closing = max(float(own_vel @ to_go) / dist, 0.0)
-        speed = min(speed, params.approach_gain_per_s * max(dist - params.approach_lag_s * closing, 0.0))
+        speed = min(
+            speed, params.approach_gain_per_s * max(dist - params.approach_lag_s * closing, 0.0)
+        )
     v_straight = to_go / dist * speed
     own_path = _predict(p[None, :], v_straight[None, :], dest[None, :], t)[0]  # (K, 3)
-    gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
+    gaps = _gap(
+        own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin
+    )
     conflict_k = gaps <= 0.0  # (M, K)
     conflicting = conflict_k.any(axis=1)
     detectable_now = bool(camera.detectable_mask(p, params.drone_radius_m, params.silhouette))
 
     range_ok = True
     if detectable_now:
-        range_ok = bool(camera.detectable_mask(own_path, params.drone_radius_m, params.silhouette).all())
+        range_ok = bool(
+            camera.detectable_mask(own_path, params.drone_radius_m, params.silhouette).all()
+        )
 
     if not conflicting.any() and range_ok:
         return (
@@ -262,12 +334,35 @@ def _plan_one(
                 t_id = int(swarm.ids[t_col])
                 if genuine or t_id < own_id:
                     t_j = int(np.nonzero(cols == t_col)[0][0])
-                    return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths,
-                                   peer_r, t, margin, base_r, camera, params, Rule.MAKE_WAY,
-                                   t_id, t_j, detectable_now, make_way_from=swarm.dest[t_col])
+                    return _detour(
+                        own_id,
+                        p,
+                        dest,
+                        v_straight,
+                        memory,
+                        swarm,
+                        cols,
+                        peer_paths,
+                        peer_r,
+                        t,
+                        margin,
+                        base_r,
+                        camera,
+                        params,
+                        Rule.MAKE_WAY,
+                        t_id,
+                        t_j,
+                        detectable_now,
+                        make_way_from=swarm.dest[t_col],
+                    )
         return (
-            Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
-                                            "destination lies in its no-entry area")),
+            Command(
+                zero,
+                Mode.HOLD,
+                Reason(
+                    Rule.DESTINATION_BLOCKED, dest_blocked, "destination lies in its no-entry area"
+                ),
+            ),
             replace(memory, wait_started=None),
         )
 
@@ -275,8 +370,9 @@ def _plan_one(
     if conflicting.any():
         conf_ids = swarm.ids[peers_conf]
         conf_t = np.append(_sample_times(params), np.inf)[first_t[conflicting].astype(np.int64)]
-        nearer = _nearer(float(p[1]), own_id, swarm.pos[peers_conf, 1], conf_ids,
-                         params.tie_epsilon_m)
+        nearer = _nearer(
+            float(p[1]), own_id, swarm.pos[peers_conf, 1], conf_ids, params.tie_epsilon_m
+        )
         moving = ~swarm.stationary[peers_conf]
         stale_conf = stale[peers_conf]
         # The paper's rule: the farther drone waits for a nearer one that is moving (it will
@@ -307,18 +403,44 @@ def _plan_one(
             # Only conflicts beyond the wait horizon, with nearer drones that will detour.
             k = _first_by_time_then_id(conf_t, conf_ids)
             return (
-                Command(_vec(v_straight), Mode.CRUISE,
-                        Reason(Rule.PATH_CLEAR, int(conf_ids[k]), "the nearer drone detours ahead")),
+                Command(
+                    _vec(v_straight),
+                    Mode.CRUISE,
+                    Reason(Rule.PATH_CLEAR, int(conf_ids[k]), "the nearer drone detours ahead"),
+                ),
                 PlannerMemory(),
             )
 
-    return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths, peer_r, t,
-                   margin, base_r, camera, params, rule, opponent, j, detectable_now)
+    return _detour(
+        own_id,
+        p,
+        dest,
+        v_straight,
+        memory,
+        swarm,
+        cols,
+        peer_paths,
+        peer_r,
+        t,
+        margin,
+        base_r,
+        camera,
+        params,
+        rule,
+        opponent,
+        j,
+        detectable_now,
+    )
 
 
 def _destination_blocked(
-    dest: FloatArray, swarm: _Swarm, cols: npt.NDArray[np.intp], peer_r: FloatArray,
-    base_r: float, params: PlannerParams, margin: float,
+    dest: FloatArray,
+    swarm: _Swarm,
+    cols: npt.NDArray[np.intp],
+    peer_r: FloatArray,
+    base_r: float,
+    params: PlannerParams,
+    margin: float,
 ) -> int | None:
     still = cols[swarm.stationary[cols]]
     if still.size == 0:
@@ -329,7 +451,9 @@ def _destination_blocked(
     return int(swarm.ids[still][_first_by_time_then_id(g, swarm.ids[still])])
 
 
-def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np.int64]) -> FloatArray:
+def _away_direction(
+    p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np.int64]
+) -> FloatArray:
     """Unit x-z direction that moves p's image away from the others' (start-up overlap)."""
     y = p[1]
     push = np.zeros(2)
@@ -344,10 +468,24 @@ def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np
 
 
 def _detour(
-    own_id: int, p: FloatArray, dest: FloatArray, v_straight: FloatArray, memory: PlannerMemory,
-    swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
-    t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
-    rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
+    own_id: int,
+    p: FloatArray,
+    dest: FloatArray,
+    v_straight: FloatArray,
+    memory: PlannerMemory,
+    swarm: _Swarm,
+    cols: npt.NDArray[np.intp],
+    peer_paths: FloatArray,
+    peer_r: FloatArray,
+    t: FloatArray,
+    margin: float,
+    base_r: float,
+    camera: Camera,
+    params: PlannerParams,
+    rule: Rule,
+    opponent: int | None,
+    opp_col: int,
+    detectable_now: bool,
     make_way_from: FloatArray | None = None,
 ) -> tuple[Command, PlannerMemory]:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
@@ -366,7 +504,9 @@ def _detour(
     if math.hypot(to_goal[0], to_goal[1]) > 1e-9:
         base_angle = math.atan2(to_goal[1], to_goal[0])
     elif opp_col >= 0:
-        away = _away_direction(p, swarm.pos[cols][opp_col:opp_col + 1], swarm.ids[cols][opp_col:opp_col + 1])
+        away = _away_direction(
+            p, swarm.pos[cols][opp_col : opp_col + 1], swarm.ids[cols][opp_col : opp_col + 1]
+        )
         base_angle = math.atan2(away[2], away[0])
     else:
         base_angle = 0.0
@@ -388,8 +528,10 @@ def _detour(
             angles = np.concatenate([np.array([a0 + da, a0 - da]), angles])
     v_y = float(v_straight[1])
     # Image speed: that of the straight path, but at least a fraction of the cruise speed.
-    img_speed = max(float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
-                    params.min_detour_speed_fraction * speed / y)
+    img_speed = max(
+        float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
+        params.min_detour_speed_fraction * speed / y,
+    )
     dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     depth = params.min_detour_speed_fraction * speed
     groups = (v_y, 0.0, depth, -depth) if rule == Rule.DETECTABLE_RANGE else (v_y, 0.0)
@@ -401,8 +543,14 @@ def _detour(
     cand = np.concatenate(cands)
     n_c = cand.shape[0]
     paths = p[None, None, :] + cand[:, None, :] * t[None, :, None]  # (C, K, 3)
-    gaps = _gap(paths[:, None, :, :], peer_paths[cols][None, :, :, :], base_r,
-                peer_r[cols][None, :, None], params, margin)  # (C, M, K)
+    gaps = _gap(
+        paths[:, None, :, :],
+        peer_paths[cols][None, :, :, :],
+        base_r,
+        peer_r[cols][None, :, None],
+        params,
+        margin,
+    )  # (C, M, K)
     worst = gaps.min(axis=(1, 2)) if cols.size else np.full(n_c, np.inf)
     free = worst > 0.0
     if detectable_now:
@@ -424,7 +572,9 @@ def _detour(
         k = int(np.argmin(cost_free))  # first minimum: deterministic
         chosen_side = int(side[k]) if side[k] != 0 else (memory.detour_side or 1)
         mem = PlannerMemory(
-            wait_started=None, forced_detour=forced, detour_side=chosen_side,
+            wait_started=None,
+            forced_detour=forced,
+            detour_side=chosen_side,
             detour_opponent=opponent,
         )
         return Command(_vec(cand[k]), Mode.DETOUR, Reason(rule, opponent)), mem
@@ -441,5 +591,3 @@ def _detour(
         Command(_vec(cand[k]), Mode.DETOUR, Reason(Rule.ESCAPE, opponent)),
         replace(memory, forced_detour=forced),
     )
-
-

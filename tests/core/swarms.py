@@ -29,8 +29,16 @@ def random_swarm(
     dest = np.c_[rng.uniform(-2, 2, n), rng.uniform(6.5, 9, n), rng.uniform(2, 5, n)]
     vel = rng.normal(0, 0.6, (n, 3))
     states = [
-        DroneState(k + 1, 0, 0.0, tuple(pos[k]), tuple(vel[k]), tuple(dest[k]),
-                   MODES[int(rng.integers(0, len(MODES)))], online=bool(rng.random() > 0.1))
+        DroneState(
+            k + 1,
+            0,
+            0.0,
+            tuple(pos[k]),
+            tuple(vel[k]),
+            tuple(dest[k]),
+            MODES[int(rng.integers(0, len(MODES)))],
+            online=bool(rng.random() > 0.1),
+        )
         for k in range(n)
     ]
     ages = [float(a) for a in rng.choice([0.0, 0.1, 0.7, 3.0], n)]

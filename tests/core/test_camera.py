@@ -39,9 +39,7 @@ def test_plus_x_is_right_and_plus_z_is_up_in_the_image() -> None:
     assert c_up[1] < 540.0 and c_up[0] == pytest.approx(960.0)  # rows grow downwards
 
 
-@given(
-    x=st.floats(-10, 10), y=st.floats(0.5, 50), z=st.floats(-10, 10), k=st.floats(0.1, 10)
-)
+@given(x=st.floats(-10, 10), y=st.floats(0.5, 50), z=st.floats(-10, 10), k=st.floats(0.1, 10))
 def test_projection_is_central_through_the_optical_centre(
     x: float, y: float, z: float, k: float
 ) -> None:
@@ -53,8 +51,9 @@ def test_projection_is_central_through_the_optical_centre(
 
 
 def test_pixels_use_the_focal_length_and_principal_point() -> None:
-    intr = Intrinsics(width_px=1000, height_px=800, fx_px=500.0, fy_px=400.0, cx_px=450.0,
-                      cy_px=420.0)
+    intr = Intrinsics(
+        width_px=1000, height_px=800, fx_px=500.0, fy_px=400.0, cx_px=450.0, cy_px=420.0
+    )
     cam = Camera(intrinsics=intr)
     px = cam.to_pixels([0.2, 0.1])
     assert px == pytest.approx([450.0 + 500.0 * 0.2, 420.0 - 400.0 * 0.1])
@@ -107,14 +106,16 @@ def _silhouette(c: np.ndarray, radius: float, n: int = 720) -> np.ndarray:
     e2 = np.cross(axis, e1)
     alpha = math.asin(radius / dist)
     phi = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
-    rays = (math.cos(alpha) * axis[None, :]
-            + math.sin(alpha) * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2))
+    rays = math.cos(alpha) * axis[None, :] + math.sin(alpha) * (
+        np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+    )
     return np.asarray(rays[:, [0, 2]] / rays[:, 1:2])
 
 
 @settings(max_examples=60, deadline=None)
-@given(u=st.floats(-1.2, 1.2), v=st.floats(-0.8, 0.8), y=st.floats(1.0, 40.0),
-       d_r=st.floats(0.05, 0.5))
+@given(
+    u=st.floats(-1.2, 1.2), v=st.floats(-0.8, 0.8), y=st.floats(1.0, 40.0), d_r=st.floats(0.05, 0.5)
+)
 def test_bounding_disk_is_the_smallest_centred_disk_holding_the_exact_silhouette(
     u: float, v: float, y: float, d_r: float
 ) -> None:
@@ -232,8 +233,11 @@ def test_bad_explicit_range_is_refused(kwargs: dict[str, float], name: str) -> N
 
 @pytest.mark.parametrize(
     ("args", "name"),
-    [((0.0, 1.0, 0.1), "focal_m"), ((0.025, -1.0, 0.1), "magnification"),
-     ((0.025, 1.0, math.nan), "half_width_m")],
+    [
+        ((0.0, 1.0, 0.1), "focal_m"),
+        ((0.025, -1.0, 0.1), "magnification"),
+        ((0.025, 1.0, math.nan), "half_width_m"),
+    ],
 )
 def test_bad_lens_form_is_refused_with_the_name(
     args: tuple[float, float, float], name: str
@@ -335,8 +339,11 @@ coords = st.tuples(
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf and NaN inputs on purpose
 @settings(max_examples=150, deadline=None)
-@given(ps=st.lists(coords, min_size=1, max_size=8), cam=st.sampled_from([SIM, POC]),
-       model=st.sampled_from(["paper", "bounding"]))
+@given(
+    ps=st.lists(coords, min_size=1, max_size=8),
+    cam=st.sampled_from([SIM, POC]),
+    model=st.sampled_from(["paper", "bounding"]),
+)
 def test_vectorised_mask_agrees_with_the_check(
     ps: list[tuple[float, float, float]], cam: Camera, model: str
 ) -> None:
@@ -372,8 +379,11 @@ def test_bad_field_of_view_is_refused(fov: float) -> None:
 
 @pytest.mark.parametrize(
     ("kwargs", "name"),
-    [({"height_m": -1.0}, "height_m"), ({"yaw_deg": math.inf}, "yaw_deg"),
-     ({"pitch_deg": 90.0}, "pitch_deg")],
+    [
+        ({"height_m": -1.0}, "height_m"),
+        ({"yaw_deg": math.inf}, "yaw_deg"),
+        ({"pitch_deg": 90.0}, "pitch_deg"),
+    ],
 )
 def test_bad_pose_is_refused_with_the_name(kwargs: dict[str, float], name: str) -> None:
     with pytest.raises(CameraModelError, match=name):

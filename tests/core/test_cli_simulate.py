@@ -17,9 +17,17 @@ from flight.sim import evaluate
 
 REPO = Path(__file__).resolve().parents[2]
 REQUIRED = {
-    "runs": int, "drones": int, "policy": str, "seed": int, "overlap_frames": int,
-    "arrived_fraction": float, "deadlocks": int, "added_distance_m": list,
-    "wait_time_s": list, "detoured_fraction": float, "sim_seconds": float,
+    "runs": int,
+    "drones": int,
+    "policy": str,
+    "seed": int,
+    "overlap_frames": int,
+    "arrived_fraction": float,
+    "deadlocks": int,
+    "added_distance_m": list,
+    "wait_time_s": list,
+    "detoured_fraction": float,
+    "sim_seconds": float,
     "wall_seconds": float,
 }
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -28,18 +36,25 @@ PNG = b"\x89PNG\r\n\x1a\n"
 def _flight(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.run(
-        [sys.executable, "-m", "flight.cli", *args], cwd=cwd, env=env, capture_output=True,
-        text=True, timeout=120, check=False,
+        [sys.executable, "-m", "flight.cli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
 
 
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str],
-                                                                  dict[str, object], Path]:
+def paper_run(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[subprocess.CompletedProcess[str], dict[str, object], Path]:
     out = tmp_path_factory.mktemp("simulate")
     json_path, plots = out / "metrics" / "run.json", out / "plots"
-    proc = _flight("simulate", "--runs", "2", "--json", str(json_path), "--plots", str(plots),
-                   cwd=out)
+    proc = _flight(
+        "simulate", "--runs", "2", "--json", str(json_path), "--plots", str(plots), cwd=out
+    )
     assert proc.returncode == 0, proc.stderr
     return proc, json.loads(json_path.read_text(encoding="utf-8")), plots
 
@@ -89,8 +104,7 @@ def test_the_figures_are_written_as_png(
     _, _, plots = paper_run
     names = {p.name for p in plots.glob("*.png")}
     # The paper's two figures, the trajectories (above and camera), the image over time.
-    assert {"added_distance.png", "wait_time.png", "trajectories.png",
-            "camera_image.png"} <= names
+    assert {"added_distance.png", "wait_time.png", "trajectories.png", "camera_image.png"} <= names
     for p in plots.glob("*.png"):
         data = p.read_bytes()
         assert data.startswith(PNG) and len(data) > 5_000, p.name
@@ -112,8 +126,20 @@ def test_the_comparison_table_is_printed(
 
 def test_the_straight_baseline_policy(tmp_path: Path) -> None:
     json_path = tmp_path / "straight.json"
-    proc = _flight("simulate", "--policy", "straight", "--runs", "1", "--seed", "5",
-                   "--drones", "6", "--json", str(json_path), cwd=tmp_path)
+    proc = _flight(
+        "simulate",
+        "--policy",
+        "straight",
+        "--runs",
+        "1",
+        "--seed",
+        "5",
+        "--drones",
+        "6",
+        "--json",
+        str(json_path),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(json_path.read_text(encoding="utf-8"))
     assert (data["policy"], data["runs"], data["drones"], data["seed"]) == ("straight", 1, 6, 5)
@@ -169,8 +195,10 @@ def test_drones_contradicting_a_scenarios_fixed_drones_are_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     fixed = tmp_path / "fixed.toml"
-    fixed.write_text("[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
-                     encoding="utf-8")
+    fixed.write_text(
+        "[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
+        encoding="utf-8",
+    )
     assert main(["simulate", "--scenario", str(fixed), "--drones", "3"]) == 2
     assert "--drones 3 contradicts the scenario's 1 fixed drones" in capsys.readouterr().err
 
@@ -208,8 +236,17 @@ def test_gnss_bias_overlaps_on_the_truth_unless_the_camera_corrects_the_position
     out = {}
     for name, extra in (("plain", []), ("camera", ["--camera-feedback"])):
         path = tmp_path / f"{name}.json"
-        proc = _flight("simulate", "--runs", "4", "--gnss-bias", "1.0", *extra, "--json",
-                       str(path), cwd=tmp_path)
+        proc = _flight(
+            "simulate",
+            "--runs",
+            "4",
+            "--gnss-bias",
+            "1.0",
+            *extra,
+            "--json",
+            str(path),
+            cwd=tmp_path,
+        )
         assert proc.returncode == 0, proc.stderr
         assert "shared positions off the truth in the image by" in proc.stdout
         out[name] = json.loads(path.read_text(encoding="utf-8"))

@@ -26,12 +26,23 @@ CAM = Camera.simulation()
 P = FusionParams()
 
 
-def measure(p: np.ndarray, stamp: float, sigma_px: float = 1.0, noise: tuple[float, float] = (0, 0),
-            drone_id: int = 1) -> CameraMeasurement:
+def measure(
+    p: np.ndarray,
+    stamp: float,
+    sigma_px: float = 1.0,
+    noise: tuple[float, float] = (0, 0),
+    drone_id: int = 1,
+) -> CameraMeasurement:
     centre = CAM.to_pixels(CAM.normalised(p))
-    return CameraMeasurement(drone_id, "cam0", 7, stamp,
-                             (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
-                             (20.0, 20.0), sigma_px)
+    return CameraMeasurement(
+        drone_id,
+        "cam0",
+        7,
+        stamp,
+        (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
+        (20.0, 20.0),
+        sigma_px,
+    )
 
 
 def fix(p: np.ndarray, stamp: float, sigma_h: float = 1.0, sigma_v: float = 0.5) -> GnssFix:
@@ -57,8 +68,7 @@ def test_an_exact_measurement_removes_the_bias_across_the_line_of_sight(
     then = np.array([x, y, z])
     now = then + np.array([vx, 0.3, -vx]) * age  # the drone moved since the frame
     b = np.array([bx, by, bz])  # the same bias at both fixes (it drifts slowly)
-    est = fuse(fix(now + b, 10.0 + age), fix(then + b, 10.0), measure(then, 10.0), CAM,
-               10.0 + age)
+    est = fuse(fix(now + b, 10.0 + age), fix(then + b, 10.0), measure(then, 10.0), CAM, 10.0 + age)
     assert est.source == "camera"
     err = np.array(est.position) - now
     assert across(err, then) < 1e-9 + 1e-6 * np.linalg.norm(b)
@@ -70,8 +80,9 @@ def test_the_image_position_of_the_corrected_fix_is_the_measured_one() -> None:
     p = np.array([1.0, 9.0, 2.5])
     m = measure(p, 5.0, noise=(3.0, -2.0))
     est = fuse(fix(p + [0.8, -0.6, 0.3], 5.0), fix(p + [0.8, -0.6, 0.3], 5.0), m, CAM, 5.0)
-    assert np.allclose(CAM.to_pixels(CAM.normalised(np.array(est.position))), m.centre_px,
-                       atol=1e-9)
+    assert np.allclose(
+        CAM.to_pixels(CAM.normalised(np.array(est.position))), m.centre_px, atol=1e-9
+    )
 
 
 def test_the_depth_comes_from_gnss() -> None:
@@ -101,8 +112,7 @@ def test_with_pixel_noise_the_error_matches_the_uncertainty_it_claims() -> None:
     for _ in range(2000):
         b = rng.normal(0, [1.0, 1.0, 0.5])
         noise = rng.normal(0, 1.5, 2)
-        est = fuse(fix(p + b, 0.0), fix(p + b, 0.0), measure(p, 0.0, 1.5, tuple(noise)), CAM,
-                   0.0)
+        est = fuse(fix(p + b, 0.0), fix(p + b, 0.0), measure(p, 0.0, 1.5, tuple(noise)), CAM, 0.0)
         errors.append(across(np.array(est.position) - p, p))
         sigmas.append(est.sigma_h_m)
     # the across error is 2-D: its RMS is sqrt(2) sigma per axis
@@ -173,11 +183,14 @@ def test_the_fix_at_a_frame_time_is_interpolated_from_the_history() -> None:
 
 @pytest.mark.parametrize(
     ("change", "words"),
-    [({"max_age_s": 0.0}, "max_age_s must be a finite number > 0, got 0.0"),
-     ({"gate_sigmas": math.nan}, "gate_sigmas must be a finite number > 0, got nan"),
-     ({"receiver": 1.0}, "receiver must be a flight.gnss.GnssErrorModel")],
+    [
+        ({"max_age_s": 0.0}, "max_age_s must be a finite number > 0, got 0.0"),
+        ({"gate_sigmas": math.nan}, "gate_sigmas must be a finite number > 0, got nan"),
+        ({"receiver": 1.0}, "receiver must be a flight.gnss.GnssErrorModel"),
+    ],
 )
-def test_bad_fusion_parameters_are_refused_naming_the_value(change: dict[str, object],
-                                                            words: str) -> None:
+def test_bad_fusion_parameters_are_refused_naming_the_value(
+    change: dict[str, object], words: str
+) -> None:
     with pytest.raises(FusionConfigError, match=words.replace("(", r"\(").replace(")", r"\)")):
         dataclasses.replace(P, **change).validate()  # type: ignore[arg-type]

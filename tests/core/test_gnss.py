@@ -89,8 +89,9 @@ def test_the_same_seed_gives_the_same_errors() -> None:
         ({"noise_h_m": True}, "noise_h_m must be a finite number >= 0"),
     ],
 )
-def test_bad_parameters_are_refused_naming_the_value(kwargs: dict[str, float], message: str
-                                                     ) -> None:
+def test_bad_parameters_are_refused_naming_the_value(
+    kwargs: dict[str, float], message: str
+) -> None:
     with pytest.raises(GnssModelError, match=message):
         GnssErrorModel(**kwargs)
 

@@ -68,8 +68,9 @@ def test_c_and_numpy_plan_the_same_bits_with_uncertain_positions(
     seed: int, silhouette: str, restore_backend: None
 ) -> None:
     # Every drone its own widened radius: the detour search takes one radius per drone.
-    states, ages, memories = random_swarm(500 + seed, max_drones=40, crowded=seed % 2 == 1,
-                                          uncertain=True)
+    states, ages, memories = random_swarm(
+        500 + seed, max_drones=40, crowded=seed % 2 == 1, uncertain=True
+    )
     cam = Camera.simulation()
     params = PlannerParams(silhouette=silhouette)  # type: ignore[arg-type]
     fast, slow = _both(lambda: plan_swarm(states, cam, params, memories, 2.0, ages))
@@ -142,8 +143,9 @@ finite = st.floats(-50, 50, allow_nan=False, allow_infinity=False)
     st.floats(0.01, 2.0),
     st.sampled_from(["bounding", "paper"]),
 )
-def test_images_are_the_numpy_bits(points: list[tuple[float, float, float]], radius: float,
-                                   silhouette: str) -> None:
+def test_images_are_the_numpy_bits(
+    points: list[tuple[float, float, float]], radius: float, silhouette: str
+) -> None:
     p = np.array(points, dtype=np.float64)
     params = PlannerParams(silhouette=silhouette)  # type: ignore[arg-type]
     radii = np.linspace(radius, 2 * radius, p.shape[0])
@@ -160,8 +162,11 @@ def test_images_are_the_numpy_bits(points: list[tuple[float, float, float]], rad
 
 @settings(max_examples=150, deadline=None)
 @given(
-    st.lists(st.tuples(finite, finite, finite, finite, finite, finite, finite, finite, finite),
-             min_size=1, max_size=20),
+    st.lists(
+        st.tuples(finite, finite, finite, finite, finite, finite, finite, finite, finite),
+        min_size=1,
+        max_size=20,
+    ),
 )
 def test_predicted_paths_are_the_numpy_bits(rows: list[tuple[float, ...]]) -> None:
     a = np.array(rows, dtype=np.float64)
@@ -191,8 +196,13 @@ def test_the_kernels_refuse_buffers_of_the_wrong_size() -> None:
 
 def test_an_unknown_kernel_choice_is_refused_with_what_is_allowed() -> None:
     env = dict(os.environ, **{planner.KERNELS_ENV: "fortran"})
-    out = subprocess.run([sys.executable, "-c", "import flight.planner"], env=env,
-                         capture_output=True, text=True, check=False)
+    out = subprocess.run(
+        [sys.executable, "-c", "import flight.planner"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert out.returncode != 0
     assert "FLIGHT_PLANNER_KERNELS must be auto, c or numpy, got 'fortran'" in out.stderr
 
@@ -201,6 +211,9 @@ def test_the_numpy_code_can_be_asked_for() -> None:
     env = dict(os.environ, **{planner.KERNELS_ENV: "numpy"})
     out = subprocess.run(
         [sys.executable, "-c", "import flight.planner as p; print(p.kernels_backend())"],
-        env=env, capture_output=True, text=True, check=True,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert out.stdout.strip() == "numpy"

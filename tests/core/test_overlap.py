@@ -20,8 +20,11 @@ from tests.core import oracle
 
 SIM = Camera.simulation()
 # Non-square pixels and an off-centre principal point, so the box margin differs per axis.
-ODD = Camera(intrinsics=Intrinsics(width_px=1280, height_px=960, fx_px=700.0, fy_px=560.0,
-                                   cx_px=600.0, cy_px=500.0))
+ODD = Camera(
+    intrinsics=Intrinsics(
+        width_px=1280, height_px=960, fx_px=700.0, fy_px=560.0, cx_px=600.0, cy_px=500.0
+    )
+)
 PROPS = settings(max_examples=80, deadline=None)
 BOUNDARY = 1e-9  # clearances this close to zero (normalised units) may round either way
 
@@ -92,10 +95,12 @@ def test_vectorised_box_test_equals_the_scalar_oracle(
 
 
 @PROPS
-@given(p=swarms(), d_r=radii, margin=margins, model=silhouettes,
-       shape=st.sampled_from(["disk", "box"]))
-def test_overlap_is_symmetric(p: np.ndarray, d_r: float, margin: float, model: str,
-                              shape: str) -> None:
+@given(
+    p=swarms(), d_r=radii, margin=margins, model=silhouettes, shape=st.sampled_from(["disk", "box"])
+)
+def test_overlap_is_symmetric(
+    p: np.ndarray, d_r: float, margin: float, model: str, shape: str
+) -> None:
     over = overlap_matrix(p, ODD, d_r, margin, model, shape)  # type: ignore[arg-type]
     assert (over == over.T).all()
     pairs = overlapping_pairs(p, ODD, d_r, margin, model, shape)  # type: ignore[arg-type]
@@ -103,8 +108,13 @@ def test_overlap_is_symmetric(p: np.ndarray, d_r: float, margin: float, model: s
 
 
 @PROPS
-@given(p=swarms(), d_r=radii, model=silhouettes, scale=st.floats(0.05, 50.0),
-       shape=st.sampled_from(["disk", "box"]))
+@given(
+    p=swarms(),
+    d_r=radii,
+    model=silhouettes,
+    scale=st.floats(0.05, 50.0),
+    shape=st.sampled_from(["disk", "box"]),
+)
 def test_overlap_is_invariant_to_scaling_positions_and_radius(
     p: np.ndarray, d_r: float, model: str, scale: float, shape: str
 ) -> None:
@@ -119,13 +129,24 @@ def test_overlap_is_invariant_to_scaling_positions_and_radius(
 
 @PROPS
 @given(
-    y=st.floats(1.0, 40.0), u=st.floats(-1.2, 1.2), v=st.floats(-0.8, 0.8),
-    d_r=radii, offset=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
-    frac=st.floats(0.0, 0.999), margin=margins, shape=st.sampled_from(["disk", "box"]),
+    y=st.floats(1.0, 40.0),
+    u=st.floats(-1.2, 1.2),
+    v=st.floats(-0.8, 0.8),
+    d_r=radii,
+    offset=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
+    frac=st.floats(0.0, 0.999),
+    margin=margins,
+    shape=st.sampled_from(["disk", "box"]),
 )
 def test_spheres_intersecting_in_3d_always_overlap_in_the_image(
-    y: float, u: float, v: float, d_r: float, offset: tuple[float, float, float], frac: float,
-    margin: float, shape: str,
+    y: float,
+    u: float,
+    v: float,
+    d_r: float,
+    offset: tuple[float, float, float],
+    frac: float,
+    margin: float,
+    shape: str,
 ) -> None:
     """With the bounding silhouette (the planner's default): a point common to both spheres
     lies on one ray, so the exact outlines, and the disks holding them, intersect."""
@@ -152,8 +173,13 @@ def test_the_paper_disk_can_miss_intersecting_spheres_off_axis() -> None:
 
 
 @PROPS
-@given(y=st.floats(1.0, 10.0), u=st.floats(-1.0, 1.0), v=st.floats(-0.7, 0.7),
-       k=st.floats(1.01, 20.0), model=silhouettes)
+@given(
+    y=st.floats(1.0, 10.0),
+    u=st.floats(-1.0, 1.0),
+    v=st.floats(-0.7, 0.7),
+    k=st.floats(1.01, 20.0),
+    model=silhouettes,
+)
 def test_drones_on_one_ray_overlap_at_any_distance(
     y: float, u: float, v: float, k: float, model: str
 ) -> None:
@@ -165,8 +191,9 @@ def test_drones_on_one_ray_overlap_at_any_distance(
 
 @PROPS
 @given(p=swarms(), d_r=radii, margin=margins, model=silhouettes)
-def test_no_entry_areas_match_the_oracle(p: np.ndarray, d_r: float, margin: float,
-                                         model: str) -> None:
+def test_no_entry_areas_match_the_oracle(
+    p: np.ndarray, d_r: float, margin: float, model: str
+) -> None:
     centres, rad = no_entry_areas(p, ODD, d_r, margin, model)  # type: ignore[arg-type]
     pts = _as_points(p)
     fx = ODD.intrinsics.fx_px
@@ -182,8 +209,9 @@ def test_no_entry_areas_match_the_oracle(p: np.ndarray, d_r: float, margin: floa
 
 @PROPS
 @given(p=swarms(), d_r=radii, margin=margins, model=silhouettes)
-def test_inside_the_no_entry_disk_iff_overlap(p: np.ndarray, d_r: float, margin: float,
-                                              model: str) -> None:
+def test_inside_the_no_entry_disk_iff_overlap(
+    p: np.ndarray, d_r: float, margin: float, model: str
+) -> None:
     centres, rad = no_entry_areas(p, SIM, d_r, margin, model)  # type: ignore[arg-type]
     over = overlap_matrix(p, SIM, d_r, margin, model)  # type: ignore[arg-type]
     for i in range(len(p)):
@@ -229,8 +257,9 @@ def test_boxes_catch_diagonal_neighbours_that_disks_miss() -> None:
 
 @PROPS
 @given(p=swarms(), d_r=radii, margin=margins, model=silhouettes)
-def test_disk_overlap_implies_box_overlap(p: np.ndarray, d_r: float, margin: float,
-                                          model: str) -> None:
+def test_disk_overlap_implies_box_overlap(
+    p: np.ndarray, d_r: float, margin: float, model: str
+) -> None:
     disk = overlap_matrix(p, SIM, d_r, margin, model, "disk")  # type: ignore[arg-type]
     box = overlap_matrix(p, SIM, d_r, margin, model, "box")  # type: ignore[arg-type]
     assert not (disk & ~box).any()
@@ -238,8 +267,7 @@ def test_disk_overlap_implies_box_overlap(p: np.ndarray, d_r: float, margin: flo
 
 def test_unknown_shape_is_refused_with_the_allowed_ones() -> None:
     with pytest.raises(ValueError, match="'ellipse'"):
-        overlap_matrix(np.array([[0.0, 5.0, 0.0], [1.0, 5.0, 0.0]]), SIM, 0.12,
-                       shape="ellipse")  # type: ignore[arg-type]
+        overlap_matrix(np.array([[0.0, 5.0, 0.0], [1.0, 5.0, 0.0]]), SIM, 0.12, shape="ellipse")  # type: ignore[arg-type]
 
 
 def test_a_non_finite_position_is_refused_not_called_clear() -> None:

@@ -40,15 +40,23 @@ PROPS = settings(max_examples=40, deadline=None)
 
 
 def S(  # noqa: N802 - a short constructor keeps the situations readable
-    i: int, pos: tuple[float, float, float], dest: tuple[float, float, float],
-    vel: tuple[float, float, float] = (0.0, 0.0, 0.0), mode: Mode = Mode.CRUISE,
+    i: int,
+    pos: tuple[float, float, float],
+    dest: tuple[float, float, float],
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    mode: Mode = Mode.CRUISE,
     online: bool = True,
 ) -> DroneState:
     return DroneState(i, 0, 0.0, pos, vel, dest, mode, online)
 
 
-def step(own: DroneState, *peers: DroneState | Peer, memory: PlannerMemory = M0, now: float = 0.0,
-         params: PlannerParams = P) -> tuple[Command, PlannerMemory]:
+def step(
+    own: DroneState,
+    *peers: DroneState | Peer,
+    memory: PlannerMemory = M0,
+    now: float = 0.0,
+    params: PlannerParams = P,
+) -> tuple[Command, PlannerMemory]:
     wrapped = [p if isinstance(p, Peer) else Peer(p) for p in peers]
     return plan_step(own, wrapped, CAM, params, memory, now)
 
@@ -60,8 +68,17 @@ def _gap_along(p: np.ndarray, v: np.ndarray, q: np.ndarray, params: PlannerParam
     worst = math.inf
     for t in times:
         a = tuple(float(c) for c in p + v * t)
-        worst = min(worst, oracle._image_gap(a, tuple(q), params.drone_radius_m,  # type: ignore[arg-type]
-                                             params.drone_radius_m, margin, params.silhouette))
+        worst = min(
+            worst,
+            oracle._image_gap(
+                a,
+                tuple(q),
+                params.drone_radius_m,  # type: ignore[arg-type]
+                params.drone_radius_m,
+                margin,
+                params.silhouette,
+            ),
+        )
     return worst
 
 
@@ -101,8 +118,9 @@ def test_within_the_arrival_tolerance_it_reports_arrived_and_stops() -> None:
     assert mem == PlannerMemory()
 
 
-APPROACH = dataclasses.replace(P, approach_gain_per_s=0.8, arrival_speed_mps=0.3,
-                               arrival_tolerance_m=0.3)
+APPROACH = dataclasses.replace(
+    P, approach_gain_per_s=0.8, arrival_speed_mps=0.3, arrival_tolerance_m=0.3
+)
 
 
 @pytest.mark.parametrize("left_m", [0.4, 0.8, 1.2, 3.0])
@@ -181,8 +199,9 @@ def test_nearer_drone_detours_by_the_shorter_side_in_its_own_plane(
     assert vy == 0.0  # stays in its own x-z plane: the path had no depth motion
     assert vx > 0.0  # still heading for the destination
     assert math.copysign(1.0, vz) == side
-    assert _gap_along(np.array(own.position), np.array(cmd.velocity),
-                      np.array(other.position)) > 0.0
+    assert (
+        _gap_along(np.array(own.position), np.array(cmd.velocity), np.array(other.position)) > 0.0
+    )
 
 
 def test_the_detour_keeps_the_depth_motion() -> None:
@@ -224,8 +243,9 @@ def test_wait_timeout_turns_the_wait_into_a_detour() -> None:
     assert after.mode == Mode.DETOUR and after.reason.rule == Rule.WAIT_TIMEOUT
     assert after.reason.opponent == 1
     assert mem2.forced_detour
-    assert _gap_along(np.array(FAR.position), np.array(after.velocity),
-                      np.array(NEAR.position)) > 0.0
+    assert (
+        _gap_along(np.array(FAR.position), np.array(after.velocity), np.array(NEAR.position)) > 0.0
+    )
 
 
 def test_wait_timeouts_differ_by_drone_id() -> None:
@@ -276,10 +296,16 @@ def test_several_opponents_one_detour_clear_of_all_of_them() -> None:
     for q in (above, below):
         assert _gap_along(np.array(NEAR.position), v, np.array(q.position)) > 0.0
     # Each alone would have been passed on its own shorter side, which the other blocks.
-    assert _gap_along(np.array(NEAR.position), np.array(alone_above.velocity),
-                      np.array(below.position)) <= 0.0 or \
-        _gap_along(np.array(NEAR.position), np.array(alone_below.velocity),
-                   np.array(above.position)) <= 0.0
+    assert (
+        _gap_along(
+            np.array(NEAR.position), np.array(alone_above.velocity), np.array(below.position)
+        )
+        <= 0.0
+        or _gap_along(
+            np.array(NEAR.position), np.array(alone_below.velocity), np.array(above.position)
+        )
+        <= 0.0
+    )
 
 
 def test_with_several_opponents_it_waits_if_any_nearer_one_moves() -> None:
@@ -321,21 +347,29 @@ def fresh_swarms(draw: st.DrawFn) -> tuple[list[DroneState], list[float]]:
         y = draw(st.sampled_from([7.0, 8.0, 9.0, 10.0, 11.0, 12.0]) | st.floats(6.5, 12.5))
         pos = (draw(st.floats(-3, 3)), y, draw(st.floats(2.0, 6.0)))
         dest = (draw(st.floats(-3, 3)), draw(st.floats(6.5, 12.5)), draw(st.floats(2.0, 6.0)))
-        mode = draw(st.sampled_from([Mode.CRUISE] * 4 + [Mode.DETOUR, Mode.WAIT, Mode.HOLD,
-                                                         Mode.ARRIVED]))
+        mode = draw(
+            st.sampled_from([Mode.CRUISE] * 4 + [Mode.DETOUR, Mode.WAIT, Mode.HOLD, Mode.ARRIVED])
+        )
         d = np.subtract(dest, pos)
         norm = float(np.linalg.norm(d))
-        vel = (0.0, 0.0, 0.0) if mode in (Mode.WAIT, Mode.HOLD, Mode.ARRIVED) or norm == 0 \
+        vel = (
+            (0.0, 0.0, 0.0)
+            if mode in (Mode.WAIT, Mode.HOLD, Mode.ARRIVED) or norm == 0
             else tuple(float(c) for c in d / norm)
+        )
         states.append(S(i, pos, dest, vel, mode))  # type: ignore[arg-type]
     ages = [0.0] * n
     return states, ages
 
 
-def _waits_for(states: Sequence[DroneState], out: Sequence[tuple[Command, PlannerMemory]]
-               ) -> dict[int, int]:
-    return {s.drone_id: c.reason.opponent for s, (c, _) in zip(states, out, strict=True)
-            if c.mode == Mode.WAIT and c.reason.opponent is not None}
+def _waits_for(
+    states: Sequence[DroneState], out: Sequence[tuple[Command, PlannerMemory]]
+) -> dict[int, int]:
+    return {
+        s.drone_id: c.reason.opponent
+        for s, (c, _) in zip(states, out, strict=True)
+        if c.mode == Mode.WAIT and c.reason.opponent is not None
+    }
 
 
 def _has_cycle(edges: dict[int, int]) -> bool:
@@ -361,7 +395,7 @@ def test_cycle_finder_finds_cycles() -> None:
 @PROPS
 @given(swarm=fresh_swarms())
 def test_the_waits_for_relation_never_has_a_cycle(
-    swarm: tuple[list[DroneState], list[float]]
+    swarm: tuple[list[DroneState], list[float]],
 ) -> None:
     states, ages = swarm
     out = plan_swarm(states, CAM, P, [M0] * len(states), 0.0, ages)
@@ -372,8 +406,9 @@ def test_the_waits_for_relation_never_has_a_cycle(
         # It waits only for a moving drone nearer the camera (ties: the lower id).
         a, b = by_id[waiter], by_id[opp]
         assert b.mode not in (Mode.WAIT, Mode.HOLD, Mode.ARRIVED)
-        assert (b.position[1] < a.position[1] - P.tie_epsilon_m
-                or (abs(b.position[1] - a.position[1]) <= P.tie_epsilon_m and opp < waiter))
+        assert b.position[1] < a.position[1] - P.tie_epsilon_m or (
+            abs(b.position[1] - a.position[1]) <= P.tie_epsilon_m and opp < waiter
+        )
 
 
 def _triangle() -> tuple[DroneSpec, ...]:
@@ -412,14 +447,17 @@ def test_startup_overlap_nearer_moves_apart_farther_holds() -> None:
     assert c_near.velocity[1] == 0.0  # apart in its own x-z plane
     moved = np.array(near.position) + 0.1 * np.array(c_near.velocity)
     before = oracle.clearance(near.position, far.position, 0.12, silhouette="bounding")
-    after = oracle.clearance((moved[0], moved[1], moved[2]), far.position, 0.12,
-                             silhouette="bounding")
+    after = oracle.clearance(
+        (moved[0], moved[1], moved[2]), far.position, 0.12, silhouette="bounding"
+    )
     assert after > before
 
 
 def test_startup_overlap_is_resolved_and_reported_by_the_simulator() -> None:
-    drones = (DroneSpec(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0)),
-              DroneSpec(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75)))
+    drones = (
+        DroneSpec(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0)),
+        DroneSpec(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75)),
+    )
     sc = Scenario(drones=drones, sim=SimSettings(max_time_s=20.0, allow_start_overlap=True))
     run = simulate_run(sc.validate(), 0)
     assert run.startup_overlaps == [(1, 2)]
@@ -442,8 +480,10 @@ def test_destination_in_a_stopped_drones_no_entry_area_is_reported() -> None:
 
 
 def test_simulator_reports_a_blocked_destination_with_the_opponent() -> None:
-    drones = (DroneSpec(1, (-2.0, 8.0, 3.0), (0.0, 8.0, 3.0)),
-              DroneSpec(2, (1.0, 10.0, 3.75), (0.0, 10.0, 3.75)))
+    drones = (
+        DroneSpec(1, (-2.0, 8.0, 3.0), (0.0, 8.0, 3.0)),
+        DroneSpec(2, (1.0, 10.0, 3.75), (0.0, 10.0, 3.75)),
+    )
     run = simulate_run(Scenario(drones=drones, sim=SimSettings(max_time_s=10.0)).validate(), 0)
     assert run.arrived.tolist() == [False, True]
     assert run.blocked.tolist() == [True, False] and not run.deadlock
@@ -601,8 +641,9 @@ def test_plan_step_equals_plan_swarm_bit_for_bit_in_any_peer_order(
     again = plan_swarm(states, CAM, P, mems, now, ages)
     assert [_bits(o) for o in swarm] == [_bits(o) for o in again]
     for i, own in enumerate(states):
-        peers = [Peer(s, age_s=a)
-                 for k, (s, a) in enumerate(zip(states, ages, strict=True)) if k != i]
+        peers = [
+            Peer(s, age_s=a) for k, (s, a) in enumerate(zip(states, ages, strict=True)) if k != i
+        ]
         shuffled = data.draw(st.permutations(peers))
         one = plan_step(own, shuffled, CAM, P, mems[i], now)
         assert _bits(one) == _bits(swarm[i]), (i, own.drone_id)
@@ -616,8 +657,9 @@ def test_plan_swarm_does_not_depend_on_the_order_of_the_drones(
     states, ages, mems, now = inputs
     order = data.draw(st.permutations(list(range(len(states)))))
     base = plan_swarm(states, CAM, P, mems, now, ages)
-    perm = plan_swarm([states[k] for k in order], CAM, P, [mems[k] for k in order], now,
-                      [ages[k] for k in order])
+    perm = plan_swarm(
+        [states[k] for k in order], CAM, P, [mems[k] for k in order], now, [ages[k] for k in order]
+    )
     for pos, k in enumerate(order):
         assert _bits(perm[pos]) == _bits(base[k])
 
@@ -625,19 +667,27 @@ def test_plan_swarm_does_not_depend_on_the_order_of_the_drones(
 @PROPS
 @given(swarm=fresh_swarms())
 def test_the_scalar_oracle_agrees_on_which_paths_are_clear(
-    swarm: tuple[list[DroneState], list[float]]
+    swarm: tuple[list[DroneState], list[float]],
 ) -> None:
     """Where the oracle's look-ahead finds no conflict (and the path stays detectable) the
     planner cruises straight; where the planner says 'path clear' with no opponent, the oracle
     finds no conflict."""
     states, _ = swarm
     stationary = (Mode.WAIT, Mode.HOLD, Mode.ARRIVED)
-    scalar = [oracle.ScalarDrone(s.drone_id, s.position, s.velocity, s.destination,
-                                 s.mode in stationary) for s in states]
+    scalar = [
+        oracle.ScalarDrone(s.drone_id, s.position, s.velocity, s.destination, s.mode in stationary)
+        for s in states
+    ]
     conflicts = oracle.planner_conflicts(
-        scalar, speed_mps=P.speed_mps, drone_radius_m=P.drone_radius_m, horizon_s=P.horizon_s,
-        horizon_samples=P.horizon_samples, margin_px=P.margin_px, fx_px=CAM.intrinsics.fx_px,
-        control_period_s=P.control_period_s, stale_after_s=P.stale_after_s,
+        scalar,
+        speed_mps=P.speed_mps,
+        drone_radius_m=P.drone_radius_m,
+        horizon_s=P.horizon_s,
+        horizon_samples=P.horizon_samples,
+        margin_px=P.margin_px,
+        fx_px=CAM.intrinsics.fx_px,
+        control_period_s=P.control_period_s,
+        stale_after_s=P.stale_after_s,
         silhouette=P.silhouette,
     )
     out = plan_swarm(states, CAM, P, [M0] * len(states), 0.0)
@@ -654,8 +704,9 @@ def test_the_scalar_oracle_agrees_on_which_paths_are_clear(
             v = d / dist * min(P.speed_mps, dist / P.control_period_s)
             stop = dist / float(np.linalg.norm(v))
             path = np.array(s.position) + np.minimum(t, stop) * v
-            if CAM.detectable_mask(path, P.drone_radius_m).all() or \
-                    not CAM.check(s.position, P.drone_radius_m):
+            if CAM.detectable_mask(path, P.drone_radius_m).all() or not CAM.check(
+                s.position, P.drone_radius_m
+            ):
                 assert cmd.mode == Mode.CRUISE, (s.drone_id, cmd)
 
 
@@ -673,14 +724,19 @@ def test_the_scalar_oracle_agrees_on_which_paths_are_clear(
         ({"horizon_s": math.inf}, "horizon_s must be a finite number > 0, got inf"),
         ({"margin_px": -1.0}, "margin_px must be a finite number >= 0, got -1.0"),
         ({"horizon_samples": 0}, "horizon_samples must be a whole number in [1, 64], got 0"),
-        ({"detour_directions": 4},
-         "detour_directions must be a whole number in [8, 256], got 4"),
-        ({"min_detour_speed_fraction": 1.5},
-         "min_detour_speed_fraction must be in (0, 1], got 1.5"),
-        ({"silhouette": "ellipse"},
-         "silhouette must be one of ('paper', 'bounding'), got 'ellipse'"),
-        ({"control_period_s": 2.0, "horizon_s": 1.5},
-         "control_period_s (2.0 s) must not exceed horizon_s"),
+        ({"detour_directions": 4}, "detour_directions must be a whole number in [8, 256], got 4"),
+        (
+            {"min_detour_speed_fraction": 1.5},
+            "min_detour_speed_fraction must be in (0, 1], got 1.5",
+        ),
+        (
+            {"silhouette": "ellipse"},
+            "silhouette must be one of ('paper', 'bounding'), got 'ellipse'",
+        ),
+        (
+            {"control_period_s": 2.0, "horizon_s": 1.5},
+            "control_period_s (2.0 s) must not exceed horizon_s",
+        ),
         ({"arrival_tolerance_m": 5.0}, "arrival_tolerance_m (5.0 m) is larger than"),
         ({"uncertainty_sigmas": -1.0}, "uncertainty_sigmas must be a finite number >= 0, got -1.0"),
         ({"uncertainty_sigmas": 12.0}, "uncertainty_sigmas must be at most 10"),

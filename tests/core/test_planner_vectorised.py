@@ -38,9 +38,13 @@ def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
     states, ages, memories = random_swarm(seed)
     cam, params = Camera.simulation(), PlannerParams()
     if seed % 2:  # as flown: slowing near the destination, arriving only at a walking pace
-        params = dataclasses.replace(params, approach_gain_per_s=0.8, approach_lag_s=0.5,
-                                     arrival_speed_mps=0.3,
-                                     arrival_tolerance_m=0.3)
+        params = dataclasses.replace(
+            params,
+            approach_gain_per_s=0.8,
+            approach_lag_s=0.5,
+            arrival_speed_mps=0.3,
+            arrival_tolerance_m=0.3,
+        )
     fast = plan_swarm(states, cam, params, memories, 2.0, ages)
     slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
     mismatched = [k for k in range(len(states)) if not _same(fast[k], slow[k])]
@@ -59,8 +63,7 @@ def test_array_planner_equals_reference_with_uncertain_positions(seed: int) -> N
 
 @pytest.mark.parametrize("sigma_m", [0.0, 0.03])
 @pytest.mark.parametrize("seed", range(4))
-def test_array_planner_equals_reference_along_simulated_flights(seed: int, sigma_m: float
-                                                                 ) -> None:
+def test_array_planner_equals_reference_along_simulated_flights(seed: int, sigma_m: float) -> None:
     scenario = Scenario()
     params = dataclasses.replace(scenario.planner, control_period_s=scenario.sim.dt_s)
     run = simulate_run(scenario, seed, "paper")
@@ -69,14 +72,28 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int, sigma
         pos = run.positions[ti]
         vel = (run.positions[ti + 1] - pos) / run.dt_s
         states = [
-            DroneState(d.drone_id, ti, 0.0, tuple(pos[k]), tuple(vel[k]), d.destination,
-                       run.modes[ti][k], sigma_h_m=sigma_m * (1 + k % 3),
-                       sigma_v_m=sigma_m * (k % 2))
+            DroneState(
+                d.drone_id,
+                ti,
+                0.0,
+                tuple(pos[k]),
+                tuple(vel[k]),
+                d.destination,
+                run.modes[ti][k],
+                sigma_h_m=sigma_m * (1 + k % 3),
+                sigma_v_m=sigma_m * (k % 2),
+            )
             for k, d in enumerate(run.drones)
         ]
-        memories = [PlannerMemory(wait_started=0.0 if k % 3 == 0 else None,
-                                  forced_detour=k % 5 == 0, detour_side=k % 3 - 1,
-                                  detour_opponent=k % len(states) + 1) for k in range(len(states))]
+        memories = [
+            PlannerMemory(
+                wait_started=0.0 if k % 3 == 0 else None,
+                forced_detour=k % 5 == 0,
+                detour_side=k % 3 - 1,
+                detour_opponent=k % len(states) + 1,
+            )
+            for k in range(len(states))
+        ]
         fast = plan_swarm(states, scenario.camera, params, memories, 2.0)
         slow = plan_swarm_reference(states, scenario.camera, params, memories, 2.0)
         assert all(_same(a, b) for a, b in zip(fast, slow, strict=True)), ti

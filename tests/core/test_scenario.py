@@ -145,12 +145,16 @@ def test_random_drones_lie_in_the_area_and_are_detectable() -> None:
         ("[camera.geodetic]\nlat = 1\n", "'lat'", "[camera.geodetic]"),
         ("[area]\nz_m = [1, 2]\n", "'z_m'", "[area]"),
         ("[sim]\nsteps = 10\n", "'steps'", "[sim]"),
-        ("[[drones]]\nid = 1\nstart = [0, 8, 3]\ndestination = [1, 8, 3]\nspeed = 2\n",
-         "'speed'", "drones[0]"),
+        (
+            "[[drones]]\nid = 1\nstart = [0, 8, 3]\ndestination = [1, 8, 3]\nspeed = 2\n",
+            "'speed'",
+            "drones[0]",
+        ),
     ],
 )
-def test_an_unknown_key_is_refused_with_its_name(tmp_path: Path, text: str, key: str,
-                                                 where: str) -> None:
+def test_an_unknown_key_is_refused_with_its_name(
+    tmp_path: Path, text: str, key: str, where: str
+) -> None:
     msg = _refused(tmp_path, text)
     assert f"unknown key {key}" in msg and where in msg
     assert "allowed:" in msg
@@ -163,52 +167,75 @@ def test_an_unknown_key_is_refused_with_its_name(tmp_path: Path, text: str, key:
     ("text", "words"),
     [
         ("[camera]\nhfov_deg = 90.0\nfx_px = 1000.0\n", "give hfov_deg or fx_px, not both"),
-        ("[camera.detectable]\nr_max_m = 50.0\n[camera.detectable.lens]\nfocal_m = 0.025\n"
-         "magnification = 1.0\nhalf_width_m = 0.01\n", "give one form"),
+        (
+            "[camera.detectable]\nr_max_m = 50.0\n[camera.detectable.lens]\nfocal_m = 0.025\n"
+            "magnification = 1.0\nhalf_width_m = 0.01\n",
+            "give one form",
+        ),
         ("[camera.detectable]\nr_min_m = 50.0\n", "0 <= r_min < r_max, got [50.0, 40.0]"),
         ("[area]\nx_m = [3.0, -3.0]\n", "area.x_m must be [low, high] with low < high"),
         ("[area]\ny_m = [-4.0, 2.0]\n", "area.y_m must lie in front of the camera"),
-        ("[planner]\ncontrol_period_s = 2.0\n",
-         "control_period_s (2.0 s) must not exceed horizon_s"),
-        ("[planner]\nwait_timeout_s = 0.0\n",
-         "wait_timeout_s must be a finite number > 0, got 0.0"),
+        (
+            "[planner]\ncontrol_period_s = 2.0\n",
+            "control_period_s (2.0 s) must not exceed horizon_s",
+        ),
+        (
+            "[planner]\nwait_timeout_s = 0.0\n",
+            "wait_timeout_s must be a finite number > 0, got 0.0",
+        ),
         ("[sim]\ngnss_bias_h_m = -1.0\n", "sim.gnss_bias_h_m must be a finite number >= 0 (m)"),
         ("[sim]\ngnss_tau_s = 0.0\n", "sim.gnss_tau_s must be a finite number > 0 (s), got 0.0"),
-        ("[sim]\ngnss_noise_v_m = \"x\"\n", "sim.gnss_noise_v_m must be a number, got 'x'"),
+        ('[sim]\ngnss_noise_v_m = "x"\n', "sim.gnss_noise_v_m must be a number, got 'x'"),
         ("[sim]\ngnss_smoothing_s = 40.0\n", "sim.gnss_smoothing_s (40.0 s) must be at most half"),
         ("[sim]\ncamera_feedback = 1\n", "sim.camera_feedback must be true or false, got 1"),
         ("[sim]\ncamera_miss_rate = 1.0\n", "sim.camera_miss_rate must be in [0, 0.99]"),
         ("[sim]\ncamera_sigma_px = 0.0\n", "sim.camera_sigma_px must be in (0, 1000] pixels"),
         ("[sim]\ncamera_max_age_s = -1.0\n", "sim.camera_max_age_s must be > 0 s, got -1.0"),
-        ("[planner]\nuncertainty_sigmas = -1.0\n",
-         "uncertainty_sigmas must be a finite number >= 0, got -1.0"),
-        ("[planner]\ndrone_radius_m = -0.1\n",
-         "drone_radius_m must be a finite number > 0, got -0.1"),
-        ("[planner]\nspeed_mps = \"fast\"\n", "speed_mps must be a finite number > 0, got 'fast'"),
+        (
+            "[planner]\nuncertainty_sigmas = -1.0\n",
+            "uncertainty_sigmas must be a finite number >= 0, got -1.0",
+        ),
+        (
+            "[planner]\ndrone_radius_m = -0.1\n",
+            "drone_radius_m must be a finite number > 0, got -0.1",
+        ),
+        ('[planner]\nspeed_mps = "fast"\n', "speed_mps must be a finite number > 0, got 'fast'"),
         ("[sim]\ndrones = 2.5\n", "sim.drones must be a whole number in [1, 4096], got 2.5"),
         ("[sim]\ndt_s = 0.0\n", "sim.dt_s must be in (0, 1] s, got 0.0"),
-        ("[camera]\npreset = \"gopro\"\n", "camera.preset must be one of ['poc', 'simulation']"),
+        ('[camera]\npreset = "gopro"\n', "camera.preset must be one of ['poc', 'simulation']"),
         ("[camera]\nhfov_deg = 200.0\n", "hfov_deg must be in (0, 180) degrees, got 200.0"),
-        ("[camera.geodetic]\nlat_deg = 100.0\nlon_deg = 0.0\nalt_amsl_m = 0.0\n",
-         "camera latitude must be in [-90, 90] degrees, got 100.0"),
+        (
+            "[camera.geodetic]\nlat_deg = 100.0\nlon_deg = 0.0\nalt_amsl_m = 0.0\n",
+            "camera latitude must be in [-90, 90] degrees, got 100.0",
+        ),
         ("[camera.geodetic]\nlat_deg = 10.0\n", "[camera.geodetic] lacks alt_amsl_m, lon_deg"),
-        ("[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n"
-         "[[drones]]\nid = 1\nstart = [1.0, 9.0, 3.0]\ndestination = [2.0, 9.0, 3.0]\n",
-         "drone ids must be unique, got [1, 1]"),
+        (
+            "[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n"
+            "[[drones]]\nid = 1\nstart = [1.0, 9.0, 3.0]\ndestination = [2.0, 9.0, 3.0]\n",
+            "drone ids must be unique, got [1, 1]",
+        ),
         ("[[drones]]\nid = 1\nstart = [0.0, 8.0, 3.0]\n", "drones[0] lacks destination"),
-        ("[[drones]]\nid = 0\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
-         "drones[0].id must be a whole number from 1 to 255"),
+        (
+            "[[drones]]\nid = 0\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
+            "drones[0].id must be a whole number from 1 to 255",
+        ),
         # Issue 10, finding 6: the wire allows 255 at most.
-        ("[[drones]]\nid = 300\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
-         "drones[0].id must be a whole number from 1 to 255 (a MAVLink system id, as on the "
-         "wire), got 300"),
+        (
+            "[[drones]]\nid = 300\nstart = [0.0, 8.0, 3.0]\ndestination = [1.0, 8.0, 3.0]\n",
+            "drones[0].id must be a whole number from 1 to 255 (a MAVLink system id, as on the "
+            "wire), got 300",
+        ),
         # Issue 10, finding 6: safety parameters have bounds; a bool is not a number.
-        ("[planner]\nstale_after_s = 1e300\n",
-         "stale_after_s = 1e+300 is out of range; allowed: [0.001, 5]"),
+        (
+            "[planner]\nstale_after_s = 1e300\n",
+            "stale_after_s = 1e+300 is out of range; allowed: [0.001, 5]",
+        ),
         ("[planner]\nhorizon_samples = true\n", "horizon_samples must be a whole number"),
         ("[planner]\nmargin_px = 1e9\n", "margin_px = 1000000000.0 is out of range"),
-        ("[[drones]]\nid = 1\nstart = [0.0, 8.0]\ndestination = [1.0, 8.0, 3.0]\n",
-         "drones[0].start must be [x, y, z] in metres, got [0.0, 8.0]"),
+        (
+            "[[drones]]\nid = 1\nstart = [0.0, 8.0]\ndestination = [1.0, 8.0, 3.0]\n",
+            "drones[0].start must be [x, y, z] in metres, got [0.0, 8.0]",
+        ),
         ("drones = 3\n", "drones must be an array of tables"),
         ("[camera\n", "is not valid TOML"),
     ],
@@ -218,9 +245,14 @@ def test_bad_or_contradictory_parameters_are_refused(tmp_path: Path, text: str, 
 
 
 def test_the_gnss_and_camera_keys_are_read(tmp_path: Path) -> None:
-    sc = load_scenario(_write(tmp_path, "[sim]\ngnss_bias_h_m = 1.0\ngnss_tau_s = 30.0\n"
-                                        "share_uncertainty = true\ncamera_feedback = true\n"
-                                        "camera_latency_s = 0.2\n"))
+    sc = load_scenario(
+        _write(
+            tmp_path,
+            "[sim]\ngnss_bias_h_m = 1.0\ngnss_tau_s = 30.0\n"
+            "share_uncertainty = true\ncamera_feedback = true\n"
+            "camera_latency_s = 0.2\n",
+        )
+    )
     model = sc.sim.gnss()
     assert (model.bias_sigma_h_m, model.bias_sigma_v_m, model.bias_tau_s) == (1.0, 0.5, 30.0)
     assert sc.sim.share_uncertainty and sc.sim.camera_feedback and sc.sim.camera_latency_s == 0.2

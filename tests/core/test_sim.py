@@ -96,8 +96,12 @@ def test_metrics_are_consistent_with_the_trajectories(seed: int) -> None:
     assert run.times[-1] == pytest.approx(run.sim_seconds)
     assert run.times.shape[0] == run.positions.shape[0] == len(run.modes)
     # The overlap count is the frames whose image (judged like the metric) has any pair.
-    judged = np.array([np.triu(overlap_matrix(p, BASE.camera, D_R, 0.0, BASE.planner.silhouette), 1)
-                       .any() for p in run.positions[1:]])
+    judged = np.array(
+        [
+            np.triu(overlap_matrix(p, BASE.camera, D_R, 0.0, BASE.planner.silhouette), 1).any()
+            for p in run.positions[1:]
+        ]
+    )
     assert run.startup_overlaps == [] and run.overlap_frames == int(judged.sum())
     assert run.deadlock == (not bool((run.arrived | run.blocked).all()))
 
@@ -144,22 +148,46 @@ def test_seeds_found_by_the_quality_benchmark_have_no_overlap(seed: int) -> None
 # The drones of seed 13 of the default scenario, fixed here so the case outlives changes to
 # the random draw.
 SEED_13 = (
-    DroneSpec(1, (2.1887855220995185, 11.631815089592354, 5.244093595137368),
-              (1.422901335724701, 12.456564133090176, 2.120509985501296)),
-    DroneSpec(2, (-1.4313218315011405, 6.963196746310528, 5.785863121784253),
-              (0.5938659142006273, 12.303771666749519, 2.4693462953732674)),
-    DroneSpec(3, (0.6827501462826113, 6.515784521757798, 5.641628712263351),
-              (-1.6613910300364783, 9.801370333900238, 4.889309242879184)),
-    DroneSpec(4, (2.9088208514253324, 8.217779624997023, 5.2546444921559186),
-              (1.4353782731684603, 8.424209059536913, 2.2958474951656207)),
-    DroneSpec(5, (-2.5055523367121504, 9.129680283820528, 5.27081509897923),
-              (2.750809916475882, 10.458027925095749, 3.8231318403170613)),
-    DroneSpec(6, (-0.5476000038613584, 9.606498243121862, 2.4681595339002653),
-              (0.6274793282240649, 10.9816185473715, 4.976587315333077)),
-    DroneSpec(7, (1.8840391155006708, 9.487204449995073, 2.9931167795466878),
-              (0.3094044075830693, 12.070949119022126, 5.782850247600321)),
-    DroneSpec(8, (1.6601169360052106, 12.375369735137376, 4.153372936305161),
-              (0.17887189649803314, 10.425861275552442, 2.6423730732070476)),
+    DroneSpec(
+        1,
+        (2.1887855220995185, 11.631815089592354, 5.244093595137368),
+        (1.422901335724701, 12.456564133090176, 2.120509985501296),
+    ),
+    DroneSpec(
+        2,
+        (-1.4313218315011405, 6.963196746310528, 5.785863121784253),
+        (0.5938659142006273, 12.303771666749519, 2.4693462953732674),
+    ),
+    DroneSpec(
+        3,
+        (0.6827501462826113, 6.515784521757798, 5.641628712263351),
+        (-1.6613910300364783, 9.801370333900238, 4.889309242879184),
+    ),
+    DroneSpec(
+        4,
+        (2.9088208514253324, 8.217779624997023, 5.2546444921559186),
+        (1.4353782731684603, 8.424209059536913, 2.2958474951656207),
+    ),
+    DroneSpec(
+        5,
+        (-2.5055523367121504, 9.129680283820528, 5.27081509897923),
+        (2.750809916475882, 10.458027925095749, 3.8231318403170613),
+    ),
+    DroneSpec(
+        6,
+        (-0.5476000038613584, 9.606498243121862, 2.4681595339002653),
+        (0.6274793282240649, 10.9816185473715, 4.976587315333077),
+    ),
+    DroneSpec(
+        7,
+        (1.8840391155006708, 9.487204449995073, 2.9931167795466878),
+        (0.3094044075830693, 12.070949119022126, 5.782850247600321),
+    ),
+    DroneSpec(
+        8,
+        (1.6601169360052106, 12.375369735137376, 4.153372936305161),
+        (0.17887189649803314, 10.425861275552442, 2.6423730732070476),
+    ),
 )
 
 
@@ -168,9 +196,11 @@ def test_a_run_that_ends_stuck_is_not_reported_as_clean() -> None:
     in the other's destination will never move, and "blocked" must not hide that."""
     sc = Scenario(drones=SEED_13, sim=SimSettings(max_time_s=60.0)).validate()
     run = simulate_run(sc, 0, record=False)
-    stuck = {(d.drone_id, r.opponent) for d, r, a in
-             zip(run.drones, run.last_reasons, run.arrived, strict=True)
-             if not a and r.rule == Rule.DESTINATION_BLOCKED}
+    stuck = {
+        (d.drone_id, r.opponent)
+        for d, r, a in zip(run.drones, run.last_reasons, run.arrived, strict=True)
+        if not a and r.rule == Rule.DESTINATION_BLOCKED
+    }
     assert run.arrived.all() or run.deadlock, sorted(stuck)
 
 
@@ -209,8 +239,16 @@ def test_under_gnss_bias_overlaps_are_counted_on_the_true_positions() -> None:
     excused = None
     frames = 0
     for k, p in enumerate(run.positions):
-        ov = np.triu(overlap_matrix(p, scenario.camera, scenario.planner.drone_radius_m, 0.0,
-                                    scenario.planner.silhouette), 1)
+        ov = np.triu(
+            overlap_matrix(
+                p,
+                scenario.camera,
+                scenario.planner.drone_radius_m,
+                0.0,
+                scenario.planner.silhouette,
+            ),
+            1,
+        )
         excused = ov if excused is None else excused & ov
         if k > 0 and (ov & ~excused).any():
             frames += 1
@@ -241,7 +279,8 @@ def test_shared_sigmas_widen_the_areas_and_too_uncertain_drones_hold() -> None:
 
 def test_a_run_without_position_error_is_not_changed_by_the_gnss_settings() -> None:
     base = Scenario()
-    off = dataclasses.replace(base, sim=dataclasses.replace(base.sim, gnss_tau_s=5.0,
-                                                            camera_latency_s=0.3))
+    off = dataclasses.replace(
+        base, sim=dataclasses.replace(base.sim, gnss_tau_s=5.0, camera_latency_s=0.3)
+    )
     a, b = simulate_run(base, 4, record=True), simulate_run(off, 4, record=True)
     assert np.array_equal(a.positions, b.positions) and a.overlap_frames == b.overlap_frames

@@ -67,12 +67,13 @@ def test_background_search_samples_the_grids_the_inline_search_does(poc: Camera)
             # Let each search finish before the next frame, so the run does not depend on the
             # machine's load: its result joins the very next frame.
             assert background.wait_search(60.0)
-        # Frame 0 waits for nothing (its search is in flight); the search's detections join
-        # frame 1, where every drone becomes a track; from then on the same tracks are
-        # confirmed and the same grids sampled as with the search on the frame path.
-        assert found_bg[0] == 0 and found_bg[1:] == [len(distances)] * (len(frames) - 1)
-        assert any(grids_in[3:])
-        assert grids_bg[3:] == grids_in[3:]
+        # The first frame is searched whole on the frame path (no track waits for it); later
+        # searches run in the worker and join the next frame; every frame finds every drone,
+        # and the same tracks are confirmed and the same grids sampled as with the search on
+        # the frame path.
+        assert found_bg == [len(distances)] * len(frames)
+        assert any(grids_in)
+        assert grids_bg == grids_in
         assert background.stats.full_detections == inline.stats.full_detections
         assert background.stats.full_detect_overdue == 0
         assert background.stats.full_detect_lag_frames == 1

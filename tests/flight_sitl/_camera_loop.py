@@ -8,10 +8,11 @@ and every frame is still of the truth at the moment it was rendered) with edge's
 :class:`edge.Renderer`, the drones where the :class:`tests.flight_sitl._harness.Field`'s
 recorder last saw them, and each drone's panel showing what ``flight run --led-port`` shows:
 its telemetry (``{"id":N,"t":...,"p":[...],"m":..}`` cut at 48 bytes), on-off keyed NRZ, as
-one cell (WHOLE: the panels span a few pixels at these distances). ffmpeg encodes the raw
-frames (H.264, ultrafast, zero latency) into MPEG-TS over UDP; ``edge serve`` identifies the
-drones by that telemetry and writes ``--record`` (what ``flight report`` reads) and its
-summary.
+one cell (WHOLE: the panels span a few pixels at these distances; a message of 48 bytes then
+takes about 16 s of video, so the first identification comes about 18 s into it). ffmpeg
+encodes the raw frames (H.264, ultrafast, zero latency) into MPEG-TS over UDP; ``edge
+serve`` identifies the drones by that telemetry and writes ``--record`` (what ``flight
+report`` reads) and its summary.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ SIZE = (1280, 720)
 FPS = 60
 SCENARIO = REPO / "scenarios" / "paper.toml"  # its camera is the harness's (simulation, 1 m)
 MESSAGE_BYTES = 48  # flight run --led-port's telemetry is cut there
+LEAD_S = 1.5  # video time at which the panels' first whole message begins
 
 
 def ffmpeg() -> str:
@@ -145,12 +147,19 @@ class LiveCamera:
         assert self._encoder is not None and self._encoder.stdin is not None
         cam = camera_at(CAMERA, *self.size)
         layout = PanelLayout()
+        modulators = [
+            make_modulator("nrz", layout, CellLayout.WHOLE, Keying.OOK) for _ in self.drone_ids
+        ]
+        # The panels were sending before the camera began filming: the message on show then
+        # is cut (and lost), the next begins LEAD_S into the video.
+        message_s = len(modulators[0].encode(self._telemetry(0)(0, 0.0))) / 30.0
         txs = [
             PanelTransmitter(
                 i,
-                make_modulator("nrz", layout, CellLayout.WHOLE, Keying.OOK),
+                modulators[k],
                 message_bytes=MESSAGE_BYTES,
                 payload_for=self._telemetry(k),
+                start_s=LEAD_S - message_s,
             )
             for k, i in enumerate(self.drone_ids)
         ]

@@ -29,9 +29,9 @@ AT_DESTINATION_M = ARRIVAL_TOLERANCE_M + FIGURES["hover_sway_max_m"]
 where the hold began, plus PX4's own hover sway at its largest (the distance from its mean;
 its p95 moved from 0.44 to 0.52 m between two recordings, the stand-in's is 0.52 m)."""
 
-LANDED_BELOW_M = ARRIVAL_TOLERANCE_M + FIGURES["land_touchdown_drift_m"] + FIGURES[
-    "hover_sway_max_m"
-]
+LANDED_BELOW_M = (
+    ARRIVAL_TOLERANCE_M + FIGURES["land_touchdown_drift_m"] + FIGURES["hover_sway_max_m"]
+)
 """Horizontal distance of a touchdown from the destination: the arrival tolerance, the sway
 while settling, and the drift PX4's own LAND adds on the way down."""
 

@@ -29,8 +29,9 @@ from tests.mqtt_broker import MosquittoBroker
 pytestmark = pytest.mark.slow
 
 # Drone 1 (nearer) flies slowly along its line of sight; drone 2 (farther) crosses the whole
-# image through drone 1's image, slowly enough that both are filmed for tens of seconds (a
-# WHOLE-layout telemetry message takes about 16 s): the nearer detours, the farther waits.
+# image through drone 1's image, slowly enough (about 70 s) that both are filmed long after
+# they are identified (a WHOLE-layout telemetry message takes about 16 s of video, and on a
+# loaded machine the video runs slower than the wall clock).
 NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
 FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
 
@@ -42,8 +43,8 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         camera = LiveCamera(field, [1, 2])
         await asyncio.to_thread(camera.start)
         try:
-            near = await field.start_runner(1, NEAR_DEST, "--hold-for", "3", "--speed", "0.1")
-            far = await field.start_runner(2, FAR_DEST, "--hold-for", "3", "--speed", "0.25")
+            near = await field.start_runner(1, NEAR_DEST, "--hold-for", "5", "--speed", "0.05")
+            far = await field.start_runner(2, FAR_DEST, "--hold-for", "5", "--speed", "0.12")
             assert await near.wait(240) == 0, near.output()
             assert await far.wait(240) == 0, far.output()
         finally:

@@ -15,8 +15,10 @@ from led_tx._simavr import SimulatedUno, build_firmware
 def firmware() -> tuple[Path, Path]:
     """(firmware ELF, harness) from ``make -C firmware``; fails, never skips, without tools."""
     if shutil.which("avr-gcc") is None:
-        pytest.fail("avr-gcc not found: the firmware tests need gcc-avr, avr-libc, simavr, "
-                    "libsimavr-dev and libelf-dev (run scripts/setup.sh)")
+        pytest.fail(
+            "avr-gcc not found: the firmware tests need gcc-avr, avr-libc, simavr, "
+            "libsimavr-dev and libelf-dev (run scripts/setup.sh)"
+        )
     try:
         return build_firmware()
     except RuntimeError as exc:

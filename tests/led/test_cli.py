@@ -53,6 +53,7 @@ def test_patterns() -> None:
     a, b = layout.from_chain(next(grid)), layout.from_chain(next(grid))
     assert a[0, 0, 0] > 0 and a[0, 1, 0] == 0 and np.array_equal(a[:, ::-1], b)
     chase = pattern_frames("chase")
-    lit = [int(np.flatnonzero(layout.from_chain(next(chase))[..., 0].reshape(-1))[0])
-           for _ in range(3)]
+    lit = [
+        int(np.flatnonzero(layout.from_chain(next(chase))[..., 0].reshape(-1))[0]) for _ in range(3)
+    ]
     assert lit == [0, 1, 2]

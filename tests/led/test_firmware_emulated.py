@@ -122,8 +122,7 @@ async def test_corrupt_packets_are_naked_and_leds_keep_the_last_good_frame(
             (bytes(wire), NakReason.CRC),
             (encode_packet(PacketType.FULL_FRAME, 10, bytes(30)), NakReason.LENGTH),
             (encode_packet(0x55, 11, b""), NakReason.UNKNOWN_TYPE),
-            (encode_packet(PacketType.COMPACT_FRAME, 12, b"\x03" + bytes(60)),
-             NakReason.BAD_VALUE),
+            (encode_packet(PacketType.COMPACT_FRAME, 12, b"\x03" + bytes(60)), NakReason.BAD_VALUE),
             (encode_packet(PacketType.TIMEOUT, 13, (5).to_bytes(2, "big")), NakReason.BAD_VALUE),
             (b"\x05\x01\x02\x00", NakReason.FRAMING),  # COBS block cut short
             (b"\xff" * 500 + b"\x00", NakReason.OVERFLOW),
@@ -176,8 +175,9 @@ async def test_line_noise_is_naked_counted_and_resent_and_never_shown(
         f[(np.arange(144) * 7 + i) % 24 < 8] = (200, 0, 0)  # a third lit: within 2 A
         sent.append(f)
     with SimulatedUno(elf, sim, workdir=tmp_path, corrupt_every=613) as uno:
-        async with LedTransmitter.open(uno.port, reply_timeout=0.5, max_resends=8,
-                                       banner_timeout=REPLY_TIMEOUT) as tx:
+        async with LedTransmitter.open(
+            uno.port, reply_timeout=0.5, max_resends=8, banner_timeout=REPLY_TIMEOUT
+        ) as tx:
             for f in sent:
                 assert await tx.show(f) is not None
             stats = tx.stats
@@ -255,12 +255,21 @@ async def test_the_firmware_caps_the_current_itself(uno: SimulatedUno) -> None:
         assert isinstance(link, SerialLink)
         white = np.full((144, 3), 255, dtype=np.uint8)
         # bypass the host's cap: the firmware is the backstop
-        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 50,
-                                               full_frame_payload(white)), PacketDecoder())
+        reply = await _raw(
+            link,
+            encode_packet(PacketType.FULL_FRAME, 50, full_frame_payload(white)),
+            PacketDecoder(),
+        )
         assert isinstance(reply, Ack) and reply.applied_scale < 255
-        reply = await _raw(link, encode_packet(PacketType.COMPACT_FRAME, 51,
-                                               compact_payload(np.zeros(144, dtype=int),
-                                                               [(255, 255, 0)])), PacketDecoder())
+        reply = await _raw(
+            link,
+            encode_packet(
+                PacketType.COMPACT_FRAME,
+                51,
+                compact_payload(np.zeros(144, dtype=int), [(255, 255, 0)]),
+            ),
+            PacketDecoder(),
+        )
         assert isinstance(reply, Ack) and reply.applied_scale < 255
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
@@ -291,10 +300,17 @@ async def test_ack_255_means_shown_as_sent_and_any_other_value_says_exactly_how(
     sent: list[np.ndarray] = []
     acks: list[int] = []
     # budget_a=9 A: no host cap, so the firmware's own cap sees every frame as it is
-    async with LedTransmitter.open(uno.port, reply_timeout=REPLY_TIMEOUT,
-                                   banner_timeout=REPLY_TIMEOUT, budget_a=9.0) as tx:
-        for brightness, frame in [(255, at_budget), (255, one_over), (254, sixteen),
-                                  (127, sixteen), (1, sixteen), (0, sixteen)]:
+    async with LedTransmitter.open(
+        uno.port, reply_timeout=REPLY_TIMEOUT, banner_timeout=REPLY_TIMEOUT, budget_a=9.0
+    ) as tx:
+        for brightness, frame in [
+            (255, at_budget),
+            (255, one_over),
+            (254, sixteen),
+            (127, sixteen),
+            (1, sixteen),
+            (0, sixteen),
+        ]:
             if brightness != 255:
                 await tx.set_brightness(brightness)
             ack = await tx.show(frame, compact=False)
@@ -330,8 +346,11 @@ async def test_the_host_cap_is_the_reference_and_the_firmware_leaves_its_frames_
         link = tx.link
         assert isinstance(link, SerialLink)
         # the same frame uncapped: the firmware's backstop dims it itself, one value further
-        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 60,
-                                               full_frame_payload(white)), PacketDecoder())
+        reply = await _raw(
+            link,
+            encode_packet(PacketType.FULL_FRAME, 60, full_frame_payload(white)),
+            PacketDecoder(),
+        )
         assert isinstance(reply, Ack) and reply.applied_scale < 255
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
@@ -350,15 +369,17 @@ async def test_a_packet_cut_off_with_no_byte_lost_is_naked_once_the_line_is_quie
         assert isinstance(link, SerialLink)
         dec = PacketDecoder()
         first = encode_packet(PacketType.FULL_FRAME, 21, full_frame_payload(_frame(22)))
-        second = encode_packet(PacketType.FULL_FRAME, 22,
-                               full_frame_payload(np.full((144, 3), 7, dtype=np.uint8)))
+        second = encode_packet(
+            PacketType.FULL_FRAME, 22, full_frame_payload(np.full((144, 3), 7, dtype=np.uint8))
+        )
         # 100 bytes and then nothing; a whole frame but its delimiter
         for cut, seq in ((first[:100], 21), (second[:-1], 22)):
             reply = await _raw(link, cut, dec)
             assert reply == Nak(seq, NakReason.INCOMPLETE), reply
         # nothing of the cut-off packets is left over to spoil the next one
-        reply = await _raw(link, encode_packet(PacketType.FULL_FRAME, 23,
-                                               full_frame_payload(good)), dec)
+        reply = await _raw(
+            link, encode_packet(PacketType.FULL_FRAME, 23, full_frame_payload(good)), dec
+        )
         assert reply == Ack(23, 255), reply
         st = await tx.firmware_stats()
         assert st.naks == 2 and st.frames_shown == 1 and st.uart_errors == 0
@@ -378,7 +399,7 @@ class _DropsTheTail(SerialLink):
 
     async def write(self, data: bytes) -> None:
         self.writes += 1
-        await super().write(data[:-self._drop] if self.writes == self._which else data)
+        await super().write(data[: -self._drop] if self.writes == self._which else data)
 
 
 async def test_the_driver_learns_of_a_cut_off_frame_at_once_and_resends_it(
@@ -418,7 +439,9 @@ async def test_the_driver_does_not_take_someone_elses_cut_off_packet_for_its_own
 
 @pytest.mark.parametrize("build", ["1 Mbaud", "2 Mbaud"])
 async def test_a_flood_of_delimiters_gets_no_reply_and_cannot_fill_the_receive_ring(
-    request: pytest.FixtureRequest, tmp_path: Path, build: str,
+    request: pytest.FixtureRequest,
+    tmp_path: Path,
+    build: str,
 ) -> None:
     elf, sim = request.getfixturevalue("firmware" if build == "1 Mbaud" else "firmware_2mbaud")
     good = _frame(41)
@@ -428,8 +451,7 @@ async def test_a_flood_of_delimiters_gets_no_reply_and_cannot_fill_the_receive_r
             assert isinstance(link, SerialLink)
             dec = PacketDecoder()
             # 5000 empty packets back to back at the line's speed, then a frame
-            wire = bytes(5000) + encode_packet(PacketType.FULL_FRAME, 41,
-                                               full_frame_payload(good))
+            wire = bytes(5000) + encode_packet(PacketType.FULL_FRAME, 41, full_frame_payload(good))
             assert await _raw(link, wire, dec) == Ack(41, 255)
             assert await link.read(0.3) == b""  # and nothing else
             st = await tx.firmware_stats()
@@ -443,14 +465,18 @@ async def test_a_flood_of_delimiters_gets_no_reply_and_cannot_fill_the_receive_r
     assert 0 < uno.summary["ring_peak"] < 255
 
 
-
 async def test_at_2_mbaud_a_full_frame_leaves_the_receive_ring_its_margin(
-    firmware_2mbaud: tuple[Path, Path], tmp_path: Path,
+    firmware_2mbaud: tuple[Path, Path],
+    tmp_path: Path,
 ) -> None:
     elf, sim = firmware_2mbaud
     # all zeros is the slowest frame to decode (every byte starts a COBS block), then others
-    sent = [np.zeros((144, 3), dtype=np.uint8), _frame(51), _frame(52, top=256),
-            np.full((144, 3), 255, dtype=np.uint8)]
+    sent = [
+        np.zeros((144, 3), dtype=np.uint8),
+        _frame(51),
+        _frame(52, top=256),
+        np.full((144, 3), 255, dtype=np.uint8),
+    ]
     with SimulatedUno(elf, sim, workdir=tmp_path) as uno:
         async with _open(uno) as tx:
             tx.budget_a = 9.0  # the white frame as it is: the firmware caps it
@@ -462,6 +488,7 @@ async def test_at_2_mbaud_a_full_frame_leaves_the_receive_ring_its_margin(
     assert uno.summary is not None
     # docs/led_tx.md: the ring peaks at 203 of 255 bytes while a full frame arrives
     assert uno.summary["ring_peak"] <= 210, uno.summary
+
 
 async def test_reopening_the_port_resets_the_uno_and_the_driver_reconnects(
     uno: SimulatedUno,
@@ -496,7 +523,7 @@ async def test_a_modulated_message_shown_frame_by_frame_decodes_back(uno: Simula
     start = 0
     for (_, keying), n in zip(cases, counts, strict=True):
         demod = Demodulator(layout, keying=keying, samples_per_symbol=1)
-        got = demod.feed([layout.from_chain(f.rgb) for f in frames[start:start + n]])
+        got = demod.feed([layout.from_chain(f.rgb) for f in frames[start : start + n]])
         start += n
         assert got == [message], (keying, demod.stats)
 
@@ -507,9 +534,26 @@ def _led_tx_send(uno: SimulatedUno, src: Path, *options: str) -> dict[str, objec
     import sys
 
     proc = subprocess.run(
-        [sys.executable, "-m", "led_tx.cli", "--json", "send", str(src), "--port", uno.port,
-         "--rate", "500", "--camera-fps", "1000", "--keep", *options],
-        capture_output=True, text=True, timeout=120, check=False,
+        [
+            sys.executable,
+            "-m",
+            "led_tx.cli",
+            "--json",
+            "send",
+            str(src),
+            "--port",
+            uno.port,
+            "--rate",
+            "500",
+            "--camera-fps",
+            "1000",
+            "--keep",
+            *options,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     report: dict[str, object] = json.loads(proc.stdout)
@@ -525,8 +569,9 @@ def test_led_tx_send_pilot_streams_a_file_that_decodes_back(
     payload = bytes(range(256)) + b"the end"  # two messages of the CLI's 256-byte chunks
     src = tmp_path / "data.bin"
     src.write_bytes(payload)
-    report = _led_tx_send(uno, src, "--modulation", "pilot", "--cells", "leds",
-                          "--keying", "colour")
+    report = _led_tx_send(
+        uno, src, "--modulation", "pilot", "--cells", "leds", "--keying", "colour"
+    )
     assert report["modulation"] == "pilot"
     frames = _frames_since_open(uno)
     _assert_clean(uno, frames)
@@ -536,10 +581,13 @@ def test_led_tx_send_pilot_streams_a_file_that_decodes_back(
     assert b"".join(got) == payload
 
 
-@pytest.mark.parametrize(("options", "keying"), [
-    ((), "ook"),  # every default: NRZ, PANELS, on-off
-    (("--cells", "leds", "--keying", "colour"), "colour"),
-])
+@pytest.mark.parametrize(
+    ("options", "keying"),
+    [
+        ((), "ook"),  # every default: NRZ, PANELS, on-off
+        (("--cells", "leds", "--keying", "colour"), "colour"),
+    ],
+)
 def test_led_tx_send_by_default_streams_nrz_that_decodes_back(
     uno: SimulatedUno, tmp_path: Path, options: tuple[str, ...], keying: str
 ) -> None:
@@ -565,8 +613,13 @@ def test_led_tx_send_by_default_streams_nrz_that_decodes_back(
     assert pilot.feed([s for s in samples[::2]]) == []
 
 
-def _wave(bits: list[int], t0h: int = 6, t1h: int = 13, period: int = 20,
-          gap_after: dict[int, int] | None = None) -> np.ndarray:
+def _wave(
+    bits: list[int],
+    t0h: int = 6,
+    t1h: int = 13,
+    period: int = 20,
+    gap_after: dict[int, int] | None = None,
+) -> np.ndarray:
     """A pin record of the given bits (cycles at 16 MHz), then a latch."""
     out, t = [], 1000
     for i, b in enumerate(bits):

@@ -183,7 +183,11 @@ def test_a_rough_camera_never_yields_a_wrong_message_nor_loses_one_silently(
     if len(got) < len(sent):
         s = demod.stats
         counted = (
-            s.missed_symbols + s.timing_slips + s.crc_failures + s.bad_headers + s.frames_lost
+            s.missed_symbols
+            + s.timing_slips
+            + s.crc_failures
+            + s.bad_headers
+            + s.frames_lost
             + s.unlocked_changes
         )
         assert counted > 0, f"lost {len(sent) - len(got)} message(s) without a trace: {s}"

@@ -191,8 +191,9 @@ async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until
     assert outcome.code == ExitCode.OK, outcome.message
     max_age = runner.config.camera_max_age_s
     # From max_age (plus one frame of the camera and one tick) after the cut: GNSS alone.
-    late = [k for k, t in enumerate(shared.at)
-            if cut_at + max_age / SPEED + 0.15 < t < cut_at + 2.0]
+    late = [
+        k for k, t in enumerate(shared.at) if cut_at + max_age / SPEED + 0.15 < t < cut_at + 2.0
+    ]
     assert late
     for k in late:
         assert shared.sources[k] == "gnss", k

@@ -128,8 +128,10 @@ def test_the_led_modulation_defaults_to_what_edge_decode_expects() -> None:
         args("--drone-id", "1", "--dest", "3,5,4", "--led-port", "P", "--led-modulation", "pilot")
     )[0]
     assert pilot.led_modulation == "pilot"
-    assert LedBeacon("P", "telemetry", config.camera, lambda: None, modulation="pilot").modulation \
+    assert (
+        LedBeacon("P", "telemetry", config.camera, lambda: None, modulation="pilot").modulation
         == "pilot"
+    )
 
 
 def test_the_led_modulation_is_refused_without_led_port_or_when_unknown(
