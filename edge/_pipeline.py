@@ -382,14 +382,7 @@ class Receiver:
                 continue
             reach = gate * det.radius_px + 2.0
             half = reach + max(lag, 0) * reach + 1.0
-            out.append(
-                (
-                    math.floor(cx - half),
-                    math.floor(cy - half),
-                    math.ceil(cx + half),
-                    math.ceil(cy + half),
-                )
-            )
+            out.append(_square(cx, cy, half))
         return out
 
     def _start_worker(self, frame_size: tuple[int, int]) -> SearchWorker:
@@ -423,14 +416,7 @@ class Receiver:
             gap = max(idx - tr.last_seen, 1)
             cx, cy = tr.predicted(gap)
             half = gate * tr.radius_px + math.hypot(*tr.velocity_px) * gap + 3.0
-            out.append(
-                (
-                    math.floor(cx - half),
-                    math.floor(cy - half),
-                    math.ceil(cx + half),
-                    math.ceil(cy + half),
-                )
-            )
+            out.append(_square(cx, cy, half))
         return out
 
     def _demodulator(self, track_id: int, first_frame: int) -> AnyDemodulator:
@@ -518,6 +504,16 @@ class Receiver:
             thr = np.where(clear, 0.5 * (on + off), thr)
         cells = np.where(values > thr, 255, 0).astype(np.uint8)[..., ::-1]  # BGR to RGB
         return cells_to_grid(np.ascontiguousarray(cells), lay)
+
+
+def _square(cx: float, cy: float, half: float) -> tuple[int, int, int, int]:
+    """The whole-pixel box (x0, y0, x1, y1) holding the square of ``half`` around a centre."""
+    return (
+        math.floor(cx - half),
+        math.floor(cy - half),
+        math.ceil(cx + half),
+        math.ceil(cy + half),
+    )
 
 
 def _window(centre: float, half: float, size: int) -> tuple[int, int]:

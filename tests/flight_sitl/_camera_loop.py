@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -34,6 +32,7 @@ import numpy as np
 
 from edge import PanelTransmitter, Renderer, RenderSettings, camera_at
 from led_tx import CellLayout, Keying, PanelLayout, make_modulator
+from tests.edge.test_serve_stream import ffmpeg, free_udp_port
 from tests.flight_sitl._harness import CAMERA, DRONE_RADIUS_M, REPO, Field
 
 SIZE = (1280, 720)
@@ -41,20 +40,6 @@ FPS = 60
 SCENARIO = REPO / "scenarios" / "paper.toml"  # its camera is the harness's (simulation, 1 m)
 MESSAGE_BYTES = 48  # flight run --led-port's telemetry is cut there
 LEAD_S = 1.5  # video time at which the panels' first whole message begins
-
-
-def ffmpeg() -> str:
-    path = shutil.which("ffmpeg")
-    if path is None:
-        raise RuntimeError("Debian's ffmpeg is needed (apt-get install ffmpeg; scripts/setup.sh)")
-    return path
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 @dataclass
