@@ -22,7 +22,7 @@ from collections.abc import Callable
 from aiomqtt import Topic
 
 from flight._state import DroneState
-from flight._wire import DEFAULT_SWARM, encode_status, subscriptions
+from flight._wire import DEFAULT_SWARM, encode_status
 from flight.bus._base import Clock, StateBus
 
 
@@ -75,7 +75,7 @@ class VirtualBus:
     def _attach(self, bus: VirtualStateBus) -> None:
         bus._connecting()
         self._attached.append(bus)
-        filters = (*subscriptions(bus.prefix), bus.camera_topic)
+        filters = bus.filters()
         for name, payload in list(self._retained.items()):
             if any(Topic(name).matches(f) for f in filters):
                 bus._receive(name, payload, retained=True)
@@ -98,9 +98,7 @@ class VirtualBus:
             else:
                 self._retained.pop(name, None)
         for bus in list(self._attached):
-            if name == bus.camera_topic or any(
-                Topic(name).matches(f) for f in subscriptions(bus.prefix)
-            ):
+            if any(Topic(name).matches(f) for f in bus.filters()):
                 bus._receive(name, payload, retained=False)
         return True
 
