@@ -185,7 +185,7 @@ CODECS: dict[str, tuple[list[str], str]] = {
 }
 
 
-def render(
+def render(  # noqa: PLR0913 - the scene as the other benchmark scripts pass it, plus the codec
     video: Path,
     renderer: Any,
     pos: Any,

@@ -131,7 +131,7 @@ def run_scene(  # noqa: C901 - one frame loop; its branches are the tally's case
             rx.close()
 
 
-def _run_scene(
+def _run_scene(  # noqa: C901 - one pass over the scene's frames; each branch is one tally of it
     rx: Receiver,
     renderer: Renderer,
     positions: npt.NDArray[np.float64],

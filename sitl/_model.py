@@ -199,7 +199,7 @@ def _slow_step(x: float, target: float, dt: float, tau_down: float) -> float:
 class VehicleModel:
     """One simulated PX4 multicopter. All times are simulated seconds since its boot."""
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - keyword-only settings of the simulated vehicle
         self,
         sys_id: int,
         spawn: Geodetic,

@@ -36,7 +36,7 @@ class VirtualVehicle(VehicleLink):
     ``gnss`` biases its reported position by that receiver model (its ground truth stays true).
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - keyword-only settings of the simulated vehicle
         self,
         home: Geodetic,
         *,
