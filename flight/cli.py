@@ -3,6 +3,7 @@
 flight simulate [--drones 8] [--runs 10] [--seed 0] [--policy paper|straight] ...
 flight run --drone-id 1 --dest 3,5,4 [...]
 flight demo [--drones 8] [...]
+flight sitl-up --scenario FILE [...]   (python -m sitl up with a scenario's starts)
 """
 
 from __future__ import annotations
@@ -146,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     from flight import field_report
 
     field_report.add_parser(sub)
+    from flight import _sitl_up
+
+    _sitl_up.add_parser(sub)
     return parser
 
 
@@ -259,6 +263,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from flight.field_report import cmd_report
 
             return cmd_report(args)
+        if args.command == "sitl-up":
+            from flight._sitl_up import cmd_sitl_up
+
+            return cmd_sitl_up(args)
         from flight import _run_cli
 
         return _run_cli.dispatch(args)

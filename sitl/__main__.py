@@ -1,4 +1,9 @@
-"""``python -m sitl up --drones N [--px4-dir DIR] ...`` / ``down`` / ``sim`` (foreground)."""
+"""``python -m sitl up --drones N [--px4-dir DIR] ...`` / ``down`` / ``sim`` (foreground).
+
+No scenario here: sitl sits below flight, so ``flight sitl-up --scenario FILE`` (flight's side)
+turns a scenario's drones into starts and launches through :func:`add_up_arguments` and
+:func:`run_up`.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +19,9 @@ from sitl._px4 import PX4_DIR_ENV, Px4NotFound
 from sitl.conventions import PX4_LOCAL_PORT_BASE, PX4_REMOTE_PORT_BASE
 from sitl.vehicle_sim import parse_start
 
+# What bad options or the machine can make `up`, `status` or `down` fail with (exit 2).
+_CLI_ERRORS = (launch.LaunchError, Px4NotFound, ValueError, OSError)
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -26,56 +34,54 @@ def _parser() -> argparse.ArgumentParser:
         "sim", help="run the built-in simulator in the foreground (see sim --help)", add_help=False
     )
     up = sub.add_parser("up", help="start N vehicles in the background and wait until ready")
-    up.add_argument("--drones", type=int, help="number of vehicles (1 to 64)")
-    up.add_argument(
-        "--scenario",
-        type=Path,
-        help="scenario TOML: each vehicle spawns on the ground below a drone's start (the "
-        "scenario's fixed drones, or random ones drawn from --seed as flight simulate does)",
-    )
-    up.add_argument("--seed", type=int, default=0, help="with --scenario: seed of random drones")
-    up.add_argument(
-        "--px4-dir",
-        default=None,
-        help=f"PX4 build folder holding bin/px4 (default ${PX4_DIR_ENV}; "
-        "without either, the built-in simulator runs)",
-    )
-    up.add_argument(
-        "--starts",
-        nargs="+",
-        metavar="LAT,LON,ALT",
-        help="start position of each vehicle (ground, metres AMSL); default a line 3 m apart",
-    )
-    up.add_argument("--truth", type=Path, help="built-in simulator: write ground truth here")
-    up.add_argument("--speed", type=float, default=None, help="simulation speed factor")
-    up.add_argument("--run-dir", type=Path, default=None, help="state and logs (default out/sitl)")
-    up.add_argument("--ready-timeout", type=float, default=None, help="seconds (default 30/60)")
-    up.add_argument("--gcs", action="store_true", help="built-in: also serve QGC on 14550")
-    up.add_argument("--no-noise", action="store_true", help="built-in: exact vehicles")
-    up.add_argument(
-        "--ready-delay",
-        type=float,
-        default=5.0,
-        help="built-in: simulated seconds from boot to ready-to-arm (default 5, like PX4)",
-    )
-    up.add_argument(
-        "--local-port-base",
-        type=int,
-        default=PX4_LOCAL_PORT_BASE,
-        help="built-in: instance k binds this+k (default 14580, as PX4)",
-    )
-    up.add_argument(
-        "--remote-port-base",
-        type=int,
-        default=PX4_REMOTE_PORT_BASE,
-        help="built-in: instance k sends to this+k (default 14540, as PX4)",
-    )
+    add_up_arguments(up)
     status = sub.add_parser("status", help="list what `up` started and whether it still runs")
     status.add_argument("--run-dir", type=Path, default=None)
     down = sub.add_parser("down", help="stop the vehicles `up` started")
     down.add_argument("--run-dir", type=Path, default=None)
     down.add_argument("--grace", type=float, default=10.0, help="seconds before SIGKILL")
     return p
+
+
+def add_up_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``up``; ``flight sitl-up`` adds its scenario options to the same set."""
+    p.add_argument("--drones", type=int, help="number of vehicles (1 to 64)")
+    p.add_argument(
+        "--px4-dir",
+        default=None,
+        help=f"PX4 build folder holding bin/px4 (default ${PX4_DIR_ENV}; "
+        "without either, the built-in simulator runs)",
+    )
+    p.add_argument(
+        "--starts",
+        nargs="+",
+        metavar="LAT,LON,ALT",
+        help="start position of each vehicle (ground, metres AMSL); default a line 3 m apart",
+    )
+    p.add_argument("--truth", type=Path, help="built-in simulator: write ground truth here")
+    p.add_argument("--speed", type=float, default=None, help="simulation speed factor")
+    p.add_argument("--run-dir", type=Path, default=None, help="state and logs (default out/sitl)")
+    p.add_argument("--ready-timeout", type=float, default=None, help="seconds (default 30/60)")
+    p.add_argument("--gcs", action="store_true", help="built-in: also serve QGC on 14550")
+    p.add_argument("--no-noise", action="store_true", help="built-in: exact vehicles")
+    p.add_argument(
+        "--ready-delay",
+        type=float,
+        default=5.0,
+        help="built-in: simulated seconds from boot to ready-to-arm (default 5, like PX4)",
+    )
+    p.add_argument(
+        "--local-port-base",
+        type=int,
+        default=PX4_LOCAL_PORT_BASE,
+        help="built-in: instance k binds this+k (default 14580, as PX4)",
+    )
+    p.add_argument(
+        "--remote-port-base",
+        type=int,
+        default=PX4_REMOTE_PORT_BASE,
+        help="built-in: instance k sends to this+k (default 14540, as PX4)",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -86,51 +92,39 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return sim_main(argv[1:])
     args = _parser().parse_args(argv)
+    if args.command == "up":
+        return run_up(args)
     try:
-        if args.command == "up":
-            return _up(args)
         if args.command == "status":
             return _status(args)
         return _down(args)
-    except (launch.LaunchError, Px4NotFound, ValueError, OSError) as exc:
+    except _CLI_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
 
-def _scenario_starts(path: Path, seed: int, drones: int | None) -> list[Geodetic]:
-    """Spawn points below a scenario's drones (the entry point may use flight; sitl's modules
-    below it do not)."""
-    import numpy as np
-
-    from flight.frames import CameraFrame
-    from flight.scenario import ScenarioError, load_scenario, random_drones
-
+def run_up(args: argparse.Namespace, starts: Sequence[Geodetic] | None = None) -> int:
+    """``up`` with the options of :func:`add_up_arguments`; ``starts`` (one per vehicle) stand
+    for ``--starts`` when a caller already has them as positions. Exit status 2 on a bad option
+    or a failed launch, with the reason on stderr."""
     try:
-        scenario = load_scenario(path)
-        specs = scenario.drones or random_drones(
-            scenario, drones or scenario.sim.drones, np.random.default_rng(seed)
-        )
-    except ScenarioError as exc:
-        raise ValueError(str(exc)) from None
-    if drones is not None and drones != len(specs):
-        raise ValueError(
-            f"--drones {drones} contradicts the scenario's {len(specs)} drones; give one of them"
-        )
-    frame = CameraFrame(scenario.geodetic)
-    ground = scenario.geodetic.alt_amsl_m - scenario.camera.pose.height_m
-    return [Geodetic(*frame.ground_below(d.start, ground)) for d in specs]
+        return _up(args, starts)
+    except _CLI_ERRORS as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
-def _up(args: argparse.Namespace) -> int:
-    if args.scenario is not None and args.starts:
-        raise ValueError("give --scenario or --starts, not both")
-    if args.scenario is not None:
-        spawn = _scenario_starts(args.scenario, args.seed, args.drones)
-        args.drones = len(spawn)
-        starts: list[Geodetic] | None = spawn
+def _up(args: argparse.Namespace, given: Sequence[Geodetic] | None) -> int:
+    if given is not None:
+        if args.starts:
+            raise ValueError("give the starts once: as positions or as --starts, not both")
+        args.drones = len(given)
+        starts: list[Geodetic] | None = list(given)
     else:
         if args.drones is None:
-            raise ValueError("give --drones N (or --scenario FILE)")
+            raise ValueError(
+                "give --drones N (or, for a scenario's drones, flight sitl-up --scenario FILE)"
+            )
         starts = [parse_start(s) for s in args.starts] if args.starts else None
     px4_dir = args.px4_dir if args.px4_dir is not None else os.environ.get(PX4_DIR_ENV) or None
     if px4_dir is not None:

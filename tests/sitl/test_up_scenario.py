@@ -1,8 +1,13 @@
-"""``python -m sitl up --scenario FILE``: vehicles spawn on the ground below the drones' starts."""
+"""``flight sitl-up --scenario FILE``: vehicles spawn on the ground below the drones' starts.
+
+The command is flight's (the scenario is), launching through ``python -m sitl up``'s options."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +15,7 @@ import numpy as np
 from flight.frames import CameraFrame
 from flight.scenario import load_scenario
 from tests.sitl._helpers import free_port_block
-from tests.sitl.test_cli import sitl
+from tests.sitl.test_cli import CWD, sitl
 
 SCENARIO = """
 [camera.geodetic]
@@ -31,13 +36,20 @@ destination = [-2.0, 8.0, 3.0]
 """
 
 
+def sitl_up(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "flight.cli", "sitl-up", *args], cwd=CWD, capture_output=True,
+        text=True, timeout=60, env={**os.environ, "PX4_DIR": ""},
+    )  # fmt: skip
+
+
 def test_vehicles_spawn_below_the_scenario_drones(tmp_path: Path) -> None:
     path = tmp_path / "two.toml"
     path.write_text(SCENARIO)
     local, remote = free_port_block(2), free_port_block(2)
     truth = tmp_path / "truth.jsonl"
-    up = sitl(
-        "up", "--scenario", str(path), "--run-dir", str(tmp_path), "--ready-delay", "0.5",
+    up = sitl_up(
+        "--scenario", str(path), "--run-dir", str(tmp_path), "--ready-delay", "0.5",
         "--local-port-base", str(local), "--remote-port-base", str(remote), "--truth", str(truth),
         "--no-noise",
     )  # fmt: skip
@@ -60,7 +72,9 @@ def test_vehicles_spawn_below_the_scenario_drones(tmp_path: Path) -> None:
 def test_scenario_and_drone_count_must_agree(tmp_path: Path) -> None:
     path = tmp_path / "two.toml"
     path.write_text(SCENARIO)
-    bad = sitl("up", "--scenario", str(path), "--drones", "3", "--run-dir", str(tmp_path))
+    bad = sitl_up("--scenario", str(path), "--drones", "3", "--run-dir", str(tmp_path))
     assert bad.returncode == 2 and "contradicts the scenario's 2 drones" in bad.stderr
+    bad = sitl_up("--scenario", str(path), "--starts", "35.7,139.5,0", "--run-dir", str(tmp_path))
+    assert bad.returncode == 2 and "--starts contradicts --scenario" in bad.stderr
     bad = sitl("up", "--run-dir", str(tmp_path))
-    assert bad.returncode == 2 and "--drones" in bad.stderr
+    assert bad.returncode == 2 and "--drones" in bad.stderr and "flight sitl-up" in bad.stderr
