@@ -33,7 +33,7 @@ from sitl.conventions import DRONE_IDS
 
 GRAVITY = 9.80665
 
-# Calibrated against PX4 v1.16 SIH (tests/data/px4, recorded by sitl/record_px4.py; the
+# Calibrated against PX4 v1.16 SIH (tests/data/px4, recorded by flight/record_px4.py; the
 # figures are compared by tests/sitl/test_calibration.py):
 _WANDER_HZ = ((0.02, 0.05), (0.05, 0.1), (0.15, 0.3))
 """Frequency bands of the hover wander's three sinusoids per axis (slow ones carry the

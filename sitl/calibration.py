@@ -2,7 +2,7 @@
 figures that compare them.
 
 A *manoeuvre* is a short script of commands at fixed times (take off, a velocity step, hold at
-speed, land, ...). ``sitl/record_px4.py`` flies each one on a real PX4 SIH instance through
+speed, land, ...). ``flight/record_px4.py`` flies each one on a real PX4 SIH instance through
 MAVSDK and writes what the runner would have seen (20 Hz) to ``tests/data/px4/<name>.csv``;
 :func:`simulate` flies the same scripts on the stand-in's :class:`~sitl._model.VehicleModel` in
 simulated time and returns the same records. :func:`figures` turns either into the same

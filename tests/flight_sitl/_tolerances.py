@@ -1,7 +1,7 @@
 """Position tolerances of the SITL suite, from what real PX4 SIH was recorded doing.
 
 ``tests/data/px4/figures.json`` holds the figures of PX4 v1.16 SIH's own recorded responses
-(``python -m sitl.record_px4``; docs/sitl.md says how they were made). A position assertion
+(``python -m flight.record_px4``; docs/sitl.md says how they were made). A position assertion
 after a flight allows the runner's arrival tolerance plus what PX4's own position hold does in
 that situation, so the same assertion holds on PX4 and on the stand-in (calibrated to the same
 recordings), and a stand-in that holds perfectly cannot hide a runner that does not.

@@ -1,4 +1,4 @@
-"""The stand-in against PX4 SIH's recorded responses (tests/data/px4, made by sitl.record_px4).
+"""The stand-in against PX4 SIH's recorded responses (tests/data/px4, made by flight.record_px4).
 
 The stand-in's vehicle model flies the very scripts PX4 flew (sitl.calibration.MANOEUVRES), in
 simulated time, and :func:`sitl.calibration.figures` turns both into the same figures. Each
@@ -78,7 +78,8 @@ def test_recordings_are_small_and_say_how_they_were_made() -> None:
     for name, rec in load().items():
         assert rec.header["manoeuvre"] == name
         assert rec.header["px4"].startswith("v1.16")
-        assert "sitl.record_px4" in rec.header["made_by"]
+        # The recorder was sitl.record_px4 when these were made; flight.record_px4 since.
+        assert rec.header["made_by"].split()[2] in {"sitl.record_px4", "flight.record_px4"}
         assert len(rec.records) > 100
 
 

@@ -1,6 +1,9 @@
 """Record PX4 SIH's responses to the runner's commands, for calibrating the stand-in.
 
-``PX4_DIR=<build> python -m sitl.record_px4 --out tests/data/px4``
+``PX4_DIR=<build> python -m flight.record_px4 --out tests/data/px4``
+
+It lives in flight, not sitl, because it flies through flight's vehicle link (sitl sits below
+flight). The recordings in tests/data/px4 were made when it was ``sitl.record_px4``.
 
 Starts one headless PX4 SIH instance with the project's launcher (instance ``--instance``,
 default 12, so it runs beside a swarm of instances 0 to 9; from 10 on PX4 is reached by
@@ -31,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flight.vehicle import MavsdkVehicle
 from sitl import _px4, launch
 from sitl.calibration import (
     HOME,
@@ -181,8 +185,6 @@ def _px4_version(build: Path) -> str:
 
 
 async def record(out: Path, px4_dir: str | None, instance: int, run_dir: Path) -> dict[str, float]:
-    from flight.vehicle import MavsdkVehicle
-
     build = _px4.find_build(px4_dir)
     out.mkdir(parents=True, exist_ok=True)
     truth = TruthListener(19410 + instance)
@@ -191,7 +193,7 @@ async def record(out: Path, px4_dir: str | None, instance: int, run_dir: Path) -
     for w in warnings:
         print(f"warning: {w}")
     header = {
-        "made_by": "python -m sitl.record_px4 (sitl/record_px4.py)",
+        "made_by": "python -m flight.record_px4 (flight/record_px4.py)",
         "px4": _px4_version(build),
         "simulator": "PX4 SIH, PX4_SIM_MODEL=sihsim_quadx, real time, default parameters",
         "instance": instance,
@@ -241,7 +243,7 @@ async def record(out: Path, px4_dir: str | None, instance: int, run_dir: Path) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.record_px4", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m flight.record_px4", description=__doc__)
     p.add_argument("--out", type=Path, default=Path("tests/data/px4"))
     p.add_argument("--px4-dir", default=None, help="PX4 build folder (default $PX4_DIR)")
     p.add_argument("--instance", type=int, default=12, help="PX4 instance index (default 12)")
