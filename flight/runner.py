@@ -1,31 +1,9 @@
 """The mission runner: one drone flies the positioning algorithm through its autopilot.
 
-One :class:`MissionRunner` per drone, in one asyncio event loop. The vehicle link
-(``flight.vehicle``) keeps the latest value of every telemetry stream, one subscription per
-stream (the position samples stored by MAVSDK's thread, without waking the loop);
-the state bus (``flight.bus``) keeps the peers' latest states. The runner's control loop
-ticks at ``rate_hz``: it reads the drone's GNSS position and velocity, converts them to the
-camera frame (``flight.frames``), publishes the drone's state, runs the very planner the
-simulator runs (:func:`flight.planner.plan_step`) on the peers' states, converts the camera-frame
-velocity to NED and sends it as an offboard setpoint.
-
-The flow (docs/runner.md): connect; wait for a global and a home position; check the vehicle
-is near the camera and the destination detectable (before arming: a refused mission never arms);
-wait for the broker; arm; take off; stream setpoints and start offboard; fly until arrival; then
-hold at the destination (position setpoint, still publishing: a holding drone is an obstacle)
-until SIGINT/SIGTERM or ``hold_for_s``, or land and leave the shared picture once on the ground.
-
-Safety rules of the loop, each decided once per tick:
-
-* broker lost (``bus.connected`` False): hover (zero velocity) at this tick, and resume only
-  once every online peer's state is fresh again;
-* own position missing or older than ``stale_after_s``: hover, publish nothing (peers then
-  see this drone stale and keep clear of it);
-* a peer stale for longer than ``peer_lost_after_s`` (its runner died while the broker was
-  away, so no last will marks it) is flown around as an offline obstacle at its last position;
-* the vehicle leaving OFFBOARD by itself (a failsafe) ends the mission with its own exit code;
-* a stop request leaves offboard into HOLD (or lands, with ``on_arrival="land"``): the vehicle
-  is never left in offboard without setpoints.
+:class:`MissionRunner` drives a vehicle link (``flight.vehicle``) and a state bus
+(``flight.bus``) and flies the very planner the simulator runs (:func:`flight.planner.plan_step`)
+as offboard velocity setpoints; the safety rules it obeys are decided in ``flight.supervisor``.
+Its flow, safety rules, exit codes and log are told in docs/runner.md, their one home.
 """
 
 from __future__ import annotations
