@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from flight._led import check_led_source
+from flight.gnss import GnssErrorModel, GnssModelError
 from flight.scenario import (
     GeodeticPose,
     Scenario,
@@ -229,6 +230,27 @@ def add_run_parser(sub: Any) -> None:
         help="altitude ceiling above home (default: the mission's highest point plus the "
         "fence margin)",
     )
+    p.add_argument(
+        "--gnss-sigma",
+        metavar="H[,V]",
+        help="the GNSS receiver's 1-sigma error in metres, horizontal per axis and vertical "
+        "(default V: half of H), a bias wandering over 60 s: shared with every state, so that "
+        "the planners widen this drone's area by it (default: none shared)",
+    )
+    p.add_argument(
+        "--camera-feedback",
+        action="store_true",
+        help="fuse the camera's measurements of this drone (<prefix>/drones/<id>/measurement, "
+        "from edge serve) with GNSS: the image fixes the bearing, GNSS the depth; the corrected "
+        "position and its smaller sigma are shared (needs --gnss-sigma)",
+    )
+    p.add_argument(
+        "--camera-max-age",
+        type=_number("measurement age", "0.05 to 5 s", 0.05, 5.0),
+        default=0.5,
+        metavar="SECONDS",
+        help="a camera measurement older than this is not used: GNSS alone (default 0.5)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
         "-v",
@@ -424,12 +446,34 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         ),
         fence_margin_m=args.fence_margin,
         ceiling_m=args.ceiling,
+        receiver=None if args.gnss_sigma is None else parse_gnss_sigma(args.gnss_sigma),
+        camera_feedback=args.camera_feedback,
+        camera_max_age_s=args.camera_max_age,
     )
     try:
         config.validate()
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     return config, broker, url
+
+
+def parse_gnss_sigma(text: str) -> GnssErrorModel:
+    """``H[,V]`` (metres) as the receiver model of ``flight simulate --gnss-bias``: a bias
+    of that sigma wandering over 60 s, followed by the estimator with a 1 s lag."""
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        values = []
+    if not 1 <= len(values) <= 2 or not all(math.isfinite(v) and 0 < v <= 100 for v in values):
+        raise ScenarioError(
+            f"--gnss-sigma {text!r} is not H or H,V: one or two numbers of metres in (0, 100]"
+        )
+    try:
+        return GnssErrorModel.from_bias(values[0], values[1] if len(values) > 1 else None,
+                                        smoothing_s=1.0)  # fmt: skip
+    except GnssModelError as exc:
+        raise ScenarioError(f"--gnss-sigma {text!r}: {exc}") from None
 
 
 def _quiet_mavsdk() -> None:

@@ -407,6 +407,8 @@ class MissionRunner:
         self.measurements: MeasurementTable | None = None
         self.estimate: Estimate | None = None
         """How the last shared position was made (camera feedback only)."""
+        self._gnss_position: Vec3 | None = None
+        """This tick's GNSS position (camera frame), before the camera's correction."""
         self.camera_ticks = 0
         """States shared corrected by the camera."""
         self.gnss_ticks = 0
@@ -895,6 +897,7 @@ class MissionRunner:
         stamp = wall - (now - fix.stamp)
         rx = self.config.receiver
         sigma_h, sigma_v = (0.0, 0.0) if rx is None else (rx.sigma_h_m, rx.sigma_v_m)
+        self._gnss_position = pos
         if self.config.camera_feedback:
             est = self._fused(GnssFix(pos, sigma_h, sigma_v, stamp), wall)
             pos, sigma_h, sigma_v = est.position, est.sigma_h_m, est.sigma_v_m
@@ -1041,7 +1044,13 @@ class MissionRunner:
         self._tracked_at = now
         if own is None:
             return velocity
-        return self._tracker.step(velocity, own.position, dt)
+        # On GNSS, not the shared position: the camera's correction jumps by the GNSS bias
+        # when it comes and goes, and the tracker would fly the drone that jump (up to its
+        # 0.6 m lead). Velocity following needs a continuous position, not a true one.
+        return self._tracker.step(velocity, self._tracker_position(own), dt)
+
+    def _tracker_position(self, own: DroneState) -> Vec3:
+        return own.position if self._gnss_position is None else self._gnss_position
 
     def _start_holding(self, own: DroneState) -> None:
         # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,
@@ -1057,8 +1066,12 @@ class MissionRunner:
                 )
             )
             self._hold_target_ned = (here.north + d[0], here.east + d[1], here.down + d[2])
-        # Without a local position the hold falls back to the tracker pinned to the destination.
-        self._tracker.reset(self.config.destination)
+        # Without a local position the hold falls back to the tracker pinned to the destination
+        # (in the tracker's GNSS terms: moved by what the camera's correction moved).
+        g = self._tracker_position(own)
+        self._tracker.reset(tuple(  # type: ignore[arg-type]
+            d - (o - a) for d, o, a in zip(self.config.destination, own.position, g, strict=True)
+        ))
         self._arrived.set()
 
     def _write_log(

@@ -52,6 +52,14 @@ def _parser() -> argparse.ArgumentParser:
     up.add_argument("--gcs", action="store_true", help="built-in: also serve QGC on 14550")
     up.add_argument("--no-noise", action="store_true", help="built-in: exact vehicles")
     up.add_argument(
+        "--gnss-bias",
+        type=float,
+        default=0.0,
+        metavar="SIGMA_M",
+        help="built-in: reported positions biased like a GNSS receiver of this 1-sigma per "
+        "horizontal axis (vertical half, 60 s), the truth true (default 0: none)",
+    )
+    up.add_argument(
         "--ready-delay",
         type=float,
         default=5.0,
@@ -154,6 +162,7 @@ def _up(args: argparse.Namespace) -> int:
             remote_port_base=args.remote_port_base,
             gcs=args.gcs,
             noise=not args.no_noise,
+            gnss_bias_m=args.gnss_bias,
             ready_delay_s=args.ready_delay,
             ready_timeout_s=args.ready_timeout or 30.0,
         )

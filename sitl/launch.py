@@ -285,8 +285,12 @@ def up_builtin(
     ready_delay_s: float = 5.0,
     ready_timeout_s: float = 30.0,
     extra_args: Sequence[str] = (),
+    gnss_bias_m: float = 0.0,
 ) -> tuple[RunState, list[str]]:
-    """Start the built-in simulator with ``count`` vehicles in one background process."""
+    """Start the built-in simulator with ``count`` vehicles in one background process.
+
+    ``gnss_bias_m`` > 0 biases every vehicle's reported position like a GNSS receiver of that
+    sigma (``python -m sitl sim --gnss-bias``); the truth file stays true."""
     run_dir = run_dir if run_dir is not None else default_run_dir()
     starts = _check_starts(count, starts)
     if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
@@ -310,6 +314,10 @@ def up_builtin(
         argv.append("--gcs")
     if not noise:
         argv.append("--no-noise")
+    if not (math.isfinite(gnss_bias_m) and 0.0 <= gnss_bias_m <= 100.0):
+        raise LaunchError(f"GNSS bias {gnss_bias_m!r} m is not in [0, 100] m")
+    if gnss_bias_m > 0:
+        argv += ["--gnss-bias", f"{gnss_bias_m:g}"]
     argv += list(extra_args)
     endpoints = []
     for k in range(count):

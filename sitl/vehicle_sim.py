@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from flight.gnss import GnssErrorModel
 from sitl._endpoint import MavlinkEndpoint
 from sitl._model import Geodetic, NoiseSpec, VehicleModel
 
@@ -210,7 +211,10 @@ class SimSwarm:
         truth_path: Path | None = None,
         truth_hz: float = 10.0,
         keep_truth: int = 0,
+        gnss: GnssErrorModel | None = None,
     ) -> None:
+        """``gnss``: every vehicle's reported position biased by this receiver model
+        (flight.gnss; each vehicle its own bias), its ground truth true. None: no bias."""
         if not specs:
             raise ValueError("a swarm needs at least one vehicle")
         if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
@@ -239,6 +243,7 @@ class SimSwarm:
                     noise=noise,
                     seed=seed,
                     ready_delay_s=ready_delay_s,
+                    gnss=gnss,
                 ),
             )
             for spec in specs
@@ -455,6 +460,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-noise", action="store_true", help="exact vehicles: no wander, no noise")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument(
+        "--gnss-bias",
+        type=float,
+        default=0.0,
+        metavar="SIGMA_M",
+        help="bias every vehicle's reported position like a GNSS receiver of this 1-sigma per "
+        "horizontal axis (vertical: half; wandering over 60 s, followed by the estimator with a "
+        "1 s lag; flight.gnss); the ground truth stays true (default 0: no bias)",
+    )
+    p.add_argument(
         "--ready-delay",
         type=float,
         default=5.0,
@@ -488,6 +502,12 @@ def _parser() -> argparse.ArgumentParser:
         help="set a PX4 parameter on every vehicle, e.g. COM_OF_LOSS_T=2",
     )
     return p
+
+
+def _gnss_model(sigma_m: float) -> GnssErrorModel | None:
+    if not (math.isfinite(sigma_m) and 0.0 <= sigma_m <= 100.0):
+        raise ValueError(f"--gnss-bias {sigma_m!r} is not a number of metres in [0, 100]")
+    return GnssErrorModel.from_bias(sigma_m, smoothing_s=1.0) if sigma_m > 0 else None
 
 
 def _parse_params(items: Sequence[str]) -> dict[str, float]:
@@ -526,6 +546,7 @@ async def _serve(args: argparse.Namespace) -> int:
         params=_parse_params(args.param),
         truth_path=args.truth,
         truth_hz=args.truth_hz,
+        gnss=_gnss_model(args.gnss_bias),
     )
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

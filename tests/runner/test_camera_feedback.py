@@ -185,22 +185,25 @@ async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until
         assert math.dist(_truth(vehicle), dest) > 1.5
         cam.on.clear()
         cut_at = time.monotonic()
-        await asyncio.sleep(2.0)  # 4 simulated seconds without the camera
+        await asyncio.sleep(3.0)  # 6 simulated seconds without the camera (3 of its clock)
         cam.on.set()
         outcome = await asyncio.wait_for(task, 90.0)
     assert outcome.code == ExitCode.OK, outcome.message
     max_age = runner.config.camera_max_age_s
-    # From max_age (plus one frame of the camera and one tick) after the cut: GNSS alone.
-    late = [k for k, t in enumerate(shared.at)
-            if cut_at + max_age / SPEED + 0.15 < t < cut_at + 2.0]
+    # From max_age (the drones' clock, real time; plus a frame and a tick) after the cut:
+    # GNSS alone.
+    late = [k for k, t in enumerate(shared.at) if cut_at + max_age + 0.15 < t < cut_at + 3.0]
     assert late
     for k in late:
         assert shared.sources[k] == "gnss", k
         assert shared.states[k].sigma_h_m == RECEIVER.sigma_h_m
         assert shared.states[k].position == shared.gnss[k]
-    # ...and the drone hovered (PX4's sway aside): it did not fly on into the unknown.
-    held = [shared.truth[k] for k in late if shared.at[k] > shared.at[late[0]] + 0.5]
-    assert max(math.dist(p, held[0]) for p in held) < 0.3
+    # ...and the drone stopped: it did not fly on into the unknown (at cruise speed it would
+    # have flown 2 m in these 2 simulated seconds; what is left is the braking's slow tail
+    # and the GNSS bias's wander, which the vehicle's hold follows).
+    held = [shared.truth[k] for k in late if shared.at[k] > shared.at[late[0]] + 1.0]
+    assert len(held) > 10
+    assert max(math.dist(p, held[0]) for p in held) < 0.5
     notes = runner.notes  # type: ignore[attr-defined]
     assert any("GNSS alone" in n and "old" in n for n in notes), notes
     # After the camera is back it is corrected again and arrives.
@@ -256,7 +259,7 @@ async def test_malformed_measurements_are_dropped_and_counted_and_the_flight_goe
 async def test_camera_feedback_without_a_receiver_model_is_refused_naming_what_is_needed(
 ) -> None:  # fmt: skip
     try:
-        _config(camera_feedback=True)
+        _config(camera_feedback=True).validate()
     except ValueError as exc:
         assert "receiver" in str(exc) and "--gnss-sigma" in str(exc)
     else:
