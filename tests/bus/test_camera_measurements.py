@@ -134,3 +134,52 @@ async def test_malformed_measurements_are_refused_and_counted(mosquitto: Mosquit
     assert table.stats.older == 1 and table.latest(1) == m
     assert table.handle("vlc/default/drones/1/state", encode_measurement(m)) is None
     assert table.stats.dropped_bad_topic == 1
+
+
+async def test_a_state_bus_receives_its_own_drone_s_measurements_only(
+    mosquitto: MosquittoBroker,
+) -> None:
+    # What a runner with camera feedback subscribes to, through a real Mosquitto: its own
+    # drone's measurement topic; a malformed payload there is refused and counted; another
+    # drone's measurements never arrive.
+    from flight._state import CameraMeasurement
+    from flight.bus import MqttStateBus
+
+    def measurement(drone_id: int, frame: int) -> CameraMeasurement:
+        return CameraMeasurement(drone_id, "cam0", frame, 1000.0 + frame, (320.5, 200.0),
+                                 (12.0, 12.0), 1.0)  # fmt: skip
+
+    bus = MqttStateBus(1, mosquitto.host, mosquitto.port)
+    table = bus.listen_measurements()
+    async with bus:
+        await bus.wait_connected(5.0)
+        async with aiomqtt.Client(mosquitto.host, mosquitto.port) as client:
+            await client.publish(f"{PREFIX}/drones/1/measurement", b"{not json", qos=1)
+            await client.publish(f"{PREFIX}/drones/2/measurement",
+                                 encode_measurement(measurement(2, 1)), qos=1)  # fmt: skip
+            await client.publish(f"{PREFIX}/drones/1/measurement",
+                                 encode_measurement(measurement(1, 7)), qos=1)  # fmt: skip
+            for _ in range(100):
+                if table.latest(1) is not None:
+                    break
+                await asyncio.sleep(0.02)
+    assert table.latest(1) == measurement(1, 7)
+    assert table.latest(2) is None
+    assert table.stats.received == 1 and table.stats.dropped_malformed == 1, table.stats
+    assert table.stats.dropped == 1
+    assert bus.stats.dropped == 0, bus.stats  # nothing of it went to the peer table
+
+
+async def test_a_state_bus_that_did_not_ask_receives_no_measurements(
+    mosquitto: MosquittoBroker,
+) -> None:
+    from flight.bus import MqttStateBus
+
+    bus = MqttStateBus(1, mosquitto.host, mosquitto.port)
+    async with bus:
+        await bus.wait_connected(5.0)
+        async with aiomqtt.Client(mosquitto.host, mosquitto.port) as client:
+            await client.publish(f"{PREFIX}/drones/1/measurement", b"{not json", qos=1)
+        await asyncio.sleep(0.3)
+    assert bus.measurements.stats.received == 0 and bus.measurements.stats.dropped == 0
+    assert bus.stats.dropped == 0, bus.stats

@@ -261,3 +261,31 @@ def test_home_moves_to_where_the_vehicle_arms() -> None:
     assert m.home_ned.n == pytest.approx(10.0, abs=0.05)
     assert m.home.lat_deg > HOME.lat_deg
     assert m.home.alt_amsl_m == HOME.alt_amsl_m
+
+
+def test_gnss_bias_moves_the_reported_position_and_the_hold_not_the_truth_s_meaning() -> None:
+    # Issue 11: the stand-in's GNSS biased by flight.gnss's model. The vehicle holds what it
+    # believes, so in a hover its estimate stays put and its truth sits off by the bias;
+    # without the model nothing changes (the same draws as always).
+    from flight.gnss import GnssErrorModel
+
+    model = GnssErrorModel.from_bias(1.0, smoothing_s=1.0)
+    m = airborne(3.0, gnss=model)
+    offsets = []
+    for _ in range(40):  # 20 s of hover, every 0.5 s
+        run(m, 0.5)
+        est, true = m.estimated_ned()[0], m.true_ned()[0]
+        offsets.append((est.n - true.n, est.e - true.e, est.d - true.d))
+    horizontal = [math.hypot(o[0], o[1]) for o in offsets]
+    assert statistics.mean(horizontal) > 0.1  # a receiver of 1 m is off (seeded draw)
+    # The error wanders slowly (a 1 m, 60 s bias moves about 0.1 m per axis in 0.5 s),
+    # never jumps by its size.
+    steps = [math.dist(a, b) for a, b in zip(offsets, offsets[1:], strict=False)]
+    assert max(steps) < 0.3, max(steps)
+    assert max(horizontal) - min(horizontal) > 0.01
+    # The estimate holds its point: what moves is the truth.
+    est0 = airborne(3.0, gnss=model).estimated_ned()[0]
+    assert est0.d == pytest.approx(-3.0, abs=0.15)
+    plain, exact = airborne(3.0), airborne(3.0, gnss=GnssErrorModel())
+    assert plain.true_ned()[0] == exact.true_ned()[0]
+    assert plain.estimated_ned()[0] == exact.estimated_ned()[0]
