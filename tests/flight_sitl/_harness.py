@@ -32,6 +32,7 @@ import numpy.typing as npt
 from flight._state import Vec3
 from flight.camera import Camera
 from flight.frames import CameraFrame
+from flight.gnss import GnssErrorModel
 from flight.overlap import overlap_matrix, separation_matrix
 from flight.scenario import GeodeticPose
 from sitl import Geodetic, InstanceSpec, SimSwarm
@@ -105,6 +106,9 @@ class Field:
     backend: str = "builtin"
     """``builtin``: the simulator in this event loop; ``px4``: PX4 SITL from $PX4_DIR."""
     sim_params: dict[str, float] | None = None
+    gnss_bias_m: float = 0.0
+    """The stand-in's reported positions biased like a GNSS receiver of this sigma
+    (flight.gnss, as ``python -m sitl sim --gnss-bias``); the truth stays true."""
     swarm: SimSwarm | None = None
     _gcs: Any = None
     specs: list[InstanceSpec] = field(default_factory=list)
@@ -130,7 +134,12 @@ class Field:
             InstanceSpec(k, spawn, ports[2 * k], ports[2 * k + 1])
             for k, spawn in enumerate(self.spawn_points())
         ]
-        self.swarm = SimSwarm(self.specs, ready_delay_s=1.0, params=self.sim_params, seed=7)
+        gnss = (
+            GnssErrorModel.from_bias(self.gnss_bias_m, smoothing_s=1.0)
+            if self.gnss_bias_m > 0 else None
+        )  # fmt: skip
+        self.swarm = SimSwarm(self.specs, ready_delay_s=1.0, params=self.sim_params, seed=7,
+                              gnss=gnss)  # fmt: skip
         await self.swarm.start()
         self._recorder = asyncio.create_task(self._record())
         return self
@@ -404,3 +413,70 @@ class MavlinkTap(asyncio.DatagramProtocol):
     def close(self) -> None:
         if self.transport is not None:
             self.transport.close()
+
+
+class CameraFeed:
+    """The edge server on the stand-in's truth: every ``period_s`` a frame in which each drone
+    the camera can detect (``Camera.detectable_mask``, the simulator's camera model) is
+    measured at its true image centre plus ``sigma_px`` of Gaussian noise per axis, a frame
+    missed now and then (``miss_rate``), published on ``<prefix>/drones/<id>/measurement``
+    ``latency_s`` after the frame, stamped with the frame's time, as ``edge serve`` does."""
+
+    def __init__(
+        self, field: Field, *, period_s: float = 0.05, sigma_px: float = 1.0,
+        latency_s: float = 0.1, miss_rate: float = 0.05, seed: int = 11,
+    ) -> None:  # fmt: skip
+        self.field = field
+        self.period_s, self.sigma_px = period_s, sigma_px
+        self.latency_s, self.miss_rate = latency_s, miss_rate
+        self.rng = np.random.default_rng(seed)
+        self.published = 0
+        self._task: asyncio.Task[None] | None = None
+
+    async def __aenter__(self) -> CameraFeed:
+        self._task = asyncio.create_task(self._run())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    async def _run(self) -> None:
+        import aiomqtt
+
+        from flight._state import CameraMeasurement
+        from flight._wire import encode_measurement, measurement_topic
+
+        swarm = self.field.swarm
+        assert swarm is not None, "the camera feed films the stand-in's truth"
+        frame_no = 0
+        pending: list[tuple[float, CameraMeasurement]] = []
+        async with aiomqtt.Client(self.field.broker.host, self.field.broker.port) as client:
+            while True:
+                await asyncio.sleep(self.period_s)
+                truth = swarm.truth()
+                frame_no += 1
+                pos = np.array([self.field.frame.from_geodetic(v.lat_deg, v.lon_deg,
+                                                               v.alt_amsl_m)
+                                for v in truth.vehicles])  # fmt: skip
+                seen = CAMERA.detectable_mask(pos, DRONE_RADIUS_M)
+                seen &= self.rng.random(len(pos)) >= self.miss_rate
+                for k in np.nonzero(seen)[0].tolist():
+                    centre, radius = CAMERA.project(pos[k], DRONE_RADIUS_M)
+                    noise = self.rng.normal(0.0, self.sigma_px, 2)
+                    size = float(2 * radius)
+                    m = CameraMeasurement(
+                        truth.vehicles[k].sys_id, "cam0", frame_no, truth.wall,
+                        (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
+                        (size, size), self.sigma_px,
+                    )  # fmt: skip
+                    pending.append((time.monotonic() + self.latency_s, m))
+                due = [m for at, m in pending if at <= time.monotonic()]
+                pending = [(at, m) for at, m in pending if at > time.monotonic()]
+                for m in due:
+                    await client.publish(
+                        measurement_topic("vlc/default", m.drone_id), encode_measurement(m), qos=0
+                    )
+                    self.published += 1
