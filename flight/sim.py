@@ -33,6 +33,11 @@ STALEMATE_S = 20.0
 """With position error, a run in which every drone that has not arrived has hovered for this
 long without moving ends there (a deadlock), instead of at the time limit: under a GNSS error
 that only wanders, nothing would change. Runs without position error end as they always did."""
+BLOCKED_FOR_S = 5.0
+"""With position error, the drones still flying count as blocked (and the run ends) only once
+they have all been blocked this long: a shared sigma that grows for a moment (missed frames, a
+stale measurement) widens an arrived neighbour's area over a destination and shrinks back.
+Without error a block is geometry and lasts: the run ends at once, as it always did."""
 POLICIES: tuple[Policy, ...] = ("paper", "straight")
 
 
@@ -141,6 +146,7 @@ def simulate_run(
     t = 0.0
     errors = _PositionError(scenario, seed, ids, pos, record) if _has_error(sim) else None
     still_s = 0.0
+    blocked_s = 0.0
     end_pos = np.full((n, 3), np.nan)
     end_flown = np.full(n, np.nan)
     for seq in range(steps):
@@ -208,7 +214,11 @@ def simulate_run(
             overlap_log.append(ov)
             times.append(t)
         if (arrived | _genuinely_blocked(cmds, modes, index)).all():
-            break
+            blocked_s += dt
+            if errors is None or blocked_s >= BLOCKED_FOR_S - 1e-9:
+                break
+        else:
+            blocked_s = 0.0
         if errors is not None:
             # A stalemate: every drone that has not arrived hovers and none has moved for
             # STALEMATE_S (drones holding because their position is too uncertain, say).
