@@ -213,6 +213,8 @@ def simulate_run(
             mode_log.append(list(modes))
             overlap_log.append(ov)
             times.append(t)
+        if arrived.all():
+            break
         if (arrived | _genuinely_blocked(cmds, modes, index)).all():
             blocked_s += dt
             if errors is None or blocked_s >= BLOCKED_FOR_S - 1e-9:
