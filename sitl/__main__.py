@@ -65,6 +65,14 @@ def add_up_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", action="store_true", help="built-in: also serve QGC on 14550")
     p.add_argument("--no-noise", action="store_true", help="built-in: exact vehicles")
     p.add_argument(
+        "--gnss-bias",
+        type=float,
+        default=0.0,
+        metavar="SIGMA_M",
+        help="built-in: reported positions biased like a GNSS receiver of this 1-sigma per "
+        "horizontal axis (vertical half, 60 s), the truth true (default 0: none)",
+    )
+    p.add_argument(
         "--ready-delay",
         type=float,
         default=5.0,
@@ -149,6 +157,7 @@ def _up(args: argparse.Namespace, given: Sequence[Geodetic] | None) -> int:
             remote_port_base=args.remote_port_base,
             gcs=args.gcs,
             noise=not args.no_noise,
+            gnss_bias_m=args.gnss_bias,
             ready_delay_s=args.ready_delay,
             ready_timeout_s=args.ready_timeout or 30.0,
         )
