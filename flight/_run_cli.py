@@ -22,7 +22,6 @@ from typing import Any
 
 from flight._led import check_led_source
 from flight.errors import UsageError
-from flight.gnss import GnssErrorModel, GnssModelError
 from flight.scenario import (
     GeodeticPose,
     Scenario,
@@ -32,6 +31,7 @@ from flight.scenario import (
 )
 from led_tx.modulations import DEFAULT_MODULATION, Modulation
 from sitl.conventions import DRONE_IDS
+from sitl.gnss import GnssErrorModel, GnssModelError
 
 DEFAULT_BROKER = "mqtt://127.0.0.1:1883"
 #: SIGINT/SIGTERM: the runner exits within this (flight.runner.STOP_BOUND_S, hard exit here).
@@ -468,14 +468,14 @@ def parse_gnss_sigma(text: str) -> GnssErrorModel:
     except ValueError:
         values = []
     if not 1 <= len(values) <= 2 or not all(math.isfinite(v) and 0 < v <= 100 for v in values):
-        raise ScenarioError(
+        raise UsageError(
             f"--gnss-sigma {text!r} is not H or H,V: one or two numbers of metres in (0, 100]"
         )
     try:
         return GnssErrorModel.from_bias(values[0], values[1] if len(values) > 1 else None,
                                         smoothing_s=1.0)  # fmt: skip
     except GnssModelError as exc:
-        raise ScenarioError(f"--gnss-sigma {text!r}: {exc}") from None
+        raise UsageError(f"--gnss-sigma {text!r}: {exc}") from None
 
 
 def _quiet_mavsdk() -> None:

@@ -1,7 +1,7 @@
 """The position a drone shares: its GNSS fix corrected by the camera's measurement of it (pure).
 
 The camera measures exactly what the no-overlap constraint is about: where the drone is in the
-image. GNSS is off by about a metre, but that error wanders slowly (``flight.gnss``), so the
+image. GNSS is off by about a metre, but that error wanders slowly (``sitl.gnss``), so the
 *change* of the GNSS position over a fraction of a second is nearly exact. The fusion:
 
 1. At the frame's time ``t_f`` the measured pixel fixes the bearing: the drone lies on the ray
@@ -39,7 +39,7 @@ from typing import Literal
 
 from flight._state import CameraMeasurement, Vec3
 from flight.camera import Camera
-from flight.gnss import GnssErrorModel
+from sitl.gnss import GnssErrorModel
 
 Source = Literal["camera", "gnss"]
 
@@ -84,7 +84,7 @@ class FusionParams:
                 raise FusionConfigError(f"{name} must be a finite number > 0, got {v!r}")
         if not isinstance(self.receiver, GnssErrorModel):
             raise FusionConfigError(
-                f"receiver must be a flight.gnss.GnssErrorModel, got {self.receiver!r}"
+                f"receiver must be a sitl.gnss.GnssErrorModel, got {self.receiver!r}"
             )
         return self
 

@@ -29,7 +29,6 @@ from flight.bus import BrokerUnavailable, MeasurementTable, StateBus
 from flight.camera import Camera
 from flight.estimate import Estimate, FusionParams, GnssFix, fix_at, fuse
 from flight.frames import CameraFrame
-from flight.gnss import GnssErrorModel
 from flight.planner import Command, PlannerParams
 from flight.scenario import GeodeticPose, camera_with_pose
 from flight.supervisor import (
@@ -57,6 +56,7 @@ from flight.vehicle import (
     VehicleNotFound,
     VehicleRefused,
 )
+from sitl.gnss import GnssErrorModel
 
 __all__ = [
     "FLIGHT_MARGINS",
@@ -190,7 +190,7 @@ class RunnerConfig:
     watchdog_fail_s: float = 1.0
     """No decision for this long: the mission ends (exit 8, HOLD or LAND)."""
     receiver: GnssErrorModel | None = None
-    """What the drone knows of its GNSS receiver's error (flight.gnss): the sigma of a fix
+    """What the drone knows of its GNSS receiver's error (sitl.gnss): the sigma of a fix
     goes with every shared state, and the planners widen this drone's no-entry area by it.
     None: no sigma shared (0, as a version-1 peer: the fixed ``position_uncertainty_m`` alone)."""
     camera_feedback: bool = False

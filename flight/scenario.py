@@ -29,7 +29,7 @@ a value of the wrong kind or out of range is refused with what is allowed. Examp
     [sim]
     dt_s = 0.05
     drones = 8
-    gnss_bias_h_m = 1.0          # GNSS error (flight.gnss): Gauss-Markov bias, 1 sigma per axis
+    gnss_bias_h_m = 1.0          # GNSS error (sitl.gnss): Gauss-Markov bias, 1 sigma per axis
     gnss_bias_v_m = 0.5          #   vertical; default half the horizontal
     gnss_tau_s = 60.0            #   its time constant
     share_uncertainty = true     # drones share their sigma; the planner widens by it
@@ -56,9 +56,9 @@ import numpy as np
 from flight._state import Vec3
 from flight.camera import Camera, CameraModelError, CameraPose, DetectableRange, Intrinsics
 from flight.errors import UsageError
-from flight.gnss import DEFAULT_TAU_S, GnssErrorModel, GnssModelError
 from flight.overlap import overlap_matrix
 from flight.planner import PlannerConfigError, PlannerParams
+from sitl.gnss import DEFAULT_TAU_S, GnssErrorModel, GnssModelError
 
 
 class ScenarioError(UsageError):
@@ -142,7 +142,7 @@ _GNSS_KEYS = {
 @dataclass(frozen=True, slots=True)
 class SimSettings:
     """The simulator's settings (``[sim]``). Position error: ``position_noise_m`` is white noise
-    on the shared positions; the ``gnss_*`` keys are a GNSS receiver's error (``flight.gnss``:
+    on the shared positions; the ``gnss_*`` keys are a GNSS receiver's error (``sitl.gnss``:
     a Gauss-Markov bias per axis with its sigma and time constant, plus white noise; the
     vertical ones default to half the horizontal; ``gnss_smoothing_s``, default 1 s, is the
     flight controller's estimator following the receiver). Either way the truth judges every

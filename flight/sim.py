@@ -4,7 +4,7 @@ Fixed time step; each step every drone publishes its state, plans with :func:`pl
 (the same code a runner calls through :func:`plan_step`), and moves by its command within the
 velocity limit and, optionally, an acceleration limit. Position error is added to the
 positions drones *share*, never to the truth the metrics judge: white noise
-(``position_noise_m``) or a GNSS receiver's slowly wandering bias (``gnss_*``, ``flight.gnss``).
+(``position_noise_m``) or a GNSS receiver's slowly wandering bias (``gnss_*``, ``sitl.gnss``).
 The drones may share their uncertainty, by which the planner widens their no-entry areas, and
 may correct their positions with the camera's measurements of them (``camera_feedback``: the
 camera model here, the fusion of ``flight.estimate``): see :class:`flight.scenario.SimSettings`.
@@ -22,10 +22,10 @@ import numpy as np
 
 from flight._state import CameraMeasurement, DroneState, Mode
 from flight.estimate import FusionParams, GnssFix, fuse
-from flight.gnss import to_camera_frame
 from flight.overlap import overlap_matrix
 from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_swarm
 from flight.scenario import DroneSpec, Scenario, ScenarioError, SimSettings, random_drones
+from sitl.gnss import to_camera_frame
 
 Policy = Literal["paper", "straight"]
 

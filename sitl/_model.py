@@ -27,10 +27,10 @@ import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from flight.gnss import GnssErrorModel, GnssErrorProcess
 from sitl._modes import FlightMode
 from sitl._params import Params
 from sitl.conventions import DRONE_IDS
+from sitl.gnss import GnssErrorModel, GnssErrorProcess
 
 GRAVITY = 9.80665
 
@@ -257,7 +257,7 @@ class VehicleModel:
         self._drift = self._drift_init
         """Slow estimate error: the controller holds the estimate, so it moves the truth."""
         self.gnss = gnss if gnss is not None and gnss.enabled else None
-        """The receiver's error model (flight.gnss), or None: no GNSS bias (the default)."""
+        """The receiver's error model (sitl.gnss), or None: no GNSS bias (the default)."""
         # A generator of its own, so that a vehicle without GNSS bias draws what it always drew.
         self._gnss = (
             None if self.gnss is None else GnssErrorProcess(self.gnss, 1, seed=seed * 7919 + sys_id)

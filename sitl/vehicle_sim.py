@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from flight.gnss import GnssErrorModel
 from sitl._endpoint import MavlinkEndpoint
 from sitl._model import Geodetic, NoiseSpec, VehicleModel
 from sitl.conventions import (
@@ -38,6 +37,7 @@ from sitl.conventions import (
     px4_local_port,
     px4_remote_port,
 )
+from sitl.gnss import GnssErrorModel
 
 # PX4's default SITL home (Zurich), the origin of the default start line.
 DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
@@ -195,7 +195,7 @@ class SimSwarm:
         gnss: GnssErrorModel | None = None,
     ) -> None:
         """``gnss``: every vehicle's reported position biased by this receiver model
-        (flight.gnss; each vehicle its own bias), its ground truth true. None: no bias."""
+        (sitl.gnss; each vehicle its own bias), its ground truth true. None: no bias."""
         if not specs:
             raise ValueError("a swarm needs at least one vehicle")
         if not (math.isfinite(speed) and 0.5 <= speed <= 50.0):
@@ -447,7 +447,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="SIGMA_M",
         help="bias every vehicle's reported position like a GNSS receiver of this 1-sigma per "
         "horizontal axis (vertical: half; wandering over 60 s, followed by the estimator with a "
-        "1 s lag; flight.gnss); the ground truth stays true (default 0: no bias)",
+        "1 s lag; sitl.gnss); the ground truth stays true (default 0: no bias)",
     )
     p.add_argument(
         "--ready-delay",

@@ -12,7 +12,6 @@ import contextlib
 import math
 import time
 
-from flight.gnss import GnssErrorModel
 from flight.vehicle._base import (
     GeodeticFix,
     Health,
@@ -24,6 +23,7 @@ from flight.vehicle._base import (
     check_finite,
 )
 from sitl import CommandResult, FlightMode, Geodetic, NoiseSpec, VehicleModel
+from sitl.gnss import GnssErrorModel
 
 _TICK_S = 0.02
 

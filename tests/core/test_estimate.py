@@ -186,7 +186,7 @@ def test_the_fix_at_a_frame_time_is_interpolated_from_the_history() -> None:
     [
         ({"max_age_s": 0.0}, "max_age_s must be a finite number > 0, got 0.0"),
         ({"gate_sigmas": math.nan}, "gate_sigmas must be a finite number > 0, got nan"),
-        ({"receiver": 1.0}, "receiver must be a flight.gnss.GnssErrorModel"),
+        ({"receiver": 1.0}, "receiver must be a sitl.gnss.GnssErrorModel"),
     ],
 )
 def test_bad_fusion_parameters_are_refused_naming_the_value(

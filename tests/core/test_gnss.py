@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flight.gnss import GnssErrorModel, GnssErrorProcess, GnssModelError, to_camera_frame
+from sitl.gnss import GnssErrorModel, GnssErrorProcess, GnssModelError, to_camera_frame
 
 
 def _series(model: GnssErrorModel, n: int, steps: int, dt: float, seed: int = 0) -> np.ndarray:

@@ -32,10 +32,10 @@ import numpy.typing as npt
 from flight._state import Vec3
 from flight.camera import Camera
 from flight.frames import CameraFrame
-from flight.gnss import GnssErrorModel
 from flight.overlap import overlap_matrix, separation_matrix
 from flight.scenario import GeodeticPose
 from sitl import Geodetic, InstanceSpec, SimSwarm
+from sitl.gnss import GnssErrorModel
 from tests.mqtt_broker import MosquittoBroker
 from tests.sitl._helpers import free_udp_ports
 
@@ -108,7 +108,7 @@ class Field:
     sim_params: dict[str, float] | None = None
     gnss_bias_m: float = 0.0
     """The stand-in's reported positions biased like a GNSS receiver of this sigma
-    (flight.gnss, as ``python -m sitl sim --gnss-bias``); the truth stays true."""
+    (sitl.gnss, as ``python -m sitl sim --gnss-bias``); the truth stays true."""
     swarm: SimSwarm | None = None
     _gcs: Any = None
     specs: list[InstanceSpec] = field(default_factory=list)

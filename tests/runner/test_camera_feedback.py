@@ -1,5 +1,5 @@
 """The runner uses the camera (issue 11): ``MissionRunner`` on a ``VirtualVehicle`` whose GNSS is
-biased (flight.gnss in the vehicle model, its ground truth true), the camera's measurements of
+biased (sitl.gnss in the vehicle model, its ground truth true), the camera's measurements of
 the vehicle's truth published on the virtual bus as the edge server publishes them, judged on
 the truth: where the shared position puts the drone in the image, and what it shares as sigma.
 """
@@ -20,12 +20,12 @@ from flight._state import CameraMeasurement, Vec3
 from flight._wire import encode_measurement, measurement_topic
 from flight.bus import VirtualBus, VirtualStateBus
 from flight.camera import Camera
-from flight.gnss import GnssErrorModel
 from flight.planner import PlannerParams
 from flight.runner import ExitCode, MissionRunner, Outcome, RunnerConfig, flight_params
 from flight.supervisor import Phase
 from flight.vehicle import VirtualVehicle
 from sitl import Geodetic
+from sitl.gnss import GnssErrorModel
 from tests.runner.test_mission import FRAME, START, _config
 
 PREFIX = "vlc/default"

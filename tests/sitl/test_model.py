@@ -264,10 +264,10 @@ def test_home_moves_to_where_the_vehicle_arms() -> None:
 
 
 def test_gnss_bias_moves_the_reported_position_and_the_hold_not_the_truth_s_meaning() -> None:
-    # Issue 11: the stand-in's GNSS biased by flight.gnss's model. The vehicle holds what it
+    # Issue 11: the stand-in's GNSS biased by sitl.gnss's model. The vehicle holds what it
     # believes, so in a hover its estimate stays put and its truth sits off by the bias;
     # without the model nothing changes (the same draws as always).
-    from flight.gnss import GnssErrorModel
+    from sitl.gnss import GnssErrorModel
 
     model = GnssErrorModel.from_bias(1.0, smoothing_s=1.0)
     m = airborne(3.0, gnss=model)

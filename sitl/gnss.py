@@ -22,8 +22,9 @@ stationary distribution (the receiver has been on for a while).
 Errors are given as (horizontal, horizontal, vertical): east-north-up, or the camera frame
 (x, y, z) of a level camera; :func:`to_camera_frame` turns them for a camera pitched up.
 
-This module imports nothing of the project (only ``math`` and ``numpy``), so that the stand-in
-vehicle (``sitl``) can use it beside the simulator without the planner's layers above it.
+This module imports nothing of the project (only ``math`` and ``numpy``): it lives in ``sitl``,
+below ``flight``, so that the stand-in vehicle's biased estimate, the swarm simulator
+(``flight.sim``) and the runner's receiver model (``flight.estimate``) share one model.
 Randomness comes from the caller's ``numpy.random.Generator``: the same generator state gives
 the same errors.
 """
