@@ -97,9 +97,12 @@ class LiveCore:
         identifier: who is who (default :class:`Identifier`).
         drone_radius_m: ``d_r``, for the shared states' image radius.
         link_every_s, link_window_s: link reports per drone, and the window they cover.
+        wire_camera: the swarm's camera model (its own image size), in whose pixels the
+            measurements are published and recorded: the runners fuse them with that model,
+            whatever size the stream's frames have (default ``camera``: the same size).
     """
 
-    def __init__(
+    def __init__(  # noqa: PLR0913 - the server core's settings, each with its default
         self,
         receiver: Receiver,
         camera: Camera,
@@ -109,6 +112,7 @@ class LiveCore:
         drone_radius_m: float = 0.12,
         link_every_s: float = 1.0,
         link_window_s: float = 10.0,
+        wire_camera: Camera | None = None,
     ) -> None:
         if not (link_every_s > 0 and link_window_s >= link_every_s):
             raise ValueError(
@@ -117,6 +121,13 @@ class LiveCore:
             )
         self.receiver = receiver
         self.camera = camera
+        self.wire_camera = camera if wire_camera is None else wire_camera
+        frame, wire = camera.intrinsics, self.wire_camera.intrinsics
+        # Frame pixels to the wire camera's: through normalised image coordinates, so the
+        # measurement keeps its bearing (the two differ in size only, not in field of view).
+        self._to_wire = (
+            wire.fx_px / frame.fx_px, frame.cx, wire.cx, wire.fy / frame.fy, frame.cy, wire.cy
+        )
         self.camera_id = check_camera_id(camera_id)
         self.prefix = check_prefix(prefix)
         self.identifier = identifier if identifier is not None else Identifier()
@@ -170,16 +181,17 @@ class LiveCore:
             drone_id = ident.drone_of(tr.track_id)
             if drone_id is None or not tr.detected:
                 continue
-            size = (2 * tr.radius_px, 2 * tr.radius_px)
-            sigma = centre_sigma_px(tr.radius_px)
-            meas = Measured(drone_id, tr.track_id, index, stamp, tr.centre_px, size, sigma)
+            kx, cx, wx, ky, cy, wy = self._to_wire
+            centre = (wx + (tr.centre_px[0] - cx) * kx, wy + (tr.centre_px[1] - cy) * ky)
+            radius = tr.radius_px * kx
+            size = (2 * radius, 2 * radius)
+            sigma = centre_sigma_px(tr.radius_px) * kx
+            meas = Measured(drone_id, tr.track_id, index, stamp, centre, size, sigma)
             out.measured.append(meas)
             out.outgoing.append(
                 Outgoing(
                     measurement_topic(self.prefix, drone_id),
-                    encode_measurement(
-                        drone_id, self.camera_id, index, stamp, tr.centre_px, size, sigma
-                    ),
+                    encode_measurement(drone_id, self.camera_id, index, stamp, centre, size, sigma),
                 )
             )
         self.measurements += len(out.measured)

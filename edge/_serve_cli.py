@@ -74,6 +74,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         camera_id=args.camera_id,
         prefix=prefix,
         identifier=Identifier(identity),
+        wire_camera=camera,
     )
     link = None
     if args.broker:

@@ -197,11 +197,15 @@ def test_a_subscriber_counts_every_refusal_and_never_raises() -> None:
     assert stats.dropped["malformed"] == 2
 
 
-def test_live_core_publishes_a_drone_only_once_its_leds_named_it(poc: Camera) -> None:
+@pytest.mark.parametrize("in_wire_camera", [False, True], ids=["frame-pixels", "swarm-camera"])
+def test_live_core_publishes_a_drone_only_once_its_leds_named_it(
+    poc: Camera, in_wire_camera: bool
+) -> None:
     """Frame by frame through the live server's step (no I/O): drone 3 has a true shared
     state, drone 4 none, and drone 5's wrong one lies on top of drone 4. Nothing is measured
     before a track's LEDs named its drone; then every frame, within 3 sigma of the truth;
-    drone 5 never."""
+    drone 5 never. With the swarm's camera model given (its own image size, larger than the
+    stream's), the measurements are in its pixels: where that model projects the drone."""
     size = (1280, 720)
     cam = camera_at(poc, *size)
     layout = PanelLayout()
@@ -223,8 +227,9 @@ def test_live_core_publishes_a_drone_only_once_its_leds_named_it(poc: Camera) ->
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=2))
     rx = Receiver(frame_size=size, keying=Keying.OOK, modulation=Modulation.NRZ)
-    core = LiveCore(rx, cam)
+    core = LiveCore(rx, cam, wire_camera=poc if in_wire_camera else None)
     shared = {3: where[3], 5: where[4]}
+    in_poc = {i: poc.project(np.array(where[i]), 0.12)[0] for i in ids}
     first_named: dict[int, int] = {}
     measured: dict[int, list[int]] = {3: [], 4: []}
     for k in range(420):
@@ -235,6 +240,8 @@ def test_live_core_publishes_a_drone_only_once_its_leds_named_it(poc: Camera) ->
             assert named in (3, 4)
             first_named.setdefault(named, k)
         truth = {i: d.centre_px for i, d in zip(ids, frame.drones, strict=True)}
+        if in_wire_camera:
+            truth = {i: tuple(map(float, in_poc[i])) for i in ids}
         for o in step.outgoing:
             if not o.topic.endswith("/measurement"):
                 continue

@@ -212,10 +212,11 @@ class LiveCamera:
         return out
 
     def truth_px(self, stamp: float, window_s: float) -> dict[int, list[np.ndarray]]:
-        """Per drone id the truth's image centres (the render's pixels) over the ``window_s``
-        before ``stamp`` (wall clock): a frame is rendered from the latest truth sample and
-        reaches the server after encoding and decoding."""
-        cam = camera_at(CAMERA, *self.size)
+        """Per drone id the truth's image centres over the ``window_s`` before ``stamp`` (wall
+        clock), in the swarm camera's pixels, as the server publishes and records its
+        measurements (the stream's frames are smaller): a frame is rendered from the latest
+        truth sample and reaches the server after encoding and decoding."""
+        cam = CAMERA
         offset = time.time() - time.monotonic()
         out: dict[int, list[np.ndarray]] = {i: [] for i in self.drone_ids}
         for s in self.field.samples:

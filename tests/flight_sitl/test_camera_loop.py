@@ -1,13 +1,14 @@
-"""The closed loop of issue 12: runners fly, the synthetic camera films the vehicles' truth,
-Debian's ffmpeg streams it to loopback UDP, ``edge serve`` reads the stream, identifies the
-drones by their LEDs' telemetry and publishes measurements on the flight's broker; judged on
-the truth, and ``flight report`` turns the runners' logs and the edge record into the paper's
-table.
+"""The closed loop of issues 11 and 12: runners fly with GNSS biased like a consumer receiver
+(the stand-in's reported positions off by about 1 m, wandering; the truth true), the synthetic
+camera films the vehicles' truth, Debian's ffmpeg streams it to loopback UDP, ``edge serve``
+reads the stream, identifies the drones by their LEDs' telemetry and publishes measurements on
+the flight's broker, and the runners fuse them with their GNSS (``flight run --camera-feedback``);
+judged on the truth, and ``flight report`` turns the runners' logs and the edge record into the
+paper's table.
 
-The runners' fusion of those measurements (issue 11's ``RunnerConfig.camera_feedback``) has no
-``flight run`` option yet, so the runners here fly on GNSS; the test checks everything up to
-the measurement topic the runners would read: both flying drones identified by their own
-LEDs, measurements published for them only, each where that drone truly was in the image.
+Until the camera has identified a drone, its own GNSS alone is too uncertain for its position
+(1 m at 4 to 9 m from the camera), so it hovers; it flies once the server's measurements of it
+arrive.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.flight_sitl._camera_loop import SCENARIO, LiveCamera
-from tests.flight_sitl._harness import REPO, Field
+from tests.flight_sitl._camera_loop import SCENARIO, SIZE, LiveCamera
+from tests.flight_sitl._harness import CAMERA, REPO, Field
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
@@ -32,6 +33,8 @@ pytestmark = pytest.mark.slow
 # image through drone 1's image, slowly enough (about 70 s) that both are filmed long after
 # they are identified (a WHOLE-layout telemetry message takes about 16 s of video, and on a
 # loaded machine the video runs slower than the wall clock).
+FEEDBACK = ("--gnss-sigma", "1.0", "--camera-feedback")
+WIRE_PER_FRAME_PX = CAMERA.intrinsics.width_px / SIZE[0]  # measurements are in CAMERA's pixels
 NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
 FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
 
@@ -39,18 +42,31 @@ FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
 async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and_measures_them(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
+    bias = 1.0 if backend == "builtin" else 0.0  # PX4's simulated receiver has no bias to set
+    async with Field(
+        mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend, gnss_bias_m=bias
+    ) as field:
         camera = LiveCamera(field, [1, 2])
         await asyncio.to_thread(camera.start)
         try:
-            near = await field.start_runner(1, NEAR_DEST, "--hold-for", "5", "--speed", "0.05")
-            far = await field.start_runner(2, FAR_DEST, "--hold-for", "5", "--speed", "0.12")
+            near = await field.start_runner(
+                1, NEAR_DEST, "--hold-for", "5", "--speed", "0.05", *FEEDBACK
+            )
+            far = await field.start_runner(
+                2, FAR_DEST, "--hold-for", "5", "--speed", "0.12", *FEEDBACK
+            )
             assert await near.wait(240) == 0, near.output()
             assert await far.wait(240) == 0, far.output()
         finally:
             summary = await asyncio.to_thread(camera.stop)
         assert field.overlap_frames() == [], field.min_clearance_px()
         assert len(field.flying_samples()) > 200  # they flew together for 10 s and more
+        # The runners flew on the server's measurements: each shared camera-corrected
+        # positions for most of its flight, not once.
+        for runner in (near, far):
+            flying = [t for t in runner.ticks() if t["phase"] == "fly"]
+            on_camera = [t for t in flying if t.get("source") == "camera"]
+            assert len(on_camera) > 0.5 * len(flying), (len(on_camera), len(flying))
 
     assert summary, camera.server_output()[-3000:]
     assert camera.frames_rendered > 600, camera.frames_rendered
@@ -67,7 +83,7 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         own = min((math.dist(m.centre_px, c) for c in truth[m.drone_id]), default=math.inf)
         other_id = 3 - m.drone_id
         other = min((math.dist(m.centre_px, c) for c in truth[other_id]), default=math.inf)
-        if not (own <= 3 * m.sigma_px + 6.0 and own < other):
+        if not (own <= 3 * m.sigma_px + 6.0 * WIRE_PER_FRAME_PX and own < other):
             wrong.append((m, own, other))
     assert not wrong, wrong[:5]
     assert len(measured) > 300  # measured through much of the flight, not once
