@@ -344,6 +344,8 @@ class MissionRunner:
         self._seq = 0
         self._mode = Mode.LANDED
         self._hold_target_ned: Vec3 | None = None
+        self._hover_pin_ned: Vec3 | None = None
+        """Where the current hover began (vehicle NED), held by PX4's position control."""
         self._tracker = PositionTracker()
         self._tracked_at: float | None = None
         self._arrived = asyncio.Event()
@@ -935,9 +937,25 @@ class MissionRunner:
         if d.action == Action.HOLD_DESTINATION and self._hold_target_ned is not None:
             # PX4's own position hold, on its own estimate: in a minute-long hold on PX4 SIH
             # the tracker's bounded correction saturated and the drone drifted 2 to 3 m.
+            self._hover_pin_ned = None
             await self.vehicle.set_position_ned(*self._hold_target_ned)
             self.setpoints_sent += 1
             return None
+        if d.action == Action.HOVER:
+            pin = self._hover_pin()
+            if pin is not None:
+                # PX4's own position hold at the point where the hover began, not the tracker:
+                # the tracker closes its loop through the runner, and on an overloaded machine
+                # (setpoints reaching the vehicle seconds late) that loop wandered by metres
+                # into the peers. A late setpoint of a fixed point still holds that point.
+                await self.vehicle.set_position_ned(*pin)
+                self.setpoints_sent += 1
+                return None
+        elif self._hover_pin_ned is not None:
+            # Flying again: the tracker starts from where the drone is, not from a reference
+            # it left behind when the hover began.
+            self._hover_pin_ned = None
+            self._tracker.reset()
         velocity = self._track(d.velocity, own, now)
         if own is not None and self._envelope is not None:
             velocity, cut = self._envelope.fence.clip(own.position, velocity)
@@ -956,6 +974,18 @@ class MissionRunner:
         if own is None:
             return velocity
         return self._tracker.step(velocity, own.position, dt)
+
+    def _hover_pin(self) -> Vec3 | None:
+        """Where this hover holds, in the vehicle's NED frame: the destination once arrived,
+        else where the vehicle was when the hover began; None without a local position."""
+        if self._phase == Phase.HOLD and self._hold_target_ned is not None:
+            return self._hold_target_ned
+        if self._hover_pin_ned is None:
+            here = self.vehicle.position_ned
+            if here is None:
+                return None
+            self._hover_pin_ned = (here.north, here.east, here.down)
+        return self._hover_pin_ned
 
     def _start_holding(self, own: DroneState) -> None:
         # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,

@@ -8,6 +8,7 @@ stepped by an asyncio task. Like MAVSDK, it keeps resending the last setpoint un
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import math
 import time
@@ -25,6 +26,10 @@ from flight.vehicle._base import (
 from sitl import CommandResult, FlightMode, Geodetic, NoiseSpec, VehicleModel
 
 _TICK_S = 0.02
+
+_Stream = tuple[
+    tuple[float, float, float] | None, tuple[float, float, float] | None, float | None
+]
 
 
 class VirtualVehicle(VehicleLink):
@@ -61,14 +66,15 @@ class VirtualVehicle(VehicleLink):
         self.system_id = system_id
         self.speed = speed
         self.present = present
-        self._stream: (
-            tuple[
-                tuple[float, float, float] | None, tuple[float, float, float] | None, float | None
-            ]
-            | None
-        ) = None
+        self._stream: _Stream | None = None
         self._task: asyncio.Task[None] | None = None
         self.setpoints_sent = 0
+        self.setpoint_delay_s = 0.0
+        """Fault injection: every setpoint reaches the vehicle this many simulated seconds
+        after it was set, in order, as through the backlog of an overloaded link (seen in the
+        32-drone benchmark: the stand-in's sockets read seconds behind the runners)."""
+        self._in_flight: collections.deque[tuple[float, _Stream | None]] = collections.deque()
+        self._delivered: _Stream | None = None
 
     def _status(self, severity: int, text: str) -> None:
         self.last_status_text = text
@@ -108,8 +114,19 @@ class VirtualVehicle(VehicleLink):
 
     def step(self, dt: float) -> None:
         """Advance the vehicle by ``dt`` simulated seconds (the task does this in real time)."""
-        if self._stream is not None:
-            position, velocity, yaw = self._stream
+        stream = self._stream
+        if self.setpoint_delay_s > 0.0:
+            # The newest setpoint at least the delay old; until one is, the one before the
+            # delay began (a backlog delivers old setpoints, it does not stop them).
+            now = self.model.time
+            self._in_flight.append((now + self.setpoint_delay_s, stream))
+            while self._in_flight and self._in_flight[0][0] <= now:
+                self._delivered = self._in_flight.popleft()[1]
+            stream = self._delivered
+        else:
+            self._delivered = stream
+        if stream is not None:
+            position, velocity, yaw = stream
             if self.model.offer_setpoint(position, velocity, yaw):
                 self.setpoints_sent += 1
         self.model.step(dt)

@@ -313,3 +313,44 @@ async def test_an_old_velocity_sample_is_not_flown_on() -> None:
     # Own state not fresh: it hovered, then, with no fresh state for 3 s, gave up (exit 8).
     assert outcome.code == ExitCode.VEHICLE_ERROR, outcome.message
     assert runner.hover_ticks > 10
+
+
+# -- finding 4 under overload: a hover that holds however late the setpoints arrive -----------
+
+
+async def test_a_hover_holds_its_place_even_when_setpoints_reach_the_vehicle_late() -> None:
+    # The 32-drone benchmark on 2 cores: the simulators read their sockets seconds behind, so
+    # every setpoint reached its vehicle seconds late, and the runners (their own states
+    # echoed late: "broker lost") hovered. Hovering by correcting the position from the
+    # runner closed a loop through that delay: the drones wandered by metres, into each other
+    # (425 overlap frames, every one between two hovering drones). A hover is the vehicle's
+    # own position hold at the point where it began: a late setpoint of a fixed point still
+    # holds that point.
+    vehicle = _vehicle_at(START, speed=1.0)  # real time: the delay is against the runner's
+    hub = VirtualBus()
+    config = _config(destination=(-3.0, 6.0, 3.5), link_loss="hover", hold_for_s=30.0)
+    bus = VirtualStateBus(hub, 1)
+    runner = MissionRunner(config, vehicle, bus)
+    stop = asyncio.Event()
+    async with flying(vehicle) as truth:
+        task = asyncio.create_task(runner.run(stop))
+        while not (vehicle.model.mode == FlightMode.OFFBOARD and truth.samples
+                   and truth.samples[-1][1] > 0.5):  # fmt: skip
+            assert not task.done(), task.result()
+            await asyncio.sleep(0.02)
+        vehicle.setpoint_delay_s = 1.5
+        hub.stop_broker()
+        lost = len(truth.samples)
+        await asyncio.sleep(14.0)
+        stop.set()
+        outcome = await asyncio.wait_for(task, 15.0)
+    began = truth.samples[lost][0]
+    path = [s[0] for s in truth.samples[lost:]]
+    assert runner.hover_ticks > 100, outcome.message
+    # It flew on for the delay (at most about 1 m/s for 1.5 s, then braking), then came back
+    # to where the hover began and stayed there: it did not wander.
+    assert max(math.dist(p, began) for p in path) < 1.5 * 1.0 + 1.0
+    settled = [s[0] for s, t in zip(truth.samples, truth.times, strict=True)
+               if t >= truth.times[lost] + 8.0 and s[2]]  # fmt: skip
+    assert settled and max(math.dist(p, began) for p in settled) < 0.5, (began, settled[-1])
+    assert outcome.code == ExitCode.INTERRUPTED, outcome.message
