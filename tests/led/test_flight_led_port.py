@@ -58,13 +58,17 @@ async def test_a_flying_drone_streams_a_file_that_decodes_back(
         # NRZ shows the file before the drone arrives, the pilot modulation after).
         runner = await field.start_runner(1, DEST, *options)
         deadline = asyncio.get_running_loop().time() + 150
-        got, stats = decoded()
+        # Decoded in a thread: the whole recording is decoded again each time (0.8 s of CPU
+        # after a minute under load), and in this event loop it stalled the built-in vehicle
+        # next to it; the runner then saw no fresh position, hovered, and after 3 s ended
+        # with exit 8 (1 run in 3 failed so).
+        got, stats = await asyncio.to_thread(decoded)
         while (
             got[:3] != chunks or "arrived at" not in runner.output()
         ) and asyncio.get_running_loop().time() < deadline:
             assert runner.process.returncode is None, runner.output()
             await asyncio.sleep(1.0)
-            got, stats = decoded()
+            got, stats = await asyncio.to_thread(decoded)
         runner.signal(signal.SIGINT)
         # Ctrl-C ends the runner within a bound whatever the LED controller does (issue 10,
         # finding 7: it sometimes never exited), out of offboard into HOLD.
