@@ -26,7 +26,13 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
   vehicles falls behind its own sockets under load and then flies PX4's offboard-loss failsafe;
 * runners start one after another (each once the previous one's control loop runs), unless
   ``--no-stagger``: N Python start-ups at once starve the drones already flying on 2 cores;
-* ``overlap_frames`` and ``arrived``: the flight's outcome by ground truth (a sanity check);
+* ``overlap_frames``: ground-truth samples (10 Hz) with any overlapping pair, over the whole
+  run (from the first vehicle sample to the last, not only the measured window), among the
+  drones in the air and not taking off; ``overlap_pairs`` says which drones, how many samples
+  and when (seconds from the first sample); ``behind_camera_frames`` counts samples with a
+  drone in the air at or behind the camera plane (out of the image); ``overlap_frames_in_window``
+  is the old figure, the measured window only, all drones;
+* ``arrived``: drones that ended within 0.5 m of their destinations (truth);
 * ``hovered_drones``, ``hover_s_total`` / ``hover_s_max``: drones that hovered for safety (the
   runners' summaries: broker lost, peers not fresh, no fresh own state) and for how long;
   ``planner_wait_s_total``: time the planner held or waited (a peer in the way or stale);
@@ -164,6 +170,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     specs = [InstanceSpec(k, spawns[k], ports[2 * k], ports[2 * k + 1]) for k in range(n)]
     broker = Broker()
     work = Path(tempfile.mkdtemp(prefix="swarm-loop-"))
+    print(f"records in {work} (kept: --judge {work} judges them again)", flush=True)
     received: dict[tuple[int, int], float] = {}
     procs: list[asyncio.subprocess.Process] = []
     groups = [specs[i : i + args.per_sim] for i in range(0, n, args.per_sim)]
@@ -271,29 +278,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                 await p.wait()
         broker.close()
 
-    arrivals: list[list[float]] = []
-    late_ticks = sim_ticks = 0
-    series = []  # per simulator process: (walls (T,), positions (T, k, 3))
-    for g in range(len(groups)):
-        out = json.loads((work / f"arrivals{g}.json").read_text())
-        arrivals += out["arrivals"]
-        late_ticks += out["late_ticks"]
-        sim_ticks += out["ticks"]
-        walls, positions = [], []
-        for line in (work / f"truth{g}.jsonl").read_text().splitlines():
-            with contextlib.suppress(ValueError):
-                smp = json.loads(line)
-                vs = sorted(smp["vehicles"], key=lambda v: v["sys_id"])
-                walls.append(smp["wall"])
-                positions.append([frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs])
-        series.append((np.array(walls), np.array(positions)))
-    # One timeline (the first process's samples); the others' nearest sample at each time.
-    truth = []
-    for i, t in enumerate(series[0][0]):
-        rows = [series[0][1][i]]
-        for walls, positions in series[1:]:
-            rows.append(positions[int(np.argmin(np.abs(walls - t)))])
-        truth.append((float(t), np.vstack(rows), []))
+    arrivals, late_ticks, sim_ticks, truth = load_truth(work, len(groups), frame)
     rates, gaps = [], []
     for a in arrivals:
         ts = np.array([t for t in a if w0 <= t <= w1])
@@ -327,13 +312,15 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         ])  # fmt: skip
     cpu = [100 * (b - a) / (w1 - w0) for a, b in zip(cpu0, cpu1, strict=True)]
     flying = [(p, m) for (t, p, m) in truth if w0 <= t <= w1]
-    overlap = sum(bool(np.triu(overlap_matrix(p, camera, 0.12, 0.0), 1).any())
-                  for p, _ in flying if (p[:, 1] > 0).all())  # fmt: skip
+    overlap_window = sum(bool(np.triu(overlap_matrix(p, camera, 0.12, 0.0), 1).any())
+                         for p, _ in flying if (p[:, 1] > 0).all())  # fmt: skip
+    whole = whole_flight_overlap(truth, camera, drones)
     final = truth[-1][1] if truth else np.zeros((n, 3))
     arrived = [bool(np.linalg.norm(final[k] - np.array(d.destination)) < 0.5)
                for k, d in enumerate(drones)]  # fmt: skip
     result = {
         "drones": n,
+        "work_dir": str(work),
         "cores": os.cpu_count(),
         "load_average_before": load_before,
         "load_average_after": round(os.getloadavg()[0], 2),
@@ -353,7 +340,12 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         "simulator_processes": len(groups),
         "simulator_late_ticks": late_ticks,
         "simulator_ticks": sim_ticks,
-        "overlap_frames": int(overlap),
+        "overlap_frames": whole["frames"],
+        "overlap_frames_in_window": int(overlap_window),
+        "overlap_pairs": whole["pairs"],
+        "behind_camera_frames": whole["behind_camera_frames"],
+        "truth_span_s": whole["span_s"],
+        "truth_samples": whole["samples"],
         "arrived": int(sum(arrived)),
         "exit_codes": codes,
         "hovered_drones": sum(h > 0 for h in hovers),
@@ -371,6 +363,78 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         and result["runner_cpu_percent"] <= 5.0
     )  # fmt: skip
     return result
+
+
+def load_truth(
+    work: Path, processes: int, frame: CameraFrame
+) -> tuple[list[list[float]], int, int, list[tuple[float, np.ndarray, np.ndarray]]]:
+    """The simulator processes' records: setpoint arrivals, late and all ticks, and the ground
+    truth on one timeline: (wall time, positions (n, 3), judged (n,)) per sample."""
+    arrivals: list[list[float]] = []
+    late_ticks = sim_ticks = 0
+    # per simulator process: walls (T,), positions (T, k, 3), judged (T, k): in the air and
+    # not taking off (PX4's TAKEOFF climb is excused, as flight demo excuses it)
+    series = []
+    for g in range(processes):
+        out = json.loads((work / f"arrivals{g}.json").read_text())
+        arrivals += out["arrivals"]
+        late_ticks += out["late_ticks"]
+        sim_ticks += out["ticks"]
+        walls, positions, judged = [], [], []
+        for line in (work / f"truth{g}.jsonl").read_text().splitlines():
+            with contextlib.suppress(ValueError, KeyError):
+                smp = json.loads(line)
+                vs = sorted(smp["vehicles"], key=lambda v: v["sys_id"])
+                row = [frame.from_geodetic(v["lat"], v["lon"], v["alt"]) for v in vs]
+                flags = [v["landed_state"] == "IN_AIR" and v["mode"] != "TAKEOFF" for v in vs]
+                walls.append(smp["wall"])
+                positions.append(row)
+                judged.append(flags)
+        series.append((np.array(walls), np.array(positions), np.array(judged, dtype=bool)))
+    # One timeline (the first process's samples); the others' nearest sample at each time.
+    truth = []
+    for i, t in enumerate(series[0][0]):
+        rows, flags = [series[0][1][i]], [series[0][2][i]]
+        for walls, positions, judged in series[1:]:
+            j = int(np.argmin(np.abs(walls - t)))
+            rows.append(positions[j])
+            flags.append(judged[j])
+        truth.append((float(t), np.vstack(rows), np.concatenate(flags)))
+    return arrivals, late_ticks, sim_ticks, truth
+
+
+def whole_flight_overlap(
+    truth: list[tuple[float, np.ndarray, np.ndarray]], camera: Any, drones: list[Any]
+) -> dict[str, Any]:
+    """Overlap on the ground truth over the whole run, not only the measured window: at every
+    sample, every pair of drones that are both in the air and not taking off (true radius, no
+    margin). A drone in the air at or behind the camera plane is out of the image altogether:
+    counted apart (``behind_camera_frames``), never silently skipped."""
+    frames = behind = 0
+    pairs: dict[tuple[int, int], list[float]] = {}
+    t0 = truth[0][0] if truth else 0.0
+    for t, p, judged in truth:
+        in_view = judged & (p[:, 1] > 0)
+        if (judged & (p[:, 1] <= 0)).any():
+            behind += 1
+        idx = np.nonzero(in_view)[0]
+        if idx.size < 2:
+            continue
+        m = np.triu(overlap_matrix(p[idx], camera, 0.12, 0.0), 1)
+        if not m.any():
+            continue
+        frames += 1
+        for a, b in zip(*np.nonzero(m), strict=True):
+            key = (drones[idx[a]].drone_id, drones[idx[b]].drone_id)
+            pairs.setdefault(key, []).append(t - t0)
+    return {
+        "frames": frames,
+        "behind_camera_frames": behind,
+        "pairs": [{"drones": list(k), "frames": len(v), "first_s": round(v[0], 2),
+                   "last_s": round(v[-1], 2)} for k, v in sorted(pairs.items())],  # fmt: skip
+        "span_s": round(truth[-1][0] - t0, 2) if truth else 0.0,
+        "samples": len(truth),
+    }
 
 
 async def simulate(spec_path: Path) -> None:
@@ -424,6 +488,16 @@ async def subscriber(port: int, path: Path) -> None:
                 await task
 
 
+def judge(args: argparse.Namespace) -> dict[str, Any]:
+    """The whole-run overlap of an earlier run, from the records it left in its work directory."""
+    scenario = scenario_for(args.drones)
+    drones = random_drones(scenario, args.drones, np.random.default_rng(args.seed))
+    processes = len(list(args.judge.glob("truth*.jsonl")))
+    _, _, _, truth = load_truth(args.judge, processes, CameraFrame(DEFAULT_GEODETIC))
+    return {"drones": args.drones, "work_dir": str(args.judge),
+            **whole_flight_overlap(truth, scenario.camera, drones)}  # fmt: skip
+
+
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "--simulate":
         asyncio.run(simulate(Path(sys.argv[2])))
@@ -446,8 +520,13 @@ def main() -> int:
         help="start all runners at once (default: one after another)",
     )
     p.add_argument("--json", type=Path, dest="json_path")
+    p.add_argument(
+        "--judge", type=Path, metavar="DIR",
+        help="judge the overlap of an earlier run's records in DIR (its work directory, "
+        "printed at the start; same --drones and --seed) instead of flying",
+    )  # fmt: skip
     args = p.parse_args()
-    result = asyncio.run(run(args))
+    result = judge(args) if args.judge else asyncio.run(run(args))
     for k, v in result.items():
         print(f"{k:24s} {v}")
     if args.json_path:
