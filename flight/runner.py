@@ -17,8 +17,8 @@ until SIGINT/SIGTERM or ``hold_for_s``, or land and leave the shared picture onc
 
 Safety rules of the loop, each decided once per tick:
 
-* broker lost (``bus.connected`` False): hover (zero velocity) at this tick, and resume only
-  once every online peer's state is fresh again;
+* broker lost (``bus.connected`` False): hover (PX4's position hold where the hover began)
+  at this tick, and resume only once every online peer's state is fresh again;
 * own position missing or older than ``stale_after_s``: hover, publish nothing (peers then
   see this drone stale and keep clear of it);
 * a peer stale for longer than ``peer_lost_after_s`` (its runner died while the broker was

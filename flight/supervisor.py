@@ -415,7 +415,8 @@ class Action(enum.Enum):
     FLY = "fly"
     """Send ``Decision.velocity`` (camera frame) through the position tracker."""
     HOVER = "hover"
-    """Hold where the drone is with the position tracker (pinned at the hover's start)."""
+    """Hold where the hover began (once arrived: the destination), by the vehicle's own
+    position hold: a late setpoint of a fixed point still holds it."""
     HOLD_DESTINATION = "hold destination"
     """Arrived: hold the destination with the tracker."""
     LAND = "land"
