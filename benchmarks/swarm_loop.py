@@ -376,10 +376,11 @@ def load_truth(
     # not taking off (PX4's TAKEOFF climb is excused, as flight demo excuses it)
     series = []
     for g in range(processes):
-        out = json.loads((work / f"arrivals{g}.json").read_text())
-        arrivals += out["arrivals"]
-        late_ticks += out["late_ticks"]
-        sim_ticks += out["ticks"]
+        with contextlib.suppress(OSError):  # written at the end: a killed run has none
+            out = json.loads((work / f"arrivals{g}.json").read_text())
+            arrivals += out["arrivals"]
+            late_ticks += out["late_ticks"]
+            sim_ticks += out["ticks"]
         walls, positions, judged = [], [], []
         for line in (work / f"truth{g}.jsonl").read_text().splitlines():
             with contextlib.suppress(ValueError, KeyError):
