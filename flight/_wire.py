@@ -258,6 +258,10 @@ def _check_session(session: object) -> str:
 # --- encoding ------------------------------------------------------------------------------
 
 
+_isfinite: Final = math.isfinite
+_MODE_BY_VALUE: Final[dict[str, Mode]] = {m.value: m for m in Mode}
+
+
 def _finite(name: str, value: object) -> float:
     # The common case first: every received state holds ten of these.
     if type(value) is float and math.isfinite(value):
@@ -274,6 +278,13 @@ def _finite(name: str, value: object) -> float:
 
 
 def _vec3(name: str, value: object) -> Vec3:
+    # The common case first, three finite floats, without a name built for each component:
+    # every received state holds three of these, 160 states a second in an 8-drone swarm.
+    if type(value) is list and len(value) == 3:
+        a, b, c = value
+        if (type(a) is float and type(b) is float and type(c) is float
+                and _isfinite(a) and _isfinite(b) and _isfinite(c)):  # fmt: skip
+            return (a, b, c)
     if not isinstance(value, list | tuple) or len(value) != 3:
         raise WireError(DropReason.MALFORMED, f"{name} must be a list of 3 numbers, got {value!r}")
     return (
@@ -354,10 +365,9 @@ def _stamp(value: object) -> float:
 
 def _mode(value: object) -> Mode:
     if isinstance(value, str):
-        try:
-            return Mode(value)
-        except ValueError:
-            pass
+        mode = _MODE_BY_VALUE.get(value)
+        if mode is not None:
+            return mode
     raise WireError(DropReason.MALFORMED, f"mode must be one of {_MODES}, got {value!r}")
 
 
