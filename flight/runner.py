@@ -97,6 +97,10 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 #: or MAVSDK do (``flight run`` exits hard at the bound: the vehicle then leaves offboard by
 #: its own offboard-loss failsafe, as no setpoint follows).
 STOP_BOUND_S = 10.0
+#: At the end, the drone's last state is published once the vehicle moves slower than this,
+#: or after this long at the most (the stop bound leaves room for it).
+LAST_STATE_SPEED_MPS = 0.3
+LAST_STATE_WAIT_S = 1.5
 #: How long a runner without --camera or a scenario pose waits for the camera's retained
 #: pose on the broker (it comes with the subscription, within milliseconds).
 CAMERA_POSE_WAIT_S = 2.0
@@ -776,6 +780,9 @@ class MissionRunner:
         await _settle_task(self._tick_task, 1.0)
         await _settle_task(self._led_task, 1.0)
         landed = self._mode == Mode.LANDED and not self.vehicle.in_air
+        if not landed and self._phase != Phase.GROUND and self.vehicle.in_air:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._publish_last_state(), LAST_STATE_WAIT_S + 0.5)
         with contextlib.suppress(Exception):
             # A landed drone leaves the shared picture; one still in the air stays an obstacle.
             await asyncio.wait_for(asyncio.shield(self.bus.close(leave=landed)), 3.0)
@@ -804,6 +811,25 @@ class MissionRunner:
                 }
             )
             await self._log.close()
+
+    async def _publish_last_state(self) -> None:
+        """Where the vehicle stays, once it has come to rest (at most LAST_STATE_WAIT_S), as
+        the drone's last state: peers keep clear of an offline drone's last position. After a
+        stalled loop or with setpoints arriving late, the vehicle went on for seconds after
+        the last state the loop published (seen: 1.4 m, in the 32-drone benchmark), and a
+        peer then flew into the image of a drone that was not where it had said."""
+        period = 1.0 / self.config.rate_hz
+        deadline = self._clock() + LAST_STATE_WAIT_S
+        while self._clock() < deadline:
+            v = self.vehicle.velocity_ned
+            if v is not None and math.hypot(v.north, v.east, v.down) < LAST_STATE_SPEED_MPS:
+                break
+            await asyncio.sleep(period)
+        own = self._own_state(self._clock())
+        if own is None:
+            return
+        self._last_own = own
+        await self.bus.publish(dataclasses.replace(own, mode=self._mode))
 
     # -- the control loop --------------------------------------------------------------------
 

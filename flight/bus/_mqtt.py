@@ -370,6 +370,15 @@ class MqttStateBus(StateBus):
                     self.status_topic, b"", qos=1, retain=True, timeout=self._connect_timeout_s
                 )
             else:
+                item, self._outbox = self._outbox, None
+                if item is not None:
+                    # The last state handed over before close(): where the drone stays, as
+                    # an offline obstacle. Sent however old, and before the offline marker.
+                    await client.publish(
+                        self.state_topic, item[0], qos=1, retain=True,
+                        timeout=self._connect_timeout_s,
+                    )  # fmt: skip
+                    self.stats.sent += 1
                 await client.publish(
                     self.status_topic,
                     encode_status(self.drone_id, self.session, self._wall_clock(), online=False),

@@ -354,3 +354,36 @@ async def test_a_hover_holds_its_place_even_when_setpoints_reach_the_vehicle_lat
                if t >= truth.times[lost] + 8.0 and s[2]]  # fmt: skip
     assert settled and max(math.dist(p, began) for p in settled) < 0.5, (began, settled[-1])
     assert outcome.code == ExitCode.INTERRUPTED, outcome.message
+
+
+async def test_a_drone_that_ends_leaves_its_last_state_where_its_vehicle_stays() -> None:
+    # The 32-drone benchmark: a runner's loop stalled, and with setpoints reaching the vehicle
+    # late it flew on for seconds after the last state the loop published; it ended (exit 8)
+    # 1.4 m from where its peers believed it, and a peer flew into its image. The last state
+    # is published once the vehicle is at rest, where it stays.
+    from flight._wire import StateMessage, decode
+
+    vehicle = _vehicle_at(START, speed=1.0)
+    hub = VirtualBus()
+    bus = VirtualStateBus(hub, 1)
+    real_publish = bus.publish
+
+    async def hanging_publish(state: DroneState) -> None:
+        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 60:
+            vehicle.setpoint_delay_s = 1.5  # from now on every setpoint comes 1.5 s late
+            await asyncio.sleep(3600)  # the loop stalls on this call: the watchdog ends it
+        await real_publish(state)
+
+    bus.publish = hanging_publish  # type: ignore[method-assign]
+    runner = MissionRunner(_config(destination=(-3.0, 6.0, 3.5), hold_for_s=5.0), vehicle, bus)
+    async with flying(vehicle) as truth:
+        outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 40.0)
+        await asyncio.sleep(1.0)
+    assert outcome.code == ExitCode.VEHICLE_ERROR and "stalled" in outcome.message
+    assert vehicle.model.mode == FlightMode.HOLD and vehicle.model.in_air
+    payload = hub.retained(f"{PREFIX}/drones/1/state")
+    assert payload is not None
+    message = decode(payload)
+    assert isinstance(message, StateMessage)
+    # Where the vehicle is, not where the stalled loop last saw it (it moved on ~1 m since).
+    assert math.dist(message.state.position, truth.samples[-1][0]) < 0.5
