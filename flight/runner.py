@@ -67,6 +67,7 @@ from flight.supervisor import (
     check_bounds,
     check_envelope,
     decide,
+    takeoff_blockers,
 )
 from flight.tracking import PositionTracker
 from flight.vehicle import (
@@ -97,6 +98,8 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 #: or MAVSDK do (``flight run`` exits hard at the bound: the vehicle then leaves offboard by
 #: its own offboard-loss failsafe, as no setpoint follows).
 STOP_BOUND_S = 10.0
+#: How often a drone waiting on the ground for a clear take-off looks again.
+TAKEOFF_CLEAR_POLL_S = 0.5
 #: At the end, the drone's last state is published once the vehicle moves slower than this,
 #: or after this long at the most (the stop bound leaves room for it).
 LAST_STATE_SPEED_MPS = 0.3
@@ -366,6 +369,7 @@ class MissionRunner:
         """When the last fresh own state (position and velocity) was read."""
         self._last_decision_at: float | None = None
         self._envelope: Envelope | None = None
+        self._takeoff_top: Vec3 | None = None
         self._link_action: Action | None = None
         self.led: LedBeacon | None = None
         self._led_task: asyncio.Task[None] | None = None
@@ -481,6 +485,7 @@ class MissionRunner:
             self._tick_task.add_done_callback(self._loop_ended)
             self._start_thread_watchdog()
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
+            await self._wait_until_takeoff_is_clear()
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
             await v.arm()
             self._phase = Phase.TAKEOFF
@@ -574,6 +579,7 @@ class MissionRunner:
                 )
             takeoff = max(1.0, above_home)
         top = self.frame.from_geodetic(lat, lon, alt + takeoff)
+        self._takeoff_top = top
         envelope, reasons = check_envelope(
             self.camera, self.params, home_cam, top, cfg.destination, area=cfg.area,
             area_margin_m=cfg.area_margin_m, fence_margin_m=cfg.fence_margin_m,
@@ -583,6 +589,31 @@ class MissionRunner:
             raise MissionError(ExitCode.REFUSED, "; ".join(reasons) + ". Not arming.")
         self._envelope = envelope
         return takeoff
+
+    async def _wait_until_takeoff_is_clear(self) -> None:
+        """On the ground, not armed, while a peer is in the image where the take-off ends
+        (:func:`flight.supervisor.takeoff_blockers`); a stop meanwhile leaves it unarmed."""
+        if self._takeoff_top is None:
+            return
+        said: list[int] = []
+        while True:
+            blockers = takeoff_blockers(
+                self._takeoff_top, self.bus.peers(self._clock()), self.safety, self.camera,
+                self.params, ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
+            )  # fmt: skip
+            if not blockers:
+                if said:
+                    self._say(f"drone {self.config.drone_id}: the take-off is clear")
+                return
+            if blockers != said:
+                ids = ", ".join(str(i) for i in blockers)
+                self._say(
+                    f"drone {self.config.drone_id}: waiting on the ground: drone {ids} is in the "
+                    "image where the take-off ends, at ("
+                    + ", ".join(f"{c:.2f}" for c in self._takeoff_top) + ")"
+                )
+                said = blockers
+            await asyncio.sleep(TAKEOFF_CLEAR_POLL_S)
 
     async def _until(self, event: asyncio.Event) -> None:
         """Wait for ``event``; raise the loop's fatal error if one comes first."""

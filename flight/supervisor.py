@@ -58,6 +58,7 @@ __all__ = [
     "check_envelope",
     "decide",
     "select_peers",
+    "takeoff_blockers",
 ]
 
 
@@ -404,6 +405,32 @@ def select_peers(
             sel.stale.append(s.drone_id)
         sel.peers.append(Peer(s, age) if age != peer.age_s else peer)
     return sel
+
+
+def takeoff_blockers(
+    top: Vec3, peers: Sequence[Peer], cfg: SafetyConfig, camera: Camera, params: PlannerParams,
+    *, ground_z: float, own_id: int,
+) -> list[int]:  # fmt: skip
+    """The peers (ids) whose image overlaps, with the planner's margins, that of this drone at
+    the top of its take-off column: the drone waits on the ground while there is any. The
+    climb is PX4's own and plans nothing, so a drone that took off into a peer hovering there
+    (a runner that had ended, its vehicle holding mid-flight) overlapped it until the planner
+    took over and moved apart. Peers as :func:`select_peers` counts them, without the columns
+    below the dead ones (the take-off column is its own)."""
+    from flight.overlap import overlap_matrix
+
+    sel = select_peers(peers, cfg, ground_z=ground_z, own_id=own_id)
+    others = [
+        p.state
+        for p in sel.peers
+        if p.state.drone_id < COLUMN_ID_BASE and p.state.position[1] > NEAR_PLANE_M
+    ]
+    if not others or top[1] <= NEAR_PLANE_M:
+        return []
+    pts = np.array([top, *(s.position for s in others)], dtype=float)
+    radius = params.drone_radius_m + params.position_uncertainty_m
+    hit = overlap_matrix(pts, camera, radius, params.margin_px, params.silhouette)[0, 1:]
+    return [s.drone_id for s, h in zip(others, hit, strict=True) if h]
 
 
 # --------------------------------------------------------------------------------------------

@@ -61,7 +61,7 @@ async def test_an_error_in_the_loop_stops_the_drone_at_once_and_ends_with_code_8
 
     vehicle._publish = poisoned.__get__(vehicle)  # type: ignore[method-assign]
     async with flying(vehicle) as truth:
-        outcome, _ = await _run(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0), vehicle)
+        outcome, _ = await _run(_config(destination=(-3.5, 5.0, 3.0), hold_for_s=5.0), vehicle)
         await asyncio.sleep(1.0)  # 4 simulated seconds in HOLD
     assert outcome.code == ExitCode.VEHICLE_ERROR == 8, outcome.message
     assert "control loop failed" in outcome.message and "ValueError" in outcome.message
@@ -74,7 +74,9 @@ async def test_an_error_in_the_loop_stops_the_drone_at_once_and_ends_with_code_8
     # would have flown 5 simulated metres on the last setpoint in these 1.25 s).
     at_fault = next(k for k, t in enumerate(truth.times) if t >= fault["at"] + 0.75)
     assert math.dist(truth.samples[-1][0], truth.samples[at_fault][0]) < 1.0 + STILL_HOVERING_M
-    assert math.dist(truth.samples[-1][0], (-2.5, 5.0, 3.0)) > 1.0  # stopped, not arrived
+    # Stopped, not arrived (the destination 3.5 m away: it comes to rest about 1.7 m along, once
+    # PX4's hold has braked and its slow creep died away; 2.5 m left it 0.93 m short).
+    assert math.dist(truth.samples[-1][0], (-3.5, 5.0, 3.0)) > 1.0
 
 
 async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
@@ -387,3 +389,24 @@ async def test_a_drone_that_ends_leaves_its_last_state_where_its_vehicle_stays()
     assert isinstance(message, StateMessage)
     # Where the vehicle is, not where the stalled loop last saw it (it moved on ~1 m since).
     assert math.dist(message.state.position, truth.samples[-1][0]) < 0.5
+
+
+async def test_a_drone_does_not_take_off_into_a_peer_hovering_where_its_take_off_ends() -> None:
+    # The 32-drone benchmark: two runners ended mid-flight (their vehicles holding there), and
+    # two drones later took off, PX4's own climb, into their images. It waits on the ground.
+    hub = VirtualBus(keep_retained=True)
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    top = FRAME.from_geodetic(lat, lon, alt + 3.0)  # _config's take-off height
+    _leave_behind(hub, 2, top, Mode.CRUISE, 5.0)
+    vehicle = _vehicle_at(START)
+    said: list[str] = []
+    bus = VirtualStateBus(hub, 1)
+    runner = MissionRunner(_config(), vehicle, bus, say=said.append)
+    task = asyncio.create_task(runner.run(asyncio.Event()))
+    await asyncio.sleep(2.0)
+    assert not vehicle.model.armed and not task.done()
+    assert any("waiting on the ground: drone 2" in s for s in said), said
+    hub.inject(f"{PREFIX}/drones/2/state", b"", retain=True)  # it landed and left
+    outcome = await asyncio.wait_for(task, 40.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert any("take-off is clear" in s for s in said), said

@@ -22,6 +22,7 @@ from flight.supervisor import (
     check_envelope,
     decide,
     select_peers,
+    takeoff_blockers,
 )
 
 CAM = Camera.simulation()
@@ -156,3 +157,27 @@ def test_bounds_name_the_value_and_the_range() -> None:
         check_bounds("peer_lost_after_s", True)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="link-loss policy 'fly on'"):
         SafetyConfig(link_loss="fly on").validate()  # type: ignore[arg-type]
+
+
+# -- the take-off waits for a clear top of its column ------------------------------------------
+
+
+def test_a_drone_waits_on_the_ground_while_a_peer_hovers_where_its_take_off_ends() -> None:
+    top = (0.0, 6.0, 2.0)
+
+    def blockers(*peers: Peer) -> list[int]:
+        return takeoff_blockers(top, peers, CFG, CAM, P, ground_z=-1.0, own_id=1)
+
+    # A runner that ended mid-flight left its vehicle holding right there (offline, CRUISE):
+    assert blockers(peer(2, (0.1, 6.0, 2.1), online=False)) == [2]
+    # ... or a live peer passes in front of it, nearer the camera (same image place):
+    assert blockers(peer(3, (0.0, 3.0, 1.0))) == [3]
+    # Clear: a peer elsewhere in the image, one that landed, a leftover of another mission,
+    # one at or behind the camera plane (out of the image), and our own retained state.
+    assert blockers(peer(2, (2.0, 6.0, 2.0))) == []
+    assert blockers(peer(2, (0.1, 6.0, 2.1), mode=Mode.LANDED)) == []
+    assert blockers(peer(2, (0.1, 6.0, 2.1), online=False, age=3600.0, replayed=True)) == []
+    assert blockers(peer(2, (0.0, -1.0, 2.0))) == []
+    assert blockers(peer(1, top)) == []
+    # The column below a dead peer is its way down, not in the way of this take-off's top:
+    assert blockers(peer(2, (0.0, 6.0, 4.5), online=False)) == []
