@@ -100,6 +100,8 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 STOP_BOUND_S = 10.0
 #: How often a drone waiting on the ground for a clear take-off looks again.
 TAKEOFF_CLEAR_POLL_S = 0.5
+#: ... and at most this long: a peer that stays there is then resolved in the air.
+TAKEOFF_WAIT_MAX_S = 10.0
 #: At the end, the drone's last state is published once the vehicle moves slower than this,
 #: or after this long at the most (the stop bound leaves room for it).
 LAST_STATE_SPEED_MPS = 0.3
@@ -596,6 +598,7 @@ class MissionRunner:
         if self._takeoff_top is None:
             return
         said: list[int] = []
+        until = self._clock() + TAKEOFF_WAIT_MAX_S
         while True:
             blockers = takeoff_blockers(
                 self._takeoff_top, self.bus.peers(self._clock()), self.safety, self.camera,
@@ -604,6 +607,14 @@ class MissionRunner:
             if not blockers:
                 if said:
                     self._say(f"drone {self.config.drone_id}: the take-off is clear")
+                return
+            if self._clock() >= until:
+                # Bounded: a peer that stays there (one that ended holding) must not keep this
+                # drone on the ground for good; once up, the planner moves it apart.
+                self._say(
+                    f"drone {self.config.drone_id}: still not clear after "
+                    f"{TAKEOFF_WAIT_MAX_S:g} s; taking off, the planner moves apart once up"
+                )
                 return
             if blockers != said:
                 ids = ", ".join(str(i) for i in blockers)
