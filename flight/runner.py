@@ -46,6 +46,7 @@ from flight.supervisor import (
     check_bounds,
     check_envelope,
     decide,
+    takeoff_blockers,
 )
 from flight.tracking import PositionTracker
 from flight.vehicle import (
@@ -77,6 +78,14 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 #: or MAVSDK do (``flight run`` exits hard at the bound: the vehicle then leaves offboard by
 #: its own offboard-loss failsafe, as no setpoint follows).
 STOP_BOUND_S = 10.0
+#: How often a drone waiting on the ground for a clear take-off looks again.
+TAKEOFF_CLEAR_POLL_S = 0.5
+#: ... and at most this long: a peer that stays there is then resolved in the air.
+TAKEOFF_WAIT_MAX_S = 10.0
+#: At the end, the drone's last state is published once the vehicle moves slower than this,
+#: or after this long at the most (the stop bound leaves room for it).
+LAST_STATE_SPEED_MPS = 0.3
+LAST_STATE_WAIT_S = 1.5
 #: How long a runner without --camera or a scenario pose waits for the camera's retained
 #: pose on the broker (it comes with the subscription, within milliseconds).
 CAMERA_POSE_WAIT_S = 2.0
@@ -359,6 +368,8 @@ class MissionRunner:
         self._seq = 0
         self._mode = Mode.LANDED
         self._hold_target_ned: Vec3 | None = None
+        self._hover_pin_ned: Vec3 | None = None
+        """Where the current hover began (vehicle NED), held by PX4's position control."""
         self._tracker = PositionTracker()
         self._tracked_at: float | None = None
         self._arrived = asyncio.Event()
@@ -375,6 +386,7 @@ class MissionRunner:
         """When the last fresh own state (position and velocity) was read."""
         self._last_decision_at: float | None = None
         self._envelope: Envelope | None = None
+        self._takeoff_top: Vec3 | None = None
         self._link_action: Action | None = None
         self.led: LedBeacon | None = None
         self._led_task: asyncio.Task[None] | None = None
@@ -505,6 +517,7 @@ class MissionRunner:
             self._tick_task.add_done_callback(self._loop_ended)
             self._start_thread_watchdog()
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
+            await self._wait_until_takeoff_is_clear()
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
             await v.arm()
             self._phase = Phase.TAKEOFF
@@ -592,6 +605,7 @@ class MissionRunner:
                 )
             takeoff = max(1.0, above_home)
         top = self.frame.from_geodetic(lat, lon, alt + takeoff)
+        self._takeoff_top = top
         envelope, reasons = check_envelope(
             self.camera, self.params, home_cam, top, cfg.destination, area=cfg.area,
             area_margin_m=cfg.area_margin_m, fence_margin_m=cfg.fence_margin_m,
@@ -601,6 +615,40 @@ class MissionRunner:
             raise MissionError(ExitCode.REFUSED, "; ".join(reasons) + ". Not arming.")
         self._envelope = envelope
         return takeoff
+
+    async def _wait_until_takeoff_is_clear(self) -> None:
+        """On the ground, not armed, while a peer is in the image where the take-off ends
+        (:func:`flight.supervisor.takeoff_blockers`); a stop meanwhile leaves it unarmed."""
+        if self._takeoff_top is None:
+            return
+        said: list[int] = []
+        until = self._clock() + TAKEOFF_WAIT_MAX_S
+        while True:
+            blockers = takeoff_blockers(
+                self._takeoff_top, self.bus.peers(self._clock()), self.safety, self.camera,
+                self.params, ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
+            )  # fmt: skip
+            if not blockers:
+                if said:
+                    self._say(f"drone {self.config.drone_id}: the take-off is clear")
+                return
+            if self._clock() >= until:
+                # Bounded: a peer that stays there (one that ended holding) must not keep this
+                # drone on the ground for good; once up, the planner moves it apart.
+                self._say(
+                    f"drone {self.config.drone_id}: still not clear after "
+                    f"{TAKEOFF_WAIT_MAX_S:g} s; taking off, the planner moves apart once up"
+                )
+                return
+            if blockers != said:
+                ids = ", ".join(str(i) for i in blockers)
+                self._say(
+                    f"drone {self.config.drone_id}: waiting on the ground: drone {ids} is in the "
+                    "image where the take-off ends, at ("
+                    + ", ".join(f"{c:.2f}" for c in self._takeoff_top) + ")"
+                )
+                said = blockers
+            await asyncio.sleep(TAKEOFF_CLEAR_POLL_S)
 
     async def _until(self, event: asyncio.Event) -> None:
         """Wait for ``event``; raise the loop's fatal error if one comes first."""
@@ -798,6 +846,9 @@ class MissionRunner:
         await _settle_task(self._tick_task, 1.0)
         await _settle_task(self._led_task, 1.0)
         landed = self._mode == Mode.LANDED and not self.vehicle.in_air
+        if not landed and self._phase != Phase.GROUND and self.vehicle.in_air:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._publish_last_state(), LAST_STATE_WAIT_S + 0.5)
         with contextlib.suppress(Exception):
             # A landed drone leaves the shared picture; one still in the air stays an obstacle.
             await asyncio.wait_for(asyncio.shield(self.bus.close(leave=landed)), 3.0)
@@ -831,6 +882,25 @@ class MissionRunner:
                 }
             )
             await self._log.close()
+
+    async def _publish_last_state(self) -> None:
+        """Where the vehicle stays, once it has come to rest (at most LAST_STATE_WAIT_S), as
+        the drone's last state: peers keep clear of an offline drone's last position. After a
+        stalled loop or with setpoints arriving late, the vehicle went on for seconds after
+        the last state the loop published (seen: 1.4 m, in the 32-drone benchmark), and a
+        peer then flew into the image of a drone that was not where it had said."""
+        period = 1.0 / self.config.rate_hz
+        deadline = self._clock() + LAST_STATE_WAIT_S
+        while self._clock() < deadline:
+            v = self.vehicle.velocity_ned
+            if v is not None and math.hypot(v.north, v.east, v.down) < LAST_STATE_SPEED_MPS:
+                break
+            await asyncio.sleep(period)
+        own = self._own_state(self._clock())
+        if own is None:
+            return
+        self._last_own = own
+        await self.bus.publish(dataclasses.replace(own, mode=self._mode))
 
     # -- the control loop --------------------------------------------------------------------
 
@@ -972,7 +1042,9 @@ class MissionRunner:
                 self._log.flush()  # a reader following the log sees a new phase at once
                 self._logged_phase = phase
 
-    async def _execute(self, d: Decision, own: DroneState | None, now: float) -> Vec3 | None:
+    async def _execute(  # noqa: C901 - one branch per action the supervisor can decide
+        self, d: Decision, own: DroneState | None, now: float
+    ) -> Vec3 | None:
         """Do what the supervisor decided; returns the NED velocity sent, if any."""
         for note in d.notes:
             self._say(note)
@@ -1005,9 +1077,25 @@ class MissionRunner:
         if d.action == Action.HOLD_DESTINATION and self._hold_target_ned is not None:
             # PX4's own position hold, on its own estimate: in a minute-long hold on PX4 SIH
             # the tracker's bounded correction saturated and the drone drifted 2 to 3 m.
+            self._hover_pin_ned = None
             await self.vehicle.set_position_ned(*self._hold_target_ned)
             self.setpoints_sent += 1
             return None
+        if d.action == Action.HOVER:
+            pin = self._hover_pin()
+            if pin is not None:
+                # PX4's own position hold at the point where the hover began, not the tracker:
+                # the tracker closes its loop through the runner, and on an overloaded machine
+                # (setpoints reaching the vehicle seconds late) that loop wandered by metres
+                # into the peers. A late setpoint of a fixed point still holds that point.
+                await self.vehicle.set_position_ned(*pin)
+                self.setpoints_sent += 1
+                return None
+        elif self._hover_pin_ned is not None:
+            # Flying again: the tracker starts from where the drone is, not from a reference
+            # it left behind when the hover began.
+            self._hover_pin_ned = None
+            self._tracker.reset()
         velocity = self._track(d.velocity, own, now)
         if own is not None and self._envelope is not None:
             velocity, cut = self._envelope.fence.clip(own.position, velocity)
@@ -1032,6 +1120,18 @@ class MissionRunner:
 
     def _tracker_position(self, own: DroneState) -> Vec3:
         return own.position if self._gnss_position is None else self._gnss_position
+
+    def _hover_pin(self) -> Vec3 | None:
+        """Where this hover holds, in the vehicle's NED frame: the destination once arrived,
+        else where the vehicle was when the hover began; None without a local position."""
+        if self._phase == Phase.HOLD and self._hold_target_ned is not None:
+            return self._hold_target_ned
+        if self._hover_pin_ned is None:
+            here = self.vehicle.position_ned
+            if here is None:
+                return None
+            self._hover_pin_ned = (here.north, here.east, here.down)
+        return self._hover_pin_ned
 
     def _start_holding(self, own: DroneState) -> None:
         # The destination in the vehicle's own NED frame: its NED origin is wherever it booted,

@@ -61,7 +61,7 @@ async def test_an_error_in_the_loop_stops_the_drone_at_once_and_ends_with_code_8
 
     vehicle._publish = poisoned.__get__(vehicle)  # type: ignore[method-assign]
     async with flying(vehicle) as truth:
-        outcome, _ = await _run(_config(destination=(-2.5, 5.0, 3.0), hold_for_s=5.0), vehicle)
+        outcome, _ = await _run(_config(destination=(-3.5, 5.0, 3.0), hold_for_s=5.0), vehicle)
         await asyncio.sleep(1.0)  # 4 simulated seconds in HOLD
     assert outcome.code == ExitCode.VEHICLE_ERROR == 8, outcome.message
     assert "control loop failed" in outcome.message and "ValueError" in outcome.message
@@ -74,7 +74,9 @@ async def test_an_error_in_the_loop_stops_the_drone_at_once_and_ends_with_code_8
     # would have flown 5 simulated metres on the last setpoint in these 1.25 s).
     at_fault = next(k for k, t in enumerate(truth.times) if t >= fault["at"] + 0.75)
     assert math.dist(truth.samples[-1][0], truth.samples[at_fault][0]) < 1.0 + STILL_HOVERING_M
-    assert math.dist(truth.samples[-1][0], (-2.5, 5.0, 3.0)) > 1.0  # stopped, not arrived
+    # Stopped, not arrived (the destination 3.5 m away: it comes to rest about 1.7 m along, once
+    # PX4's hold has braked and its slow creep died away; 2.5 m left it 0.93 m short).
+    assert math.dist(truth.samples[-1][0], (-3.5, 5.0, 3.0)) > 1.0
 
 
 async def test_a_stalled_loop_is_caught_by_the_watchdog() -> None:
@@ -313,3 +315,98 @@ async def test_an_old_velocity_sample_is_not_flown_on() -> None:
     # Own state not fresh: it hovered, then, with no fresh state for 3 s, gave up (exit 8).
     assert outcome.code == ExitCode.VEHICLE_ERROR, outcome.message
     assert runner.hover_ticks > 10
+
+
+# -- finding 4 under overload: a hover that holds however late the setpoints arrive -----------
+
+
+async def test_a_hover_holds_its_place_even_when_setpoints_reach_the_vehicle_late() -> None:
+    # The 32-drone benchmark on 2 cores: the simulators read their sockets seconds behind, so
+    # every setpoint reached its vehicle seconds late, and the runners (their own states
+    # echoed late: "broker lost") hovered. Hovering by correcting the position from the
+    # runner closed a loop through that delay: the drones wandered by metres, into each other
+    # (425 overlap frames, every one between two hovering drones). A hover is the vehicle's
+    # own position hold at the point where it began: a late setpoint of a fixed point still
+    # holds that point.
+    vehicle = _vehicle_at(START, speed=1.0)  # real time: the delay is against the runner's
+    hub = VirtualBus()
+    config = _config(destination=(-3.0, 6.0, 3.5), link_loss="hover", hold_for_s=30.0)
+    bus = VirtualStateBus(hub, 1)
+    runner = MissionRunner(config, vehicle, bus)
+    stop = asyncio.Event()
+    async with flying(vehicle) as truth:
+        task = asyncio.create_task(runner.run(stop))
+        while not (vehicle.model.mode == FlightMode.OFFBOARD and truth.samples
+                   and truth.samples[-1][1] > 0.5):  # fmt: skip
+            assert not task.done(), task.result()
+            await asyncio.sleep(0.02)
+        vehicle.setpoint_delay_s = 1.5
+        hub.stop_broker()
+        lost = len(truth.samples)
+        await asyncio.sleep(14.0)
+        stop.set()
+        outcome = await asyncio.wait_for(task, 15.0)
+    began = truth.samples[lost][0]
+    path = [s[0] for s in truth.samples[lost:]]
+    assert runner.hover_ticks > 100, outcome.message
+    # It flew on for the delay (at most about 1 m/s for 1.5 s, then braking), then came back
+    # to where the hover began and stayed there: it did not wander.
+    assert max(math.dist(p, began) for p in path) < 1.5 * 1.0 + 1.0
+    settled = [s[0] for s, t in zip(truth.samples, truth.times, strict=True)
+               if t >= truth.times[lost] + 8.0 and s[2]]  # fmt: skip
+    assert settled and max(math.dist(p, began) for p in settled) < 0.5, (began, settled[-1])
+    assert outcome.code == ExitCode.INTERRUPTED, outcome.message
+
+
+async def test_a_drone_that_ends_leaves_its_last_state_where_its_vehicle_stays() -> None:
+    # The 32-drone benchmark: a runner's loop stalled, and with setpoints reaching the vehicle
+    # late it flew on for seconds after the last state the loop published; it ended (exit 8)
+    # 1.4 m from where its peers believed it, and a peer flew into its image. The last state
+    # is published once the vehicle is at rest, where it stays.
+    from flight._wire import StateMessage, decode
+
+    vehicle = _vehicle_at(START, speed=1.0)
+    hub = VirtualBus()
+    bus = VirtualStateBus(hub, 1)
+    real_publish = bus.publish
+
+    async def hanging_publish(state: DroneState) -> None:
+        if vehicle.model.mode == FlightMode.OFFBOARD and vehicle.setpoints_sent > 60:
+            vehicle.setpoint_delay_s = 1.5  # from now on every setpoint comes 1.5 s late
+            await asyncio.sleep(3600)  # the loop stalls on this call: the watchdog ends it
+        await real_publish(state)
+
+    bus.publish = hanging_publish  # type: ignore[method-assign]
+    runner = MissionRunner(_config(destination=(-3.0, 6.0, 3.5), hold_for_s=5.0), vehicle, bus)
+    async with flying(vehicle) as truth:
+        outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 40.0)
+        await asyncio.sleep(1.0)
+    assert outcome.code == ExitCode.VEHICLE_ERROR and "stalled" in outcome.message
+    assert vehicle.model.mode == FlightMode.HOLD and vehicle.model.in_air
+    payload = hub.retained(f"{PREFIX}/drones/1/state")
+    assert payload is not None
+    message = decode(payload)
+    assert isinstance(message, StateMessage)
+    # Where the vehicle is, not where the stalled loop last saw it (it moved on ~1 m since).
+    assert math.dist(message.state.position, truth.samples[-1][0]) < 0.5
+
+
+async def test_a_drone_does_not_take_off_into_a_peer_hovering_where_its_take_off_ends() -> None:
+    # The 32-drone benchmark: two runners ended mid-flight (their vehicles holding there), and
+    # two drones later took off, PX4's own climb, into their images. It waits on the ground.
+    hub = VirtualBus(keep_retained=True)
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    top = FRAME.from_geodetic(lat, lon, alt + 3.0)  # _config's take-off height
+    _leave_behind(hub, 2, top, Mode.CRUISE, 5.0)
+    vehicle = _vehicle_at(START)
+    said: list[str] = []
+    bus = VirtualStateBus(hub, 1)
+    runner = MissionRunner(_config(), vehicle, bus, say=said.append)
+    task = asyncio.create_task(runner.run(asyncio.Event()))
+    await asyncio.sleep(2.0)
+    assert not vehicle.model.armed and not task.done()
+    assert any("waiting on the ground: drone 2" in s for s in said), said
+    hub.inject(f"{PREFIX}/drones/2/state", b"", retain=True)  # it landed and left
+    outcome = await asyncio.wait_for(task, 40.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert any("take-off is clear" in s for s in said), said
