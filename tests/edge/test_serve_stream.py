@@ -64,7 +64,9 @@ def telemetry(drone_id: int) -> Any:
 
 
 def render_video(path: Path) -> dict[int, tuple[float, float]]:
-    """Encode the scene with ffmpeg (H.264 in MPEG-TS); returns each drone's true centre."""
+    """Encode the scene with ffmpeg (H.264 in MPEG-TS); returns each drone's true centre in
+    the pixels of the swarm's camera model (``edge serve``'s ``--camera``, the PoC's at its own
+    1920x1080), in which the server publishes its measurements whatever the stream's size."""
     cam = camera_at(Camera.poc(), *SIZE)
     layout = PanelLayout()
     ids = sorted(DRONES)
@@ -92,14 +94,13 @@ def render_video(path: Path) -> dict[int, tuple[float, float]]:
         stdin=subprocess.PIPE,
     )
     assert enc.stdin is not None
-    truth: dict[int, tuple[float, float]] = {}
     for k in range(int(SECONDS * FPS)):
         frame = renderer.render(k, pos, txs)
-        truth = {i: d.centre_px for i, d in zip(ids, frame.drones, strict=True)}
         enc.stdin.write(frame.image.tobytes())
     enc.stdin.close()
     assert enc.wait(60) == 0
-    return truth
+    wire = Camera.poc()
+    return {i: tuple(map(float, wire.project(np.array(DRONES[i]), 0.12)[0])) for i in ids}
 
 
 class Subscriber:
