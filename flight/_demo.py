@@ -419,7 +419,13 @@ class _GcsRecorder:
     """Against real PX4: listen where every instance's ground-station link sends (UDP 14550)
     and write what PX4 reports (GLOBAL_POSITION_INT, HEARTBEAT, EXTENDED_SYS_STATE) in the
     built-in simulator's truth format. PX4 SIH keeps its true state internal; its estimate is
-    the closest record a test can read."""
+    the closest record a test can read.
+
+    Each record is flushed as it is written, and :meth:`latest` gives the last one in memory:
+    a reader that follows the flight (a SITL test's judge, the synthetic camera filming it)
+    must see where the vehicles are now. Left to the file's buffer, records reached a reader
+    in bursts about 1.3 s apart, so the filmed drones jumped by up to 1.6 m between frames
+    and the edge server's tracks lost them."""
 
     def __init__(self, path: Path, n: int, port: int = 14550) -> None:
         import threading
@@ -428,6 +434,8 @@ class _GcsRecorder:
         self.n = n
         self.port = port
         self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._latest: dict[str, Any] | None = None
         self._thread = threading.Thread(target=self._run, name="gcs-recorder", daemon=True)
 
     def start(self) -> None:
@@ -436,6 +444,11 @@ class _GcsRecorder:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
+
+    def latest(self) -> dict[str, Any] | None:
+        """The last record written (``t``, ``wall``, ``vehicles``), or None before the first."""
+        with self._lock:
+            return self._latest
 
     def _run(self) -> None:
         from pymavlink.dialects.v20 import common as mavlink
@@ -489,9 +502,12 @@ class _GcsRecorder:
                     and all("lat" in v for v in latest.values())
                 ):
                     next_write = now + 0.05
-                    out.write(
-                        json.dumps(
-                            {"t": now - t0, "wall": time.time(), "vehicles": list(latest.values())}
-                        )
-                        + "\n"
-                    )
+                    record = {
+                        "t": now - t0,
+                        "wall": time.time(),
+                        "vehicles": [dict(v) for v in latest.values()],
+                    }
+                    out.write(json.dumps(record) + "\n")
+                    out.flush()
+                    with self._lock:
+                        self._latest = record

@@ -163,19 +163,14 @@ class Field:
 
     async def _record_px4(self) -> None:
         frame = self.frame
-        path = self.workdir / "px4_gcs.jsonl"
+        assert self._gcs is not None
+        last: dict[str, Any] | None = None
         while True:
             await asyncio.sleep(0.05)
-            try:
-                with path.open("rb") as handle:
-                    handle.seek(0, os.SEEK_END)
-                    handle.seek(max(0, handle.tell() - 8192))
-                    lines = handle.read().decode(errors="replace").splitlines()
-                sample = json.loads(lines[-2]) if len(lines) >= 2 else None
-            except (OSError, ValueError):
-                sample = None
-            if sample is None:
-                continue
+            sample = self._gcs.latest()
+            if sample is None or sample is last:
+                continue  # nothing new: a repeated sample would look like a vehicle at rest
+            last = sample
             vs = sorted(sample["vehicles"], key=lambda v: v["sys_id"])
             self.samples.append(
                 Sample(

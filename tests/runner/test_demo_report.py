@@ -82,7 +82,14 @@ def test_gcs_recorder_writes_what_px4_reports_in_the_truth_format(tmp_path: Path
             for m in messages:
                 tx.sendto(m.pack(mav), ("127.0.0.1", port))
             time.sleep(0.06)
+    # A reader following the flight sees each record as it is written, not when a buffer
+    # fills or the recorder stops.
+    live = path.read_text().splitlines()
+    latest = recorder.latest()
     recorder.stop()
+    assert live and latest is not None
+    assert json.loads(live[-1])["t"] <= latest["t"]
+    assert latest["vehicles"][0]["mode"] == "OFFBOARD"
     lines = path.read_text().splitlines()
     assert lines
     sample = json.loads(lines[-1])
