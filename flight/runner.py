@@ -334,6 +334,16 @@ def _r(v: Sequence[float], nd: int = 4) -> list[float]:
     return [round(float(x), nd) for x in v]
 
 
+def _planner_stop(d: Decision) -> bool:
+    """The planner stopped the drone where it is (WAIT, or a HOLD without a move apart)."""
+    return (
+        d.action == Action.FLY
+        and d.command is not None
+        and d.command.mode in (Mode.HOLD, Mode.WAIT)
+        and not any(d.velocity)
+    )
+
+
 class MissionRunner:
     """Flies one mission: ``await MissionRunner(config, vehicle, bus).run(stop)``.
 
@@ -1081,13 +1091,16 @@ class MissionRunner:
             await self.vehicle.set_position_ned(*self._hold_target_ned)
             self.setpoints_sent += 1
             return None
-        if d.action == Action.HOVER:
+        if d.action == Action.HOVER or _planner_stop(d):
             pin = self._hover_pin()
             if pin is not None:
                 # PX4's own position hold at the point where the hover began, not the tracker:
                 # the tracker closes its loop through the runner, and on an overloaded machine
                 # (setpoints reaching the vehicle seconds late) that loop wandered by metres
                 # into the peers. A late setpoint of a fixed point still holds that point.
+                # The planner's own stops (a wait, "position too uncertain") likewise: on PX4
+                # SIH a drone the planner held for 200 s on the tracker wandered 2 to 3 m (the
+                # bias of PX4's velocity estimate outran the tracker's bounded lead).
                 await self.vehicle.set_position_ned(*pin)
                 self.setpoints_sent += 1
                 return None

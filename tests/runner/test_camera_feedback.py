@@ -186,6 +186,11 @@ async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until
         cam.on.clear()
         cut_at = time.monotonic()
         await asyncio.sleep(3.0)  # 6 simulated seconds without the camera (3 of its clock)
+        # The planner's stop is held by the vehicle's own position control, where the stop
+        # began, not by velocity commands through the tracker: on PX4 SIH a drone held so for
+        # 200 s wandered 2 to 3 m.
+        setpoint = vehicle.model.setpoint
+        assert setpoint is not None and setpoint.position is not None, setpoint
         cam.on.set()
         outcome = await asyncio.wait_for(task, 90.0)
     assert outcome.code == ExitCode.OK, outcome.message
