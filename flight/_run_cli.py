@@ -253,6 +253,14 @@ def add_run_parser(sub: Any) -> None:
         metavar="SECONDS",
         help="a camera measurement older than this is not used: GNSS alone (default 0.5)",
     )
+    p.add_argument(
+        "--inject-gnss-error",
+        metavar="H[,V]",
+        help="TESTING ONLY, for SITL on a simulator whose GNSS has no error of its own (PX4 "
+        "SIH): add a consumer receiver's error (a bias of this sigma in metres wandering over "
+        "60 s, as python -m sitl up --gnss-bias) to every fix the vehicle reports; never on a "
+        "real drone",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
         "-v",
@@ -451,6 +459,10 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         receiver=None if args.gnss_sigma is None else parse_gnss_sigma(args.gnss_sigma),
         camera_feedback=args.camera_feedback,
         camera_max_age_s=args.camera_max_age,
+        injected_gnss_error=(
+            None if args.inject_gnss_error is None
+            else parse_gnss_sigma(args.inject_gnss_error, "--inject-gnss-error")
+        ),
     )
     try:
         config.validate()
@@ -459,7 +471,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
     return config, broker, url
 
 
-def parse_gnss_sigma(text: str) -> GnssErrorModel:
+def parse_gnss_sigma(text: str, option: str = "--gnss-sigma") -> GnssErrorModel:
     """``H[,V]`` (metres) as the receiver model of ``flight simulate --gnss-bias``: a bias
     of that sigma wandering over 60 s, followed by the estimator with a 1 s lag."""
     parts = text.split(",")
@@ -469,13 +481,13 @@ def parse_gnss_sigma(text: str) -> GnssErrorModel:
         values = []
     if not 1 <= len(values) <= 2 or not all(math.isfinite(v) and 0 < v <= 100 for v in values):
         raise UsageError(
-            f"--gnss-sigma {text!r} is not H or H,V: one or two numbers of metres in (0, 100]"
+            f"{option} {text!r} is not H or H,V: one or two numbers of metres in (0, 100]"
         )
     try:
         return GnssErrorModel.from_bias(values[0], values[1] if len(values) > 1 else None,
                                         smoothing_s=1.0)  # fmt: skip
     except GnssModelError as exc:
-        raise UsageError(f"--gnss-sigma {text!r}: {exc}") from None
+        raise UsageError(f"{option} {text!r}: {exc}") from None
 
 
 def _quiet_mavsdk() -> None:
@@ -535,6 +547,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"drone {config.drone_id}: vehicle {url}, broker {broker.url}, destination "
             f"{config.destination}"
         )
+        if (injected := config.injected_gnss_error) is not None:
+            say(
+                f"drone {config.drone_id}: TESTING: GNSS error injected into every fix "
+                f"(bias sigma {injected.bias_sigma_h_m:g} m horizontal, "
+                f"{injected.bias_sigma_v_m:g} m vertical)"
+            )
         outcome = await MissionRunner(config, vehicle, bus, say=say).run(stop)
         stream = sys.stdout if outcome.code == 0 else sys.stderr
         print(f"flight run: {outcome.message}", file=stream, flush=True)

@@ -42,6 +42,7 @@ from sitl.calibration import (
     ORDER,
     SAMPLE_HZ,
     TAKEOFF_ALT_M,
+    MovingPoint,
     Record,
     Recording,
     figures,
@@ -99,6 +100,7 @@ class Recorder:
         self.t0 = 0.0
         self.cmd = "wait"
         self.velocity: tuple[float, float, float] | None = None
+        self.point: MovingPoint | None = None
 
     def sample(self) -> Record:
         v = self.vehicle
@@ -129,7 +131,12 @@ class Recorder:
         while True:
             if self.velocity is not None:
                 with contextlib.suppress(Exception):
-                    await self.vehicle.set_velocity_ned(*self.velocity)
+                    if self.point is not None:
+                        await self.vehicle.set_position_velocity_ned(
+                            self.point.at(time.monotonic() - self.t0), self.velocity
+                        )
+                    else:
+                        await self.vehicle.set_velocity_ned(*self.velocity)
             if self.current is not None:
                 self.current.records.append(self.sample())
             nxt += period
@@ -158,11 +165,20 @@ class Recorder:
                 self.velocity = (0.0, 0.0, 0.0)
             elif what == "vel":
                 self.velocity = arg
+            elif what == "pv":
+                here = v.position_ned
+                assert arg is not None and here is not None
+                if self.point is None:
+                    self.point = MovingPoint()
+                self.point.command(
+                    arg, time.monotonic() - self.t0, (here.north, here.east, here.down)
+                )
+                self.velocity = arg
             elif what == "hold":
-                self.velocity = None
+                self.velocity, self.point = None, None
                 await v.hold()
             elif what == "land":
-                self.velocity = None
+                self.velocity, self.point = None, None
                 await v.land()
         self.current = None
         rec.header["events"] = events
@@ -200,7 +216,8 @@ async def record(out: Path, px4_dir: str | None, instance: int, run_dir: Path) -
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "host": f"{platform.machine()}, {os.cpu_count()} cores",
         "link": "flight.vehicle.MavsdkVehicle (mavsdk.asyncio), position streams at 20 Hz",
-        "setpoints": "offboard velocity NED every 50 ms while 'sp' is set",
+        "setpoints": "offboard velocity NED every 50 ms while 'sp' is set; with 'pv' a "
+                     "position-velocity setpoint (sitl.calibration.MovingPoint)",
         "sample_hz": SAMPLE_HZ,
         "home": [HOME.lat_deg, HOME.lon_deg, HOME.alt_amsl_m],
         "columns": {

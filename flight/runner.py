@@ -48,7 +48,7 @@ from flight.supervisor import (
     decide,
     takeoff_blockers,
 )
-from flight.tracking import PositionTracker
+from flight.tracking import PositionTracker, ReferencePoint
 from flight.vehicle import (
     FailsafeTakeover,
     LandingTimeout,
@@ -57,7 +57,7 @@ from flight.vehicle import (
     VehicleNotFound,
     VehicleRefused,
 )
-from sitl.gnss import GnssErrorModel
+from sitl.gnss import GnssErrorModel, GnssErrorProcess
 
 __all__ = [
     "FLIGHT_MARGINS",
@@ -209,6 +209,11 @@ class RunnerConfig:
     camera_max_age_s: float = 0.5
     """A measurement older than this (its frame's stamp against this drone's clock) is not
     used: GNSS alone."""
+    injected_gnss_error: GnssErrorModel | None = None
+    """For SITL on a simulator whose GNSS has no error of its own (PX4 SIH adds white noise
+    only): this receiver error (sitl.gnss, seeded by the drone id) is added to every fix the
+    vehicle reports, before anything uses it. The vehicle's own estimate, its position hold
+    and the recorded truth stay true, as a real drone's truth does. Never for a real flight."""
 
     def fusion(self) -> FusionParams:
         return FusionParams(
@@ -381,6 +386,9 @@ class MissionRunner:
         self._hover_pin_ned: Vec3 | None = None
         """Where the current hover began (vehicle NED), held by PX4's position control."""
         self._tracker = PositionTracker()
+        self._reference = ReferencePoint()
+        """Where PX4's own position loop flies the drone (flight.tracking); the tracker only
+        without a local position."""
         self._tracked_at: float | None = None
         self._arrived = asyncio.Event()
         self._fatal: MissionError | None = None
@@ -420,6 +428,12 @@ class MissionRunner:
         """How the last shared position was made (camera feedback only)."""
         self._gnss_position: Vec3 | None = None
         """This tick's GNSS position (camera frame), before the camera's correction."""
+        self._injected = (
+            None if config.injected_gnss_error is None
+            else GnssErrorProcess(config.injected_gnss_error, 1, seed=config.drone_id)
+        )  # fmt: skip
+        self._injected_error: Vec3 = (0.0, 0.0, 0.0)
+        self._injected_at: float | None = None
         self.camera_ticks = 0
         """States shared corrected by the camera."""
         self.gnss_ticks = 0
@@ -949,6 +963,8 @@ class MissionRunner:
         if fix is None or now - fix.stamp > stale:
             return None
         pos = self.frame.from_geodetic(fix.lat_deg, fix.lon_deg, fix.alt_amsl_m)
+        if self._injected is not None:
+            pos = self._with_injected_error(pos, fix.stamp)
         vel_ned = self.vehicle.velocity_ned
         if vel_ned is None or now - vel_ned.stamp > stale:
             # PX4 stops LOCAL_POSITION_NED when its estimate is invalid: no velocity, no flying.
@@ -974,6 +990,18 @@ class MissionRunner:
             sigma_h_m=sigma_h,
             sigma_v_m=sigma_v,
         )
+
+    def _with_injected_error(self, pos: Vec3, stamp: float) -> Vec3:
+        """``pos`` plus the injected receiver error (:attr:`RunnerConfig.injected_gnss_error`),
+        stepped once per new fix."""
+        assert self._injected is not None
+        if self._injected_at is None or stamp > self._injected_at:
+            dt = 0.0 if self._injected_at is None else stamp - self._injected_at
+            self._injected_at = stamp
+            east, north, up = (float(v) for v in self._injected.advance(dt)[0])
+            self._injected_error = self.frame.vector_from_ned(north, east, -up)
+        e = self._injected_error
+        return (pos[0] + e[0], pos[1] + e[1], pos[2] + e[2])
 
     def _fused(self, fix: GnssFix, wall: float) -> Estimate:
         """The GNSS fix corrected by the camera's latest measurement of this drone (GNSS
@@ -1109,27 +1137,31 @@ class MissionRunner:
             # it left behind when the hover began.
             self._hover_pin_ned = None
             self._tracker.reset()
-        velocity = self._track(d.velocity, own, now)
+            self._reference.reset()
+        velocity = d.velocity
         if own is not None and self._envelope is not None:
             velocity, cut = self._envelope.fence.clip(own.position, velocity)
             if cut:
                 self.fence_ticks += 1
+        here = self.vehicle.position_ned
+        dt = 0.0 if self._tracked_at is None else now - self._tracked_at
+        self._tracked_at = now
+        if own is not None and here is not None:
+            # PX4's own position loop on a point that moves as the planner commands, with
+            # that velocity as its feed-forward (flight.tracking.ReferencePoint).
+            point, sent = self._reference.step(
+                self.frame.vector_to_ned(velocity), (here.north, here.east, here.down), dt
+            )
+            await self.vehicle.set_position_velocity_ned(point, sent)
+            self.setpoints_sent += 1
+            return sent
+        self._reference.reset()
+        if own is not None:
+            velocity = self._tracker.step(velocity, self._tracker_position(own), dt)
         sent = self.frame.vector_to_ned(velocity)
         await self.vehicle.set_velocity_ned(*sent)
         self.setpoints_sent += 1
         return sent
-
-    def _track(self, velocity: Vec3, own: DroneState | None, now: float) -> Vec3:
-        """The velocity to send for the planner's ``velocity`` (flight.tracking); without a
-        fresh own position the command goes as it is (a hover is then a plain zero)."""
-        dt = 0.0 if self._tracked_at is None else now - self._tracked_at
-        self._tracked_at = now
-        if own is None:
-            return velocity
-        # On GNSS, not the shared position: the camera's correction jumps by the GNSS bias
-        # when it comes and goes, and the tracker would fly the drone that jump (up to its
-        # 0.6 m lead). Velocity following needs a continuous position, not a true one.
-        return self._tracker.step(velocity, self._tracker_position(own), dt)
 
     def _tracker_position(self, own: DroneState) -> Vec3:
         return own.position if self._gnss_position is None else self._gnss_position

@@ -11,6 +11,17 @@ into a reference point that moves as the drone should, and adds a proportional-i
 correction of the drone's position error from that point to the velocity it sends. The
 integral learns the bias, so a hovering drone stays put and a moving one follows its line.
 Pure: numbers in, numbers out; the runner calls :meth:`PositionTracker.step` once per tick.
+
+:class:`ReferencePoint` is the same reference without the runner's correction: the point and
+its velocity go to PX4 together (a position setpoint with a velocity feed-forward), and PX4's
+own position loop, on its own estimate at its own rate, closes the loop. That is how the
+runner flies wherever the vehicle reports a local position. The runner's PI correction, in
+its 20 Hz loop and bounded, could not hold against PX4 SIH's velocity-estimate bias (about
+0.4 m/s, changing over seconds): with the correction saturated the reference was dragged
+along, and a drone told to fly 0.05 m/s drifted 5 m in 10 s on PX4 (a model of that bias
+flown for 200 s: 2.5 m median error for the tracker, 0.45 m for a position loop like PX4's,
+which is its hover sway). :class:`PositionTracker` remains for a vehicle without a local
+position.
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ from dataclasses import dataclass
 
 from flight._state import Vec3
 
-__all__ = ["PositionTracker", "TrackerParams"]
+__all__ = ["PositionTracker", "ReferencePoint", "TrackerParams"]
 
 
 @dataclass(frozen=True)
@@ -126,3 +137,54 @@ class PositionTracker:
             p.max_correction_mps,
         )
         return (commanded[0] + corr[0], commanded[1] + corr[1], commanded[2] + corr[2])
+
+
+class ReferencePoint:
+    """Where the drone should be now, in the vehicle's local NED frame, for PX4's own position
+    loop: the commanded velocity integrated through the vehicle's lag (:attr:`TrackerParams.
+    lag_s`), never more than ``max_lead_m`` from the vehicle (a drone that cannot follow drags
+    it along rather than sprinting after it later). The lead is wide, 2 m: PX4's loop lets the
+    drone lag the point by the velocity bias over its gain (0.45 m typical, up to about 2 m in
+    200 s of the bias model in tests/core/test_tracking.py), and a point dragged by that sway
+    drifts off with it (over 6 such runs: at 1 m the hold wandered up to 2.9 m, at 2 m up to
+    1.7 m, the tracker 10 to 20 m); a catch-up after a stall is then at most PX4's gain times
+    the lead, about 1.9 m/s. Pure; the runner calls :meth:`step` once per tick and sends both
+    values."""
+
+    def __init__(self, params: TrackerParams | None = None, max_lead_m: float = 2.0) -> None:
+        self.params = (params or TrackerParams()).validate()
+        if not (math.isfinite(max_lead_m) and 0.0 < max_lead_m <= 3.0):
+            raise ValueError(f"max_lead_m must be in (0, 3] m, got {max_lead_m!r}")
+        self.max_lead_m = max_lead_m
+        self.point: Vec3 | None = None
+        self.velocity: Vec3 = (0.0, 0.0, 0.0)
+
+    def reset(self) -> None:
+        """Start afresh from the vehicle's position at the next step, at rest."""
+        self.point = None
+        self.velocity = (0.0, 0.0, 0.0)
+
+    def step(self, commanded: Vec3, position: Vec3, dt_s: float) -> tuple[Vec3, Vec3]:
+        """The point and its velocity (the feed-forward) for ``commanded`` from ``position``
+        (both NED); a non-finite input restarts from ``position`` at rest."""
+        if not (
+            math.isfinite(dt_s)
+            and dt_s >= 0
+            and all(math.isfinite(c) for c in (*commanded, *position))
+        ):
+            self.reset()
+            return position, (0.0, 0.0, 0.0)
+        dt = min(dt_s, 0.5)  # a stalled loop must not carry the point far at once
+        lag = self.params.lag_s
+        a = 1.0 - math.exp(-dt / lag) if lag > 0 else 1.0
+        v = self.velocity
+        v = (v[0] + (commanded[0] - v[0]) * a, v[1] + (commanded[1] - v[1]) * a,
+             v[2] + (commanded[2] - v[2]) * a)  # fmt: skip
+        ref = position if self.point is None else self.point
+        ref = (ref[0] + v[0] * dt, ref[1] + v[1] * dt, ref[2] + v[2] * dt)
+        lead = (ref[0] - position[0], ref[1] - position[1], ref[2] - position[2])
+        if _norm(lead) > self.max_lead_m:
+            lead = _clip(lead, self.max_lead_m)
+            ref = (position[0] + lead[0], position[1] + lead[1], position[2] + lead[2])
+        self.point, self.velocity = ref, v
+        return ref, v

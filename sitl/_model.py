@@ -602,6 +602,11 @@ class VehicleModel:
         ctl = self._ctl()
         en, ee, ed = target.n - ctl.n, target.e - ctl.e, target.d - ctl.d
         v = Vec(ff.n + 0.95 * en, ff.e + 0.95 * ee, ff.d + kd * ed)
+        if ff.n or ff.e or ff.d:
+            # A moving point with its velocity (offboard position + velocity): PX4's position
+            # loop adds its correction to the feed-forward; the braking below is for stopping
+            # on a fixed point, and capped on a moving one it would hold the vehicle back.
+            return v
         dist_h = math.hypot(en, ee)
         brake_h = math.sqrt(2.0 * p["acc_h"] * 0.7 * dist_h)
         h = math.hypot(v.n, v.e)

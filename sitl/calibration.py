@@ -32,6 +32,7 @@ SAMPLE_HZ = 20.0
 """The rate at which both sides are sampled (the runner's default control rate)."""
 TAKEOFF_ALT_M = 3.0
 STEP_MPS = 1.0
+POINT_MPS = 0.5
 HOVER_S = 30.0
 DATA_DIR = Path(__file__).resolve().parent.parent / "tests" / "data" / "px4"
 HOME = Geodetic(47.397742, 8.545594, 488.0)
@@ -42,7 +43,10 @@ HOME = Geodetic(47.397742, 8.545594, 488.0)
 # Each is a list of (t, command, argument), t in seconds from the manoeuvre's start. Commands:
 # "arm_takeoff" (set_takeoff_altitude + arm + takeoff), "offboard" (start offboard with a zero
 # velocity stream first, as MavsdkVehicle does), "vel" (velocity NED setpoint, sent at 20 Hz
-# from then on), "hold" (offboard.stop(), i.e. HOLD), "land", "end".
+# from then on), "pv" (a position-velocity setpoint: a point moving at this velocity from
+# where the last "pv" left it, the first from the estimate where it is given, sent with the
+# velocity as feed-forward at 20 Hz: how the runner flies), "hold" (offboard.stop(), i.e.
+# HOLD), "land", "end".
 
 Script = list[tuple[float, str, tuple[float, float, float] | None]]
 
@@ -73,12 +77,40 @@ MANOEUVRES: dict[str, Script] = {
         (6.0, "hold", None),
         (18.0, "end", None),
     ],
+    # A moving point with its velocity as feed-forward (the runner's flight since the closed
+    # loop on PX4): 0.5 m/s north for 8 s, then the point stays; then HOLD.
+    "point_line": [
+        (0.0, "offboard", None),
+        (2.0, "pv", (POINT_MPS, 0.0, 0.0)),
+        (10.0, "pv", (0.0, 0.0, 0.0)),
+        (16.0, "hold", None),
+        (20.0, "end", None),
+    ],
     # Land from HOLD, until disarmed and some.
     "land": [(0.0, "land", None), (20.0, "end", None)],
     # On the ground after landing, disarmed.
     "ground_after": [(0.0, "wait", None), (10.0, "end", None)],
 }
 ORDER = list(MANOEUVRES)
+
+
+class MovingPoint:
+    """The point of the "pv" command: where it is at time ``t`` (NED), for both sides."""
+
+    def __init__(self) -> None:
+        self.anchor: tuple[float, float, float] | None = None
+        self.velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.since = 0.0
+
+    def command(self, velocity: tuple[float, float, float], t: float,
+                here: tuple[float, float, float]) -> None:  # fmt: skip
+        self.anchor = here if self.anchor is None else self.at(t)
+        self.velocity, self.since = velocity, t
+
+    def at(self, t: float) -> tuple[float, float, float]:
+        assert self.anchor is not None
+        a, v, dt = self.anchor, self.velocity, t - self.since
+        return (a[0] + v[0] * dt, a[1] + v[1] * dt, a[2] + v[2] * dt)
 
 
 def event_time(script: Script, index: int) -> float:
@@ -207,7 +239,7 @@ def _reference_model(ref: Geodetic) -> VehicleModel:
 # -- the stand-in, flown through the same scripts ---------------------------------------------
 
 
-def simulate(
+def simulate(  # noqa: C901 - one branch per script command, as in the recorder
     seed: int = 0, noise: NoiseSpec | None = None, **model_kw: Any
 ) -> dict[str, Recording]:
     """Fly every manoeuvre, in order, on one stand-in vehicle in simulated time (20 ms steps,
@@ -219,6 +251,7 @@ def simulate(
         m.step(dt)
     out: dict[str, Recording] = {}
     velocity: tuple[float, float, float] | None = None
+    point: MovingPoint | None = None
     for name in ORDER:
         script = MANOEUVRES[name]
         rec = Recording(name, {"manoeuvre": name, "source": "stand-in", "seed": seed})
@@ -227,7 +260,7 @@ def simulate(
         for t_at, what, arg in script:
             while m.time - t0 < t_at - 1e-9:
                 if velocity is not None:
-                    m.offer_setpoint(None, velocity, None)
+                    m.offer_setpoint(None if point is None else point.at(m.time), velocity, None)
                 rec.records.append(_model_record(m, m.time - t0, cmd, velocity))
                 m.step(dt)
             if what == "end":
@@ -246,8 +279,14 @@ def simulate(
                 m.set_mode(FlightMode.OFFBOARD)
             elif what == "vel":
                 velocity = arg
+            elif what == "pv":
+                assert arg is not None
+                if point is None:
+                    point = MovingPoint()
+                point.command(arg, m.time, m.estimated_ned()[0].tup())
+                velocity = arg
             elif what in ("hold", "land"):
-                velocity = None
+                velocity, point = None, None
                 m.set_mode(FlightMode.HOLD) if what == "hold" else m.land()
         out[name] = rec
     return out
@@ -335,6 +374,9 @@ def figures(recs: dict[str, Recording]) -> dict[str, float]:
     truth_err = [math.dist(r.gpos, r.truth) for r in hover if math.isfinite(r.truth[0] + r.gpos[0])]
     if truth_err:
         fig["hover_estimate_error_p95_m"] = _pct(truth_err, 0.95)
+
+    if "point_line" in recs:
+        fig.update(_point_line_figures(recs["point_line"]))
 
     # Velocity step 0 -> 1 m/s north, then 1 -> 0. PX4 SIH's velocity estimate levels off
     # below the setpoint (its plateau), so the rise is timed to 90 % of that plateau.
@@ -463,6 +505,34 @@ def figures(recs: dict[str, Recording]) -> dict[str, float]:
     after = recs["ground_after"].records
     fig["ground_after_land_height_m"] = abs(statistics.fmean(r.pos[2] for r in after))
     return fig
+
+
+def _point_line_figures(rec: Recording) -> dict[str, float]:
+    """Following a point that moves at POINT_MPS with its velocity as feed-forward, and holding
+    it once it stops: the estimate against the point (what PX4's loop regulates)."""
+    ev = [t for t, c in rec.events() if c == "pv"]
+    if len(ev) < 2:
+        return {}
+    t_go, t_stop = ev[0], ev[1]
+    first = next(r for r in rec.records if r.t >= t_go)
+    point = MovingPoint()
+    point.command((POINT_MPS, 0.0, 0.0), t_go, first.pos)
+    point.command((0.0, 0.0, 0.0), t_stop, first.pos)  # anchored at the first, moved on
+    go = MovingPoint()
+    go.command((POINT_MPS, 0.0, 0.0), t_go, first.pos)
+    moving = _window(rec, t_go + 2.0, t_stop)
+    follow = [_hdist(r.pos, go.at(r.t)) for r in moving]
+    lag = [go.at(r.t)[0] - r.pos[0] for r in moving]
+    end = point.at(t_stop + 10.0)
+    t_end = next((t for t, c in rec.events() if c == "hold"), t_stop + 6.0)
+    held = [_hdist(r.pos, end) for r in _window(rec, t_stop + 2.0, t_end)]
+    return {
+        "point_line_follow_median_m": statistics.median(follow),
+        "point_line_follow_p95_m": _pct(follow, 0.95),
+        "point_line_lag_median_m": statistics.median(lag),
+        "point_line_hold_median_m": statistics.median(held),
+        "point_line_hold_p95_m": _pct(held, 0.95),
+    }
 
 
 def _at(rec: Recording, t: float) -> Record:

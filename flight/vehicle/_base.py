@@ -265,6 +265,15 @@ class VehicleLink(abc.ABC):
         """Command a position in the vehicle's local NED frame (metres from its origin)."""
 
     @abc.abstractmethod
+    async def set_position_velocity_ned(
+        self, position: tuple[float, float, float], velocity: tuple[float, float, float],
+        yaw_deg: float | None = None,
+    ) -> None:  # fmt: skip
+        """Command a moving position (local NED, m) with its velocity as feed-forward (m/s):
+        the vehicle's own position loop follows the point. Raises FailsafeTakeover once the
+        vehicle left OFFBOARD by itself."""
+
+    @abc.abstractmethod
     async def hold(self) -> None:
         """Leave offboard cleanly into HOLD (loiter where it is)."""
 

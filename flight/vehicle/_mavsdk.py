@@ -476,6 +476,27 @@ class MavsdkVehicle(VehicleLink):
         except OffboardError as exc:
             raise VehicleError(f"cannot send the position setpoint: {exc}") from exc
 
+    async def set_position_velocity_ned(
+        self, position: tuple[float, float, float], velocity: tuple[float, float, float],
+        yaw_deg: float | None = None,
+    ) -> None:  # fmt: skip
+        from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
+
+        self._require()
+        self._raise_if_failsafe()
+        check_finite("position-velocity setpoint", *position, *velocity, yaw_deg)
+        if yaw_deg is not None:
+            self._yaw_deg = yaw_deg
+        pos = PositionNedYaw(*position, self._yaw_deg)
+        vel = VelocityNedYaw(*velocity, self._yaw_deg)
+        try:
+            if self._native_offboard is not None:
+                self._native_offboard.set_position_velocity_ned(pos, vel)
+            else:
+                await self._offboard.set_position_velocity_ned(pos, vel)
+        except OffboardError as exc:
+            raise VehicleError(f"cannot send the position-velocity setpoint: {exc}") from exc
+
     async def hold(self) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
         from mavsdk.asyncio.plugins.offboard import OffboardError

@@ -273,6 +273,10 @@ class Field:
             argv += ["--camera", self.camera_arg()]
         if takeoff and drone_id <= len(self.starts):
             argv += ["--takeoff-alt", f"{self.takeoff_alt(drone_id - 1):.3f}"]
+        if self.backend == "px4" and self.gnss_bias_m > 0:
+            # PX4 SIH's GNSS has white noise only: the runner adds the receiver's bias to what
+            # PX4 reports, PX4's estimate (this Field's truth) stays true.
+            argv += ["--inject-gnss-error", f"{self.gnss_bias_m:g}"]
         argv += list(extra)
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))

@@ -42,9 +42,9 @@ FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
 async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and_measures_them(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
-    bias = 1.0 if backend == "builtin" else 0.0  # PX4's simulated receiver has no bias to set
+    # On PX4 the runners add the bias to PX4's fixes (--inject-gnss-error), PX4 SIH has none.
     async with Field(
-        mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend, gnss_bias_m=bias
+        mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend, gnss_bias_m=1.0
     ) as field:
         camera = LiveCamera(field, [1, 2])
         await asyncio.to_thread(camera.start)

@@ -282,3 +282,29 @@ async def test_without_camera_feedback_the_runner_shares_the_receiver_sigma_and_
     assert shared.states and all(s.sigma_h_m == receiver.sigma_h_m for s in shared.states)
     assert all(s.sigma_v_m == receiver.sigma_v_m for s in shared.states)
     assert runner.measurements is None and runner.estimate is None
+
+
+async def test_an_injected_gnss_error_is_what_the_camera_corrects_on_a_vehicle_without_one(
+) -> None:  # fmt: skip
+    # PX4 SIH's GNSS has white noise only; on it a SITL flight adds the receiver's bias in
+    # the runner (--inject-gnss-error): the fixes the runner uses are off the truth by about
+    # the bias, the vehicle and its truth are not, and the camera corrects it as it corrects
+    # the stand-in's biased receiver.
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    vehicle = VirtualVehicle(Geodetic(lat, lon, alt), speed=SPEED)  # a perfect receiver
+    hub = VirtualBus()
+    config = _feedback_config(injected_gnss_error=RECEIVER)
+    runner, shared, cam = await _start(config, vehicle, hub)
+    async with filming(cam):
+        outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
+    assert outcome.code == ExitCode.OK, outcome.message
+    fused = [k for k, s in enumerate(shared.sources) if s == "camera"]
+    assert len(fused) > 0.9 * len(shared.states), (len(fused), len(shared.states))
+    gnss_off = [math.dist(shared.gnss[k], shared.truth[k]) for k in fused]
+    assert float(np.median(gnss_off)) > 0.3, float(np.median(gnss_off))  # drone 1's bias
+    # It wanders slowly, as a receiver's bias does, not from fix to fix.
+    off = [np.subtract(shared.gnss[k], shared.truth[k]) for k in fused]
+    steps = [math.dist(a, b) for a, b in zip(off, off[1:], strict=False)]
+    assert float(np.median(steps)) < 0.05, float(np.median(steps))
+    errors = [shared.image_error_px(runner.camera, k) for k in fused]
+    assert float(np.median(errors)) < 2.0, float(np.median(errors))

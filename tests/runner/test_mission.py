@@ -111,7 +111,10 @@ async def test_it_enters_the_arrival_tolerance_at_a_walking_pace_and_holds_there
     # The first moment inside the tolerance, at the vehicle's true speed.
     assert inside[0][1] <= FLIGHT_APPROACH["arrival_speed_mps"], inside[0]
     # It cruised on the way (the slowdown is near the end only) and never overshot.
-    assert max(s[1] for s in truth.samples) > 0.7  # PX4 SIH flew 0.83 m/s when told 1
+    # PX4 SIH flew 0.83 m/s when told 1 by velocity; on this 2.7 m flight, PX4's loop on
+    # the moving point (its 0.6 s lag, the vehicle's 1.9 s rise) reaches about 0.67 m/s
+    # before the approach (0.8/s times the distance left) slows it: more than a crawl.
+    assert max(s[1] for s in truth.samples) > 0.6
     dest_dist = [math.dist(s[0], DEST) for s in truth.samples]
     first_in = dest_dist.index(min(d for d in dest_dist if d <= tol))
     assert max(dest_dist[first_in:]) <= tol, max(dest_dist[first_in:])

@@ -179,3 +179,19 @@ def test_a_misspelt_event_loop_choice_is_refused_before_anything_connects(
     assert cli.main(["run", "--drone-id", "1", "--dest", "3,5,4"]) == 2
     err = capsys.readouterr().err
     assert "FLIGHT_EVENT_LOOP must be auto, uvloop or asyncio, got 'asycnio'" in err
+
+
+def test_an_injected_gnss_error_is_off_by_default_and_refused_when_malformed() -> None:
+    config, _, _ = build_runner_config(args("--drone-id", "1", "--dest", "3,5,4"))
+    assert config.injected_gnss_error is None  # never on a real flight unless asked
+    config, _, _ = build_runner_config(
+        args("--drone-id", "1", "--dest", "3,5,4", "--inject-gnss-error", "1.0,0.4")
+    )
+    injected = config.injected_gnss_error
+    assert injected is not None
+    assert (injected.bias_sigma_h_m, injected.bias_sigma_v_m) == (1.0, 0.4)
+    for bad in ("-1", "1,2,3", "nan", "metre"):
+        with pytest.raises(UsageError, match=r"--inject-gnss-error .* \(0, 100\]"):
+            build_runner_config(
+                args("--drone-id", "1", "--dest", "3,5,4", "--inject-gnss-error", bad)
+            )

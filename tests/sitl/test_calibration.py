@@ -40,6 +40,14 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "velocity_stop_creep_mps": (0.40, 0.05),
     "direction_change_settle_s": (0.40, 0.5),
     "direction_change_overshoot_m": (0.40, 0.0),
+    # A moving point with its velocity as feed-forward: how the runner flies. The hold after
+    # the point stopped is one 6 s draw of PX4's slow sway (PX4 0.46 m; the stand-in's seeds
+    # 0.16 to 0.39 m): 0.2 m, about the hover sway's median.
+    "point_line_follow_median_m": (0.30, 0.05),
+    "point_line_follow_p95_m": (0.30, 0.05),
+    "point_line_lag_median_m": (0.0, 0.15),
+    "point_line_hold_median_m": (0.30, 0.20),
+    "point_line_hold_p95_m": (0.30, 0.10),
     # HOLD commanded at speed: where the vehicle comes to rest.
     "hold_at_speed_stop_distance_m": (0.35, 0.2),
     # Takeoff and land: timing the runner waits for.

@@ -121,6 +121,34 @@ async def test_offboard_velocity_moves_the_vehicle_then_hold_and_land_end_the_fl
     assert not vehicle.in_air
 
 
+async def test_a_moving_point_with_its_velocity_is_followed_and_held_where_it_stops(
+    vehicle: VehicleLink,
+) -> None:
+    # How the runner flies (flight.tracking.ReferencePoint): a position-velocity setpoint.
+    await airborne(vehicle)
+    await vehicle.start_offboard()
+    here = vehicle.position_ned
+    assert here is not None
+    start = (here.north, here.east, here.down)
+    point = start
+    for _ in range(60):  # 3 s at 0.5 m/s east, at 20 Hz
+        point = (point[0], point[1] + 0.5 * 0.05, point[2])
+        await vehicle.set_position_velocity_ned(point, (0.0, 0.5, 0.0))
+        await asyncio.sleep(0.05)
+    for _ in range(60):  # the point stays: held there
+        await vehicle.set_position_velocity_ned(point, (0.0, 0.0, 0.0))
+        await asyncio.sleep(0.05)
+    p = vehicle.position_ned
+    assert p is not None
+    # PX4 SIH: 0.24 m (median) behind the moving point, 0.46 m off it once it stood
+    # (tests/data/px4/point_line.csv); at most its recorded sway and a margin here.
+    assert math.dist((p.north, p.east), point[:2]) < 0.8, (p, point)
+    assert p.east - start[1] > 1.0
+    await vehicle.hold()
+    await vehicle.land()
+    await vehicle.wait_landed(60.0)
+
+
 @pytest.mark.parametrize("kind", ["virtual", "mavsdk"])
 async def test_a_vehicle_that_is_not_there_is_not_found(kind: str) -> None:
     # (On PX4's ports nothing differs from the MAVSDK case: nobody answers.)
