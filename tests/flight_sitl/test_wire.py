@@ -32,13 +32,13 @@ async def test_setpoints_arrive_at_the_requested_rate(
         fly = [t["mono"] for t in runner.ticks() if t["phase"] == "fly"]
         assert len(fly) > 3 * rate_hz, len(fly)  # at least 3 s of planned flight
         t0, t1 = fly[0], fly[-1]
-        # The runner's velocity setpoints while it flew the planner (its clock is ours:
-        # CLOCK_MONOTONIC is system-wide).
-        flown = [
-            (t, (m.vx, m.vy, m.vz)) for t, m in tap.setpoints
-            if t0 <= t <= t1 and m.type_mask & 0b111 == 0b111 and (m.type_mask & 0b111000) == 0
-        ]  # fmt: skip
-        assert len(flown) > 2, "no velocity setpoint seen on the wire"
+        # The runner's setpoints while it flew the planner (its clock is ours: CLOCK_MONOTONIC
+        # is system-wide): a moving point with its velocity (flight.tracking.ReferencePoint:
+        # position and velocity both set), and position alone where it stopped.
+        flown = [(t, m) for t, m in tap.setpoints if t0 <= t <= t1]
+        moving = [m for _, m in flown if (m.type_mask & 0b111000) == 0]
+        assert len(moving) > 2, "no position-velocity setpoint seen on the wire"
+        assert all(m.type_mask & 0b111 == 0 for m in moving), "a velocity without its point"
         period = 1.0 / rate_hz
         # Everything that reached the vehicle: what PX4's offboard watchdog sees.
         times = np.array([t for t, _ in flown])
