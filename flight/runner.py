@@ -46,6 +46,7 @@ from flight.supervisor import (
     check_bounds,
     check_envelope,
     decide,
+    select_peers,
     takeoff_blockers,
 )
 from flight.tracking import PositionTracker
@@ -80,7 +81,8 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 STOP_BOUND_S = 10.0
 #: How often a drone waiting on the ground for a clear take-off looks again.
 TAKEOFF_CLEAR_POLL_S = 0.5
-#: ... and at most this long: a peer that stays there is then resolved in the air.
+#: ... and at most this long while the states are fresh: a peer that stays there is then
+#: resolved in the air.
 TAKEOFF_WAIT_MAX_S = 10.0
 #: At the end, the drone's last state is published once the vehicle moves slower than this,
 #: or after this long at the most (the stop bound leaves room for it).
@@ -618,21 +620,37 @@ class MissionRunner:
 
     async def _wait_until_takeoff_is_clear(self) -> None:
         """On the ground, not armed, while a peer is in the image where the take-off ends
-        (:func:`flight.supervisor.takeoff_blockers`); a stop meanwhile leaves it unarmed."""
+        (:func:`flight.supervisor.takeoff_blockers`); a stop meanwhile leaves it unarmed.
+
+        Bounded by ``TAKEOFF_WAIT_MAX_S`` of waiting while the swarm's picture is fresh (the
+        broker connected, no talking peer's state stale): only then can the planner move apart
+        once up. With the states late (an overloaded broker or machine), a drone that took off
+        into a peer's image would hover there, pinned by PX4's position hold beside the peer,
+        for as long as the states stay late; so it stays on the ground instead."""
         if self._takeoff_top is None:
             return
         said: list[int] = []
-        until = self._clock() + TAKEOFF_WAIT_MAX_S
+        fresh_waited = 0.0
+        last = self._clock()
         while True:
+            now = self._clock()
+            peers = self.bus.peers(now)
             blockers = takeoff_blockers(
-                self._takeoff_top, self.bus.peers(self._clock()), self.safety, self.camera,
-                self.params, ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
+                self._takeoff_top, peers, self.safety, self.camera, self.params,
+                ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
             )  # fmt: skip
             if not blockers:
                 if said:
                     self._say(f"drone {self.config.drone_id}: the take-off is clear")
                 return
-            if self._clock() >= until:
+            stale = select_peers(
+                peers, self.safety, ground_z=-self.camera.pose.height_m,
+                own_id=self.config.drone_id,
+            ).stale  # fmt: skip
+            if self.bus.connected and not stale:
+                fresh_waited += now - last
+            last = now
+            if fresh_waited >= TAKEOFF_WAIT_MAX_S:
                 # Bounded: a peer that stays there (one that ended holding) must not keep this
                 # drone on the ground for good; once up, the planner moves it apart.
                 self._say(

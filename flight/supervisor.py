@@ -111,6 +111,15 @@ LINK_LOSS_POLICIES: tuple[LinkLossPolicy, ...] = ("hover", "land", "rtl")
 DEFAULT_LINK_LOSS: LinkLossPolicy = "land"
 DEFAULT_LINK_LOSS_AFTER_S = 15.0
 
+#: How far a vehicle held by its autopilot's position hold (PX4's Hold, the end of its
+#: Takeoff, an offboard position setpoint) strays from the held point: PX4 v1.16 SIH's
+#: largest recorded horizontal sway in Hold, 0.635 m from its mean (tests/data/px4/figures.json,
+#: ``hover_sway_max_m``; docs/sitl.md, "Calibration"), which the stand-in reproduces
+#: (``sitl`` ``NoiseSpec.wander_m``, 0.66 m peak). It is more than the runner's margins
+#: (0.3 m position uncertainty, 4 px): two held drones that those margins just kept apart
+#: overlapped in the 32-drone benchmark.
+HOLD_SWAY_M = 0.64
+
 #: Allowed ranges of every safety parameter: (low, high, unit).
 BOUNDS: dict[str, tuple[float, float, str]] = {
     "stale_after_s": (0.05, 5.0, "s"),
@@ -124,6 +133,7 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "ceiling_m": (1.0, 120.0, "m above home"),
     "area_margin_m": (0.0, 100.0, "m"),
     "clock_window_s": (1.0, 600.0, "s"),
+    "hold_sway_m": (0.0, 5.0, "m"),
 }
 
 
@@ -158,6 +168,9 @@ class SafetyConfig:
     """No decision for this many periods: the watchdog zeroes the velocity (a hover)."""
     watchdog_fail_s: float = 1.0
     """No decision for this long: the watchdog ends the mission (exit 8)."""
+    hold_sway_m: float = HOLD_SWAY_M
+    """How far a vehicle in a position hold strays from the held point (:data:`HOLD_SWAY_M`):
+    the take-off waits with it and flying drones keep it from hovering peers."""
 
     @property
     def period_s(self) -> float:
@@ -166,7 +179,7 @@ class SafetyConfig:
     def validate(self) -> SafetyConfig:
         for name in ("stale_after_s", "position_lost_s", "peer_lost_after_s",
                      "leftover_after_s", "link_loss_after_s", "watchdog_periods",
-                     "watchdog_fail_s"):  # fmt: skip
+                     "watchdog_fail_s", "hold_sway_m"):  # fmt: skip
             check_bounds(name, getattr(self, name))
         if self.link_loss not in LINK_LOSS_POLICIES:
             raise ValueError(
@@ -365,9 +378,21 @@ def _column(state: DroneState, ground_z: float, age_s: float) -> list[Peer]:
     return out
 
 
+def _swaying(state: DroneState, sway_sigma_m: float) -> DroneState:
+    """``state`` with its shared sigmas widened by ``sway_sigma_m``: the planner widens a
+    peer's area by ``uncertainty_sigmas`` of them, so the sway becomes ``hold_sway_m`` more of
+    no-entry area across the line of sight, the planner's own geometry for a position error."""
+    if sway_sigma_m <= 0.0:
+        return state
+    return dataclasses.replace(
+        state, sigma_h_m=state.sigma_h_m + sway_sigma_m, sigma_v_m=state.sigma_v_m + sway_sigma_m
+    )
+
+
 def select_peers(
-    peers: Sequence[Peer], cfg: SafetyConfig, *, ground_z: float, own_id: int
-) -> PeerSelection:
+    peers: Sequence[Peer], cfg: SafetyConfig, *, ground_z: float, own_id: int,
+    uncertainty_sigmas: float = 0.0,
+) -> PeerSelection:  # fmt: skip
     """What the planner flies around, from the bus's peers (pure; docs/mqtt.md, "What a
     peer's state may do").
 
@@ -378,7 +403,18 @@ def select_peers(
       obstacle at its last position and its descent column down to the ground.
     * online and talking: as it is, its age capped at ``peer_lost_after_s`` so that no peer
       widens its no-entry area without bound, however old its stamps say it is.
+
+    A peer pinned by its vehicle's position hold away from its destination, hovering for
+    safety (HOLD) or offline there (its vehicle left holding where its runner ended), is
+    widened by ``cfg.hold_sway_m``, passed to the planner as ``hold_sway_m /
+    uncertainty_sigmas`` of shared sigma (the planner's ``uncertainty_sigmas``; 0 ignores every
+    shared sigma, and this one too). A flying drone then keeps the sway from it, so that it may
+    itself begin to hover there (any tick may be the start of a hover) without the two held
+    drones swaying into each other's image. A peer ARRIVED (holding its destination, online or
+    offline) is not widened: the destinations are drawn at the planner's margins (the paper's
+    density), and a neighbour whose destination lies within the sway could never arrive.
     """
+    sway = cfg.hold_sway_m / uncertainty_sigmas if uncertainty_sigmas > 0 else 0.0
     sel = PeerSelection([])
     for peer in peers:
         s = peer.state
@@ -393,7 +429,8 @@ def select_peers(
             continue
         if not s.online or silent > cfg.peer_lost_after_s:
             frozen = dataclasses.replace(s, online=False, velocity=(0.0, 0.0, 0.0))
-            sel.peers.append(Peer(frozen, 0.0))
+            held = frozen if s.mode == Mode.ARRIVED else _swaying(frozen, sway)
+            sel.peers.append(Peer(held, 0.0))
             if s.mode in (Mode.ARRIVED, Mode.HOLD):
                 sel.static.append(s.drone_id)
             else:
@@ -403,7 +440,10 @@ def select_peers(
         age = min(peer.age_s, cfg.peer_lost_after_s)
         if peer.age_s > cfg.stale_after_s:
             sel.stale.append(s.drone_id)
-        sel.peers.append(Peer(s, age) if age != peer.age_s else peer)
+        if s.mode == Mode.HOLD and sway > 0.0:
+            sel.peers.append(Peer(_swaying(s, sway), age, peer.silent_s, peer.replayed))
+        else:
+            sel.peers.append(Peer(s, age) if age != peer.age_s else peer)
     return sel
 
 
@@ -411,26 +451,42 @@ def takeoff_blockers(
     top: Vec3, peers: Sequence[Peer], cfg: SafetyConfig, camera: Camera, params: PlannerParams,
     *, ground_z: float, own_id: int,
 ) -> list[int]:  # fmt: skip
-    """The peers (ids) whose image overlaps, with the planner's margins, that of this drone at
-    the top of its take-off column: the drone waits on the ground while there is any. The
-    climb is PX4's own and plans nothing, so a drone that took off into a peer hovering there
-    (a runner that had ended, its vehicle holding mid-flight) overlapped it until the planner
-    took over and moved apart. Peers as :func:`select_peers` counts them, without the columns
-    below the dead ones (the take-off column is its own)."""
-    from flight.overlap import overlap_matrix
+    """The peers (ids) whose image overlaps that of this drone at the top of its take-off
+    column, with the planner's margins and the hold sway: the drone waits on the ground while
+    there is any. The climb is PX4's own and plans nothing, so a drone that took off into a
+    peer hovering there (a runner that had ended, its vehicle holding mid-flight) overlapped it
+    until the planner took over and moved apart. Peers as :func:`select_peers` counts them,
+    without the columns below the dead ones (the take-off column is its own).
+
+    The top is where PX4's Takeoff ends in its position hold (and where a hover right after
+    it pins the drone), so this drone sways there by ``cfg.hold_sway_m``; so may the peer (it
+    holds, or may begin to hover where it is). Both radii carry the sway. An ARRIVED peer holds
+    its destination, which its state carries: it counts there as well as where its sway has it
+    now. (Without the sway, in the 32-drone benchmark, drones took off at a moment when a
+    holding peer's published position had swayed just clear, and two held drones overlapped
+    for minutes.)"""
+    from flight.overlap import image_disks, margin_normalised
 
     sel = select_peers(peers, cfg, ground_z=ground_z, own_id=own_id)
-    others = [
-        p.state
-        for p in sel.peers
-        if p.state.drone_id < COLUMN_ID_BASE and p.state.position[1] > NEAR_PLANE_M
-    ]
-    if not others or top[1] <= NEAR_PLANE_M:
+    points: list[tuple[int, Vec3]] = []
+    for p in sel.peers:
+        s = p.state
+        if s.drone_id >= COLUMN_ID_BASE:
+            continue
+        points.append((s.drone_id, s.position))
+        if s.mode == Mode.ARRIVED:
+            points.append((s.drone_id, s.destination))
+    points = [(i, q) for i, q in points if q[1] > NEAR_PLANE_M]
+    if not points or top[1] <= NEAR_PLANE_M:
         return []
-    pts = np.array([top, *(s.position for s in others)], dtype=float)
-    radius = params.drone_radius_m + params.position_uncertainty_m
-    hit = overlap_matrix(pts, camera, radius, params.margin_px, params.silhouette)[0, 1:]
-    return [s.drone_id for s, h in zip(others, hit, strict=True) if h]
+    radius = params.drone_radius_m + params.position_uncertainty_m + cfg.hold_sway_m
+    uv, rho = image_disks(
+        np.array([top, *(q for _, q in points)], dtype=float), radius, params.silhouette
+    )
+    gap = np.hypot(*(uv[1:] - uv[0]).T) - (rho[1:] + rho[0] + margin_normalised(
+        camera, params.margin_px
+    ))  # fmt: skip
+    return sorted({i for (i, _), g in zip(points, gap, strict=True) if g <= 0.0})
 
 
 # --------------------------------------------------------------------------------------------
@@ -552,7 +608,10 @@ def decide(
         )  # fmt: skip
     if state.link_lost_since is not None:
         state = dataclasses.replace(state, link_lost_since=None, waiting_fresh_since=now)
-    selection = select_peers(inputs.peers, cfg, ground_z=inputs.ground_z, own_id=drone_id)
+    selection = select_peers(
+        inputs.peers, cfg, ground_z=inputs.ground_z, own_id=drone_id,
+        uncertainty_sigmas=params.uncertainty_sigmas,
+    )  # fmt: skip
     # 4: broker back: wait (bounded) until every talking peer is fresh again
     if state.waiting_fresh_since is not None:
         waited = now - state.waiting_fresh_since

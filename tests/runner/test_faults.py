@@ -410,3 +410,50 @@ async def test_a_drone_does_not_take_off_into_a_peer_hovering_where_its_take_off
     outcome = await asyncio.wait_for(task, 40.0)
     assert outcome.code == ExitCode.OK, outcome.message
     assert any("take-off is clear" in s for s in said), said
+
+
+async def test_the_take_off_waits_for_fresh_states_before_it_gives_up_waiting() -> None:
+    # The 32-drone benchmark on an overloaded machine: a drone whose take-off top was in a
+    # holding peer's image took off anyway after the bounded wait, hovered at the top (its
+    # peers' states late, so the supervisor hovers), pinned there by PX4's position hold beside
+    # the peer, and the two swayed into each other's image for minutes. The bound counts only
+    # the time waited with fresh states; with late ones the drone stays on the ground.
+    hub = VirtualBus(keep_retained=True)
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    top = FRAME.from_geodetic(lat, lon, alt + 3.0)  # _config's take-off height
+    fresh = asyncio.Event()
+
+    async def holding_peer() -> None:
+        # Drone 2 holds its destination at the top, its runner alive; its states arrive
+        # late (queued: the same stamp for 12 s), then fresh again.
+        seq, queued_since = 1, time.time()
+        while True:
+            seq += 1
+            stamp = time.time() if fresh.is_set() or seq < 5 else queued_since
+            state = DroneState(2, seq, stamp, top, (0.0, 0.0, 0.0), top, Mode.ARRIVED)
+            from flight._wire import encode_state
+
+            hub.inject(f"{PREFIX}/drones/2/state", encode_state(state, "s2"), retain=True)
+            await asyncio.sleep(0.1)
+
+    vehicle = _vehicle_at(START)
+    said: list[str] = []
+    runner = MissionRunner(_config(), vehicle, VirtualStateBus(hub, 1), say=said.append)
+    peer_task = asyncio.create_task(holding_peer())
+    stop = asyncio.Event()
+    task = asyncio.create_task(runner.run(stop))
+    try:
+        await asyncio.sleep(13.0)  # more than the bound (10 s), with late states throughout
+        assert not vehicle.model.armed and not task.done(), said
+        assert any("waiting on the ground: drone 2" in s for s in said), said
+        assert not any("taking off" in s for s in said), said
+        fresh.set()  # fresh again: after the bound it takes off, to move apart in the air
+        deadline = time.monotonic() + 15.0
+        while not vehicle.model.armed and time.monotonic() < deadline:
+            await asyncio.sleep(0.1)
+        assert vehicle.model.armed, said
+        assert any("still not clear after 10 s; taking off" in s for s in said), said
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, 30.0)
+        peer_task.cancel()

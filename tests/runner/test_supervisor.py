@@ -174,10 +174,54 @@ def test_a_drone_waits_on_the_ground_while_a_peer_hovers_where_its_take_off_ends
     assert blockers(peer(3, (0.0, 3.0, 1.0))) == [3]
     # Clear: a peer elsewhere in the image, one that landed, a leftover of another mission,
     # one at or behind the camera plane (out of the image), and our own retained state.
-    assert blockers(peer(2, (2.0, 6.0, 2.0))) == []
+    assert blockers(peer(2, (3.0, 6.0, 2.0))) == []
     assert blockers(peer(2, (0.1, 6.0, 2.1), mode=Mode.LANDED)) == []
     assert blockers(peer(2, (0.1, 6.0, 2.1), online=False, age=3600.0, replayed=True)) == []
     assert blockers(peer(2, (0.0, -1.0, 2.0))) == []
     assert blockers(peer(1, top)) == []
     # The column below a dead peer is its way down, not in the way of this take-off's top:
-    assert blockers(peer(2, (0.0, 6.0, 4.5), online=False)) == []
+    assert blockers(peer(2, (0.0, 6.0, 5.0), online=False)) == []
+
+
+def test_the_take_off_waits_with_the_hold_sway_of_both_drones() -> None:
+    # The 32-drone benchmark (run 3): a peer held its destination 0.75 m beside where this
+    # drone's take-off ends, within the planner's margins (0.3 m, 4 px); its PX4 position hold
+    # swayed its published position clear for a moment, this drone took off, and the two held
+    # drones, each swaying up to 0.64 m, overlapped on the truth for minutes.
+    top = (0.0, 6.0, 2.0)
+    dest = (0.75, 6.0, 2.0)
+
+    def holding(at: tuple[float, float, float], mode: Mode = Mode.ARRIVED) -> Peer:
+        s = DroneState(2, 1, 0.0, at, (0.0, 0.0, 0.0), dest, mode)
+        return Peer(s, 0.0)
+
+    def blockers(p: Peer, cfg: SafetyConfig = CFG) -> list[int]:
+        return takeoff_blockers(top, [p], cfg, CAM, P, ground_z=-1.0, own_id=1)
+
+    # Swayed 0.3 m away from its destination: it still holds there, and comes back.
+    assert blockers(holding((1.05, 6.0, 2.0))) == [2]
+    # Clear with the margins alone, not with both drones' sway: a held peer 1.2 m away.
+    assert blockers(holding((1.2, 6.0, 2.0), Mode.HOLD)) == [2]
+    assert blockers(holding((1.2, 6.0, 2.0), Mode.HOLD), SafetyConfig(hold_sway_m=0.0)) == []
+    # Beyond both sways and the margins: clear.
+    assert blockers(holding((2.8, 6.0, 2.0), Mode.HOLD)) == []
+    with pytest.raises(ValueError, match=r"hold_sway_m = 6 is out of range; allowed: \[0, 5\] m"):
+        SafetyConfig(hold_sway_m=6).validate()
+
+
+def test_a_hovering_peer_is_flown_around_with_its_sway() -> None:
+    # A peer hovering for safety is pinned by PX4's position hold and sways; this drone may
+    # itself begin to hover at any tick. Its planner sees the peer widened by the sway.
+    # So is a dead runner's vehicle, left holding where the runner ended. One that holds its
+    # destination is not: the destinations are drawn at the margins, and a neighbour's could
+    # then never be reached.
+    peers = [peer(2, (1.0, 6.0, 2.0), mode=Mode.HOLD), peer(3, (1.0, 6.0, 2.0)),
+             peer(4, (-1.0, 6.0, 2.0), online=False),
+             peer(5, (-1.0, 6.0, 4.0), mode=Mode.ARRIVED, online=False),
+             peer(6, (-1.0, 6.0, 4.0), mode=Mode.ARRIVED)]  # fmt: skip
+    sel = select_peers(peers, CFG, ground_z=-1.0, own_id=1,
+                       uncertainty_sigmas=P.uncertainty_sigmas)  # fmt: skip
+    widened = {p.state.drone_id: p.state.sigma_h_m for p in sel.peers}
+    for swaying in (2, 4):
+        assert widened[swaying] * P.uncertainty_sigmas == pytest.approx(CFG.hold_sway_m)
+    assert widened[3] == widened[5] == widened[6] == 0.0
