@@ -81,9 +81,10 @@ _POSITION_LOST_S = 3.0  # no position for this long while flying: the link is go
 STOP_BOUND_S = 10.0
 #: How often a drone waiting on the ground for a clear take-off looks again.
 TAKEOFF_CLEAR_POLL_S = 0.5
-#: ... and at most this long while the states are fresh: a peer that stays there is then
-#: resolved in the air.
+#: ... and at most this long while the states are fresh: then it takes off to the nearest
+#: clear height of its column, in steps of this.
 TAKEOFF_WAIT_MAX_S = 10.0
+TAKEOFF_HEIGHT_STEP_M = 0.25
 #: At the end, the drone's last state is published once the vehicle moves slower than this,
 #: or after this long at the most (the stop bound leaves room for it).
 LAST_STATE_SPEED_MPS = 0.3
@@ -389,6 +390,7 @@ class MissionRunner:
         self._last_decision_at: float | None = None
         self._envelope: Envelope | None = None
         self._takeoff_top: Vec3 | None = None
+        self._home_geo: tuple[float, float, float] | None = None
         self._link_action: Action | None = None
         self.led: LedBeacon | None = None
         self._led_task: asyncio.Task[None] | None = None
@@ -519,7 +521,7 @@ class MissionRunner:
             self._tick_task.add_done_callback(self._loop_ended)
             self._start_thread_watchdog()
             v.on_failsafe(lambda ev: self._fail(ExitCode.FAILSAFE, ev.describe()))
-            await self._wait_until_takeoff_is_clear()
+            takeoff_alt = await self._wait_until_takeoff_is_clear(takeoff_alt)
             self._say(f"drone {cfg.drone_id}: arming, taking off to {takeoff_alt:.1f} m")
             await v.arm()
             self._phase = Phase.TAKEOFF
@@ -608,6 +610,7 @@ class MissionRunner:
             takeoff = max(1.0, above_home)
         top = self.frame.from_geodetic(lat, lon, alt + takeoff)
         self._takeoff_top = top
+        self._home_geo = (lat, lon, alt)
         envelope, reasons = check_envelope(
             self.camera, self.params, home_cam, top, cfg.destination, area=cfg.area,
             area_margin_m=cfg.area_margin_m, fence_margin_m=cfg.fence_margin_m,
@@ -618,31 +621,32 @@ class MissionRunner:
         self._envelope = envelope
         return takeoff
 
-    async def _wait_until_takeoff_is_clear(self) -> None:
+    async def _wait_until_takeoff_is_clear(self, takeoff_alt: float) -> float:
         """On the ground, not armed, while a peer is in the image where the take-off ends
         (:func:`flight.supervisor.takeoff_blockers`); a stop meanwhile leaves it unarmed.
+        Returns the take-off height above home to fly.
 
         Bounded by ``TAKEOFF_WAIT_MAX_S`` of waiting while the swarm's picture is fresh (the
-        broker connected, no talking peer's state stale): only then can the planner move apart
-        once up. With the states late (an overloaded broker or machine), a drone that took off
-        into a peer's image would hover there, pinned by PX4's position hold beside the peer,
-        for as long as the states stay late; so it stays on the ground instead."""
+        broker connected, no talking peer's state stale): a peer that stays there (one holding
+        its destination, or one that ended holding) must not keep this drone on the ground for
+        good. It then takes off to the nearest height of its column whose top is clear
+        (:meth:`_clear_takeoff_height`), never into the peer: a drone that took off into a
+        holding peer's image and then hovered there (with late states the supervisor hovers)
+        was pinned by PX4's position hold beside it, and the two swayed into each other's
+        image for minutes (the 32-drone benchmark). With no clear height it waits on."""
         if self._takeoff_top is None:
-            return
+            return takeoff_alt
         said: list[int] = []
         fresh_waited = 0.0
         last = self._clock()
         while True:
             now = self._clock()
             peers = self.bus.peers(now)
-            blockers = takeoff_blockers(
-                self._takeoff_top, peers, self.safety, self.camera, self.params,
-                ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
-            )  # fmt: skip
+            blockers = self._takeoff_blockers(self._takeoff_top, peers)
             if not blockers:
                 if said:
                     self._say(f"drone {self.config.drone_id}: the take-off is clear")
-                return
+                return takeoff_alt
             stale = select_peers(
                 peers, self.safety, ground_z=-self.camera.pose.height_m,
                 own_id=self.config.drone_id,
@@ -651,13 +655,14 @@ class MissionRunner:
                 fresh_waited += now - last
             last = now
             if fresh_waited >= TAKEOFF_WAIT_MAX_S:
-                # Bounded: a peer that stays there (one that ended holding) must not keep this
-                # drone on the ground for good; once up, the planner moves it apart.
-                self._say(
-                    f"drone {self.config.drone_id}: still not clear after "
-                    f"{TAKEOFF_WAIT_MAX_S:g} s; taking off, the planner moves apart once up"
-                )
-                return
+                height = self._clear_takeoff_height(takeoff_alt, peers)
+                if height is not None:
+                    self._say(
+                        f"drone {self.config.drone_id}: still not clear after "
+                        f"{TAKEOFF_WAIT_MAX_S:g} s; taking off to {height:.2f} m instead of "
+                        f"{takeoff_alt:.2f} m, where the top is clear"
+                    )
+                    return height
             if blockers != said:
                 ids = ", ".join(str(i) for i in blockers)
                 self._say(
@@ -667,6 +672,34 @@ class MissionRunner:
                 )
                 said = blockers
             await asyncio.sleep(TAKEOFF_CLEAR_POLL_S)
+
+    def _takeoff_blockers(self, top: Vec3, peers: Sequence[Peer]) -> list[int]:
+        return takeoff_blockers(
+            top, peers, self.safety, self.camera, self.params,
+            ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
+        )  # fmt: skip
+
+    def _clear_takeoff_height(self, takeoff_alt: float, peers: Sequence[Peer]) -> float | None:
+        """The take-off height nearest ``takeoff_alt`` (steps of TAKEOFF_HEIGHT_STEP_M, at
+        least 1 m above home) whose top is clear of every peer and inside the envelope (the
+        fence, below the ceiling, in the image); None if there is none."""
+        if self._home_geo is None or self._envelope is None:
+            return None
+        lat, lon, alt = self._home_geo
+        fence, ceiling_z = self._envelope.fence, self._envelope.ceiling_z
+        steps = int(fence.hi[2] - fence.lo[2]) * 4 + 8
+        for k in range(1, steps):
+            dh = (k + 1) // 2 * TAKEOFF_HEIGHT_STEP_M * (1 if k % 2 else -1)
+            height = takeoff_alt + dh
+            if height < 1.0:
+                continue
+            top = self.frame.from_geodetic(lat, lon, alt + height)
+            if top[2] > ceiling_z or not fence.contains(top):
+                continue
+            verdict = self.camera.check(top, self.params.drone_radius_m, self.params.silhouette)
+            if verdict and not self._takeoff_blockers(top, peers):
+                return height
+        return None
 
     async def _until(self, event: asyncio.Event) -> None:
         """Wait for ``event``; raise the loop's fatal error if one comes first."""

@@ -421,16 +421,17 @@ async def test_the_take_off_waits_for_fresh_states_before_it_gives_up_waiting() 
     hub = VirtualBus(keep_retained=True)
     lat, lon, alt = FRAME.ground_below(START, 488.0)
     top = FRAME.from_geodetic(lat, lon, alt + 3.0)  # _config's take-off height
+    held = (top[0] + 0.6, top[1], top[2] + 0.5)  # beside and above the top: below it is clear
     fresh = asyncio.Event()
 
     async def holding_peer() -> None:
-        # Drone 2 holds its destination at the top, its runner alive; its states arrive
+        # Drone 2 holds its destination by the top, its runner alive; its states arrive
         # late (queued: the same stamp for 12 s), then fresh again.
         seq, queued_since = 1, time.time()
         while True:
             seq += 1
             stamp = time.time() if fresh.is_set() or seq < 5 else queued_since
-            state = DroneState(2, seq, stamp, top, (0.0, 0.0, 0.0), top, Mode.ARRIVED)
+            state = DroneState(2, seq, stamp, held, (0.0, 0.0, 0.0), held, Mode.ARRIVED)
             from flight._wire import encode_state
 
             hub.inject(f"{PREFIX}/drones/2/state", encode_state(state, "s2"), retain=True)
@@ -447,12 +448,20 @@ async def test_the_take_off_waits_for_fresh_states_before_it_gives_up_waiting() 
         assert not vehicle.model.armed and not task.done(), said
         assert any("waiting on the ground: drone 2" in s for s in said), said
         assert not any("taking off" in s for s in said), said
-        fresh.set()  # fresh again: after the bound it takes off, to move apart in the air
+        fresh.set()  # fresh again: after the bound it takes off, to a height clear of drone 2
         deadline = time.monotonic() + 15.0
         while not vehicle.model.armed and time.monotonic() < deadline:
             await asyncio.sleep(0.1)
         assert vehicle.model.armed, said
-        assert any("still not clear after 10 s; taking off" in s for s in said), said
+        assert any("still not clear after 10 s; taking off to" in s and "instead of 3.00 m" in s
+                   for s in said), said  # fmt: skip
+        while vehicle.model.mode != FlightMode.OFFBOARD and time.monotonic() < deadline + 20:
+            await asyncio.sleep(0.1)
+        # Where its take-off ended, it is clear of the held peer by the margins and both sways.
+        pos, _ = vehicle.model.true_ned()
+        lat, lon, alt_now = FRAME.ground_below(START, 488.0)
+        here = FRAME.from_geodetic(lat, lon, alt_now - pos.d)
+        assert runner._takeoff_blockers(here, runner.bus.peers(time.monotonic())) == [], here
     finally:
         stop.set()
         await asyncio.wait_for(task, 30.0)
