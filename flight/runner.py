@@ -647,11 +647,12 @@ class MissionRunner:
                 if said:
                     self._say(f"drone {self.config.drone_id}: the take-off is clear")
                 return takeoff_alt
-            stale = select_peers(
+            sel = select_peers(
                 peers, self.safety, ground_z=-self.camera.pose.height_m,
                 own_id=self.config.drone_id,
-            ).stale  # fmt: skip
-            if self.bus.connected and not stale:
+            )  # fmt: skip
+            fresh = self.bus.connected and not sel.stale
+            if fresh:
                 fresh_waited += now - last
             last = now
             if fresh_waited >= TAKEOFF_WAIT_MAX_S:
@@ -663,6 +664,17 @@ class MissionRunner:
                         f"{takeoff_alt:.2f} m, where the top is clear"
                     )
                     return height
+                ended = set(sel.static) | set(sel.columns)
+                if fresh and ended.issuperset(blockers):
+                    # Only peers that ended are in the way, at every height: nobody will move
+                    # them, so waiting cannot help; with fresh states the planner can move
+                    # apart once up (a live peer in the way is waited for instead).
+                    self._say(
+                        f"drone {self.config.drone_id}: no clear take-off height; taking off to "
+                        f"{takeoff_alt:.2f} m: the planner moves apart from drone "
+                        + ", ".join(str(i) for i in blockers) + " (ended there) once up"
+                    )
+                    return takeoff_alt
             if blockers != said:
                 ids = ", ".join(str(i) for i in blockers)
                 self._say(
