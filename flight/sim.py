@@ -39,6 +39,7 @@ they have all been blocked this long: a shared sigma that grows for a moment (mi
 stale measurement) widens an arrived neighbour's area over a destination and shrinks back.
 Without error a block is geometry and lasts: the run ends at once, as it always did."""
 POLICIES: tuple[Policy, ...] = ("paper", "straight")
+_HOLD_ARRIVED = Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED))
 
 
 @dataclass
@@ -174,6 +175,13 @@ def simulate_run(  # noqa: C901 - the simulation's one time loop; splitting it w
                 _straight(states[k], params.speed_mps, dt, params.arrival_tolerance_m)
                 for k in range(n)
             ]
+        if errors is not None and arrived.any():
+            # As a runner does (flight.supervisor, Phase.HOLD): once arrived, a drone holds
+            # at its destination and is not planned again. Re-planned, a drone whose shared
+            # position wanders by the camera's noise flew back into its 5 cm tolerance over
+            # and over, leaving ARRIVED each time, so a neighbour it blocked was never
+            # counted blocked and the run ran to the time limit as a deadlock.
+            cmds = [_HOLD_ARRIVED if a else c for c, a in zip(cmds, arrived, strict=True)]
         last_cmds = cmds
         want = np.array([c.velocity for c in cmds], dtype=np.float64)
         want = _limit_speed(want, params.speed_mps)

@@ -284,3 +284,18 @@ def test_a_run_without_position_error_is_not_changed_by_the_gnss_settings() -> N
     )
     a, b = simulate_run(base, 4, record=True), simulate_run(off, 4, record=True)
     assert np.array_equal(a.positions, b.positions) and a.overlap_frames == b.overlap_frames
+
+
+def test_with_position_error_an_arrived_drone_holds_where_it_arrived_as_a_runner_does() -> None:
+    # Seed 2: one drone ends blocked beside an arrived neighbour. Re-planned after arriving, a
+    # drone whose shared position wanders by the camera's noise left its 5 cm tolerance and
+    # flew back, again and again; a runner holds at its destination once it has arrived.
+    run = simulate_run(_with_gnss(camera_feedback=True), 2, record=True)
+    modes = np.array([[m == Mode.ARRIVED for m in row] for row in run.modes])  # (T, N)
+    first = modes.argmax(axis=0)
+    moved = 0
+    for k in np.nonzero(run.arrived)[0]:
+        assert modes[first[k]:, k].all()
+        moved += int(np.abs(run.positions[first[k] + 1:, k] - run.positions[first[k], k]).max() > 0)
+    assert moved == 0 and run.arrived.sum() >= 6
+    assert run.blocked.any() and not run.deadlock
