@@ -253,6 +253,15 @@ def add_run_parser(sub: Any) -> None:
         metavar="SECONDS",
         help="a camera measurement older than this is not used: GNSS alone (default 0.5)",
     )
+    p.add_argument(
+        "--camera-frames",
+        type=_number("camera frames", "a whole number from 1 to 100", 1, 100, integer=True),
+        default=10,
+        metavar="N",
+        help="how many of the drone's latest camera measurements the fusion takes at once "
+        "(the camera's noise averaged, the GNSS drift since the frame predicted); 1: the "
+        "latest alone (default 10)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
         "-v",
@@ -451,6 +460,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
         receiver=None if args.gnss_sigma is None else parse_gnss_sigma(args.gnss_sigma),
         camera_feedback=args.camera_feedback,
         camera_max_age_s=args.camera_max_age,
+        camera_frames=args.camera_frames,
     )
     try:
         config.validate()

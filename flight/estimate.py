@@ -37,6 +37,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from flight._state import CameraMeasurement, Vec3
 from flight.camera import Camera
 from sitl.gnss import GnssErrorModel
@@ -151,21 +154,115 @@ def fuse(
     """
     if measurement is None:
         return _gnss_only(fix, "no camera measurement")
+    got = _correction(fix, fix_at_frame, measurement, camera, now, params, drone_id)
+    if isinstance(got, str):
+        return _gnss_only(fix, got)
+    correction, sigma_cam = got
+    assert fix_at_frame is not None
+    position = (fix.position[0] + correction[0], fix.position[1] + correction[1],
+                fix.position[2] + correction[2])  # fmt: skip
+    rx = params.receiver
+    drift_h, drift_v = rx.drift_sigma_m(max(fix.stamp - fix_at_frame.stamp, 0.0))
+    sigma_h = math.sqrt(sigma_cam**2 + drift_h**2 + 2 * rx.noise_h_m**2)
+    sigma_v = math.sqrt(sigma_cam**2 + drift_v**2 + 2 * rx.noise_v_m**2)
+    return _camera_estimate(fix, position, sigma_h, sigma_v)
+
+
+def fuse_recent(
+    fix: GnssFix,
+    sightings: Sequence[tuple[CameraMeasurement, GnssFix | None]],
+    camera: Camera,
+    now: float,
+    params: FusionParams = FusionParams(),
+    drone_id: int | None = None,
+) -> Estimate:
+    """Like :func:`fuse`, from every recent measurement of the drone at once: ``sightings``
+    are (measurement, GNSS fix at its frame time) pairs, in any order.
+
+    Each usable measurement (the tests of :func:`fuse`) says what the GNSS error across its
+    ray was at its frame's time, off by the camera's noise. Those errors are one slowly
+    wandering process (``params.receiver``'s bias, a Gauss-Markov process seen through the
+    estimator's lag), so the best linear prediction of its value now from them (kriging, with
+    that process's autocorrelation) averages the camera's noise over the frames and follows
+    the bias's drift since the frame, where the latest measurement alone carries both in
+    full. Its error variance is the shared sigma. One sighting gives :func:`fuse`'s position
+    and, to first order, its sigma."""
+    usable: list[tuple[Vec3, float, float]] = []  # (correction, camera sigma, frame age)
+    reason = "no camera measurement"
+    for m, then in sorted(sightings, key=lambda mt: -mt[0].stamp):
+        got = _correction(fix, then, m, camera, now, params, drone_id)
+        if isinstance(got, str):
+            if not usable and reason == "no camera measurement":
+                reason = got  # the newest one's
+            continue
+        assert then is not None
+        usable.append((got[0], got[1], max(fix.stamp - then.stamp, 0.0)))
+    if not usable:
+        return _gnss_only(fix, reason)
+    rx = params.receiver
+    ages = np.array([u[2] for u in usable])
+    cam_var = np.array([u[1] ** 2 for u in usable])
+    corrections = np.array([u[0] for u in usable])  # (M, 3)
+    lam_h, var_h = _krige(rx, rx.bias_sigma_h_m, ages, cam_var + rx.noise_h_m**2)
+    lam_v, var_v = _krige(rx, rx.bias_sigma_v_m, ages, cam_var + rx.noise_v_m**2)
+    # Camera frame: x across (horizontal), y along the line of sight, z up in the image.
+    c = (float(lam_h @ corrections[:, 0]), float(lam_h @ corrections[:, 1]),
+         float(lam_v @ corrections[:, 2]))  # fmt: skip
+    position = (fix.position[0] + c[0], fix.position[1] + c[1], fix.position[2] + c[2])
+    sigma_h = math.sqrt(var_h + rx.noise_h_m**2)  # the latest fix's own white noise on top
+    sigma_v = math.sqrt(var_v + rx.noise_v_m**2)
+    return _camera_estimate(fix, position, sigma_h, sigma_v)
+
+
+def _krige(
+    rx: GnssErrorModel, sigma_m: float, ages: npt.NDArray[np.float64],
+    noise_var: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], float]:
+    """Weights of the observations ``e(now - age_i) + n_i`` (``n_i``'s variance
+    ``noise_var``) in the best linear prediction of ``e(now)``, and its error variance."""
+    if sigma_m == 0:  # no bias on this axis: nothing the camera saw carries over to now
+        return np.zeros_like(ages), 0.0
+    var = sigma_m * sigma_m
+    cov = var * rx.correlation(np.abs(ages[:, None] - ages[None, :]))
+    cov[np.diag_indices_from(cov)] += noise_var
+    r = var * rx.correlation(ages)
+    lam = np.asarray(np.linalg.solve(cov, r), dtype=np.float64)
+    return lam, max(float(var * rx.correlation(np.zeros(1))[0] - r @ lam), 0.0)
+
+
+def _camera_estimate(fix: GnssFix, position: Vec3, sigma_h: float, sigma_v: float) -> Estimate:
+    if sigma_h >= fix.sigma_h_m and sigma_v >= fix.sigma_v_m:
+        return _gnss_only(fix, "the camera would not improve on GNSS")
+    return Estimate(position, min(sigma_h, fix.sigma_h_m), min(sigma_v, fix.sigma_v_m), "camera")
+
+
+def _correction(
+    fix: GnssFix,
+    fix_at_frame: GnssFix | None,
+    measurement: CameraMeasurement,
+    camera: Camera,
+    now: float,
+    params: FusionParams,
+    drone_id: int | None,
+) -> tuple[Vec3, float] | str:
+    """What the measurement says the GNSS error across its ray was at its frame's time (the
+    point of the ray nearest the frame's fix, minus that fix) and the camera's 1-sigma error
+    there (m); or why it cannot be used."""
     if drone_id is not None and measurement.drone_id != drone_id:
-        return _gnss_only(fix, f"the measurement is of drone {measurement.drone_id}")
+        return f"the measurement is of drone {measurement.drone_id}"
     age = now - measurement.stamp
     if age > params.max_age_s:
-        return _gnss_only(fix, f"measurement {age:.2f} s old (max {params.max_age_s:g} s)")
+        return f"measurement {age:.2f} s old (max {params.max_age_s:g} s)"
     if age < -params.max_future_s:
-        return _gnss_only(fix, f"measurement stamped {-age:.2f} s ahead of the drone's clock")
+        return f"measurement stamped {-age:.2f} s ahead of the drone's clock"
     if fix_at_frame is None:
-        return _gnss_only(fix, "no GNSS fix at the frame's time")
+        return "no GNSS fix at the frame's time"
     d = bearing(camera, measurement.centre_px)
     q = fix_at_frame.position
     dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     s = (q[0] * d[0] + q[1] * d[1] + q[2] * d[2]) / dd  # along the ray: GNSS's depth
     if not s > 0:
-        return _gnss_only(fix, "the GNSS fix lies behind the camera on the measured bearing")
+        return "the GNSS fix lies behind the camera on the measured bearing"
     on_ray = (s * d[0], s * d[1], s * d[2])
     # The camera's error across the line of sight at this depth (pixels -> metres).
     f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
@@ -175,15 +272,5 @@ def fuse(
         max(fix_at_frame.sigma_h_m, fix_at_frame.sigma_v_m), sigma_cam
     )
     if off > gate:
-        return _gnss_only(
-            fix, f"the measurement is {off:.2f} m off the GNSS fix (gate {gate:.2f} m)"
-        )
-    moved = tuple(a - b for a, b in zip(fix.position, q, strict=True))
-    position = (on_ray[0] + moved[0], on_ray[1] + moved[1], on_ray[2] + moved[2])
-    rx = params.receiver
-    drift_h, drift_v = rx.drift_sigma_m(max(fix.stamp - fix_at_frame.stamp, 0.0))
-    sigma_h = math.sqrt(sigma_cam**2 + drift_h**2 + 2 * rx.noise_h_m**2)
-    sigma_v = math.sqrt(sigma_cam**2 + drift_v**2 + 2 * rx.noise_v_m**2)
-    if sigma_h >= fix.sigma_h_m and sigma_v >= fix.sigma_v_m:
-        return _gnss_only(fix, "the camera would not improve on GNSS")
-    return Estimate(position, min(sigma_h, fix.sigma_h_m), min(sigma_v, fix.sigma_v_m), "camera")
+        return f"the measurement is {off:.2f} m off the GNSS fix (gate {gate:.2f} m)"
+    return (on_ray[0] - q[0], on_ray[1] - q[1], on_ray[2] - q[2]), sigma_cam

@@ -26,8 +26,9 @@ from flight._led import LedBeacon
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight._wire import CameraPoseMessage
 from flight.bus import BrokerUnavailable, MeasurementTable, StateBus
+from flight.bus._camera import KEPT_PER_DRONE
 from flight.camera import Camera
-from flight.estimate import Estimate, FusionParams, GnssFix, fix_at, fuse
+from flight.estimate import Estimate, FusionParams, GnssFix, fix_at, fuse, fuse_recent
 from flight.frames import CameraFrame
 from flight.planner import Command, PlannerParams
 from flight.scenario import GeodeticPose, camera_with_pose
@@ -209,8 +210,17 @@ class RunnerConfig:
     camera_max_age_s: float = 0.5
     """A measurement older than this (its frame's stamp against this drone's clock) is not
     used: GNSS alone."""
+    camera_frames: int = 10
+    """How many of this drone's latest measurements the fusion takes at once
+    (``flight.estimate.fuse_recent``: the camera's noise averaged over them, the bias's drift
+    since the frame predicted); 1: the latest alone (``fuse``)."""
 
     def fusion(self) -> FusionParams:
+        n = self.camera_frames
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= KEPT_PER_DRONE:
+            raise ValueError(
+                f"camera frames {n!r} is not allowed: a whole number from 1 to {KEPT_PER_DRONE}"
+            )
         return FusionParams(
             max_age_s=self.camera_max_age_s,
             receiver=self.receiver if self.receiver is not None else GnssErrorModel(),
@@ -965,6 +975,15 @@ class MissionRunner:
             sigma_v_m=sigma_v,
         )
 
+    @staticmethod
+    def _fix_at_frame(fixes: list[GnssFix], stamp: float, wall: float) -> GnssFix | None:
+        then = fix_at(fixes, stamp)
+        if then is None and fixes and fixes[-1].stamp < stamp <= wall:
+            # A frame newer than the newest fix (the fix is as old as the telemetry's delay):
+            # the drone has moved at most one fix interval since, as good as none.
+            then = fixes[-1]
+        return then
+
     def _fused(self, fix: GnssFix, wall: float) -> Estimate:
         """The GNSS fix corrected by the camera's latest measurement of this drone (GNSS
         alone without a usable one); says so when the source changes."""
@@ -974,15 +993,16 @@ class MissionRunner:
         keep_from = wall - self._fusion.max_age_s - 1.0
         while len(fixes) > 2 and fixes[1].stamp < keep_from:
             fixes.pop(0)
-        m = None if self.measurements is None else self.measurements.latest(self.config.drone_id)
-        then = None
-        if m is not None:
-            then = fix_at(fixes, m.stamp)
-            if then is None and fixes and fixes[-1].stamp < m.stamp <= wall:
-                # A frame newer than the newest fix (the fix is as old as the telemetry's
-                # delay): the drone has moved at most one fix interval since, as good as none.
-                then = fixes[-1]
-        est = fuse(fix, then, m, self.camera, wall, self._fusion, self.config.drone_id)
+        own_id = self.config.drone_id
+        frames = self.config.camera_frames
+        if frames > 1:
+            recent = [] if self.measurements is None else self.measurements.recent(own_id, frames)
+            sightings = [(r, self._fix_at_frame(fixes, r.stamp, wall)) for r in recent]
+            est = fuse_recent(fix, sightings, self.camera, wall, self._fusion, own_id)
+        else:
+            m = None if self.measurements is None else self.measurements.latest(own_id)
+            then = None if m is None else self._fix_at_frame(fixes, m.stamp, wall)
+            est = fuse(fix, then, m, self.camera, wall, self._fusion, own_id)
         previous = self.estimate
         self.estimate = est
         if est.source == "camera":

@@ -139,6 +139,10 @@ _GNSS_KEYS = {
 }
 
 
+MAX_CAMERA_FRAMES = 100
+"""The most measurements of one drone the fusion takes at once (a 100 x 100 solve)."""
+
+
 @dataclass(frozen=True, slots=True)
 class SimSettings:
     """The simulator's settings (``[sim]``). Position error: ``position_noise_m`` is white noise
@@ -155,7 +159,8 @@ class SimSettings:
     ``1 / camera_rate_hz`` s, a drone measured only while detectable and not missed
     (``camera_miss_rate``), its image centre off by ``camera_sigma_px`` (1 sigma per axis),
     delivered ``camera_latency_s`` after the frame, used while younger than
-    ``camera_max_age_s``.
+    ``camera_max_age_s``; the fusion takes a drone's ``camera_frames`` latest measurements
+    (``flight.estimate.fuse_recent``; 1: the latest alone, ``fuse``).
     """
 
     dt_s: float = 0.05
@@ -177,6 +182,7 @@ class SimSettings:
     camera_latency_s: float = 0.1
     camera_miss_rate: float = 0.05
     camera_max_age_s: float = 0.5
+    camera_frames: int = 10
 
     def gnss(self) -> GnssErrorModel:
         """The GNSS error model these settings describe."""
@@ -208,6 +214,12 @@ class SimSettings:
         v = self.camera_max_age_s
         if not (_is_number(v) and math.isfinite(v) and v > 0):
             raise ScenarioError(f"sim.camera_max_age_s must be > 0 s, got {v!r}")
+        v = self.camera_frames
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_CAMERA_FRAMES:
+            raise ScenarioError(
+                f"sim.camera_frames must be a whole number from 1 to {MAX_CAMERA_FRAMES}, "
+                f"got {v!r}"
+            )
         for name in ("gnss_bias_h_m", "gnss_bias_v_m", "gnss_tau_s", "gnss_noise_h_m",
                      "gnss_noise_v_m", "gnss_smoothing_s"):
             v = getattr(self, name)

@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 
 from flight._state import CameraMeasurement, DroneState, Mode
-from flight.estimate import FusionParams, GnssFix, fuse
+from flight.estimate import Estimate, FusionParams, GnssFix, fuse, fuse_recent
 from flight.overlap import overlap_matrix
 from flight.planner import Command, PlannerMemory, PlannerParams, Reason, Rule, plan_swarm
 from flight.scenario import DroneSpec, Scenario, ScenarioError, SimSettings, random_drones
@@ -308,6 +308,7 @@ class _PositionError:
         self.history: list[np.ndarray] = []  # the GNSS fixes by step
         self.in_flight: list[tuple[float, int, int, CameraMeasurement]] = []
         self.latest: list[tuple[int, CameraMeasurement] | None] = [None] * n
+        self.recent: list[list[tuple[int, CameraMeasurement]]] = [[] for _ in range(n)]
         self.made: list[CameraMeasurement] = []
         self.corrected = 0
         self.counted = 0
@@ -355,6 +356,7 @@ class _PositionError:
         if seq == 0:  # the camera watched the drones hover at their starts
             for k in range(n):
                 self.latest[k] = (0, self._measure(k, self.start[k], -sim.camera_latency_s))
+                self.recent[k] = [self.latest[k]]  # type: ignore[list-item]
             # With a latency of more than half the age bound, that one frame would be too old
             # before the first frame of the run arrives: the frames filmed in between (their
             # own generator, so that shorter latencies draw what they always drew).
@@ -378,6 +380,8 @@ class _PositionError:
         for item in self.in_flight:
             if item[0] <= t + 1e-9:
                 self.latest[item[2]] = (item[1], item[3])
+                if self.sim.camera_frames > 1:
+                    self.recent[item[2]].append((item[1], item[3]))
             else:
                 keep.append(item)
         self.in_flight = keep
@@ -385,17 +389,25 @@ class _PositionError:
         sigma = self.sigma.copy()
         h, v = self.model.sigma_h_m, self.model.sigma_v_m
         for k in range(n):
-            fix = GnssFix(_v(gnss[k]), h, v, t)
-            got = self.latest[k]
-            then = None
-            if got is not None:
-                then = GnssFix(_v(self.history[got[0]][k]), h, v, got[1].stamp)
-            est = fuse(fix, then, got[1] if got else None, self.cam, t, self.fusion, self.ids[k])
+            est = self._fused(k, GnssFix(_v(gnss[k]), h, v, t), t)
             out[k] = est.position
             sigma[k] = (est.sigma_h_m, est.sigma_v_m)
             self.corrected += est.source == "camera"
         self.counted += n
         return out, sigma
+
+    def _fused(self, k: int, fix: GnssFix, t: float) -> Estimate:
+        h, v = fix.sigma_h_m, fix.sigma_v_m
+        frames = self.sim.camera_frames
+        if frames > 1:
+            kept = self.recent[k] = self.recent[k][-frames:]
+            sightings = [(m, GnssFix(_v(self.history[i][k]), h, v, m.stamp)) for i, m in kept]
+            return fuse_recent(fix, sightings, self.cam, t, self.fusion, self.ids[k])
+        got = self.latest[k]
+        if got is None:
+            return fuse(fix, None, None, self.cam, t, self.fusion, self.ids[k])
+        then = GnssFix(_v(self.history[got[0]][k]), h, v, got[1].stamp)
+        return fuse(fix, then, got[1], self.cam, t, self.fusion, self.ids[k])
 
     @property
     def camera_fraction(self) -> float | None:

@@ -179,6 +179,18 @@ class GnssErrorModel:
         f = math.sqrt(max(2.0 * (corr(0.0) - corr(dt_s)), 0.0))
         return self.bias_sigma_h_m * f, self.bias_sigma_v_m * f
 
+    def correlation(self, lag_s: FloatArray) -> FloatArray:
+        """``R(lag) / sigma^2`` of the reported (smoothed) bias for lags >= 0 (s), as in
+        :meth:`drift_sigma_m`; at lag 0 the variance factor ``tau / (tau + s)``."""
+        tau, s = self.bias_tau_s, self.smoothing_s
+        d = np.asarray(lag_s, dtype=np.float64)
+        if s == 0:
+            return np.asarray(np.exp(-d / tau), dtype=np.float64)
+        return np.asarray(
+            (tau * np.exp(-d / tau) - s * np.exp(-d / s)) * tau / (tau * tau - s * s),
+            dtype=np.float64,
+        )
+
 
 def to_camera_frame(error: FloatArray, pitch_deg: float) -> FloatArray:
     """Errors (..., 3) given as (right, forward, up) turned into the camera frame of a camera

@@ -5,7 +5,8 @@ identified drone and frame on ``<prefix>/drones/<id>/measurement`` (``flight._wi
 subscribes to its own drone's topic and hands every message to a :class:`MeasurementTable`,
 which refuses and counts what is malformed, keeps the latest measurement per drone, and never
 raises for anything a sender can send. ``MeasurementTable.latest(drone_id)`` is the measurement
-:func:`flight.estimate.fuse` takes.
+:func:`flight.estimate.fuse` takes, ``recent(drone_id)`` the latest few that
+:func:`flight.estimate.fuse_recent` takes.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import asyncio
 import dataclasses
 import logging
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +31,10 @@ from flight._wire import (
 )
 
 _log = logging.getLogger(__name__)
+
+KEPT_PER_DRONE = 100
+"""How many of each drone's latest measurements a table keeps (``recent``): 5 s at 20 Hz,
+ten times the fusion's age bound."""
 
 
 @dataclass(slots=True)
@@ -66,6 +72,7 @@ class MeasurementTable:
         self._prefix = prefix
         self.stats = stats if stats is not None else MeasurementStats()
         self._latest: dict[int, CameraMeasurement] = {}
+        self._recent: dict[int, deque[CameraMeasurement]] = {}
 
     def handle(self, topic: str, payload: bytes) -> CameraMeasurement | None:
         """Take one message; return the measurement if it is accepted. Never raises."""
@@ -86,12 +93,24 @@ class MeasurementTable:
             self.stats.older += 1
             return None
         self._latest[drone_id] = m
+        kept = self._recent.get(drone_id)
+        if kept is None:
+            kept = self._recent[drone_id] = deque(maxlen=KEPT_PER_DRONE)
+        kept.append(m)
         self.stats.received += 1
         return m
 
     def latest(self, drone_id: int) -> CameraMeasurement | None:
         """The newest accepted measurement of ``drone_id``, or None."""
         return self._latest.get(drone_id)
+
+    def recent(self, drone_id: int, count: int) -> list[CameraMeasurement]:
+        """The ``count`` newest accepted measurements of ``drone_id`` (at most
+        ``KEPT_PER_DRONE``), oldest first; empty if none."""
+        kept = self._recent.get(drone_id)
+        if not kept or count < 1:
+            return []
+        return list(kept)[-count:]
 
 
 async def publish_measurements(

@@ -85,7 +85,9 @@ async def test_the_simulator_s_camera_model_is_replayed_over_mqtt(
     assert f"{len(made)} measurements published" in proc.stdout.decode()
     assert table.stats.received == len(made) and table.stats.dropped == 0
     for drone in (1, 2, 3):
-        assert table.latest(drone) == [m for m in made if m.drone_id == drone][-1]
+        own = [m for m in made if m.drone_id == drone]
+        assert table.latest(drone) == own[-1]
+        assert table.recent(drone, 10) == own[-10:]  # what fuse_recent takes, oldest first
 
 
 async def test_a_recording_is_replayed_and_its_bad_lines_reported(

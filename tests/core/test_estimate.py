@@ -20,7 +20,10 @@ from flight.estimate import (
     bearing,
     fix_at,
     fuse,
+    fuse_recent,
 )
+from flight.scenario import Scenario
+from sitl.gnss import GnssErrorModel
 
 CAM = Camera.simulation()
 P = FusionParams()
@@ -194,3 +197,87 @@ def test_bad_fusion_parameters_are_refused_naming_the_value(
 ) -> None:
     with pytest.raises(FusionConfigError, match=words.replace("(", r"\(").replace(")", r"\)")):
         dataclasses.replace(P, **change).validate()  # type: ignore[arg-type]
+
+
+# -- several frames at once (fuse_recent) ------------------------------------------------------
+
+
+def _hover_under_drifting_gnss(
+    steps: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, FusionParams]:
+    """A drone hovering at P_HOVER under the simulator's receiver (1 m, 60 s, the estimator's
+    1 s lag), 20 Hz: the reported errors (steps, 3) in the camera frame, the camera's pixel
+    noise (steps, 2; 1 px) and the fusion parameters that know that receiver."""
+    model = Scenario().sim.__class__(gnss_bias_h_m=1.0).gnss()
+    rng = np.random.default_rng(seed)
+    state = model.initial_bias(rng, 1)
+    errors = np.empty((steps, 3))
+    for i in range(steps):
+        errors[i] = model.fix_error(state, rng)[0]
+        state = model.step_bias(state, 0.05, rng)
+    return errors, rng.normal(0, 1.0, (steps, 2)), FusionParams(receiver=model).validate()
+
+
+P_HOVER = np.array([1.0, 9.0, 2.0])
+
+
+def test_several_frames_average_the_camera_s_noise_and_claim_what_they_achieve() -> None:
+    # Frames every 0.05 s arriving 0.1 s late; at each instant fuse (the latest alone) and
+    # fuse_recent (the latest 10) against the same GNSS and the same measurements.
+    errors, noise, params = _hover_under_drifting_gnss(6000, seed=3)
+    latest_err, recent_err, latest_sig, recent_sig = [], [], [], []
+    for i in range(40, len(errors), 7):
+        now = i * 0.05
+        here = fix(P_HOVER + errors[i], now)
+        frames = range(i - 2 - 9, i - 1)  # frame j is taken at j * 0.05, known 2 steps later
+        sightings = [
+            (measure(P_HOVER, j * 0.05, 1.0, tuple(noise[j])), fix(P_HOVER + errors[j], j * 0.05))
+            for j in frames
+        ]
+        one = fuse(here, sightings[-1][1], sightings[-1][0], CAM, now, params, drone_id=1)
+        many = fuse_recent(here, sightings, CAM, now, params, drone_id=1)
+        assert one.source == many.source == "camera"
+        latest_err.append(across(np.array(one.position) - P_HOVER, P_HOVER))
+        recent_err.append(across(np.array(many.position) - P_HOVER, P_HOVER))
+        latest_sig.append(one.sigma_h_m)
+        recent_sig.append(many.sigma_h_m)
+    rms_latest = math.sqrt(np.mean(np.square(latest_err)) / 2)  # per axis (2-D across error)
+    rms_recent = math.sqrt(np.mean(np.square(recent_err)) / 2)
+    assert rms_recent < 0.85 * rms_latest
+    assert rms_recent == pytest.approx(np.mean(recent_sig), rel=0.2)
+    assert np.mean(recent_sig) < 0.85 * np.mean(latest_sig)
+
+
+def test_one_sighting_gives_what_fuse_gives() -> None:
+    b = np.array([0.7, -0.4, 0.3])
+    m = measure(P_HOVER, 10.0, 1.0, (0.6, -0.3))
+    one = fuse(fix(P_HOVER + b, 10.1), fix(P_HOVER + b, 10.0), m, CAM, 10.1)
+    same = fuse_recent(fix(P_HOVER + b, 10.1), [(m, fix(P_HOVER + b, 10.0))], CAM, 10.1)
+    assert same.source == "camera"
+    # The prediction shrinks the measured correction toward the bias's mean (0) by the
+    # drift's share of its variance: millimetres, far inside the sigma either claims.
+    assert math.dist(same.position, one.position) < 0.05 * one.sigma_h_m
+    assert same.sigma_h_m == pytest.approx(one.sigma_h_m, rel=0.05)
+
+
+def test_sightings_that_cannot_be_used_are_left_out_and_none_falls_back_to_gnss() -> None:
+    b = np.array([0.7, -0.4, 0.3])
+    now_fix = fix(P_HOVER + b, 10.0)
+    good = (measure(P_HOVER, 9.9), fix(P_HOVER + b, 9.9))
+    old = (measure(P_HOVER + [0.3, 0, 0], 9.2), fix(P_HOVER + b, 9.2))  # 0.8 s: too old
+    other = (measure(P_HOVER + [0.3, 0, 0], 9.95, drone_id=2), fix(P_HOVER + b, 9.95))
+    est = fuse_recent(now_fix, [old, good, other], CAM, 10.0, P, drone_id=1)
+    alone = fuse_recent(now_fix, [good], CAM, 10.0, P, drone_id=1)
+    assert est.source == "camera" and est.position == alone.position
+    gnss = fuse_recent(now_fix, [old, other], CAM, 10.0, P, drone_id=1)
+    assert gnss.source == "gnss" and "of drone 2" in gnss.reason  # the newest one's reason
+    assert gnss.position == now_fix.position and (gnss.sigma_h_m, gnss.sigma_v_m) == (1.0, 0.5)
+    none = fuse_recent(now_fix, [], CAM, 10.0, P, drone_id=1)
+    assert none.source == "gnss" and none.reason == "no camera measurement"
+
+
+def test_the_receiver_s_correlation_gives_its_drift() -> None:
+    model = GnssErrorModel(bias_sigma_h_m=1.0, bias_sigma_v_m=0.5)
+    for lag in (0.05, 0.3, 2.0, 30.0):
+        c = model.correlation(np.array([0.0, lag]))
+        assert math.sqrt(2 * (c[0] - c[1])) == pytest.approx(model.drift_sigma_m(lag)[0])

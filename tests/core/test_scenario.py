@@ -191,6 +191,8 @@ def test_an_unknown_key_is_refused_with_its_name(
         ("[sim]\ncamera_miss_rate = 1.0\n", "sim.camera_miss_rate must be in [0, 0.99]"),
         ("[sim]\ncamera_sigma_px = 0.0\n", "sim.camera_sigma_px must be in (0, 1000] pixels"),
         ("[sim]\ncamera_max_age_s = -1.0\n", "sim.camera_max_age_s must be > 0 s, got -1.0"),
+        ("[sim]\ncamera_frames = 0\n", "sim.camera_frames must be a whole number from 1 to 100"),
+        ("[sim]\ncamera_frames = 2.5\n", "sim.camera_frames must be a whole number from 1 to 100"),
         (
             "[planner]\nuncertainty_sigmas = -1.0\n",
             "uncertainty_sigmas must be a finite number >= 0, got -1.0",
