@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
 import numpy as np
+import pytest
 
 from flight import DroneState
 from flight._state import CameraMeasurement, Vec3
@@ -139,10 +140,13 @@ async def _start(config: RunnerConfig, vehicle: VirtualVehicle, hub: VirtualBus
     return runner, shared, Camera_(hub, vehicle, runner.camera)
 
 
-async def test_the_camera_corrects_the_shared_position_and_its_sigma_on_the_truth() -> None:
+@pytest.mark.parametrize("frames", [10, 1])  # the latest 10 at once (default), the latest alone
+async def test_the_camera_corrects_the_shared_position_and_its_sigma_on_the_truth(
+    frames: int,
+) -> None:
     vehicle = _biased_vehicle()
     hub = VirtualBus()
-    runner, shared, cam = await _start(_feedback_config(), vehicle, hub)
+    runner, shared, cam = await _start(_feedback_config(camera_frames=frames), vehicle, hub)
     async with filming(cam):
         outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
     assert outcome.code == ExitCode.OK, outcome.message
@@ -264,6 +268,14 @@ async def test_camera_feedback_without_a_receiver_model_is_refused_naming_what_i
         assert "receiver" in str(exc) and "--gnss-sigma" in str(exc)
     else:
         raise AssertionError("camera feedback without a receiver model was accepted")
+
+
+@pytest.mark.parametrize("frames", [0, 101, 2.5, True])
+async def test_a_camera_frame_count_out_of_range_is_refused_naming_what_is_allowed(
+    frames: object,
+) -> None:
+    with pytest.raises(ValueError, match="a whole number from 1 to 100"):
+        _feedback_config(camera_frames=frames).validate()
 
 
 async def test_without_camera_feedback_the_runner_shares_the_receiver_sigma_and_gnss() -> None:
