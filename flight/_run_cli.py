@@ -261,6 +261,15 @@ def add_run_parser(sub: Any) -> None:
         "60 s, as python -m sitl up --gnss-bias) to every fix the vehicle reports; never on a "
         "real drone",
     )
+    p.add_argument(
+        "--camera-frames",
+        type=_number("camera frames", "a whole number from 1 to 100", 1, 100, integer=True),
+        default=10,
+        metavar="N",
+        help="how many of the drone's latest camera measurements the fusion takes at once "
+        "(the camera's noise averaged, the GNSS drift since the frame predicted); 1: the "
+        "latest alone (default 10)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the final message")
     p.add_argument(
         "-v",
@@ -463,6 +472,7 @@ def build_runner_config(args: argparse.Namespace) -> tuple[Any, Any, str]:
             None if args.inject_gnss_error is None
             else parse_gnss_sigma(args.inject_gnss_error, "--inject-gnss-error")
         ),
+        camera_frames=args.camera_frames,
     )
     try:
         config.validate()
