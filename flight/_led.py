@@ -107,6 +107,15 @@ class LedBeacon:
         data = self.source.read_bytes()
         return [data[i : i + MESSAGE_BYTES] for i in range(0, len(data), MESSAGE_BYTES)]
 
+    def _identification(self) -> bytes:
+        """The drone's id alone (``{"id":N}``, 8 to 10 bytes), what the edge server needs to
+        name the drone: a few seconds on one whole-panel cell, where a 48-byte telemetry
+        message takes 16 s and a single frame the camera loses abandons it."""
+        state = self.own_state()
+        if state is None:
+            return json.dumps({"id": None}).encode()
+        return json.dumps({"id": state.drone_id}, separators=(",", ":")).encode()
+
     def _telemetry(self) -> bytes:
         state = self.own_state()
         if state is None:
@@ -148,9 +157,11 @@ class LedBeacon:
                     while True:
                         if chunks:
                             payload = chunks[index % len(chunks)]
-                            index += 1
                         else:
-                            payload = self._telemetry()
+                            # Telemetry and the id alone by turns: a small, swaying drone far
+                            # from the camera loses most long messages (docs/edge.md).
+                            payload = self._identification() if index % 2 else self._telemetry()
+                        index += 1
                         layout = self._layout()
                         modulator.cell_layout = layout
                         symbols = modulator.encode(payload)

@@ -44,6 +44,25 @@ def test_telemetry_id_reads_the_cut_payload_of_flight_run() -> None:
     assert telemetry_id(b"\x07random bytes") is None
 
 
+def test_the_id_alone_that_flight_run_sends_between_telemetry_names_the_drone() -> None:
+    # flight run --led-port sends its id alone every other message: the edge server's
+    # identification reads it as it reads the telemetry, in a third of the symbols.
+    from flight import DroneState
+    from flight._led import LedBeacon
+    from flight._state import Mode
+
+    state = DroneState(7, 1, 1765432100.25, (-12.25, 40.5, 6.75), (0.0, 0.0, 0.0),
+                       (0.0, 40.0, 6.0), Mode.CRUISE)  # fmt: skip
+    beacon = LedBeacon("P", "telemetry", Camera.simulation(), lambda: state)
+    short, long = beacon._identification(), beacon._telemetry()
+    assert telemetry_id(short) == 7 and telemetry_id(long) == 7
+    nrz = make_modulator(Modulation.NRZ)
+    assert 3 * len(nrz.encode(short)) < 2 * len(nrz.encode(long))
+    assert LedBeacon("P", "telemetry", Camera.simulation(), lambda: None)._identification() == (
+        b'{"id": null}'
+    )
+
+
 A = TrackSeen(1, (100.0, 100.0), 5.0)
 B = TrackSeen(2, (300.0, 100.0), 5.0)
 

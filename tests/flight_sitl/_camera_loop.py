@@ -7,9 +7,9 @@ time (or as fast as the machine allows: the stream's clock then runs behind the 
 and every frame is still of the truth at the moment it was rendered) with edge's
 :class:`edge.Renderer`, the drones where the :class:`tests.flight_sitl._harness.Field`'s
 recorder last saw them, and each drone's panel showing what ``flight run --led-port`` shows:
-its telemetry (``{"id":N,"t":...,"p":[...],"m":..}`` cut at 48 bytes), on-off keyed NRZ, as
-one cell (WHOLE: the panels span a few pixels at these distances; a message of 48 bytes then
-takes about 16 s of video, so the first identification comes about 18 s into it). ffmpeg
+its id alone (``{"id":N}``, about 5 s of video) and its telemetry (``{"id":N,"t":...,
+"p":[...],"m":..}`` cut at 48 bytes, about 16 s) by turns, on-off keyed NRZ, as one cell
+(WHOLE: the panels span a few pixels at these distances). ffmpeg
 encodes the raw frames (H.264, ultrafast, zero latency) into MPEG-TS over UDP; ``edge
 serve`` identifies the drones by that telemetry and writes ``--record`` (what ``flight
 report`` reads) and its summary.
@@ -113,7 +113,9 @@ class LiveCamera:
         self._thread.start()
 
     def _telemetry(self, k: int) -> Any:
-        def payload(_n: int, _t: float) -> bytes:
+        def payload(n: int, _t: float) -> bytes:
+            if n % 2 == 0:  # flight run --led-port: the id alone, then telemetry, by turns
+                return json.dumps({"id": self.drone_ids[k]}, separators=(",", ":")).encode()
             s = self.field.samples[-1] if self.field.samples else None
             p = s.positions[k].tolist() if s is not None else [0.0, 0.0, 0.0]
             body = {"id": self.drone_ids[k], "t": round(time.time(), 2),
