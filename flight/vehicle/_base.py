@@ -264,7 +264,6 @@ class VehicleLink(abc.ABC):
     ) -> None:
         """Command a position in the vehicle's local NED frame (metres from its origin)."""
 
-    @abc.abstractmethod
     async def set_position_velocity_ned(
         self, position: tuple[float, float, float], velocity: tuple[float, float, float],
         yaw_deg: float | None = None,
@@ -272,6 +271,17 @@ class VehicleLink(abc.ABC):
         """Command a moving position (local NED, m) with its velocity as feed-forward (m/s):
         the vehicle's own position loop follows the point. Raises FailsafeTakeover once the
         vehicle left OFFBOARD by itself."""
+        self._require()
+        self._raise_if_failsafe()
+        check_finite("position-velocity setpoint", *position, *velocity, yaw_deg)
+        await self._send_position_velocity(position, velocity, yaw_deg)
+
+    @abc.abstractmethod
+    async def _send_position_velocity(
+        self, position: tuple[float, float, float], velocity: tuple[float, float, float],
+        yaw_deg: float | None,
+    ) -> None:  # fmt: skip
+        """Send a checked position-velocity setpoint (:meth:`set_position_velocity_ned`)."""
 
     @abc.abstractmethod
     async def hold(self) -> None:

@@ -476,15 +476,12 @@ class MavsdkVehicle(VehicleLink):
         except OffboardError as exc:
             raise VehicleError(f"cannot send the position setpoint: {exc}") from exc
 
-    async def set_position_velocity_ned(
+    async def _send_position_velocity(
         self, position: tuple[float, float, float], velocity: tuple[float, float, float],
-        yaw_deg: float | None = None,
+        yaw_deg: float | None,
     ) -> None:  # fmt: skip
         from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
 
-        self._require()
-        self._raise_if_failsafe()
-        check_finite("position-velocity setpoint", *position, *velocity, yaw_deg)
         if yaw_deg is not None:
             self._yaw_deg = yaw_deg
         pos = PositionNedYaw(*position, self._yaw_deg)

@@ -206,13 +206,10 @@ class VirtualVehicle(VehicleLink):
         check_finite("position setpoint", north, east, down, yaw_deg)
         self._stream = ((north, east, down), None, self._yaw(yaw_deg))
 
-    async def set_position_velocity_ned(
+    async def _send_position_velocity(
         self, position: tuple[float, float, float], velocity: tuple[float, float, float],
-        yaw_deg: float | None = None,
+        yaw_deg: float | None,
     ) -> None:  # fmt: skip
-        self._require()
-        self._raise_if_failsafe()
-        check_finite("position-velocity setpoint", *position, *velocity, yaw_deg)
         self._stream = (position, velocity, self._yaw(yaw_deg))
 
     async def hold(self) -> None:
