@@ -7,7 +7,12 @@ to the start's height and then flies to the same target 3 m away:
   approach of ``flight.runner.FLIGHT_APPROACH``, then its position hold);
 * **PX4**: PX4's own reposition to the target (MAV_CMD_DO_REPOSITION), its own hold there, and
   then PX4's LAND;
-* **runner, landing**: ``flight run --dest TARGET --on-arrival land``.
+* **runner, landing**: ``flight run --dest TARGET --on-arrival land``;
+* with ``--compare-tree DIR``, also **the other code's landing**: the same command from another
+  checkout (for example ``git worktree add /tmp/base <commit>``), in the same pair, so that a
+  change to the landing is judged against its base on the same machine at the same time.
+
+``--land-only`` leaves out the runner's hold flight (the touchdown figures alone).
 
 Judged on what PX4 reports on its ground-station link (its estimate; SIH keeps its true state
 to itself), the same recorder for both. Hold error: the distance to the target over the 10 s
@@ -110,7 +115,9 @@ def touchdown_error(samples: list[dict[str, Any]]) -> float:
     return math.nan
 
 
-async def fly_runner(workdir: Path, broker: EmbeddedBroker, *extra: str) -> list[dict[str, Any]]:
+async def fly_runner(
+    workdir: Path, broker: EmbeddedBroker, *extra: str, repo: Path = REPO
+) -> list[dict[str, Any]]:
     with Run(workdir) as run:
         p = POSE
         argv = [
@@ -120,10 +127,10 @@ async def fly_runner(workdir: Path, broker: EmbeddedBroker, *extra: str) -> list
             "--camera", f"{p.lat_deg},{p.lon_deg},{p.alt_amsl_m},{p.heading_deg},{p.pitch_deg}",
             "--log", str(workdir / "runner.jsonl"), *extra,
         ]  # fmt: skip
-        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        env = {**os.environ, "PYTHONPATH": str(repo)}
         with (workdir / "runner.out").open("wb") as out:
             proc = await asyncio.create_subprocess_exec(
-                *argv, stdout=out, stderr=asyncio.subprocess.STDOUT, env=env, cwd=str(REPO)
+                *argv, stdout=out, stderr=asyncio.subprocess.STDOUT, env=env, cwd=str(repo)
             )
             code = await asyncio.wait_for(proc.wait(), 180)
         if code != 0:
@@ -174,12 +181,19 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
     try:
         for k in range(args.pairs):
             d = base / f"pair{k}"
-            for sub in ("runner", "px4", "runner_land"):
+            for sub in ("runner", "px4", "runner_land", "compare_land"):
                 (d / sub).mkdir(parents=True)
-            runner = await fly_runner(d / "runner", broker, "--hold-for", "15")
+            runner = (
+                [] if args.land_only else await fly_runner(d / "runner", broker, "--hold-for", "15")
+            )
             px4 = await fly_px4(d / "px4")
             land = await fly_runner(d / "runner_land", broker, "--on-arrival", "land")
-            rows.append(judge_pair(k, runner, px4, land))
+            other = None
+            if args.compare_tree is not None:
+                other = await fly_runner(
+                    d / "compare_land", broker, "--on-arrival", "land", repo=args.compare_tree
+                )
+            rows.append(judge_pair(k, runner, px4, land, other))
     finally:
         broker.close()
     print(f"recordings kept in {base} (judge them again with --rejudge {base})")
@@ -191,19 +205,27 @@ def judge_pair(
     runner: list[dict[str, Any]],
     px4: list[dict[str, Any]],
     land: list[dict[str, Any]],
+    other_land: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    row = {
+    row: dict[str, Any] = {
         "pair": k,
         "runner_hold": _stats(hold_errors(runner)),
         "px4_hold": _stats(hold_errors(px4)),
         "runner_touchdown_m": touchdown_error(land),
         "px4_touchdown_m": touchdown_error(px4),
     }
+    if other_land:
+        row["compare_touchdown_m"] = touchdown_error(other_land)
     print(
         f"pair {k}: hold error median/p95 runner {row['runner_hold']['median']:.2f}/"
         f"{row['runner_hold']['p95']:.2f} m, PX4 {row['px4_hold']['median']:.2f}/"
         f"{row['px4_hold']['p95']:.2f} m; touchdown runner "
-        f"{row['runner_touchdown_m']:.2f} m, PX4 {row['px4_touchdown_m']:.2f} m",
+        f"{row['runner_touchdown_m']:.2f} m, PX4 {row['px4_touchdown_m']:.2f} m"
+        + (
+            f", other code {row['compare_touchdown_m']:.2f} m"
+            if "compare_touchdown_m" in row
+            else ""
+        ),
         flush=True,
     )
     return row
@@ -217,10 +239,10 @@ def rejudge(base: Path) -> dict[str, Any]:
         raise SystemExit(f"px4_hold: no pair<k> folders in {base}")
     for d in pairs:
         samples = []
-        for sub in ("runner", "px4", "runner_land"):
+        for sub in ("runner", "px4", "runner_land", "compare_land"):
             run = Run.__new__(Run)
             run.gcs = d / sub / "gcs.jsonl"
-            samples.append(run.samples())
+            samples.append(run.samples() if run.gcs.exists() else [])
         rows.append(judge_pair(int(d.name[4:]), *samples))
     return summarise(rows)
 
@@ -246,6 +268,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "runs": rows,
         "load_before": os.getloadavg()[0],
     }
+    if all("compare_touchdown_m" in r for r in rows):
+        summary["compare_touchdown_m"] = med_td("compare_touchdown_m")
     worse_hold = max(
         summary["runner_hold_median_m"] - summary["px4_hold_median_m"],
         summary["runner_hold_p95_m"] - summary["px4_hold_p95_m"],
@@ -263,6 +287,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         f" target 0.10 m: {'met' if summary['hold_target_met'] else 'MISSED'} / "
         f"{'met' if summary['touchdown_target_met'] else 'MISSED'}"
     )
+    if "compare_touchdown_m" in summary:
+        print(f"the other code's touchdown: {summary['compare_touchdown_m']:.2f} m")
     return summary
 
 
@@ -273,6 +299,14 @@ def main() -> int:
     ap.add_argument(
         "--rejudge", type=Path, metavar="DIR",
         help="judge the recordings a previous run kept in DIR again, without flying",
+    )  # fmt: skip
+    ap.add_argument(
+        "--land-only", action="store_true",
+        help="leave out the runner's hold flight: PX4's own flight and the landings only",
+    )  # fmt: skip
+    ap.add_argument(
+        "--compare-tree", type=Path, metavar="DIR",
+        help="also fly the landing with the runner of the checkout in DIR, in every pair",
     )  # fmt: skip
     args = ap.parse_args()
     if args.rejudge is not None:

@@ -113,6 +113,9 @@ FLIGHT_APPROACH = {"approach_gain_per_s": 0.8, "approach_lag_s": 0.5, "arrival_s
 SETTLE_SPEED_MPS = 0.15
 SETTLE_FOR_S = 1.0
 SETTLE_LIMIT_S = 8.0
+#: Then in PX4's own HOLD, still (below SETTLE_SPEED_MPS) for this long, at most the limit.
+HOLD_BEFORE_LAND_S = 2.0
+HOLD_BEFORE_LAND_LIMIT_S = 6.0
 
 
 def flight_params(
@@ -568,7 +571,7 @@ class MissionRunner:
             self._say(f"drone {cfg.drone_id}: arrived at {_fmt(cfg.destination)}")
             if cfg.on_arrival == "land":
                 await self._settle()
-                await self._land()
+                await self._land(from_hold=True)
                 return Outcome(ExitCode.OK, f"drone {cfg.drone_id} reached its destination and "
                                "landed: on the ground, disarmed", arrived=True)  # fmt: skip
             if cfg.hold_for_s is not None:
@@ -926,11 +929,38 @@ class MissionRunner:
             f"{SETTLE_LIMIT_S:g} s; landing anyway"
         )
 
-    async def _land(self) -> None:
+    async def _land(self, *, from_hold: bool = False) -> None:
         self._phase = Phase.LANDING
+        if from_hold:
+            await self._hold_before_landing()
         await self.vehicle.land()
         self._say(f"drone {self.config.drone_id}: landing")
         await self._finish_landing()
+
+    async def _hold_before_landing(self) -> None:
+        """Hand the hover over the destination to PX4's own HOLD before its LAND, as PX4's own
+        landing after a reposition does, until the drone is still there again (at most
+        :data:`HOLD_BEFORE_LAND_LIMIT_S`). PX4 plans its LAND's descent from the hold's own
+        state; from OFFBOARD the LAND took over the offboard hold's state instead, and on PX4
+        SIH touched down farther off (BENCHMARKS.md, "Arrival, hold and landing")."""
+        try:
+            await self.vehicle.hold()
+        except VehicleError as exc:
+            self._say(f"drone {self.config.drone_id}: HOLD before landing refused ({exc}); "
+                      "landing from offboard")  # fmt: skip
+            return
+        period = 1.0 / self.config.rate_hz
+        start = self._clock()
+        still_since: float | None = None
+        while (now := self._clock()) - start < HOLD_BEFORE_LAND_LIMIT_S:
+            own = self._last_own
+            if own is None or math.hypot(*own.velocity) > SETTLE_SPEED_MPS:
+                still_since = None
+            elif still_since is None:
+                still_since = now
+            elif now - still_since >= HOLD_BEFORE_LAND_S:
+                return
+            await asyncio.sleep(period)
 
     async def _finish_landing(self) -> None:
         await self.vehicle.wait_landed(self.config.land_timeout_s)

@@ -65,6 +65,8 @@ class Truth:
         self.samples: list[tuple[tuple[float, float, float], float, bool, bool]] = []
         self.times: list[float] = []
         """``time.monotonic()`` of each sample."""
+        self.modes: list[str] = []
+        """The vehicle's flight mode at each sample."""
 
     def now(self) -> tuple[tuple[float, float, float], float]:
         m = self.vehicle.model
@@ -79,6 +81,7 @@ class Truth:
             m = self.vehicle.model
             self.samples.append((cam, speed, m.in_air, m.armed))
             self.times.append(time.monotonic())
+            self.modes.append(self.vehicle.flight_mode)
             await asyncio.sleep(0.02)
 
 
@@ -134,6 +137,10 @@ async def test_landed_is_reported_only_on_the_ground_and_disarmed() -> None:
     # x and y: below the destination, within the arrival tolerance where LAND began.
     tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
     assert math.dist(touchdown[:2], DEST[:2]) < tol
+    # PX4's own HOLD over the destination comes between the offboard hold and the LAND, as in
+    # PX4's own landing after a reposition (its LAND then starts from the hold's state).
+    changes = [m for k, m in enumerate(truth.modes) if k == 0 or m != truth.modes[k - 1]]
+    assert changes[-3:] == ["OFFBOARD", "HOLD", "LAND"], changes
 
 
 async def test_a_vehicle_that_never_disarms_after_landing_ends_with_the_land_timeout_code() -> None:
