@@ -39,7 +39,10 @@ async def test_eight_drones_all_arrive_with_zero_overlap(
         def all_holding() -> bool:
             return all(any(t["phase"] == "hold" for t in r.ticks()[-5:]) for r in runners)
 
-        await field.wait_until(all_holding, 150, "all 8 drones at their destinations")
+        # The bound catches a stalemate, not a slow swarm: 8 PX4 SIH instances and their 8
+        # runners saturate 2 cores, a runner whose own state comes back late hovers ("broker
+        # lost", as designed), and on PX4 the swarm then took 150 s or more (about 50 s alone).
+        await field.wait_until(all_holding, 300, "all 8 drones at their destinations")
         for r in runners:
             r.signal(signal.SIGTERM)  # the operator ends the mission: leave offboard into HOLD
         for r in runners:
