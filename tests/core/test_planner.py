@@ -556,6 +556,63 @@ def test_a_drone_whose_uncertainty_exceeds_what_its_position_allows_holds_and_sa
     assert step(alone, params=loose)[0].mode == Mode.CRUISE
 
 
+def _pair_clearances(
+    own: DroneState, peer: DroneState, params: PlannerParams
+) -> tuple[float, float, float]:
+    """For two drones at the same depth, with the paper's silhouette (image radius d_r / y):
+    the image clearance between own's destination and the peer without widening, and each
+    drone's own widening in the normalised image, ``k sigma |p| / y**2`` (own's counted where
+    it is now, as the planner does)."""
+    p, d, q = np.array(own.position), np.array(own.destination), np.array(peer.position)
+    y = q[1]
+    assert p[1] == d[1] == y
+    sep = math.hypot(d[0] / y - q[0] / y, d[2] / y - q[2] / y)
+    clear = sep - (2 * params.drone_radius_m / y + params.margin_px / CAM.intrinsics.fx_px)
+    k = params.uncertainty_sigmas
+    om_own = k * own.sigma_h_m * float(np.linalg.norm(p)) / p[1] ** 2
+    om_peer = k * peer.sigma_h_m * float(np.linalg.norm(q)) / y**2
+    return clear, om_own, om_peer
+
+
+def test_a_pair_is_widened_by_the_root_sum_of_squares_of_the_two_sigmas() -> None:
+    """Two independent errors of 3 sigma each are 3 sqrt(2) sigma apart at 3 sigma, not 6: a
+    destination beside an arrived drone that the two sigmas' sum would block is free, and one
+    nearer than their root sum of squares is still refused."""
+    paper = dataclasses.replace(P, silhouette="paper")
+    sigma = 0.01  # the camera-corrected sigma of issue 11, about 1 px at 9 m
+    here = (0.0, 9.0, 4.0)
+
+    def situation(gap_m: float, s_own: float, s_peer: float) -> tuple[DroneState, DroneState]:
+        own = _sigma(S(1, (-1.0, 9.0, 4.0), here, (1.0, 0.0, 0.0)), s_own, 0.0)
+        arrived = S(2, (gap_m, 9.0, 4.0), (gap_m, 9.0, 4.0), mode=Mode.ARRIVED)
+        return own, _sigma(arrived, s_peer, 0.0)
+
+    def gap_for(clearance: float) -> float:  # where the peer must be for this clearance
+        y = here[1]
+        return (clearance + 2 * P.drone_radius_m / y + P.margin_px / CAM.intrinsics.fx_px) * y
+
+    _, om_own, om_peer = _pair_clearances(*situation(1.0, sigma, sigma), paper)
+    rss, linear = math.hypot(om_own, om_peer), om_own + om_peer
+    between = gap_for((rss + linear) / 2)
+    own, peer = situation(between, sigma, sigma)
+    clear, _, _ = _pair_clearances(own, peer, paper)
+    assert rss < clear < linear  # the sum of the two widenings would block the destination
+    cmd, _ = step(own, peer, params=paper)
+    assert cmd.mode == Mode.CRUISE and cmd.reason.rule == Rule.PATH_CLEAR
+    # nearer than the root sum of squares: blocked, as it must be
+    own, peer = situation(gap_for(0.9 * rss), sigma, sigma)
+    cmd, _ = step(own, peer, params=paper)
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.DESTINATION_BLOCKED
+    assert cmd.reason.opponent == 2
+    # one drone's error alone counts whole: the destination the two sigmas leave free is
+    # blocked by the arrived drone alone with twice the sigma (the own sigma 0)
+    own, peer = situation(between, 0.0, 2 * sigma)
+    clear, om_own, om_peer = _pair_clearances(own, peer, paper)
+    assert om_own == 0.0 and clear < om_peer
+    cmd, _ = step(own, peer, params=paper)
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.DESTINATION_BLOCKED
+
+
 @pytest.mark.parametrize("bad", [math.nan, -0.1, math.inf])
 def test_an_uncertainty_that_is_not_a_number_from_0_holds_the_drone(bad: float) -> None:
     cmd, _ = step(_sigma(NEAR, bad), FAR)
