@@ -38,6 +38,8 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   get round the near limit of the range the drone may also change its depth.
 * **Stale peers** (state older than ``stale_after_s``): their area is widened by the distance
   they could have flown since, and the drone waits rather than moves toward them.
+* **Swaying peers** (``Peer.sway_m``, a bound on how far a held vehicle strays): their sphere
+  grows by ``sway |p| / y``, a fixed radius like the stale growth, added linearly.
 * **Position uncertainty**: each drone shares the 1-sigma error of its position across the
   camera's line of sight (``DroneState.sigma_h_m``, ``sigma_v_m``). An error ``e`` across the
   line of sight moves the image by at most ``e |p| / y**2``, so a drone's own widening is
@@ -313,9 +315,12 @@ class _Swarm:
     invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     reported_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unzeroed
     sigma: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) max(sigma_h, sigma_v)
+    sway: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) Peer.sway_m; 0: none
 
 
-def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
+def _swarm_from(
+    states: Sequence[DroneState], ages: Sequence[float], sways: Sequence[float] | None = None
+) -> _Swarm:
     n = len(states)
     # Flat arrays straight from the states: per-field list comprehensions and arrays of
     # tuples cost more than the planning itself for large swarms.
@@ -364,16 +369,19 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     sigma = np.maximum(table[:, 9], table[:, 10])
     # An uncertainty that is not a finite number >= 0 cannot be honoured either.
     invalid |= ~(np.isfinite(table[:, 9:11]).all(1) & (table[:, 9:11] >= 0).all(1))
+    sway = np.zeros(n) if sways is None else np.asarray(sways, dtype=np.float64)
+    invalid |= ~(np.isfinite(sway) & (sway >= 0))
     if invalid.any():
         pos = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), pos)
         dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
         vel = np.where(invalid[:, None], 0.0, vel)
         age = np.where(invalid, 0.0, age)
         sigma = np.where(invalid, 0.0, sigma)
+        sway = np.where(invalid, 0.0, sway)
     reported_vel = table[:, 3:6]
     return _Swarm(
         ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid,
-        reported_vel, sigma,
+        reported_vel, sigma, sway,
     )
 
 
@@ -385,12 +393,18 @@ def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
     (:func:`_pair_widening`). Behind the camera (y <= 0; never detectable) the factor is 1."""
     if not swarm.sigma.any():
         return np.zeros(swarm.ids.size)
-    p = swarm.pos
+    return np.asarray(
+        params.uncertainty_sigmas * swarm.sigma * _across_factor(swarm.pos), dtype=np.float64
+    )
+
+
+def _across_factor(p: FloatArray) -> FloatArray:
+    """``|p| / y`` per drone (N,): metres of sphere radius per metre of error across the line of
+    sight (1 behind the camera, y <= 0, never detectable)."""
     y = p[:, 1]
     r = np.sqrt(_dot3(p, p))
     with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.where(y > 1e-6, r / y, 1.0)
-    return np.asarray(params.uncertainty_sigmas * swarm.sigma * factor, dtype=np.float64)
+        return np.asarray(np.where(y > 1e-6, r / y, 1.0), dtype=np.float64)
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -726,6 +740,9 @@ def _look_ahead(
     peer_r = col_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
+    if swarm.sway.any():
+        # A bound, added as a radius (Peer.sway_m), not in root sum of squares with sigmas.
+        peer_r = peer_r + swarm.sway * _across_factor(swarm.pos)
     # A peer may change its mind at any tick (it plans too): a path must be clear under both
     # hypotheses for this drone to take it.
     k_half = t_single.size
@@ -1801,9 +1818,11 @@ def plan_step(
     to the next step.
     """
     params.validate()
-    states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
-    ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
-    swarm = _swarm_from(states, ages)
+    others = [pe for pe in peers if pe.state.drone_id != own.drone_id]
+    states = [own] + [pe.state for pe in others]
+    ages = [0.0] + [pe.age_s for pe in others]
+    sways = [0.0] + [pe.sway_m for pe in others] if any(pe.sway_m for pe in others) else None
+    swarm = _swarm_from(states, ages, sways)
     return _plan_rows(np.array([0]), swarm, [memory], camera, params, now)[0]
 
 

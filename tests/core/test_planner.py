@@ -613,6 +613,34 @@ def test_a_pair_is_widened_by_the_root_sum_of_squares_of_the_two_sigmas() -> Non
     assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.DESTINATION_BLOCKED
 
 
+def test_a_held_peers_sway_is_a_bound_that_adds_to_the_pairs_widening_whole() -> None:
+    """The hold sway (Peer.sway_m) is how far a held vehicle may stray, not a sigma: it adds to
+    the own drone's widening linearly. Taken as one more independent error it would add in root
+    sum of squares, and a destination between the two would be let in."""
+    paper = dataclasses.replace(P, silhouette="paper")
+    sigma, sway, y = 0.01, 0.05, 9.0
+    here = (0.0, y, 4.0)
+    own = _sigma(S(1, (-1.0, y, 4.0), here, (1.0, 0.0, 0.0)), sigma, 0.0)
+
+    def held_at(x: float) -> DroneState:
+        return S(2, (x, y, 4.0), (x + 1.0, y, 4.0), mode=Mode.HOLD)
+
+    _, om_own, _ = _pair_clearances(own, held_at(0.3), paper)
+    sway_img = sway * math.hypot(0.3, y, 4.0) / y**2  # (the peer's |p| changes little with x)
+    rss, linear = math.hypot(om_own, sway_img), om_own + sway_img
+    fixed = 2 * P.drone_radius_m / y + P.margin_px / CAM.intrinsics.fx_px
+    x = ((rss + linear) / 2 + fixed) * y
+    clear, _, _ = _pair_clearances(own, held_at(x), paper)
+    assert rss < clear < linear
+    cmd, _ = step(own, Peer(held_at(x), sway_m=sway), params=paper)
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.DESTINATION_BLOCKED
+    # without the sway the same destination is free
+    assert step(own, Peer(held_at(x)), params=paper)[0].mode == Mode.CRUISE
+    # a sway that is not a number >= 0 cannot be honoured
+    bad = step(own, Peer(held_at(x), sway_m=math.nan), params=paper)[0]
+    assert bad.mode == Mode.HOLD and bad.reason.rule == Rule.INVALID_STATE
+
+
 @pytest.mark.parametrize("bad", [math.nan, -0.1, math.inf])
 def test_an_uncertainty_that_is_not_a_number_from_0_holds_the_drone(bad: float) -> None:
     cmd, _ = step(_sigma(NEAR, bad), FAR)
