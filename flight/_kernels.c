@@ -532,4 +532,15 @@ static struct PyModuleDef module = {
     methods, NULL, NULL, NULL, NULL,
 };
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+/* What the Python side may call: 2 adds the optional widening arrays of pair_scan and
+ * detour_search. flight.planner refuses a build of another version (a stale .so). */
+#define KERNELS_API 2
+
+PyMODINIT_FUNC PyInit__kernels(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "API", KERNELS_API) != 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

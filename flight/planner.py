@@ -1504,6 +1504,7 @@ def _away_per_row(
 # --------------------------------------------------------------------------------------------
 
 KERNELS_ENV = "FLIGHT_PLANNER_KERNELS"
+_KERNELS_API = 2  # flight/_kernels.c's KERNELS_API that this code calls
 
 
 def _load_kernels(choice: str) -> ModuleType | None:
@@ -1518,6 +1519,16 @@ def _load_kernels(choice: str) -> ModuleType | None:
                 f"{KERNELS_ENV}=c but the planner's C kernels are not built ({exc}); "
                 "reinstall the package with a C compiler (pip install -e .)"
             ) from exc
+        return None
+    built = getattr(_kernels, "API", 1)
+    if built != _KERNELS_API:
+        # A build of older sources (flight/_kernels.c changed, the .so not rebuilt) would
+        # refuse the calls' arguments or misread them.
+        if choice == "c":
+            raise ImportError(
+                f"{KERNELS_ENV}=c but the planner's C kernels are a stale build (API {built}, "
+                f"this planner needs {_KERNELS_API}); rebuild them (pip install -e .)"
+            )
         return None
     return _kernels  # type: ignore[no-any-return]
 
