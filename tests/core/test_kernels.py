@@ -39,7 +39,8 @@ def test_the_c_kernels_are_built() -> None:
     if os.environ.get(planner.KERNELS_ENV) == "numpy":
         pytest.skip(f"{planner.KERNELS_ENV}=numpy asks for the numpy code")
     assert planner.kernels_backend() == "c", (
-        "flight._kernels is not built: reinstall with a C compiler (pip install -e .)"
+        "flight._kernels is not built, or is a stale build of flight/_kernels.c (another API): "
+        "reinstall with a C compiler (pip install -e .)"
     )
 
 
