@@ -477,7 +477,59 @@ def _check_keys(obj: dict[str, Any], expected: frozenset[str], kind: str) -> Non
         raise WireError(DropReason.MALFORMED, f"{kind} payload: {', '.join(parts)}")
 
 
-def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:  # noqa: C901 - one check per refusal reason, in the order the wire spec lists them
+# The compact form encode_state writes, as one pattern over the bytes: a float field always
+# has a fraction or an exponent there (repr), so the pattern leaves integer literals, which
+# JSON reads as ints (and -0 as 0), to the general path.
+_FLOAT_RE: Final = rb"(-?(?:0|[1-9][0-9]*)(?:\.[0-9]+(?:[eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+))"
+_INT_RE: Final = rb"(0|[1-9][0-9]*)"
+_VEC_RE: Final = rb"\[" + _FLOAT_RE + rb"," + _FLOAT_RE + rb"," + _FLOAT_RE + rb"\]"
+_COMPACT_STATE: Final = re.compile(
+    rb'\{"v":2,"kind":"state","id":' + _INT_RE
+    + rb',"session":"([0-9A-Za-z_-]{1,32})","seq":' + _INT_RE
+    + rb',"stamp":' + _FLOAT_RE
+    + rb',"pos":' + _VEC_RE + rb',"vel":' + _VEC_RE + rb',"dest":' + _VEC_RE
+    + rb',"mode":"(' + b"|".join(re.escape(m.value.encode()) for m in Mode) + rb')"'
+    + rb',"online":(true|false),"sigma":\[' + _FLOAT_RE + rb"," + _FLOAT_RE + rb"\]\}"
+)  # fmt: skip
+
+
+def _compact_state(payload: bytes | bytearray) -> StateMessage | None:
+    """A version-2 state in exactly the form :func:`encode_state` writes it, with every value
+    allowed, decoded without building the JSON objects; None for anything else (the general
+    path then decides, and names the reason of a refusal). An 8-drone swarm brings 160 states
+    a second to every runner: the general path cost about a tenth of a runner's CPU."""
+    m = _COMPACT_STATE.fullmatch(payload)
+    if m is None:
+        return None
+    g = m.groups()
+    drone_id, seq = int(g[0]), int(g[2])
+    f = [float(x) for x in g[3:13]]
+    sigma_h, sigma_v = float(g[15]), float(g[16])
+    if not (
+        MIN_DRONE_ID <= drone_id <= MAX_DRONE_ID
+        and seq <= MAX_SEQ
+        and all(map(_isfinite, f))
+        and f[0] >= 0.0
+        and 0.0 <= sigma_h <= MAX_SIGMA_M
+        and 0.0 <= sigma_v <= MAX_SIGMA_M
+    ):
+        return None  # out of range, or a literal too large for a float: refused there
+    state = DroneState(
+        drone_id=drone_id,
+        seq=seq,
+        stamp=f[0],
+        position=(f[1], f[2], f[3]),
+        velocity=(f[4], f[5], f[6]),
+        destination=(f[7], f[8], f[9]),
+        mode=_MODE_BY_VALUE[g[13].decode()],
+        online=g[14] == b"true",
+        sigma_h_m=sigma_h,
+        sigma_v_m=sigma_v,
+    )
+    return StateMessage(state=state, session=g[1].decode())
+
+
+def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:
     """Decode one payload; raise WireError (only) with the reason it is refused."""
     if not isinstance(payload, bytes | bytearray):
         raise WireError(
@@ -488,6 +540,16 @@ def decode(payload: bytes) -> StateMessage | StatusMessage | MeasurementMessage:
             DropReason.OVERSIZED,
             f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES} bytes",
         )
+    compact = _compact_state(payload)
+    if compact is not None:
+        return compact
+    return _decode_json(payload)
+
+
+def _decode_json(  # noqa: C901 - one check per refusal reason, in the order the wire spec lists them
+    payload: bytes | bytearray,
+) -> StateMessage | StatusMessage | MeasurementMessage:
+    """Any payload of at most MAX_PAYLOAD_BYTES, through the JSON parser and every check."""
     try:
         text = payload.decode("utf-8")
     except UnicodeDecodeError as exc:

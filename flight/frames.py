@@ -45,6 +45,20 @@ Geodetic = tuple[float, float, float]
 """(latitude deg, longitude deg, altitude m AMSL)."""
 
 
+_WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
+_A2, _B_OVER_A_2 = _WGS84.semimajor_axis**2, (_WGS84.semiminor_axis / _WGS84.semimajor_axis) ** 2
+
+
+def _geodetic2ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    """pymap3d's ``geodetic2ecef`` on WGS-84, its formula in plain floats: pymap3d builds the
+    ellipsoid and goes through numpy for every scalar call, which cost the runner more per
+    tick than the rest of its own-state reading."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    slat, clat, slon, clon = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    n = _A2 / math.hypot(_WGS84.semimajor_axis * clat, _WGS84.semiminor_axis * slat)
+    return (n + alt_m) * clat * clon, (n + alt_m) * clat * slon, (n * _B_OVER_A_2 + alt_m) * slat
+
+
 def _check_finite(what: str, values: tuple[float, ...]) -> None:
     for v in values:
         if not math.isfinite(v):
@@ -78,10 +92,9 @@ class CameraFrame:
     def _origin(self) -> tuple[Vec3, tuple[float, float, float, float]]:
         """The optical centre in ECEF, and (sin, cos) of its latitude and longitude."""
         lat0, lon0 = math.radians(self.pose.lat_deg), math.radians(self.pose.lon_deg)
-        x0, y0, z0 = pymap3d.geodetic2ecef(self.pose.lat_deg, self.pose.lon_deg,
-                                           self.pose.alt_amsl_m)  # fmt: skip
+        origin = _geodetic2ecef(self.pose.lat_deg, self.pose.lon_deg, self.pose.alt_amsl_m)
         trig = (math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0))
-        return (float(x0), float(y0), float(z0)), trig
+        return origin, trig
 
     def _from_enu(self, e: float, n: float, u: float) -> Vec3:
         (a, b, c), (d, f, g), (h, i, j) = self._axes
@@ -101,9 +114,9 @@ class CameraFrame:
         ECEF, the difference rotated into ENU at the optical centre), with the optical
         centre's part computed once."""
         _check_finite("geodetic position", (lat_deg, lon_deg, alt_amsl_m))
-        x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_amsl_m)
+        x, y, z = _geodetic2ecef(lat_deg, lon_deg, alt_amsl_m)
         (x0, y0, z0), (slat, clat, slon, clon) = self._origin
-        du, dv, dw = float(x) - x0, float(y) - y0, float(z) - z0
+        du, dv, dw = x - x0, y - y0, z - z0
         t = clon * du + slon * dv
         e = -slon * du + clon * dv
         u = clat * t + slat * dw

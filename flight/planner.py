@@ -1661,6 +1661,17 @@ def _vec(v: npt.ArrayLike) -> Vec3:
 # --------------------------------------------------------------------------------------------
 
 
+_last_valid: list[PlannerParams] = []
+
+
+def _validated(params: PlannerParams) -> None:
+    """``params.validate()``, once for the parameters a runner passes every tick (frozen, so
+    the same object stays valid): the checks cost as much as a tenth of a plan step."""
+    if not _last_valid or _last_valid[0] is not params:
+        params.validate()
+        _last_valid[:] = [params]
+
+
 def plan_step(
     own: DroneState,
     peers: Sequence[Peer],
@@ -1676,7 +1687,7 @@ def plan_step(
     own clock, used only for the wait timeout. Returns the command and the memory to pass
     to the next step.
     """
-    params.validate()
+    _validated(params)
     states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
     ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
     swarm = _swarm_from(states, ages)

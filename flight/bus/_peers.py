@@ -19,6 +19,7 @@ from flight._wire import (
     MeasurementMessage,
     StateMessage,
     StatusMessage,
+    TopicKind,
     WireError,
     decode,
     parse_topic,
@@ -168,17 +169,24 @@ class PeerTable:
         self._on_state = on_state
         self._on_own_echo = on_own_echo
         self._records: dict[int, _Record] = {}
+        self._topics: dict[str, tuple[int, TopicKind]] = {}
+        """Topics already parsed (only valid ones: at most 255 ids times 2 kinds): the same
+        few topics come 160 times a second in an 8-drone swarm."""
         self._twins_warned: set[str] = set()
 
     def handle(
         self, topic: str, payload: bytes, *, retained: bool, now: float, wall: float | None = None
     ) -> None:
         """Take one received message; never raises for anything a peer can send."""
-        try:
-            drone_id, kind = parse_topic(self._prefix, topic)
-        except WireError as exc:
-            self._drop(exc, topic)
-            return
+        parsed = self._topics.get(topic)
+        if parsed is None:
+            try:
+                parsed = parse_topic(self._prefix, topic)
+            except WireError as exc:
+                self._drop(exc, topic)
+                return
+            self._topics[topic] = parsed
+        drone_id, kind = parsed
         if not payload:
             if drone_id == self._own_id:
                 self._stats.ignored += 1

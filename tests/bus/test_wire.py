@@ -20,6 +20,8 @@ from flight._wire import (
     StateMessage,
     StatusMessage,
     WireError,
+    _compact_state,
+    _decode_json,
     check_prefix,
     decode,
     decode_measurement,
@@ -166,6 +168,69 @@ def test_example_payload_decodes() -> None:
     assert message.state == DroneState(
         1, 42, 1765432100.125, (1.0, 5.0, 4.0), (0.0, 0.5, 0.0), (3.0, 5.0, 4.0), Mode.CRUISE
     )
+
+
+def _compact(obj: dict[str, Any], token: tuple[str, int | None, str] | None = None) -> bytes:
+    """``obj`` written as encode_state writes it (key order, no spaces, floats by repr), with
+    the value at (key, index) replaced by the raw text ``token[2]``."""
+
+    def value(key: str, index: int | None, v: Any) -> str:
+        if token is not None and token[:2] == (key, index):
+            return token[2]
+        return json.dumps(v)
+
+    parts = []
+    for key, v in obj.items():
+        if isinstance(v, list):
+            text = "[" + ",".join(value(key, i, x) for i, x in enumerate(v)) + "]"
+        else:
+            text = value(key, None, v)
+        parts.append(f"{json.dumps(key)}:{text}")
+    return ("{" + ",".join(parts) + "}").encode()
+
+
+def _outcome(decoder: Any, payload: bytes) -> tuple[Any, ...]:
+    try:
+        return ("decoded", decoder(payload))
+    except WireError as exc:
+        return ("refused", exc.reason, str(exc))
+
+
+NUMBER_FIELDS = [("id", None), ("seq", None), ("stamp", None), ("sigma", 0), ("sigma", 1)] + [
+    (key, i) for key in ("pos", "vel", "dest") for i in range(3)
+]
+EDGE_VALUES = ["0", "-0", "-0.0", "0.0", "1e999", "-1e999", "1E5", "2", "255", "256",
+               "9007199254740991", "9007199254740992", "-1.0", "-1e-300", "01", "1.", ".5",
+               "1e+2", "10000.0", "10000.000001", "NaN", "true", '"1.0"', "[1.0]"]  # fmt: skip
+
+
+def _same_as_json(state: DroneState, session: str, field: tuple[str, int | None], raw: str) -> None:
+    payload = encode_state(state, session)
+    obj = json.loads(payload)
+    assert _compact(obj) == payload  # the form the shortcut reads
+    assert _compact_state(payload) is not None
+    changed = _compact(obj, (*field, raw))
+    assert _outcome(decode, changed) == _outcome(_decode_json, changed)
+
+
+@pytest.mark.parametrize("field", NUMBER_FIELDS)
+@pytest.mark.parametrize("raw", EDGE_VALUES)
+def test_the_compact_form_decodes_edge_values_exactly_as_the_json_path(
+    field: tuple[str, int | None], raw: str
+) -> None:
+    """decode() reads encode_state's own form without the JSON parser; whatever a number
+    field holds there, it must decode (or be refused, for the same reason) as JSON would."""
+    _same_as_json(a_state(sigma_h_m=0.5, sigma_v_m=0.25), SESSION, field, raw)
+
+
+@given(
+    states, sessions, st.sampled_from(NUMBER_FIELDS),
+    st.floats(allow_nan=False).map(repr) | st.integers(-(2**64), 2**64).map(str),
+)  # fmt: skip
+def test_the_compact_form_decodes_any_number_exactly_as_the_json_path(
+    state: DroneState, session: str, field: tuple[str, int | None], raw: str
+) -> None:
+    _same_as_json(state, session, field, raw)
 
 
 def test_integers_are_accepted_as_coordinates() -> None:
