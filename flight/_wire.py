@@ -378,8 +378,12 @@ def _wire_id(value: object) -> int:
         raise WireError(DropReason.MALFORMED, str(exc)) from None
 
 
+# json.dumps with options builds a new encoder for every call (each published state).
+_ENCODE: Final = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+
 def _dump(obj: dict[str, Any]) -> bytes:
-    payload = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    payload = _ENCODE(obj).encode()
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise WireError(
             DropReason.OVERSIZED,

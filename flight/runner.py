@@ -296,6 +296,10 @@ class RunnerConfig:
         return self
 
 
+# json.dumps with options builds a new encoder for every call (every tick's record).
+_encode_record = json.JSONEncoder(separators=(",", ":")).encode
+
+
 class JsonLinesLog:
     """A JSON-lines file written by a thread, so that the control loop never waits for a disk.
 
@@ -325,7 +329,7 @@ class JsonLinesLog:
         now = self._clock()
         if not self._pending:
             self._oldest = now
-        self._pending.append(json.dumps(record, separators=(",", ":")))
+        self._pending.append(_encode_record(record))
         if now - self._oldest >= self._batch_s:
             self.flush()
 

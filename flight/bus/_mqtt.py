@@ -34,6 +34,27 @@ def backoff_delay(attempt: int, initial_s: float, max_s: float, rng: random.Rand
     return ceiling / 2.0 + rng.uniform(0.0, ceiling / 2.0)
 
 
+class _InlineClient(aiomqtt.Client):
+    """aiomqtt's client, with each received message handed to ``deliver`` (topic, payload,
+    retained) at once, in the socket's read callback, instead of into its message queue.
+
+    aiomqtt's message iterator spends a task and an ``asyncio.wait`` per message, and its
+    ``Message`` (a validated ``Topic`` each) is built for every one; with N drones at 20 Hz
+    that was most of the receive cost. Nothing is ever queued, so the iterator in
+    ``MqttStateBus._receive_loop`` only waits for the disconnection, which it still reports.
+    """
+
+    def __init__(
+        self, deliver: Callable[[str, object, bool], None], *args: Any, **kwargs: Any
+    ) -> None:
+        self._deliver = deliver
+        super().__init__(*args, **kwargs)
+
+    def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
+        # paho's on_message (aiomqtt sets its own method as it): paho.mqtt.MQTTMessage
+        self._deliver(message.topic, message.payload, bool(message.retain))
+
+
 class MqttStateBus(StateBus):
     """The state bus over an MQTT broker (Mosquitto in this project).
 
@@ -193,7 +214,8 @@ class MqttStateBus(StateBus):
             qos=1,
             retain=True,
         )
-        return aiomqtt.Client(
+        return _InlineClient(
+            self._deliver,
             self.host,
             self.port,
             username=self._username,
@@ -206,7 +228,6 @@ class MqttStateBus(StateBus):
             keepalive=self._keepalive_s,
             timeout=self._connect_timeout_s,
             tls_params=aiomqtt.TLSParameters(ca_certs=self._tls_ca) if self._tls else None,
-            queue_type=self._inline_queue_type(),
             # Nagle's algorithm holds a small state back until the previous one is acked,
             # and the receiver acks late (delayed ACK): ~40 ms added to a 250-byte message.
             socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)],
@@ -296,31 +317,14 @@ class MqttStateBus(StateBus):
         if stopper not in done:
             raise aiomqtt.MqttError("message stream ended")
 
-    def _inline_queue_type(self) -> type[asyncio.Queue[aiomqtt.Message]]:
-        """A stand-in for aiomqtt's incoming queue that hands each message to the peer table
-        at once, in the socket's read callback.
-
-        aiomqtt's message iterator spends a task and an ``asyncio.wait`` per message; with
-        N drones at 20 Hz that is most of the receive cost and several milliseconds of
-        latency on a loaded loop. Nothing is ever queued, so the iterator in
-        ``_receive_loop`` only waits for the disconnection, which it still reports.
-        """
-        bus = self
-
-        class _Inline(asyncio.Queue[aiomqtt.Message]):
-            def put_nowait(self, item: aiomqtt.Message) -> None:
-                payload = item.payload
-                bus._receive(
-                    item.topic.value,
-                    payload if isinstance(payload, bytes) else b"\xff",
-                    retained=bool(item.retain),
-                )
-
-        return _Inline
+    def _deliver(self, topic_name: str, payload: object, retained: bool) -> None:
+        self._receive(
+            topic_name, payload if isinstance(payload, bytes) else b"\xff", retained=retained
+        )
 
     async def _receive_loop(self, client: aiomqtt.Client) -> None:
         async for _ in client.messages:
-            pass  # never reached: messages are handled inline (see _inline_queue_type)
+            pass  # never reached: messages are handled inline (see _InlineClient)
 
     async def _send_loop(self, client: aiomqtt.Client) -> None:
         while True:
