@@ -14,10 +14,10 @@ so with heading 0 the optical axis is north and x is east; with heading 90 the o
 east and x is south.
 
 Altitudes are metres above mean sea level, as PX4 reports them (``absolute_altitude_m``), and
-are handed to ``pymap3d`` as if they were ellipsoidal heights. Over a field a few hundred metres
-wide the geoid undulation is the same at the camera and at the drone, so it cancels in every
-difference this module takes; the remaining error (the ellipsoid's curvature at a height
-offset of tens of metres) is far below a millimetre.
+are taken (in pymap3d's WGS-84 formulas) as if they were ellipsoidal heights. Over a field a
+few hundred metres wide the geoid undulation is the same at the camera and at the drone, so it
+cancels in every difference this module takes; the remaining error (the ellipsoid's curvature
+at a height offset of tens of metres) is far below a millimetre.
 
 A vehicle's own local NED frame (PX4's ``LOCAL_POSITION_NED``) has its origin where the vehicle
 booted, so only *vectors* (velocities, displacements) are converted between camera frame and
