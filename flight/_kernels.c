@@ -63,7 +63,7 @@ static void release(buf_t *bufs, int n) {
  * g_now = g at sample 0, conf = any g <= 0, first_k = the first sample of either half with
  * g <= 0 (k_half if none), as a double. With om_peer (N, 2K) and om_path (R, 2K), each
  * drone's own uncertainty widening in the image (both, or None for neither), the pair's
- * reach is ((rho_own + rho_peer) + sqrt(om_own*om_own + om_peer*om_peer)) + margin: the root
+ * reach is ((rho_own + rho_peer) + (om_own + om_peer)) + margin: the sum
  * sum of squares of two independent errors' k-sigma bounds (planner._pair_widening).
  * Pairs are written while they fit in the output buffers (their length is the capacity);
  * the count is returned either way, so a caller with too small buffers calls again.
@@ -171,7 +171,7 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
                     const double dv = wp[2 * s + 1] - wc[2 * s + 1];
                     const double d2 = du * du + dv * dv;
                     const double reach_s =
-                        widened ? ((rp[s] + rc[s]) + sqrt(op[s] * op[s] + oc[s] * oc[s])) + margin
+                        widened ? ((rp[s] + rc[s]) + (op[s] + oc[s])) + margin
                                 : (rp[s] + rc[s]) + margin;
                     /* Surely clear (sqrt is monotonic and correctly rounded, so this can only
                      * skip samples the exact test also finds clear): no square root. */
@@ -380,7 +380,7 @@ static double candidate_clearance(const double *p, const double *c, const double
             const double dv = ov[so] - wc[2 * s + 1];
             const double d2 = du * du + dv * dv;
             const double reach_s =
-                oc != NULL ? ((orho[so] + rc[s]) + sqrt(oom[so] * oom[so] + oc[s] * oc[s])) + margin
+                oc != NULL ? ((orho[so] + rc[s]) + (oom[so] + oc[s])) + margin
                            : (orho[so] + rc[s]) + margin;
             if (stop_at_touch && d2 > reach_s * reach_s * (1.0 + 1e-12)) continue; /* clear */
             const double g = sqrt(d2) - reach_s;

@@ -500,10 +500,10 @@ def _gap(  # noqa: PLR0913 - a pair's positions, radii and widenings
 
 def _pair_widening(om_a: FloatArray, om_b: FloatArray) -> FloatArray:
     """A pair's uncertainty widening in the normalised image, from each drone's own (``k sigma
-    |p| / y**2`` each): their root sum of squares, the k-sigma bound of the difference of two
-    independent errors (module docstring, "Position uncertainty"). The C kernels compute it
-    with the same operations: ``sqrt(a*a + b*b)``."""
-    return np.asarray(np.sqrt(om_a * om_a + om_b * om_b), dtype=np.float64)
+    |p| / y**2`` each): their sum (module docstring, "Position uncertainty": the root sum of
+    squares was tried and overlapped on the truth). The C kernels compute it with the same
+    operations: ``a + b``."""
+    return np.asarray(om_a + om_b, dtype=np.float64)
 
 
 def _image(

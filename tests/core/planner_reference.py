@@ -123,12 +123,12 @@ def _radius(p, radius_m, params):
 def _gap(a, b, ra_m, rb_m, params, margin, wa_m=0.0, wb_m=0.0):
     """Image clearance between drones at a and b (..., 3); <= 0 means overlap. wa_m, wb_m:
     each drone's uncertainty widening in metres (k sigma |p| / y), w / y in the image each;
-    the pair is widened by the root sum of their squares."""
+    the pair is widened by their sum."""
     ya = np.maximum(a[..., 1], 1e-6)
     yb = np.maximum(b[..., 1], 1e-6)
     du = a[..., 0] / ya - b[..., 0] / yb
     dv = a[..., 2] / ya - b[..., 2] / yb
-    widening = np.hypot(np.asarray(wa_m) / ya, np.asarray(wb_m) / yb)
+    widening = np.asarray(wa_m) / ya + np.asarray(wb_m) / yb
     return np.sqrt(du * du + dv * dv) - (
         _radius(a, ra_m, params) + _radius(b, rb_m, params) + widening + margin
     )
@@ -177,8 +177,7 @@ def _plan_rows(
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = np.where(swarm.pos[:, 1] > 1e-6, dist_cam / swarm.pos[:, 1], 1.0)
     widen = params.uncertainty_sigmas * sigma * factor
-    # The fixed radii; the widening is each drone's own, and a pair's is their root sum of
-    # squares (in _gap).
+    # The fixed radii; the widening is each drone's own, and a pair's is their sum (in _gap).
     col_r = params.drone_radius_m + params.position_uncertainty_m + np.zeros(swarm.ids.size)
     base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
@@ -512,8 +511,8 @@ def _detour(
         q = swarm.pos[cols][opp_col]
         wq = q[[0, 2]] / max(float(q[1]), 1e-6)
         reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params)
-                      + math.hypot(own_w / max(y, 1e-6),
-                                   float(widen[cols][opp_col]) / max(float(q[1]), 1e-6)))
+                      + (own_w / max(y, 1e-6)
+                         + float(widen[cols][opp_col]) / max(float(q[1]), 1e-6)))
         reach = (reach + margin) * 1.1
         d = wq - w
         dn = math.hypot(d[0], d[1])

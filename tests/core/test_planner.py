@@ -574,10 +574,11 @@ def _pair_clearances(
     return clear, om_own, om_peer
 
 
-def test_a_pair_is_widened_by_the_root_sum_of_squares_of_the_two_sigmas() -> None:
-    """Two independent errors of 3 sigma each are 3 sqrt(2) sigma apart at 3 sigma, not 6: a
-    destination beside an arrived drone that the two sigmas' sum would block is free, and one
-    nearer than their root sum of squares is still refused."""
+def test_a_pair_is_widened_by_the_sum_of_the_two_sigma_widenings() -> None:
+    """Each drone's k-sigma widening counts whole in a pair's test: a destination beside an
+    arrived drone that only the root sum of squares of the two would leave free is blocked
+    (on the paper's scenario with GNSS bias the root sum of squares overlapped on the truth:
+    BENCHMARKS.md), one beyond their sum is free, and one drone's error alone counts whole."""
     paper = dataclasses.replace(P, silhouette="paper")
     sigma = 0.01  # the camera-corrected sigma of issue 11, about 1 px at 9 m
     here = (0.0, 9.0, 4.0)
@@ -596,16 +597,16 @@ def test_a_pair_is_widened_by_the_root_sum_of_squares_of_the_two_sigmas() -> Non
     between = gap_for((rss + linear) / 2)
     own, peer = situation(between, sigma, sigma)
     clear, _, _ = _pair_clearances(own, peer, paper)
-    assert rss < clear < linear  # the sum of the two widenings would block the destination
-    cmd, _ = step(own, peer, params=paper)
-    assert cmd.mode == Mode.CRUISE and cmd.reason.rule == Rule.PATH_CLEAR
-    # nearer than the root sum of squares: blocked, as it must be
-    own, peer = situation(gap_for(0.9 * rss), sigma, sigma)
+    assert rss < clear < linear
     cmd, _ = step(own, peer, params=paper)
     assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.DESTINATION_BLOCKED
     assert cmd.reason.opponent == 2
-    # one drone's error alone counts whole: the destination the two sigmas leave free is
-    # blocked by the arrived drone alone with twice the sigma (the own sigma 0)
+    # beyond the sum: free
+    own, peer = situation(gap_for(1.2 * linear), sigma, sigma)
+    cmd, _ = step(own, peer, params=paper)
+    assert cmd.mode == Mode.CRUISE and cmd.reason.rule == Rule.PATH_CLEAR
+    # one drone's error alone counts whole: the arrived drone alone with twice the sigma (the
+    # own sigma 0) blocks what the two sigmas' root sum of squares would leave free
     own, peer = situation(between, 0.0, 2 * sigma)
     clear, om_own, om_peer = _pair_clearances(own, peer, paper)
     assert om_own == 0.0 and clear < om_peer
