@@ -63,8 +63,8 @@ static void release(buf_t *bufs, int n) {
  * g_now = g at sample 0, conf = any g <= 0, first_k = the first sample of either half with
  * g <= 0 (k_half if none), as a double. With om_peer (N, 2K) and om_path (R, 2K), each
  * drone's own uncertainty widening in the image (both, or None for neither), the pair's
- * reach is ((rho_own + rho_peer) + (om_own + om_peer)) + margin: the sum
- * sum of squares of two independent errors' k-sigma bounds (planner._pair_widening).
+ * reach is ((rho_own + rho_peer) + (om_own + om_peer)) + margin: the sum of the two
+ * drones' k-sigma bounds (planner._pair_widening).
  * Pairs are written while they fit in the output buffers (their length is the capacity);
  * the count is returned either way, so a caller with too small buffers calls again.
  *   rows, col_order, pr, pc: int64; ignore, conf: uint8; everything else float64.
@@ -406,7 +406,7 @@ static double candidate_clearance(const double *p, const double *c, const double
  * worst as given. first_pair[i] is the pair to test first (the opponent's), or -1. radii[i]
  * is drone i's own sphere radius. With om_peer (N, 2K; the peers' own uncertainty widenings in
  * the image) and widen (D,; drone i's own in metres, seen at depth y as widen / y), both or
- * None for neither, each pair is widened by the root sum of squares of the two (pair_scan).
+ * None for neither, each pair is widened by the sum of the two (pair_scan).
  *   ranked, row_start, dpc, chosen: int64; inside: uint8; the rest float64.
  */
 static PyObject *detour_search(PyObject *self, PyObject *args) {

@@ -85,8 +85,7 @@ class Peer:
     sight from its shared position, whatever its error: a vehicle pinned by a position hold
     sways (``flight.supervisor.SafetyConfig.hold_sway_m``). The planner adds it to the peer's
     radius as it would an error across the line of sight (``sway |p| / y`` metres of sphere),
-    linearly like the fixed radii: a bound adds to the pair's sigma-widening, not in root sum
-    of squares with it."""
+    linearly like the fixed radii and the pair's sigma-widening."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -45,21 +45,16 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   line of sight moves the image by at most ``e |p| / y**2``, so a drone's own widening is
   ``om = k max(sigma_h, sigma_v) |p| / y**2`` in the normalised image (``k`` =
   ``uncertainty_sigmas``; in metres ``k sigma |p| / y``, seen at depth ``y'`` as that over
-  ``y'``). What the test of a pair needs is a bound on the error of their *separation*, the
-  difference of the two errors. For independent errors its sigma is ``sqrt(s_i**2 + s_j**2)``,
-  so k of it is ``sqrt(om_i**2 + om_j**2)``: the pair's no-entry test adds that root sum of
-  squares to the fixed radii and margin, which add as before (d_r and
-  ``position_uncertainty_m`` on both sides, the stale growth, ``margin_px``). The sum
-  ``om_i + om_j`` would be the bound for errors that may conspire fully (perfectly
-  correlated, opposite), up to sqrt(2) times wider for equal sigmas; against one drone with
-  none the two agree (``sqrt(om**2 + 0) = om``). Independence holds for the camera-corrected
-  positions (issue 11), whose error is each drone's own pixel noise and the drift of its own
-  receiver over the measurement's age; two receivers' GNSS biases are treated as independent
-  too (the simulator draws them so). Real nearby receivers share part of their error
-  (atmosphere, satellites): a shared part moves both drones alike and cancels in their
-  separation, so a positive correlation makes the root sum of squares an overestimate; only
-  errors correlated with opposite signs would exceed it, which none of the error sources
-  modelled here produces. A drone whose own widening exceeds ``max_uncertainty_px`` pixels
+  ``y'``). A pair's no-entry test adds the two drones' widenings, ``om_i + om_j``, to the
+  fixed radii and margin, which add as before (d_r and ``position_uncertainty_m`` on both
+  sides, the stale growth, ``margin_px``). For independent errors the k-sigma bound of the
+  pair's *separation* would be the root sum of squares ``sqrt(om_i**2 + om_j**2)``, up to
+  sqrt(2) narrower; tried (session 6), it overlapped on the truth on the paper's scenario
+  with 1 m of GNSS bias: 2914 frames in 147 of 1000 runs with widened areas, where the sum
+  gave none (BENCHMARKS.md, "A pair widened by the root sum of squares"). k = 3 of one pair's
+  sigma is reached somewhere among 28 pairs over whole flights; the sum is k sqrt(2) of it
+  for equal sigmas. Against one drone with none the two agree.
+A drone whose own widening exceeds ``max_uncertainty_px`` pixels
   where it is holds (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less
   uncertainty a position allows; the test is of the drone's own widening, not of a pair's.
 
@@ -204,7 +199,7 @@ class PlannerParams:
     uncertainty_sigmas: float = 3.0
     """The multiple k of the shared position sigmas by which the no-entry test is widened: each
     drone's own ``k max(sigma_h, sigma_v) |p| / y**2`` in the normalised image, a pair by the
-    root sum of squares of the two (the module docstring); 0: shared sigmas ignored."""
+    sum of the two (the module docstring); 0: shared sigmas ignored."""
     max_uncertainty_px: float = 150.0
     """A drone whose own widening (``k sigma``, in pixels at its distance) exceeds this holds
     and says so (``Rule.POSITION_UNCERTAIN``)."""
@@ -389,8 +384,7 @@ def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
     """Each drone's own uncertainty widening in metres (N,): ``k sigma |p| / y``, so that in the
     normalised image it is ``k sigma |p| / y**2``, the most an error ``k sigma`` across the line
     of sight can move the image (at another depth y' along a path: that over y',
-    :func:`_image_widening`). A pair adds the root sum of squares of the two
-    (:func:`_pair_widening`). Behind the camera (y <= 0; never detectable) the factor is 1."""
+    :func:`_image_widening`). A pair adds the two (:func:`_pair_widening`). Behind the camera (y <= 0; never detectable) the factor is 1."""
     if not swarm.sigma.any():
         return np.zeros(swarm.ids.size)
     return np.asarray(
@@ -482,7 +476,7 @@ def _gap(  # noqa: PLR0913 - a pair's positions, radii and widenings
     """Image clearance between drones at positions a and b (..., 3); <= 0 means overlap.
 
     ``widen_a_m``, ``widen_b_m``: the metres of each drone's uncertainty widening
-    (:func:`_widening_m`); the pair's is their root sum of squares in the image
+    (:func:`_widening_m`); the pair's is their sum in the image
     (:func:`_pair_widening`). None: no widening (either both or neither)."""
     ya = np.maximum(a[..., 1], 1e-6)
     yb = np.maximum(b[..., 1], 1e-6)
@@ -732,7 +726,7 @@ def _look_ahead(
     widen = _widening_m(swarm, params)
     widened = bool(widen.any())
     # The fixed radii add linearly per pair; the uncertainty widening is kept apart, as each
-    # drone's own in the image, and a pair adds the root sum of their squares (_pair_widening).
+    # drone's own in the image, and a pair adds the two (_pair_widening).
     col_r = np.full(swarm.ids.size, params.drone_radius_m + params.position_uncertainty_m)
     base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
@@ -741,7 +735,7 @@ def _look_ahead(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
     if swarm.sway.any():
-        # A bound, added as a radius (Peer.sway_m), not in root sum of squares with sigmas.
+        # A bound, added as a radius (Peer.sway_m).
         peer_r = peer_r + swarm.sway * _across_factor(swarm.pos)
     # A peer may change its mind at any tick (it plans too): a path must be clear under both
     # hypotheses for this drone to take it.
@@ -752,7 +746,7 @@ def _look_ahead(
     )
     own = swarm.pos[rows]
     # The broad phase's bound takes each drone's own widening whole (the sum of a pair's
-    # bounds then covers their root sum of squares): a sphere widened by it.
+    # bounds then covers the pair's widening): a sphere widened by it.
     own_reach, interior = _reach(
         own, w_peer[:, 0][rows], params.speed_mps * params.horizon_s, base_r + widen[rows],
         camera, params,
@@ -1586,7 +1580,7 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
     the clearance now, whether the straight path conflicts within the horizon under either
     hypothesis, and the first conflicting sample (``k_half`` if none). ``om_peer``,
     ``om_path`` (both or neither): each drone's own uncertainty widening in the image, shaped
-    as ``rho_peer``, ``rho_path``; a pair is widened by their root sum of squares.
+    as ``rho_peer``, ``rho_path``; a pair is widened by their sum.
     """
     if (om_peer is None) != (om_path is None):
         raise ValueError("om_peer and om_path: give both widenings or neither")

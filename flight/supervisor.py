@@ -397,7 +397,7 @@ def select_peers(
     safety (HOLD) or offline there (its vehicle left holding where its runner ended), is
     widened by ``cfg.hold_sway_m``, passed to the planner as the peer's ``Peer.sway_m`` (a
     bound, which the planner adds to its radius as it would an error across the line of sight,
-    linearly: not in root sum of squares with the pair's sigmas; only where the planner's
+    linearly, like the pair's sigmas; only where the planner's
     ``uncertainty_sigmas`` is > 0: 0 ignores every shared uncertainty, and this one too). A
     flying drone then keeps the sway from it, so that it may itself begin to hover there (any
     tick may be the start of a hover) without the two held drones swaying into each other's

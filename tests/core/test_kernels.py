@@ -87,7 +87,7 @@ def test_a_drone_ringed_in_is_decided_the_same(
     # A ring of peers round one drone leaves it no free direction: it hovers while the ring
     # stands still and escapes when the ring closes in; both rules need every candidate's
     # worst clearance, the C search's slow path (with shared sigmas: each pair widened by the
-    # root sum of squares of the two drones' widenings, of their own sigmas that differ; small
+    # sum of the two drones' widenings, of their own sigmas that differ; small
     # enough to leave the 0.3 m ring's 0.8 px of clearance now).
     ang = np.linspace(0, 2 * np.pi, 14, endpoint=False)
     ring = [(ring_m * np.cos(a), 7.0, 3.0 + ring_m * np.sin(a)) for a in ang]
