@@ -384,7 +384,8 @@ def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
     """Each drone's own uncertainty widening in metres (N,): ``k sigma |p| / y``, so that in the
     normalised image it is ``k sigma |p| / y**2``, the most an error ``k sigma`` across the line
     of sight can move the image (at another depth y' along a path: that over y',
-    :func:`_image_widening`). A pair adds the two (:func:`_pair_widening`). Behind the camera (y <= 0; never detectable) the factor is 1."""
+    :func:`_image_widening`). A pair adds the two (:func:`_pair_widening`). Behind the
+    camera (y <= 0; never detectable) the factor is 1."""
     if not swarm.sigma.any():
         return np.zeros(swarm.ids.size)
     return np.asarray(
