@@ -51,8 +51,7 @@ static void release(buf_t *bufs, int n) {
 }
 
 /* pair_scan(rows, col_order, w_peer, rho_peer, peer_reach, own_reach, ignore, w_path,
- *           rho_path, margin, k_half, pr, pc, g_now, conf, first_k[, om_peer, om_path])
- *   -> number of pairs
+ *           rho_path, margin, k_half, pr, pc, g_now, conf, first_k) -> number of pairs
  *
  * The broad phase and the straight-path test of _plan_rows. For every planning drone (row r,
  * its own column rows[r]) and every other column c that is not ignored, in drone-id order
@@ -61,10 +60,7 @@ static void release(buf_t *bufs, int n) {
  * For each neighbour pair, along the 2K samples (K = k_half, the peer's two hypotheses side
  * by side), the clearance g = sqrt(du*du + dv*dv) - ((rho_own + rho_peer) + margin):
  * g_now = g at sample 0, conf = any g <= 0, first_k = the first sample of either half with
- * g <= 0 (k_half if none), as a double. With om_peer (N, 2K) and om_path (R, 2K), each
- * drone's own uncertainty widening in the image (both, or None for neither), the pair's
- * reach is ((rho_own + rho_peer) + (om_own + om_peer)) + margin: the sum of the two
- * drones' k-sigma bounds (planner._pair_widening).
+ * g <= 0 (k_half if none), as a double.
  * Pairs are written while they fit in the output buffers (their length is the capacity);
  * the count is returned either way, so a caller with too small buffers calls again.
  *   rows, col_order, pr, pc: int64; ignore, conf: uint8; everything else float64.
@@ -72,21 +68,14 @@ static void release(buf_t *bufs, int n) {
  */
 static PyObject *pair_scan(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *o[16];
+    PyObject *o[15];
     double margin;
     Py_ssize_t n_rows, n_cols, k_half, cap;
-    o[14] = Py_None;
-    o[15] = Py_None;
-    if (!PyArg_ParseTuple(args, "OOnOOOOOOOdnnOOOOO|OO", &o[0], &o[1], &n_cols, &o[2], &o[3],
+    if (!PyArg_ParseTuple(args, "OOnOOOOOOOdnnOOOOO", &o[0], &o[1], &n_cols, &o[2], &o[3],
                           &o[4], &o[5], &o[6], &o[7], &o[8], &margin, &k_half, &cap, &o[9],
-                          &o[10], &o[11], &o[12], &o[13], &o[14], &o[15]))
+                          &o[10], &o[11], &o[12], &o[13]))
         return NULL;
-    if ((o[14] == Py_None) != (o[15] == Py_None)) {
-        PyErr_SetString(PyExc_ValueError, "pair_scan: om_peer and om_path, both or neither");
-        return NULL;
-    }
-    const int widened = o[14] != Py_None;
-    buf_t b[16];
+    buf_t b[14];
     memset(b, 0, sizeof(b));
     Py_buffer probe;
     if (PyObject_GetBuffer(o[0], &probe, PyBUF_C_CONTIGUOUS) != 0) return NULL;
@@ -103,14 +92,10 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
         get_buf(o[8], &b[8], 8, n_rows * k2, 0, "rho_path") ||
         get_buf(o[9], &b[9], 8, cap, 1, "pr") || get_buf(o[10], &b[10], 8, cap, 1, "pc") ||
         get_buf(o[11], &b[11], 8, cap, 1, "g_now") || get_buf(o[12], &b[12], 1, cap, 1, "conf") ||
-        get_buf(o[13], &b[13], 8, cap, 1, "first_k") ||
-        (widened && (get_buf(o[14], &b[14], 8, n_cols * k2, 0, "om_peer") ||
-                     get_buf(o[15], &b[15], 8, n_rows * k2, 0, "om_path")))) {
-        release(b, 16);
+        get_buf(o[13], &b[13], 8, cap, 1, "first_k")) {
+        release(b, 14);
         return NULL;
     }
-    const double *om_peer = widened ? b[14].view.buf : NULL;
-    const double *om_path = widened ? b[15].view.buf : NULL;
     const int64_t *rows = b[0].view.buf, *col_order = b[1].view.buf;
     const double *w_peer = b[2].view.buf, *rho_peer = b[3].view.buf;
     const double *peer_reach = b[4].view.buf, *own_reach = b[5].view.buf;
@@ -124,14 +109,14 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
      * image now, the reach, ignored or not) keeps that sweep in the first-level cache. */
     double *compact = PyMem_Malloc(sizeof(double) * 3 * (size_t)(n_cols > 0 ? n_cols : 1));
     if (compact == NULL) {
-        release(b, 16);
+        release(b, 14);
         return PyErr_NoMemory();
     }
     for (Py_ssize_t j = 0; j < n_cols; j++) {
         const int64_t c = col_order[j];
         if (c < 0 || c >= n_cols) {
             PyMem_Free(compact);
-            release(b, 16);
+            release(b, 14);
             PyErr_SetString(PyExc_IndexError, "col_order: a column index out of range");
             return NULL;
         }
@@ -145,13 +130,12 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
         const int64_t own_col = rows[r];
         if (own_col < 0 || own_col >= n_cols) {
             PyMem_Free(compact);
-            release(b, 16);
+            release(b, 14);
             PyErr_SetString(PyExc_IndexError, "rows: a column index out of range");
             return NULL;
         }
         const double *wo = w_peer + own_col * k2 * 2;
         const double *wp = w_path + r * k2 * 2, *rp = rho_path + r * k2;
-        const double *op = widened ? om_path + r * k2 : NULL;
         const double ou = wo[0], ov = wo[1], oreach = own_reach[r];
         for (Py_ssize_t j = 0; j < n_cols; j++) {
             const double du0 = ou - compact[3 * j], dv0 = ov - compact[3 * j + 1];
@@ -162,7 +146,6 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
             if (count < cap) {
                 const double *wc = w_peer + c * k2 * 2;
                 const double *rc = rho_peer + c * k2;
-                const double *oc = widened ? om_peer + c * k2 : NULL;
                 Py_ssize_t first_a = k_half, first_b = k_half;
                 int any = 0;
                 double g0 = 0.0;
@@ -170,9 +153,7 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
                     const double du = wp[2 * s] - wc[2 * s];
                     const double dv = wp[2 * s + 1] - wc[2 * s + 1];
                     const double d2 = du * du + dv * dv;
-                    const double reach_s =
-                        widened ? ((rp[s] + rc[s]) + (op[s] + oc[s])) + margin
-                                : (rp[s] + rc[s]) + margin;
+                    const double reach_s = (rp[s] + rc[s]) + margin;
                     /* Surely clear (sqrt is monotonic and correctly rounded, so this can only
                      * skip samples the exact test also finds clear): no square root. */
                     if (s > 0 && d2 > reach_s * reach_s * (1.0 + 1e-12)) continue;
@@ -197,7 +178,7 @@ static PyObject *pair_scan(PyObject *self, PyObject *args) {
         }
     }
     PyMem_Free(compact);
-    release(b, 16);
+    release(b, 14);
     return PyLong_FromSsize_t(count);
 }
 
@@ -347,17 +328,14 @@ static double candidate_clearance(const double *p, const double *c, const double
                                   Py_ssize_t k_half, double radius, int paper, double margin,
                                   const int64_t *dpc, Py_ssize_t lo, Py_ssize_t hi,
                                   Py_ssize_t first, const double *w_peer,
-                                  const double *rho_peer, const double *om_peer, double widen,
-                                  int stop_at_touch) {
-    double ou[MAX_HALF], ov[MAX_HALF], orho[MAX_HALF], oom[MAX_HALF];
+                                  const double *rho_peer, int stop_at_touch) {
+    double ou[MAX_HALF], ov[MAX_HALF], orho[MAX_HALF];
     const Py_ssize_t k2 = 2 * k_half;
     for (Py_ssize_t s = 0; s < k_half; s++) {
         const double x = p[0] + c[0] * t[s];
         const double y = p[1] + c[1] * t[s];
         const double z = p[2] + c[2] * t[s];
         own_image(x, y, z, radius, paper, &ou[s], &ov[s], &orho[s]);
-        /* The own widening in the image: planner._image_widening. */
-        if (om_peer != NULL) oom[s] = widen / np_max(y, 1e-6);
     }
     double worst = INFINITY;
     int nan = 0;
@@ -373,15 +351,12 @@ static double candidate_clearance(const double *p, const double *c, const double
             q = n;
         }
         const double *wc = w_peer + dpc[q] * k2 * 2, *rc = rho_peer + dpc[q] * k2;
-        const double *oc = om_peer != NULL ? om_peer + dpc[q] * k2 : NULL;
         for (Py_ssize_t s = 0; s < k2; s++) {
             const Py_ssize_t so = s < k_half ? s : s - k_half;
             const double du = ou[so] - wc[2 * s];
             const double dv = ov[so] - wc[2 * s + 1];
             const double d2 = du * du + dv * dv;
-            const double reach_s =
-                oc != NULL ? ((orho[so] + rc[s]) + (oom[so] + oc[s])) + margin
-                           : (orho[so] + rc[s]) + margin;
+            const double reach_s = (orho[so] + rc[s]) + margin;
             if (stop_at_touch && d2 > reach_s * reach_s * (1.0 + 1e-12)) continue; /* clear */
             const double g = sqrt(d2) - reach_s;
             if (!(g > 0.0) && stop_at_touch) return g;
@@ -395,7 +370,7 @@ static double candidate_clearance(const double *p, const double *c, const double
 }
 
 /* detour_search(p, cand, ranked, cost, inside, row_start, dpc, first_pair, w_peer, rho_peer,
- *               t, k_half, radii, paper, margin, chosen, worst[, om_peer, widen])
+ *               t, k_half, radii, paper, margin, chosen, worst)
  *
  * For each detouring drone i (own position p[i], candidates cand[i] (C, 3) with their cost,
  * tried in the order ranked[i]): the first candidate with a finite cost, inside[i, k] set,
@@ -404,33 +379,24 @@ static double candidate_clearance(const double *p, const double *c, const double
  * is its index, or -1; for a drone with none, worst[i, k] is the worst clearance of every
  * finite-cost candidate (inf for the others), for the escape rule; rows with a choice keep
  * worst as given. first_pair[i] is the pair to test first (the opponent's), or -1. radii[i]
- * is drone i's own sphere radius. With om_peer (N, 2K; the peers' own uncertainty widenings in
- * the image) and widen (D,; drone i's own in metres, seen at depth y as widen / y), both or
- * None for neither, each pair is widened by the sum of the two (pair_scan).
+ * is drone i's own sphere radius (widened by its position uncertainty).
  *   ranked, row_start, dpc, chosen: int64; inside: uint8; the rest float64.
  */
 static PyObject *detour_search(PyObject *self, PyObject *args) {
     (void)self;
-    PyObject *o[16];
+    PyObject *o[14];
     Py_ssize_t n_det, n_c, n_cols, k_half;
     double margin;
     int paper;
-    o[14] = Py_None;
-    o[15] = Py_None;
-    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOOnOpdOO|OO", &n_det, &n_c, &n_cols, &o[0], &o[1],
+    if (!PyArg_ParseTuple(args, "nnnOOOOOOOOOOOnOpdOO", &n_det, &n_c, &n_cols, &o[0], &o[1],
                           &o[2], &o[3], &o[4], &o[5], &o[6], &o[12], &o[7], &o[8], &o[9],
-                          &k_half, &o[13], &paper, &margin, &o[10], &o[11], &o[14], &o[15]))
+                          &k_half, &o[13], &paper, &margin, &o[10], &o[11]))
         return NULL;
-    if ((o[14] == Py_None) != (o[15] == Py_None)) {
-        PyErr_SetString(PyExc_ValueError, "detour_search: om_peer and widen, both or neither");
-        return NULL;
-    }
-    const int widened = o[14] != Py_None;
     if (k_half < 1 || k_half > MAX_HALF) {
         PyErr_Format(PyExc_ValueError, "k_half must be in [1, %d], got %zd", MAX_HALF, k_half);
         return NULL;
     }
-    buf_t b[16];
+    buf_t b[14];
     memset(b, 0, sizeof(b));
     Py_buffer probe;
     if (PyObject_GetBuffer(o[6], &probe, PyBUF_C_CONTIGUOUS) != 0) return NULL;
@@ -449,15 +415,11 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
         get_buf(o[9], &b[9], 8, k2, 0, "t") || get_buf(o[10], &b[10], 8, n_det, 1, "chosen") ||
         get_buf(o[11], &b[11], 8, n_det * n_c, 1, "worst") ||
         get_buf(o[12], &b[12], 8, n_det, 0, "first_pair") ||
-        get_buf(o[13], &b[13], 8, n_det, 0, "radii") ||
-        (widened && (get_buf(o[14], &b[14], 8, n_cols * k2, 0, "om_peer") ||
-                     get_buf(o[15], &b[15], 8, n_det, 0, "widen")))) {
-        release(b, 16);
+        get_buf(o[13], &b[13], 8, n_det, 0, "radii")) {
+        release(b, 14);
         return NULL;
     }
     const double *radii = b[13].view.buf;
-    const double *om_peer = widened ? b[14].view.buf : NULL;
-    const double *widen = widened ? b[15].view.buf : NULL;
     const int64_t *first_pair = b[12].view.buf;
     const double *p = b[0].view.buf, *cand = b[1].view.buf, *cost = b[3].view.buf;
     const int64_t *ranked = b[2].view.buf, *row_start = b[5].view.buf, *dpc = b[6].view.buf;
@@ -469,33 +431,31 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
     for (Py_ssize_t i = 0; i < n_det; i++) {
         const Py_ssize_t lo = row_start[i], hi = row_start[i + 1];
         if (lo < 0 || hi < lo || hi > n_pairs) {
-            release(b, 16);
+            release(b, 14);
             PyErr_SetString(PyExc_IndexError, "row_start: pair range out of bounds");
             return NULL;
         }
         for (Py_ssize_t q = lo; q < hi; q++) {
             if (dpc[q] < 0 || dpc[q] >= n_cols) {
-                release(b, 16);
+                release(b, 14);
                 PyErr_SetString(PyExc_IndexError, "dpc: a column index out of range");
                 return NULL;
             }
         }
         const double *pi = p + 3 * i;
         const double radius = radii[i];
-        const double widen_i = widened ? widen[i] : 0.0;
         chosen[i] = -1;
         for (Py_ssize_t j = 0; j < n_c; j++) {
             const int64_t k = ranked[i * n_c + j];
             if (k < 0 || k >= n_c) {
-                release(b, 16);
+                release(b, 14);
                 PyErr_SetString(PyExc_IndexError, "ranked: a candidate index out of range");
                 return NULL;
             }
             if (!isfinite(cost[i * n_c + k]) || !inside[i * n_c + k]) continue;
             const double g =
                 candidate_clearance(pi, cand + (i * n_c + k) * 3, t, k_half, radius, paper,
-                                    margin, dpc, lo, hi, first_pair[i], w_peer, rho_peer, om_peer,
-                                    widen_i, 1);
+                                    margin, dpc, lo, hi, first_pair[i], w_peer, rho_peer, 1);
             if (g > 0.0) {
                 chosen[i] = k;
                 break;
@@ -506,12 +466,11 @@ static PyObject *detour_search(PyObject *self, PyObject *args) {
             worst[i * n_c + k] =
                 isfinite(cost[i * n_c + k])
                     ? candidate_clearance(pi, cand + (i * n_c + k) * 3, t, k_half, radius, paper,
-                                          margin, dpc, lo, hi, -1, w_peer, rho_peer, om_peer, widen_i,
-                                          0)
+                                          margin, dpc, lo, hi, -1, w_peer, rho_peer, 0)
                     : INFINITY;
         }
     }
-    release(b, 16);
+    release(b, 14);
     Py_RETURN_NONE;
 }
 
@@ -532,15 +491,4 @@ static struct PyModuleDef module = {
     methods, NULL, NULL, NULL, NULL,
 };
 
-/* What the Python side may call: 2 adds the optional widening arrays of pair_scan and
- * detour_search. flight.planner refuses a build of another version (a stale .so). */
-#define KERNELS_API 2
-
-PyMODINIT_FUNC PyInit__kernels(void) {
-    PyObject *m = PyModule_Create(&module);
-    if (m != NULL && PyModule_AddIntConstant(m, "API", KERNELS_API) != 0) {
-        Py_DECREF(m);
-        return NULL;
-    }
-    return m;
-}
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

@@ -80,12 +80,6 @@ class Peer:
     """Time since the last message from this peer arrived (None: the same as ``age_s``)."""
     replayed: bool = False
     """Known only from a retained replay: no live state of its run has arrived yet."""
-    sway_m: float = 0.0
-    """A bound (metres, not a sigma) on how far the peer may stray across the camera's line of
-    sight from its shared position, whatever its error: a vehicle pinned by a position hold
-    sways (``flight.supervisor.SafetyConfig.hold_sway_m``). The planner adds it to the peer's
-    radius as it would an error across the line of sight (``sway |p| / y`` metres of sphere),
-    linearly like the fixed radii and the pair's sigma-widening."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -38,25 +38,14 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   get round the near limit of the range the drone may also change its depth.
 * **Stale peers** (state older than ``stale_after_s``): their area is widened by the distance
   they could have flown since, and the drone waits rather than moves toward them.
-* **Swaying peers** (``Peer.sway_m``, a bound on how far a held vehicle strays): their sphere
-  grows by ``sway |p| / y``, a fixed radius like the stale growth, added linearly.
 * **Position uncertainty**: each drone shares the 1-sigma error of its position across the
-  camera's line of sight (``DroneState.sigma_h_m``, ``sigma_v_m``). An error ``e`` across the
-  line of sight moves the image by at most ``e |p| / y**2``, so a drone's own widening is
-  ``om = k max(sigma_h, sigma_v) |p| / y**2`` in the normalised image (``k`` =
-  ``uncertainty_sigmas``; in metres ``k sigma |p| / y``, seen at depth ``y'`` as that over
-  ``y'``). A pair's no-entry test adds the two drones' widenings, ``om_i + om_j``, to the
-  fixed radii and margin, which add as before (d_r and ``position_uncertainty_m`` on both
-  sides, the stale growth, ``margin_px``). For independent errors the k-sigma bound of the
-  pair's *separation* would be the root sum of squares ``sqrt(om_i**2 + om_j**2)``, up to
-  sqrt(2) narrower; tried (session 6), it overlapped on the truth on the paper's scenario
-  with 1 m of GNSS bias: 2914 frames in 147 of 1000 runs with widened areas, where the sum
-  gave none (BENCHMARKS.md, "A pair widened by the root sum of squares"). k = 3 of one pair's
-  sigma is reached somewhere among 28 pairs over whole flights; the sum is k sqrt(2) of it
-  for equal sigmas. Against one drone with none the two agree.
-A drone whose own widening exceeds ``max_uncertainty_px`` pixels
-  where it is holds (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less
-  uncertainty a position allows; the test is of the drone's own widening, not of a pair's.
+  camera's line of sight (``DroneState.sigma_h_m``, ``sigma_v_m``). Its no-entry area is widened
+  by ``uncertainty_sigmas`` of them in the normalised image: an error ``e`` across the line of
+  sight moves the image by at most ``e |p| / y**2``, so ``k max(sigma_h, sigma_v) |p| / y``
+  metres are added to its sphere radius (on top of ``position_uncertainty_m``). A drone whose
+  own widening exceeds ``max_uncertainty_px`` pixels where it is holds
+  (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less uncertainty a position
+  allows.
 
 The step is a pure function of its inputs: the same own state, peers, camera, parameters,
 memory and time give bit-identical outputs, whether one drone's runner calls :func:`plan_step`
@@ -197,9 +186,8 @@ class PlannerParams:
     min_detour_speed_fraction: float = 0.6
     silhouette: SilhouetteModel = "bounding"
     uncertainty_sigmas: float = 3.0
-    """The multiple k of the shared position sigmas by which the no-entry test is widened: each
-    drone's own ``k max(sigma_h, sigma_v) |p| / y**2`` in the normalised image, a pair by the
-    sum of the two (the module docstring); 0: shared sigmas ignored."""
+    """Each drone's no-entry area is widened by this many of the position sigmas it shares (in
+    the normalised image: ``k max(sigma_h, sigma_v) |p| / y**2``); 0: shared sigmas ignored."""
     max_uncertainty_px: float = 150.0
     """A drone whose own widening (``k sigma``, in pixels at its distance) exceeds this holds
     and says so (``Rule.POSITION_UNCERTAIN``)."""
@@ -310,12 +298,9 @@ class _Swarm:
     invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     reported_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unzeroed
     sigma: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) max(sigma_h, sigma_v)
-    sway: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) Peer.sway_m; 0: none
 
 
-def _swarm_from(
-    states: Sequence[DroneState], ages: Sequence[float], sways: Sequence[float] | None = None
-) -> _Swarm:
+def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     n = len(states)
     # Flat arrays straight from the states: per-field list comprehensions and arrays of
     # tuples cost more than the planning itself for large swarms.
@@ -364,42 +349,32 @@ def _swarm_from(
     sigma = np.maximum(table[:, 9], table[:, 10])
     # An uncertainty that is not a finite number >= 0 cannot be honoured either.
     invalid |= ~(np.isfinite(table[:, 9:11]).all(1) & (table[:, 9:11] >= 0).all(1))
-    sway = np.zeros(n) if sways is None else np.asarray(sways, dtype=np.float64)
-    invalid |= ~(np.isfinite(sway) & (sway >= 0))
     if invalid.any():
         pos = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), pos)
         dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
         vel = np.where(invalid[:, None], 0.0, vel)
         age = np.where(invalid, 0.0, age)
         sigma = np.where(invalid, 0.0, sigma)
-        sway = np.where(invalid, 0.0, sway)
     reported_vel = table[:, 3:6]
     return _Swarm(
         ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid,
-        reported_vel, sigma, sway,
+        reported_vel, sigma,
     )
 
 
 def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
-    """Each drone's own uncertainty widening in metres (N,): ``k sigma |p| / y``, so that in the
-    normalised image it is ``k sigma |p| / y**2``, the most an error ``k sigma`` across the line
-    of sight can move the image (at another depth y' along a path: that over y',
-    :func:`_image_widening`). A pair adds the two (:func:`_pair_widening`). Behind the
-    camera (y <= 0; never detectable) the factor is 1."""
+    """Metres added to each drone's sphere radius for its shared uncertainty (N,):
+    ``k sigma |p| / y``, so that in the normalised image the area grows by ``k sigma |p| / y**2``,
+    the most an error ``k sigma`` across the line of sight can move the image. Behind the camera
+    (y <= 0; never detectable) the factor is 1."""
     if not swarm.sigma.any():
         return np.zeros(swarm.ids.size)
-    return np.asarray(
-        params.uncertainty_sigmas * swarm.sigma * _across_factor(swarm.pos), dtype=np.float64
-    )
-
-
-def _across_factor(p: FloatArray) -> FloatArray:
-    """``|p| / y`` per drone (N,): metres of sphere radius per metre of error across the line of
-    sight (1 behind the camera, y <= 0, never detectable)."""
+    p = swarm.pos
     y = p[:, 1]
     r = np.sqrt(_dot3(p, p))
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.asarray(np.where(y > 1e-6, r / y, 1.0), dtype=np.float64)
+        factor = np.where(y > 1e-6, r / y, 1.0)
+    return np.asarray(params.uncertainty_sigmas * swarm.sigma * factor, dtype=np.float64)
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -464,41 +439,22 @@ def _dot3(a: FloatArray, b: FloatArray) -> FloatArray:
     )
 
 
-def _gap(  # noqa: PLR0913 - a pair's positions, radii and widenings
+def _gap(
     a: FloatArray,
     b: FloatArray,
     ra_m: FloatArray | float,
     rb_m: FloatArray | float,
     params: PlannerParams,
     margin: float,
-    widen_a_m: FloatArray | float | None = None,
-    widen_b_m: FloatArray | float | None = None,
 ) -> FloatArray:
-    """Image clearance between drones at positions a and b (..., 3); <= 0 means overlap.
-
-    ``widen_a_m``, ``widen_b_m``: the metres of each drone's uncertainty widening
-    (:func:`_widening_m`); the pair's is their sum in the image
-    (:func:`_pair_widening`). None: no widening (either both or neither)."""
+    """Image clearance between drones at positions a and b (..., 3); <= 0 means overlap."""
     ya = np.maximum(a[..., 1], 1e-6)
     yb = np.maximum(b[..., 1], 1e-6)
     du = a[..., 0] / ya - b[..., 0] / yb
     dv = a[..., 2] / ya - b[..., 2] / yb
     rho_a = _radius(a, ra_m, params)
     rho_b = _radius(b, rb_m, params)
-    reach = rho_a + rho_b
-    if widen_a_m is not None and widen_b_m is not None:
-        om_a = np.asarray(widen_a_m, dtype=np.float64) / ya
-        om_b = np.asarray(widen_b_m, dtype=np.float64) / yb
-        reach = reach + _pair_widening(om_a, om_b)
-    return np.asarray(np.sqrt(du * du + dv * dv) - (reach + margin), dtype=np.float64)
-
-
-def _pair_widening(om_a: FloatArray, om_b: FloatArray) -> FloatArray:
-    """A pair's uncertainty widening in the normalised image, from each drone's own (``k sigma
-    |p| / y**2`` each): their sum (module docstring, "Position uncertainty": the root sum of
-    squares was tried and overlapped on the truth). The C kernels compute it with the same
-    operations: ``a + b``."""
-    return np.asarray(om_a + om_b, dtype=np.float64)
+    return np.asarray(np.sqrt(du * du + dv * dv) - (rho_a + rho_b + margin), dtype=np.float64)
 
 
 def _image(
@@ -536,23 +492,13 @@ def _radii_for_kernel(p: FloatArray, radius_m: FloatArray | float) -> FloatArray
     return np.ascontiguousarray(r.reshape(-1))
 
 
-def _clearance(  # noqa: PLR0913 - a pair's images, radii and widenings
-    wa: FloatArray,
-    ra: FloatArray,
-    wb: FloatArray,
-    rb: FloatArray,
-    margin: float,
-    oa: FloatArray | None = None,
-    ob: FloatArray | None = None,
+def _clearance(
+    wa: FloatArray, ra: FloatArray, wb: FloatArray, rb: FloatArray, margin: float
 ) -> FloatArray:
-    """Image clearance from precomputed centres, radii and (optionally, both or neither) each
-    drone's own widening in the image (the same arithmetic as _gap)."""
+    """Image clearance from precomputed centres and radii (the same arithmetic as _gap)."""
     du = wa[..., 0] - wb[..., 0]
     dv = wa[..., 1] - wb[..., 1]
-    reach = ra + rb
-    if oa is not None and ob is not None:
-        reach = reach + _pair_widening(oa, ob)
-    return np.asarray(np.sqrt(du * du + dv * dv) - (reach + margin), dtype=np.float64)
+    return np.asarray(np.sqrt(du * du + dv * dv) - (ra + rb + margin), dtype=np.float64)
 
 
 def _radius(p: FloatArray, radius_m: FloatArray | float, params: PlannerParams) -> FloatArray:
@@ -604,14 +550,12 @@ class _Situation:
     margin: float  # the safety margin in the normalised image
     t_single: FloatArray  # (K,) the look-ahead instants
     t: FloatArray  # (2K,) the instants of both hypotheses
-    widen: FloatArray  # (N,) each drone's own uncertainty widening, metres (_widening_m)
-    widened: bool  # any drone's widening is > 0 (else the pairs' widening terms are left out)
-    base_r: FloatArray  # (R,) the planning drones' own sphere radii (without the widening)
+    widen: FloatArray  # (N,) metres each sphere is widened by for its shared uncertainty
+    base_r: FloatArray  # (R,) the planning drones' own sphere radii
     peer_r: FloatArray  # (N,) every drone's radius as a peer (a stale one's grown)
     moving: FloatArray  # (N, K, 3) every drone's predicted path
     w_peer: FloatArray  # (N, 2K, 2) image centres under both hypotheses
     rho_peer: FloatArray  # (N, 2K) image radii under both hypotheses
-    om_peer: FloatArray | None  # (N, 2K) own widenings in the image; None if not widened
     own: FloatArray  # (R, 3)
     own_ids: npt.NDArray[np.int64]  # (R,)
     dest: FloatArray  # (R, 3)
@@ -725,32 +669,23 @@ def _look_ahead(
     t_single = _sample_times(params)
     margin = params.margin_px / camera.intrinsics.fx_px
     widen = _widening_m(swarm, params)
-    widened = bool(widen.any())
-    # The fixed radii add linearly per pair; the uncertainty widening is kept apart, as each
-    # drone's own in the image, and a pair adds the two (_pair_widening).
-    col_r = np.full(swarm.ids.size, params.drone_radius_m + params.position_uncertainty_m)
+    # Every drone's sphere radius, widened by its own uncertainty (exactly the fixed radius
+    # where it shares none: x + 0.0 is x).
+    col_r = (params.drone_radius_m + params.position_uncertainty_m) + widen
     base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
     peer_r = col_r + np.where(
         stale, np.minimum(swarm.age - params.stale_after_s, 2.0) * params.speed_mps, 0.0
     )
-    if swarm.sway.any():
-        # A bound, added as a radius (Peer.sway_m).
-        peer_r = peer_r + swarm.sway * _across_factor(swarm.pos)
     # A peer may change its mind at any tick (it plans too): a path must be clear under both
     # hypotheses for this drone to take it.
     k_half = t_single.size
     moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
-    w_peer, rho_peer, om_peer, peer_reach = _peer_images(
-        swarm, moving, peer_r, widen if widened else None, params
-    )
+    w_peer, rho_peer, peer_reach = _peer_images(swarm, moving, peer_r, params)
     own = swarm.pos[rows]
-    # The broad phase's bound takes each drone's own widening whole (the sum of a pair's
-    # bounds then covers the pair's widening): a sphere widened by it.
     own_reach, interior = _reach(
-        own, w_peer[:, 0][rows], params.speed_mps * params.horizon_s, base_r + widen[rows],
-        camera, params,
+        own, w_peer[:, 0][rows], params.speed_mps * params.horizon_s, base_r, camera, params
     )
     dest = swarm.dest[rows]
     dist, v_straight = _straight_line(swarm, rows, own, dest, params)
@@ -758,13 +693,8 @@ def _look_ahead(
     w_half, rho_half = _image(own_paths, base_r[:, None], params)
     w_path = np.concatenate([w_half, w_half], axis=1)
     rho_path = np.concatenate([rho_half, rho_half], axis=1)
-    om_path = None
-    if widened:
-        om_half = _image_widening(widen[rows][:, None], own_paths)
-        om_path = np.concatenate([om_half, om_half], axis=1)
     pr, pc, g_now, conf_pair, first_k = _scan_pairs(
-        rows, swarm, w_peer, rho_peer, peer_reach, own_reach, w_path, rho_path, margin, k_half,
-        om_peer, om_path,
+        rows, swarm, w_peer, rho_peer, peer_reach, own_reach, w_path, rho_path, margin, k_half
     )
     p_ids = swarm.ids[pc]
     own_ids = swarm.ids[rows]
@@ -773,9 +703,8 @@ def _look_ahead(
     detectable_now, path_inside = _detectable_along(own_paths, interior, camera, params)
     return _Situation(
         rows=rows, swarm=swarm, margin=margin, t_single=t_single,
-        t=np.concatenate([t_single, t_single]), widen=widen, widened=widened, base_r=base_r,
-        peer_r=peer_r, moving=moving, w_peer=w_peer, rho_peer=rho_peer, om_peer=om_peer,
-        own=own, own_ids=own_ids, dest=dest,
+        t=np.concatenate([t_single, t_single]), widen=widen, base_r=base_r, peer_r=peer_r,
+        moving=moving, w_peer=w_peer, rho_peer=rho_peer, own=own, own_ids=own_ids, dest=dest,
         dist=dist, v_straight=v_straight, interior=interior, detectable_now=detectable_now,
         range_ok=~detectable_now | path_inside, arrived=_arrived(swarm, rows, dist, params),
         pr=pr, pc=pc, p_ids=p_ids, g_now=g_now, conf_pair=conf_pair, first_k=first_k,
@@ -786,15 +715,10 @@ def _look_ahead(
 
 
 def _peer_images(
-    swarm: _Swarm,
-    moving: FloatArray,
-    peer_r: FloatArray,
-    widen: FloatArray | None,
-    params: PlannerParams,
-) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray]:
-    """Every drone's image as a peer under both hypotheses, (N, 2K, 2) and (N, 2K), its own
-    uncertainty widening in the image (N, 2K; None where ``widen`` is None), and how far it
-    reaches from its image now over the horizon (N,), for the broad phase: a peer is a
+    swarm: _Swarm, moving: FloatArray, peer_r: FloatArray, params: PlannerParams
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every drone's image as a peer under both hypotheses, (N, 2K, 2) and (N, 2K), and how far
+    it reaches from its image now over the horizon (N,), for the broad phase: a peer is a
     neighbour of a planning drone if their images could come within reach, whatever velocity
     (up to the cruise speed) the drone picks; only neighbours can conflict."""
     k_half = moving.shape[1]
@@ -808,22 +732,8 @@ def _peer_images(
     # (sqrt of the largest square: sqrt is monotonic and correctly rounded, the same bits.)
     d_u = w_move[..., 0] - w_all[:, None, 0]
     d_v = w_move[..., 1] - w_all[:, None, 1]
-    om_peer = None
-    extent = rho_move
-    if widen is not None:
-        om_move = _image_widening(widen[:, None], moving)
-        om_stop = _image_widening(widen, swarm.pos)
-        om_peer = np.concatenate([om_move, np.repeat(om_stop[:, None], k_half, 1)], axis=1)
-        extent = rho_move + om_move  # whole: it bounds the pair's share from above
-    peer_reach = np.sqrt((d_u * d_u + d_v * d_v).max(1)) + extent.max(1)
-    return w_peer, rho_peer, om_peer, peer_reach
-
-
-def _image_widening(widen_m: FloatArray, p: FloatArray) -> FloatArray:
-    """A drone's own uncertainty widening in the normalised image at positions ``p`` (..., 3):
-    its widening in metres (:func:`_widening_m`, broadcast against ``p[..., 1]``) over the
-    depth, as a sphere that much larger would add (the C kernels: ``w / max(y, 1e-6)``)."""
-    return np.asarray(widen_m / np.maximum(p[..., 1], 1e-6), dtype=np.float64)
+    peer_reach = np.sqrt((d_u * d_u + d_v * d_v).max(1)) + rho_move.max(1)
+    return w_peer, rho_peer, peer_reach
 
 
 def _straight_line(
@@ -973,18 +883,14 @@ def _blocked_destination(
     the peer has the lower id: one gives way, the other gets home. Returns (held, make way)."""
     swarm, pr, pc, p_ids, n_rows = s.swarm, s.pr, s.pc, s.p_ids, s.n_rows
     still = live & swarm.stationary[pc]
-    own_widen = s.widen[s.rows]
-    w_own, w_col = (own_widen, s.widen) if s.widened else (None, None)
     g_dest = np.full(pr.size, np.inf)
     if still.any():
         g_dest[still] = _gap(
             s.dest[pr[still]], swarm.pos[pc[still]], s.base_r[pr[still]], s.peer_r[pc[still]],
-            params, s.margin, _at(w_own, pr[still]), _at(w_col, pc[still]),
+            params, s.margin,
         )
     blocker = _lexmin_per_row(still & (g_dest <= 0.0), g_dest, p_ids, pr, n_rows)
-    # (A reach, not a pair's test: the own sphere widened whole, as before the widening was
-    # kept apart.)
-    near_dest = s.dist < 4 * (params.drone_radius_m + (s.base_r + own_widen)) + 0.5
+    near_dest = s.dist < 4 * (params.drone_radius_m + s.base_r) + 0.5
     # opp_all == blocker compares pair indices: both are pairs of the same row.
     blocked = todo & (blocker >= 0) & ((opp_all == blocker) | near_dest)
     sits = live & swarm.holding[pc]
@@ -992,7 +898,7 @@ def _blocked_destination(
     if sits.any():
         g_sit[sits] = _gap(
             swarm.dest[pc[sits]], s.own[pr[sits]], s.peer_r[pc[sits]], s.base_r[pr[sits]],
-            params, s.margin, _at(w_col, pc[sits]), _at(w_own, pr[sits]),
+            params, s.margin,
         )
     target = _lexmin_per_row(sits & (g_sit <= 0.0), g_sit, p_ids, pr, n_rows)
     b_col = pc[np.maximum(blocker, 0)] if pc.size else np.zeros(n_rows, dtype=np.intp)
@@ -1009,11 +915,6 @@ def _blocked_destination(
     for i in np.nonzero(held)[0].tolist():
         d.detail[i] = "destination lies in its no-entry area"
     return held, make_way
-
-
-def _at(a: FloatArray | None, idx: npt.NDArray[np.int64]) -> FloatArray | None:
-    """``a[idx]``, or None where ``a`` is (no widening)."""
-    return None if a is None else a[idx]
 
 
 def _wait_or_go_around(
@@ -1110,7 +1011,7 @@ def _detour(
     turns least from that segment goes the shorter way around the no-entry area. Candidates
     are tried cheapest first, a few at a time, which picks the same one as trying them all.
     """
-    base_r = s.base_r[drows]  # the detouring drones' own radii (the widening apart)
+    base_r = s.base_r[drows]  # the detouring drones' own radii (their widened spheres)
     h = _detour_headings(s, d, drows, base_r, params)
     cand = _candidate_velocities(s, drows, h, params)
     cost, side, mem_side = _candidate_costs(s, d, drows, h, memories, params)
@@ -1128,8 +1029,7 @@ def _detour(
     first_pair[dpr[is_opp]] = np.nonzero(is_opp)[0]
     chosen, worst = _search_detours(
         _DetourSearch(h.p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, s.w_peer,
-                      s.rho_peer, s.t, base_r, s.margin, s.om_peer,
-                      s.widen[s.rows][drows] if s.widened else None),
+                      s.rho_peer, s.t, base_r, s.margin),
         camera, params,
     )
     rows_ok = chosen >= 0
@@ -1187,12 +1087,7 @@ def _detour_headings(
         )
     n_dir = params.detour_directions
     ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
-    rho_pair = _radius(p, base_r, params) + _radius(q, s.peer_r[opp_col], params)
-    if s.widened:
-        rho_pair = rho_pair + _pair_widening(
-            _image_widening(s.widen[s.rows][drows], p), _image_widening(s.widen[opp_col], q)
-        )
-    reach = (rho_pair + s.margin) * 1.1
+    reach = (_radius(p, base_r, params) + _radius(q, s.peer_r[opp_col], params) + s.margin) * 1.1
     dq = wq - w
     dn = np.hypot(dq[:, 0], dq[:, 1])
     a0 = np.arctan2(dq[:, 1], dq[:, 0])
@@ -1297,8 +1192,6 @@ def _nowhere_free(  # noqa: PLR0913 - one detouring drone's share of _detour's a
             s.peer_r[cols][:, None],
             params,
             s.margin,
-            s.widen[s.rows[k]] if s.widened else None,
-            s.widen[cols][:, None] if s.widened else None,
         )
         safe = bool(hover.min() > 0.0)
     else:
@@ -1499,7 +1392,6 @@ def _away_per_row(
 # --------------------------------------------------------------------------------------------
 
 KERNELS_ENV = "FLIGHT_PLANNER_KERNELS"
-_KERNELS_API = 2  # flight/_kernels.c's KERNELS_API that this code calls
 
 
 def _load_kernels(choice: str) -> ModuleType | None:
@@ -1514,16 +1406,6 @@ def _load_kernels(choice: str) -> ModuleType | None:
                 f"{KERNELS_ENV}=c but the planner's C kernels are not built ({exc}); "
                 "reinstall the package with a C compiler (pip install -e .)"
             ) from exc
-        return None
-    built = getattr(_kernels, "API", 1)
-    if built != _KERNELS_API:
-        # A build of older sources (flight/_kernels.c changed, the .so not rebuilt) would
-        # refuse the calls' arguments or misread them.
-        if choice == "c":
-            raise ImportError(
-                f"{KERNELS_ENV}=c but the planner's C kernels are a stale build (API {built}, "
-                f"this planner needs {_KERNELS_API}); rebuild them (pip install -e .)"
-            )
         return None
     return _kernels  # type: ignore[no-any-return]
 
@@ -1572,19 +1454,13 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
     rho_path: FloatArray,
     margin: float,
     k_half: int,
-    om_peer: FloatArray | None = None,
-    om_path: FloatArray | None = None,
 ) -> _PairScan:
     """The broad phase and each neighbour pair's straight-path test.
 
     Returns the pairs (row, peer column) sorted by row, then by the peer's drone id; per pair
     the clearance now, whether the straight path conflicts within the horizon under either
-    hypothesis, and the first conflicting sample (``k_half`` if none). ``om_peer``,
-    ``om_path`` (both or neither): each drone's own uncertainty widening in the image, shaped
-    as ``rho_peer``, ``rho_path``; a pair is widened by their sum.
+    hypothesis, and the first conflicting sample (``k_half`` if none).
     """
-    if (om_peer is None) != (om_path is None):
-        raise ValueError("om_peer and om_path: give both widenings or neither")
     if _C is not None:
         n_rows = rows.size
         col_order = np.argsort(swarm.ids, kind="stable")
@@ -1603,10 +1479,6 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
             float(margin),
             int(k_half),
         )
-        widening = (
-            (None, None) if om_peer is None or om_path is None
-            else (np.ascontiguousarray(om_peer), np.ascontiguousarray(om_path))
-        )
         cap = 16 * n_rows + 64
         while True:
             out = (
@@ -1616,7 +1488,7 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
                 np.empty(cap, np.bool_),
                 np.empty(cap),
             )
-            count = _C.pair_scan(*args, cap, *out, *widening)
+            count = _C.pair_scan(*args, cap, *out)
             if count <= cap:
                 return (out[0][:count], out[1][:count], out[2][:count], out[3][:count],
                         out[4][:count])
@@ -1634,13 +1506,8 @@ def _scan_pairs(  # noqa: PLR0913 - the C kernel pair_scan's inputs, which its n
     pr, pc = np.nonzero(neighbour)
     order = np.lexsort((swarm.ids[pc], pr))  # pairs by row, then by the peer's drone id
     pr, pc = pr[order], pc[order]
-    o_path = None if om_path is None else om_path[pr]
-    o_peer = None if om_peer is None else om_peer[pc]
-    g_now = _clearance(
-        w_path[pr, 0], rho_path[pr, 0], w_peer[pc, 0], rho_peer[pc, 0], margin,
-        None if o_path is None else o_path[:, 0], None if o_peer is None else o_peer[:, 0],
-    )
-    g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin, o_path, o_peer)
+    g_now = _clearance(w_path[pr, 0], rho_path[pr, 0], w_peer[pc, 0], rho_peer[pc, 0], margin)
+    g_path = _clearance(w_path[pr], rho_path[pr], w_peer[pc], rho_peer[pc], margin)
     hit = g_path <= 0.0
     conf_pair: npt.NDArray[np.bool_] = np.asarray(hit.any(1), dtype=bool)
     first_k = np.minimum(
@@ -1667,8 +1534,6 @@ class _DetourSearch(NamedTuple):
     t: FloatArray  # (2K,) the instants of both hypotheses
     base_r: FloatArray  # (D,) the drones' own radii
     margin: float
-    om_peer: FloatArray | None = None  # (N, 2K) the peers' own widenings in the image ...
-    widen: FloatArray | None = None  # (D,) ... and the drones' own in metres (both or neither)
 
 
 def _search_detours(
@@ -1681,10 +1546,8 @@ def _search_detours(
     rows with no choice (for the escape rule). ``first_pair`` (per row, a pair index or -1)
     only orders the C code's tests."""
     p, cand, cost, ranked, near_edge, dpr, dpc, first_pair, w_peer, rho_peer, t, base_r, margin = (
-        job[:13]
+        job
     )
-    if (job.om_peer is None) != (job.widen is None):
-        raise ValueError("om_peer and widen: give both widenings or neither")
     nd, n_c = cost.shape
     k_half = t.size // 2
     if _C is not None:
@@ -1721,8 +1584,6 @@ def _search_detours(
             float(margin),
             chosen,
             worst,
-            None if job.om_peer is None else np.ascontiguousarray(job.om_peer),
-            None if job.widen is None else np.ascontiguousarray(job.widen, dtype=np.float64),
         )
         return chosen, worst
     return _search_detours_numpy(job, camera, params)
@@ -1733,8 +1594,7 @@ def _search_detours_numpy(
 ) -> tuple[npt.NDArray[np.int64], FloatArray]:
     """:func:`_search_detours` in numpy: candidates a block at a time, cheapest first (the same
     choice as one by one)."""
-    p, cand, cost, ranked, near_edge, dpr, dpc, _, w_peer, rho_peer, t, base_r, margin = job[:13]
-    om_peer, widen = job.om_peer, job.widen
+    p, cand, cost, ranked, near_edge, dpr, dpc, _, w_peer, rho_peer, t, base_r, margin = job
     nd, n_c = cost.shape
     k_half = t.size // 2
     worst = np.full((nd, n_c), np.inf)
@@ -1769,19 +1629,12 @@ def _search_detours_numpy(
             w_h, rho_h = _image(paths[:, :, :k_half], base_r[pending][:, None, None], params)
             w_c = np.concatenate([w_h, w_h], axis=2)
             rho_c = np.concatenate([rho_h, rho_h], axis=2)
-            o_c = o_p = None
-            if om_peer is not None and widen is not None:
-                om_h = _image_widening(widen[pending][:, None, None], paths[:, :, :k_half])
-                o_c = np.concatenate([om_h, om_h], axis=2)[a_rows]
-                o_p = om_peer[dpc[mine]][:, None]
             g = _clearance(
                 w_c[a_rows],
                 rho_c[a_rows],
                 w_peer[dpc[mine]][:, None],
                 rho_peer[dpc[mine]][:, None],
                 margin,
-                o_c,
-                o_p,
             ).min(-1)  # (Pm, B)
             starts = np.nonzero(np.r_[True, a_rows[1:] != a_rows[:-1]])[0]
             wb[a_rows[starts]] = np.minimum.reduceat(g, starts, axis=0)
@@ -1835,11 +1688,9 @@ def plan_step(
     to the next step.
     """
     _validated(params)
-    others = [pe for pe in peers if pe.state.drone_id != own.drone_id]
-    states = [own] + [pe.state for pe in others]
-    ages = [0.0] + [pe.age_s for pe in others]
-    sways = [0.0] + [pe.sway_m for pe in others] if any(pe.sway_m for pe in others) else None
-    swarm = _swarm_from(states, ages, sways)
+    states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
+    ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
+    swarm = _swarm_from(states, ages)
     return _plan_rows(np.array([0]), swarm, [memory], camera, params, now)[0]
 
 

@@ -378,6 +378,17 @@ def _column(state: DroneState, ground_z: float, age_s: float) -> list[Peer]:
     return out
 
 
+def _swaying(state: DroneState, sway_sigma_m: float) -> DroneState:
+    """``state`` with its shared sigmas widened by ``sway_sigma_m``: the planner widens a
+    peer's area by ``uncertainty_sigmas`` of them, so the sway becomes ``hold_sway_m`` more of
+    no-entry area across the line of sight, the planner's own geometry for a position error."""
+    if sway_sigma_m <= 0.0:
+        return state
+    return dataclasses.replace(
+        state, sigma_h_m=state.sigma_h_m + sway_sigma_m, sigma_v_m=state.sigma_v_m + sway_sigma_m
+    )
+
+
 def select_peers(
     peers: Sequence[Peer], cfg: SafetyConfig, *, ground_z: float, own_id: int,
     uncertainty_sigmas: float = 0.0,
@@ -395,17 +406,15 @@ def select_peers(
 
     A peer pinned by its vehicle's position hold away from its destination, hovering for
     safety (HOLD) or offline there (its vehicle left holding where its runner ended), is
-    widened by ``cfg.hold_sway_m``, passed to the planner as the peer's ``Peer.sway_m`` (a
-    bound, which the planner adds to its radius as it would an error across the line of sight,
-    linearly, like the pair's sigmas; only where the planner's
-    ``uncertainty_sigmas`` is > 0: 0 ignores every shared uncertainty, and this one too). A
-    flying drone then keeps the sway from it, so that it may itself begin to hover there (any
-    tick may be the start of a hover) without the two held drones swaying into each other's
-    image. A peer ARRIVED (holding its destination, online or
+    widened by ``cfg.hold_sway_m``, passed to the planner as ``hold_sway_m /
+    uncertainty_sigmas`` of shared sigma (the planner's ``uncertainty_sigmas``; 0 ignores every
+    shared sigma, and this one too). A flying drone then keeps the sway from it, so that it may
+    itself begin to hover there (any tick may be the start of a hover) without the two held
+    drones swaying into each other's image. A peer ARRIVED (holding its destination, online or
     offline) is not widened: the destinations are drawn at the planner's margins (the paper's
     density), and a neighbour whose destination lies within the sway could never arrive.
     """
-    sway = cfg.hold_sway_m if uncertainty_sigmas > 0 else 0.0
+    sway = cfg.hold_sway_m / uncertainty_sigmas if uncertainty_sigmas > 0 else 0.0
     sel = PeerSelection([])
     for peer in peers:
         s = peer.state
@@ -420,7 +429,8 @@ def select_peers(
             continue
         if not s.online or silent > cfg.peer_lost_after_s:
             frozen = dataclasses.replace(s, online=False, velocity=(0.0, 0.0, 0.0))
-            sel.peers.append(Peer(frozen, 0.0, sway_m=0.0 if s.mode == Mode.ARRIVED else sway))
+            held = frozen if s.mode == Mode.ARRIVED else _swaying(frozen, sway)
+            sel.peers.append(Peer(held, 0.0))
             if s.mode in (Mode.ARRIVED, Mode.HOLD):
                 sel.static.append(s.drone_id)
             else:
@@ -431,7 +441,7 @@ def select_peers(
         if peer.age_s > cfg.stale_after_s:
             sel.stale.append(s.drone_id)
         if s.mode == Mode.HOLD and sway > 0.0:
-            sel.peers.append(Peer(s, age, peer.silent_s, peer.replayed, sway_m=sway))
+            sel.peers.append(Peer(_swaying(s, sway), age, peer.silent_s, peer.replayed))
         else:
             sel.peers.append(Peer(s, age) if age != peer.age_s else peer)
     return sel

@@ -120,18 +120,13 @@ def _radius(p, radius_m, params):
     return r / (y * _cos_edge(safe, r))
 
 
-def _gap(a, b, ra_m, rb_m, params, margin, wa_m=0.0, wb_m=0.0):
-    """Image clearance between drones at a and b (..., 3); <= 0 means overlap. wa_m, wb_m:
-    each drone's uncertainty widening in metres (k sigma |p| / y), w / y in the image each;
-    the pair is widened by their sum."""
+def _gap(a, b, ra_m, rb_m, params, margin):
+    """Image clearance between drones at a and b (..., 3); <= 0 means overlap."""
     ya = np.maximum(a[..., 1], 1e-6)
     yb = np.maximum(b[..., 1], 1e-6)
     du = a[..., 0] / ya - b[..., 0] / yb
     dv = a[..., 2] / ya - b[..., 2] / yb
-    widening = np.asarray(wa_m) / ya + np.asarray(wb_m) / yb
-    return np.sqrt(du * du + dv * dv) - (
-        _radius(a, ra_m, params) + _radius(b, rb_m, params) + widening + margin
-    )
+    return np.sqrt(du * du + dv * dv) - (_radius(a, ra_m, params) + _radius(b, rb_m, params) + margin)
 
 
 def _limit_rows(v, limit):
@@ -177,8 +172,7 @@ def _plan_rows(
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = np.where(swarm.pos[:, 1] > 1e-6, dist_cam / swarm.pos[:, 1], 1.0)
     widen = params.uncertainty_sigmas * sigma * factor
-    # The fixed radii; the widening is each drone's own, and a pair's is their sum (in _gap).
-    col_r = params.drone_radius_m + params.position_uncertainty_m + np.zeros(swarm.ids.size)
+    col_r = params.drone_radius_m + params.position_uncertainty_m + widen
     base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
@@ -200,18 +194,17 @@ def _plan_rows(
     # picks. Only neighbours can conflict, so the rest is left out of every later test.
     w_all = swarm.pos[:, [0, 2]] / np.maximum(swarm.pos[:, 1:2], 1e-6)
     w_paths = peer_paths[..., [0, 2]] / np.maximum(peer_paths[..., 1:2], 1e-6)
-    # (Each sphere widened whole by its own widening: a bound on the pair's share.)
     peer_reach = np.sqrt(((w_paths - w_all[:, None, :]) ** 2).sum(-1)).max(1) + _radius(
-        peer_paths, (peer_r + widen)[:, None], params
+        peer_paths, peer_r[:, None], params
     ).max(1)
     own = swarm.pos[rows]
     travel = params.speed_mps * params.horizon_s
     y_low = own[:, 1] - travel
     w_own = w_all[rows]
-    rho_own = _radius(own, base_r + widen[rows], params)
+    rho_own = _radius(own, base_r, params)
     with np.errstate(divide="ignore", invalid="ignore"):
         own_reach = np.where(
-            (y_low > 0.1 * own[:, 1]) & (_cos_edge(own, base_r + widen[rows]) > 0.3),
+            (y_low > 0.1 * own[:, 1]) & (_cos_edge(own, base_r) > 0.3),
             travel * (1 + np.sqrt((w_own**2).sum(1))) / y_low + 2.0 * rho_own * own[:, 1] / y_low,
             np.inf,
         )
@@ -237,12 +230,10 @@ def _plan_rows(
     overlap_now = np.zeros(rows.size, dtype=bool)
     conflict = np.zeros(rows.size, dtype=bool)
     if r_idx.size:
-        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r[r_idx], peer_r[c_idx], params, margin,
-                     widen[rows][r_idx], widen[c_idx])
+        g_now = _gap(own[r_idx], swarm.pos[c_idx], base_r[r_idx], peer_r[c_idx], params, margin)
         overlap_now[r_idx[g_now <= 0.0]] = True
         g_path = _gap(own_paths[r_idx], peer_paths[c_idx], base_r[r_idx][:, None],
-                      peer_r[c_idx][:, None], params, margin, widen[rows][r_idx][:, None],
-                      widen[c_idx][:, None])
+                      peer_r[c_idx][:, None], params, margin)
         conflict[r_idx[(g_path <= 0.0).any(1)]] = True
     detectable_now = camera.detectable_mask(own, params.drone_radius_m, params.silhouette)
     path_inside = camera.detectable_mask(own_paths, params.drone_radius_m, params.silhouette).all(1)
@@ -277,8 +268,7 @@ def _plan_rows(
         cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
         results.append(
             _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
-                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now,
-                      float(widen[row]), widen)
+                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now)
         )
     return results
 
@@ -300,7 +290,7 @@ def _plan_one(
     own_id: int, p: FloatArray, dest: FloatArray, memory: PlannerMemory, swarm: _Swarm,
     cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
     stale: npt.NDArray[np.bool_], t: FloatArray, margin: float, base_r: float,
-    camera: Camera, params: PlannerParams, now: float, own_w: float, widen: FloatArray,
+    camera: Camera, params: PlannerParams, now: float,
 ) -> tuple[Command, PlannerMemory]:
     zero: Vec3 = (0.0, 0.0, 0.0)
     to_go = dest - p
@@ -308,8 +298,7 @@ def _plan_one(
     ids = swarm.ids[cols]
 
     # The drone's image against each peer, now.
-    gap_now = _gap(p[None, :], swarm.pos[cols], base_r, peer_r[cols], params, margin, own_w,
-                   widen[cols])
+    gap_now = _gap(p[None, :], swarm.pos[cols], base_r, peer_r[cols], params, margin)
     overlapping = gap_now <= 0.0
     if overlapping.any():
         j = _first_by_time_then_id(gap_now, ids)  # the deepest overlap
@@ -343,8 +332,7 @@ def _plan_one(
         speed = min(speed, params.approach_gain_per_s * max(dist - params.approach_lag_s * closing, 0.0))
     v_straight = to_go / dist * speed
     own_path = _predict(p[None, :], v_straight[None, :], dest[None, :], t)[0]  # (K, 3)
-    gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin,
-                own_w, widen[cols][:, None])
+    gaps = _gap(own_path[None, :, :], peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
     conflict_k = gaps <= 0.0  # (M, K)
     conflicting = conflict_k.any(axis=1)
     detectable_now = bool(camera.detectable_mask(p, params.drone_radius_m, params.silhouette))
@@ -373,17 +361,15 @@ def _plan_one(
         j, opponent = -1, None
 
     peers_conf = cols[conflicting]
-    dest_blocked = _destination_blocked(dest, swarm, cols, peer_r, base_r, params, margin,
-                                        own_w, widen)
+    dest_blocked = _destination_blocked(dest, swarm, cols, peer_r, base_r, params, margin)
     if dest_blocked is not None and (
-        opponent == dest_blocked or dist < 4 * (params.drone_radius_m + (base_r + own_w)) + 0.5
+        opponent == dest_blocked or dist < 4 * (params.drone_radius_m + base_r) + 0.5
     ):
         b_col = cols[swarm.ids[cols] == dest_blocked][0]
         genuine = bool(swarm.arrived[b_col] or swarm.offline[b_col])
         sits = cols[swarm.holding[cols]]
         if sits.size:
-            g = _gap(swarm.dest[sits], p[None, :], peer_r[sits], base_r, params, margin,
-                     widen[sits], own_w)
+            g = _gap(swarm.dest[sits], p[None, :], peer_r[sits], base_r, params, margin)
             if (g <= 0).any():
                 on = sits[g <= 0]
                 g_on = g[g <= 0]
@@ -393,8 +379,7 @@ def _plan_one(
                     t_j = int(np.nonzero(cols == t_col)[0][0])
                     return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths,
                                    peer_r, t, margin, base_r, camera, params, Rule.MAKE_WAY,
-                                   t_id, t_j, detectable_now, own_w, widen,
-                                   make_way_from=swarm.dest[t_col])
+                                   t_id, t_j, detectable_now, make_way_from=swarm.dest[t_col])
         return (
             Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
                                             "destination lies in its no-entry area")),
@@ -443,18 +428,17 @@ def _plan_one(
             )
 
     return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths, peer_r, t,
-                   margin, base_r, camera, params, rule, opponent, j, detectable_now, own_w, widen)
+                   margin, base_r, camera, params, rule, opponent, j, detectable_now)
 
 
 def _destination_blocked(
     dest: FloatArray, swarm: _Swarm, cols: npt.NDArray[np.intp], peer_r: FloatArray,
-    base_r: float, params: PlannerParams, margin: float, own_w: float, widen: FloatArray,
+    base_r: float, params: PlannerParams, margin: float,
 ) -> int | None:
     still = cols[swarm.stationary[cols]]
     if still.size == 0:
         return None
-    g = _gap(dest[None, :], swarm.pos[still], base_r, peer_r[still], params, margin, own_w,
-             widen[still])
+    g = _gap(dest[None, :], swarm.pos[still], base_r, peer_r[still], params, margin)
     if not (g <= 0).any():
         return None
     return int(swarm.ids[still][_first_by_time_then_id(g, swarm.ids[still])])
@@ -479,7 +463,7 @@ def _detour(
     swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
     t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
     rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
-    own_w: float, widen: FloatArray, make_way_from: FloatArray | None = None,
+    make_way_from: FloatArray | None = None,
 ) -> tuple[Command, PlannerMemory]:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
 
@@ -510,9 +494,7 @@ def _detour(
     if opp_col >= 0:
         q = swarm.pos[cols][opp_col]
         wq = q[[0, 2]] / max(float(q[1]), 1e-6)
-        reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params)
-                      + (own_w / max(y, 1e-6)
-                         + float(widen[cols][opp_col]) / max(float(q[1]), 1e-6)))
+        reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params))
         reach = (reach + margin) * 1.1
         d = wq - w
         dn = math.hypot(d[0], d[1])
@@ -535,8 +517,7 @@ def _detour(
     n_c = cand.shape[0]
     paths = p[None, None, :] + cand[:, None, :] * t[None, :, None]  # (C, K, 3)
     gaps = _gap(paths[:, None, :, :], peer_paths[cols][None, :, :, :], base_r,
-                peer_r[cols][None, :, None], params, margin, own_w,
-                widen[cols][None, :, None])  # (C, M, K)
+                peer_r[cols][None, :, None], params, margin)  # (C, M, K)
     worst = gaps.min(axis=(1, 2)) if cols.size else np.full(n_c, np.inf)
     free = worst > 0.0
     if detectable_now:
@@ -564,8 +545,7 @@ def _detour(
         return Command(_vec(cand[k]), Mode.DETOUR, Reason(rule, opponent)), mem
     # Nowhere free: hover if hovering is safe, else back away from whatever closes in.
     hover = p[None, None, :] + np.zeros((1, t.size, 3))
-    hover_gap = _gap(hover, peer_paths[cols], base_r, peer_r[cols][:, None], params, margin,
-                     own_w, widen[cols][:, None])
+    hover_gap = _gap(hover, peer_paths[cols], base_r, peer_r[cols][:, None], params, margin)
     if cols.size == 0 or hover_gap.min() > 0.0:
         return (
             Command((0.0, 0.0, 0.0), Mode.HOLD, Reason(Rule.NO_FREE_DIRECTION, opponent)),

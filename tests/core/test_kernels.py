@@ -39,8 +39,7 @@ def test_the_c_kernels_are_built() -> None:
     if os.environ.get(planner.KERNELS_ENV) == "numpy":
         pytest.skip(f"{planner.KERNELS_ENV}=numpy asks for the numpy code")
     assert planner.kernels_backend() == "c", (
-        "flight._kernels is not built, or is a stale build of flight/_kernels.c (another API): "
-        "reinstall with a C compiler (pip install -e .)"
+        "flight._kernels is not built: reinstall with a C compiler (pip install -e .)"
     )
 
 
@@ -78,26 +77,21 @@ def test_c_and_numpy_plan_the_same_bits_with_uncertain_positions(
     assert fast == slow
 
 
-@pytest.mark.parametrize("sigma_m", [0.0, 0.0003])
 @pytest.mark.parametrize("inward_mps", [0.0, 0.5])
 @pytest.mark.parametrize("ring_m", [0.3, 0.45])
 def test_a_drone_ringed_in_is_decided_the_same(
-    inward_mps: float, ring_m: float, sigma_m: float, restore_backend: None
+    inward_mps: float, ring_m: float, restore_backend: None
 ) -> None:
     # A ring of peers round one drone leaves it no free direction: it hovers while the ring
     # stands still and escapes when the ring closes in; both rules need every candidate's
-    # worst clearance, the C search's slow path (with shared sigmas: each pair widened by the
-    # sum of the two drones' widenings, of their own sigmas that differ; small
-    # enough to leave the 0.3 m ring's 0.8 px of clearance now).
+    # worst clearance, the C search's slow path.
     ang = np.linspace(0, 2 * np.pi, 14, endpoint=False)
     ring = [(ring_m * np.cos(a), 7.0, 3.0 + ring_m * np.sin(a)) for a in ang]
-    states = [DroneState(1, 0, 0.0, (0.0, 7.0, 3.0), (0.0, 0.0, 0.0), (2.0, 7.0, 3.0), Mode.CRUISE,
-                         sigma_h_m=sigma_m, sigma_v_m=sigma_m / 2)]
+    states = [DroneState(1, 0, 0.0, (0.0, 7.0, 3.0), (0.0, 0.0, 0.0), (2.0, 7.0, 3.0), Mode.CRUISE)]
     for k, (p, a) in enumerate(zip(ring, ang, strict=True)):
         v = (-inward_mps * np.cos(a), 0.0, -inward_mps * np.sin(a))
         mode, dest = (Mode.CRUISE, (0.0, 7.0, 3.0)) if inward_mps else (Mode.HOLD, p)
-        states.append(DroneState(k + 2, 0, 0.0, p, v, dest, mode,
-                                 sigma_h_m=sigma_m * (1 + k % 3), sigma_v_m=0.0))
+        states.append(DroneState(k + 2, 0, 0.0, p, v, dest, mode))
     memories = [PlannerMemory()] * len(states)
     cam, params = Camera.simulation(), PlannerParams()
     fast, slow = _both(lambda: plan_swarm(states, cam, params, memories, 0.0))

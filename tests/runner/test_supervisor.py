@@ -221,8 +221,7 @@ def test_a_hovering_peer_is_flown_around_with_its_sway() -> None:
              peer(6, (-1.0, 6.0, 4.0), mode=Mode.ARRIVED)]  # fmt: skip
     sel = select_peers(peers, CFG, ground_z=-1.0, own_id=1,
                        uncertainty_sigmas=P.uncertainty_sigmas)  # fmt: skip
-    swaying = {p.state.drone_id: p.sway_m for p in sel.peers}
-    assert swaying[2] == swaying[4] == CFG.hold_sway_m
-    assert swaying[3] == swaying[5] == swaying[6] == 0.0
-    # a bound, not a sigma: the shared sigmas are left as they are
-    assert all(p.state.sigma_h_m == p.state.sigma_v_m == 0.0 for p in sel.peers)
+    widened = {p.state.drone_id: p.state.sigma_h_m for p in sel.peers}
+    for swaying in (2, 4):
+        assert widened[swaying] * P.uncertainty_sigmas == pytest.approx(CFG.hold_sway_m)
+    assert widened[3] == widened[5] == widened[6] == 0.0
