@@ -908,30 +908,42 @@ class MissionRunner:
     async def _settle(self) -> None:
         """Hold the destination until the drone hovers there (see :data:`SETTLE_SPEED_MPS`),
         for at most :data:`SETTLE_LIMIT_S`; the control loop flies the hold meanwhile."""
-        period = 1.0 / self.config.rate_hz
-        start = self._clock()
-        still_since: float | None = None
-        while (now := self._clock()) - start < SETTLE_LIMIT_S:
-            if self._fatal is not None:
-                raise self._fatal
-            own = self._last_own
-            settled = (
-                own is not None
-                and math.dist(own.position, self.config.destination)
+
+        def settled(own: DroneState) -> bool:
+            return (
+                math.dist(own.position, self.config.destination)
                 <= self.params.arrival_tolerance_m
                 and math.hypot(*own.velocity) <= SETTLE_SPEED_MPS
             )
-            if not settled:
+
+        if not await self._until_still(settled, SETTLE_FOR_S, SETTLE_LIMIT_S, raise_fatal=True):
+            self._say(
+                f"drone {self.config.drone_id}: not settled above the destination within "
+                f"{SETTLE_LIMIT_S:g} s; landing anyway"
+            )
+
+    async def _until_still(
+        self, still: Callable[[DroneState], bool], for_s: float, limit_s: float, *,
+        raise_fatal: bool,
+    ) -> bool:  # fmt: skip
+        """True once ``still`` has held of the drone's own state for ``for_s`` (polled every
+        control period), False after ``limit_s``; with ``raise_fatal``, a failure meanwhile
+        is raised."""
+        period = 1.0 / self.config.rate_hz
+        start = self._clock()
+        still_since: float | None = None
+        while (now := self._clock()) - start < limit_s:
+            if raise_fatal and self._fatal is not None:
+                raise self._fatal
+            own = self._last_own
+            if own is None or not still(own):
                 still_since = None
             elif still_since is None:
                 still_since = now
-            elif now - still_since >= SETTLE_FOR_S:
-                return
+            elif now - still_since >= for_s:
+                return True
             await asyncio.sleep(period)
-        self._say(
-            f"drone {self.config.drone_id}: not settled above the destination within "
-            f"{SETTLE_LIMIT_S:g} s; landing anyway"
-        )
+        return False
 
     async def _land(self, *, from_hold: bool = False) -> None:
         self._phase = Phase.LANDING
@@ -953,18 +965,10 @@ class MissionRunner:
             self._say(f"drone {self.config.drone_id}: HOLD before landing refused ({exc}); "
                       "landing from offboard")  # fmt: skip
             return
-        period = 1.0 / self.config.rate_hz
-        start = self._clock()
-        still_since: float | None = None
-        while (now := self._clock()) - start < HOLD_BEFORE_LAND_LIMIT_S:
-            own = self._last_own
-            if own is None or math.hypot(*own.velocity) > SETTLE_SPEED_MPS:
-                still_since = None
-            elif still_since is None:
-                still_since = now
-            elif now - still_since >= HOLD_BEFORE_LAND_S:
-                return
-            await asyncio.sleep(period)
+        await self._until_still(
+            lambda own: math.hypot(*own.velocity) <= SETTLE_SPEED_MPS,
+            HOLD_BEFORE_LAND_S, HOLD_BEFORE_LAND_LIMIT_S, raise_fatal=False,
+        )  # fmt: skip
 
     async def _finish_landing(self) -> None:
         await self.vehicle.wait_landed(self.config.land_timeout_s)
