@@ -140,7 +140,9 @@ async def test_landed_is_reported_only_on_the_ground_and_disarmed() -> None:
     # PX4's own HOLD over the destination comes between the offboard hold and the LAND, as in
     # PX4's own landing after a reposition (its LAND then starts from the hold's state).
     changes = [m for k, m in enumerate(truth.modes) if k == 0 or m != truth.modes[k - 1]]
-    assert changes[-3:] == ["OFFBOARD", "HOLD", "LAND"], changes
+    # (After the touchdown and the disarm the vehicle may report HOLD again.)
+    last_offboard = len(changes) - 1 - changes[::-1].index("OFFBOARD")
+    assert changes[last_offboard : last_offboard + 3] == ["OFFBOARD", "HOLD", "LAND"], changes
 
 
 async def test_a_vehicle_that_never_disarms_after_landing_ends_with_the_land_timeout_code() -> None:
