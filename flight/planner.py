@@ -22,9 +22,13 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
 * **Waiting drones that block each other** (possible only through stale or inconsistent
   views): the wait timeout differs by drone id (``wait_timeout_s * (1 + 0.15 (id mod 5))``), so
   one of them moves first and the other sees it move.
-* **Drones that start overlapping**: the nearer moves straight apart in its x-z plane, the
-  farther holds (unless the nearer stays put: arrived, holding, waiting or offline; then the
-  farther moves apart); the command's reason says so (``Rule.STARTUP_OVERLAP``).
+* **Drones that start overlapping**: the nearer moves apart in its x-z plane, the farther
+  holds (unless the nearer stays put: arrived, holding, waiting or offline; then the farther
+  moves apart); the command's reason says so (``Rule.STARTUP_OVERLAP``). The way apart is
+  checked against every peer: straight away from the images it touches, or the nearest turn
+  from it (:data:`APART_TURNS_DEG`) that deepens none of those overlaps and enters no other
+  drone's no-entry area within the horizon. A drone with no such way holds (and so stays put:
+  the farther one then moves apart).
 * **Destination blocked**: a destination inside the no-entry area of a peer that stays put is
   reported with that opponent (``Rule.DESTINATION_BLOCKED``); the drone holds clear of the
   opponent instead of circling it, and resumes when it leaves. If the opponent has arrived (or
@@ -839,9 +843,67 @@ def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) ->
     for i in np.nonzero(rows_apart)[0].tolist():
         d.detail[i] = "nearer drone moves apart"
     d.outcome[overlap_now] = _CLEAR_WAIT
+    if not rows_apart.any():
+        return
+    vel, boxed = _ways_apart(s, rows_apart, params)
+    d.vel[rows_apart] = vel
+    boxed_rows = np.nonzero(rows_apart)[0][boxed]
+    d.mode[boxed_rows] = _M[Mode.HOLD]
+    d.vel[boxed_rows] = 0.0
+    for i in boxed_rows.tolist():
+        d.detail[i] = "no way apart: each enters another drone's area or deepens the overlap"
+
+
+APART_TURNS_DEG = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
+"""The directions a drone moving apart tries, in degrees from straight away from the images it
+touches (in its x-z plane), in order. The first that deepens none of those overlaps and keeps
+clear of every other drone over the horizon is taken. Moving apart from one drone without
+looking at the others flew a drone from one overlap into an arrived neighbour (docs/sitl.md)."""
+
+_APART_TURNS_RAD = np.radians(np.array(APART_TURNS_DEG))
+
+
+def _ways_apart(
+    s: _Situation, rows_apart: npt.NDArray[np.bool_], params: PlannerParams
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """For the rows moving apart (D of them): the velocity of the first clear turn from straight
+    away (:data:`APART_TURNS_DEG`), (D, 3), and whether none is clear (D,)."""
     sel = s.ov_pair & rows_apart[s.pr]
     away = _away_per_row(s.own, s.swarm.pos, s.pr, s.pc, sel, s.n_rows)
-    d.vel[rows_apart] = away[rows_apart] * params.speed_mps
+    drows = np.nonzero(rows_apart)[0]
+    ux, uz = away[drows, 0][:, None], away[drows, 2][:, None]
+    cos, sin = np.cos(_APART_TURNS_RAD), np.sin(_APART_TURNS_RAD)
+    n_turns = cos.size
+    dirs = np.stack([ux * cos - uz * sin, np.zeros((drows.size, n_turns)), ux * sin + uz * cos], -1)
+    vel = dirs * params.speed_mps  # (D, A, 3)
+    t = s.t_single
+    k_half = t.size
+    paths = s.own[drows][:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]
+    radii = np.broadcast_to(s.base_r[drows][:, None, None], paths.shape[:-1])
+    w, rho = _image(paths, radii, params)
+    # Every pair of these rows, each candidate against both hypotheses of the peer.
+    pairs = np.nonzero(rows_apart[s.pr])[0]
+    di = np.searchsorted(drows, s.pr[pairs])
+    pcol = s.pc[pairs]
+    w2 = np.concatenate([w, w], axis=2)[di]  # (P', A, 2K, 2)
+    rho2 = np.concatenate([rho, rho], axis=2)[di]
+    gap = _clearance(w2, rho2, s.w_peer[pcol][:, None], s.rho_peer[pcol][:, None], s.margin)
+    ov = s.ov_pair[pairs]
+    # The samples now (k = 0 of each half) are left out: the drone is where it is.
+    later = np.ones(2 * k_half, dtype=bool)
+    later[[0, k_half]] = False
+    # An overlap it is in must not deepen, were that peer to stop; every other peer's area stays
+    # clear whether it keeps its velocity or stops.
+    deepens = (gap[:, :, k_half + 1 :] < s.g_now[pairs][:, None, None] - 1e-12).any(-1)
+    enters = (gap[:, :, later] <= 0.0).any(-1)
+    bad_pair = np.where(ov[:, None], deepens, enters)  # (P', A)
+    bad = np.zeros((drows.size, n_turns), dtype=np.int64)
+    np.add.at(bad, di, bad_pair.astype(np.int64))
+    ok = bad == 0
+    first = np.argmax(ok, axis=1)
+    boxed = ~ok.any(axis=1)
+    chosen = vel[np.arange(drows.size), first]
+    return np.where(boxed[:, None], 0.0, chosen), boxed
 
 
 def _arrive_or_cruise(s: _Situation, d: _Decisions) -> None:

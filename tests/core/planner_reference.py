@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight.camera import Camera, FloatArray
-from flight.planner import NEAR_PLANE_M, Command, PlannerMemory, PlannerParams, Reason, Rule
+from flight.planner import APART_TURNS_DEG, NEAR_PLANE_M, Command, PlannerMemory, PlannerParams, Reason, Rule
 
 # Only the planner's public names: its private helpers may be restructured at will, so the
 # reference has its own (the planner's numpy arithmetic, without its C kernels).
@@ -312,7 +312,14 @@ def _plan_one(
                 replace(memory, wait_started=None),
             )
         away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])
-        v = away * params.speed_mps
+        v = _way_apart(p, away, gap_now, overlapping, peer_paths[cols], peer_r[cols], t, margin,
+                       base_r, params)
+        if v is None:
+            why = "no way apart: each enters another drone's area or deepens the overlap"
+            return (
+                Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, why)),
+                replace(memory, wait_started=None),
+            )
         return (
             Command(_vec(v), Mode.DETOUR, Reason(Rule.STARTUP_OVERLAP, opp, "nearer drone moves apart")),
             replace(memory, wait_started=None),
@@ -456,6 +463,23 @@ def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np
     n = math.hypot(push[0], push[1])
     u = push / n if n > 1e-9 else np.array([1.0, 0.0])
     return np.array([u[0], 0.0, u[1]])
+
+
+def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, base_r, params):
+    """The first turn from straight away (APART_TURNS_DEG) that deepens none of the overlaps
+    (were those peers to stop) and enters no other peer's area over the horizon; None if none."""
+    k_half = t.size // 2
+    for turn in APART_TURNS_DEG:
+        a = math.radians(turn)
+        c, sn = math.cos(a), math.sin(a)
+        v = np.array([away[0] * c - away[2] * sn, 0.0, away[0] * sn + away[2] * c]) * params.speed_mps
+        path = p[None, :] + v[None, :] * t[:, None]  # (2K, 3): both halves at the same instants
+        gaps = _gap(path[None, :, :], peer_paths, base_r, peer_r[:, None], params, margin)
+        deepens = (gaps[overlapping][:, k_half + 1 :] < gap_now[overlapping][:, None] - 1e-12).any()
+        later = np.concatenate([gaps[~overlapping][:, 1:k_half], gaps[~overlapping][:, k_half + 1 :]], 1)
+        if not deepens and not (later <= 0.0).any():
+            return v
+    return None
 
 
 def _detour(

@@ -453,6 +453,77 @@ def test_startup_overlap_nearer_moves_apart_farther_holds() -> None:
     assert after > before
 
 
+def test_a_drone_moving_apart_turns_away_from_an_arrived_neighbour_in_its_way() -> None:
+    # Straight away from drone 2 is -x, where drone 3 has arrived 0.8 m off: the way apart
+    # must keep clear of drone 3 as well (seen on the stand-in: a drone moved apart from one
+    # peer straight into an arrived one).
+    near = S(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0))
+    far = S(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75))
+    parked = S(3, (-0.8, 8.0, 3.0), (-0.8, 8.0, 3.0), mode=Mode.ARRIVED)
+    straight, _ = plan_swarm([near, far], CAM, P, [M0, M0], 0.0)[0]
+    p0, q = np.array(near.position), np.array(parked.position)
+    assert _gap_along(p0, np.array(straight.velocity), q) <= 0
+    cmd, _ = plan_swarm([near, far, parked], CAM, P, [M0] * 3, 0.0)[0]
+    assert cmd.mode == Mode.DETOUR and cmd.reason.rule == Rule.STARTUP_OVERLAP
+    assert cmd.velocity[1] == 0.0
+    v = np.array(cmd.velocity)
+    assert _gap_along(p0, v, q) > 0
+    moved = np.array(near.position) + 0.1 * v
+    before = oracle.clearance(near.position, far.position, 0.12, silhouette="bounding")
+    after = oracle.clearance(
+        (moved[0], moved[1], moved[2]), far.position, 0.12, silhouette="bounding"
+    )
+    assert after > before  # still apart from drone 2
+    drones = (
+        DroneSpec(1, near.position, near.destination),
+        DroneSpec(2, far.position, far.destination),
+        DroneSpec(3, parked.position, parked.destination),
+    )
+    sc = Scenario(drones=drones, sim=SimSettings(max_time_s=30.0, allow_start_overlap=True))
+    run = simulate_run(sc.validate(), 0)
+    assert run.startup_overlaps == [(1, 2)]
+    assert not run.overlap_pairs[:, 0, 2].any() and not run.overlap_pairs[:, 2, 0].any()
+    assert run.overlap_frames == 0
+
+
+def _arrived_around(
+    centre: tuple[float, float, float], radius_m: float, degrees: Sequence[float]
+) -> list[DroneState]:
+    """Arrived drones (ids 3, 4, ...) around ``centre`` in its x-z plane."""
+    out = []
+    for k, a in enumerate(np.radians(np.asarray(degrees, dtype=float))):
+        p = (centre[0] + radius_m * math.cos(a), centre[1], centre[2] + radius_m * math.sin(a))
+        out.append(S(3 + k, p, p, mode=Mode.ARRIVED))
+    return out
+
+
+def test_a_drone_with_no_way_apart_holds() -> None:
+    near = S(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0))
+    far = S(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75))
+    ring = _arrived_around(near.position, 0.6, range(0, 360, 45))
+    (c_near, _), (c_far, _) = plan_swarm([near, far, *ring], CAM, P, [M0] * 10, 0.0)[:2]
+    assert c_near.mode == Mode.HOLD and c_near.velocity == (0.0, 0.0, 0.0)
+    assert c_near.reason.rule == Rule.STARTUP_OVERLAP and "no way apart" in str(c_near.reason)
+    assert c_far.mode == Mode.HOLD and c_far.velocity == (0.0, 0.0, 0.0)
+    # Drone 2's image is inside the ring too: with drone 1 holding it has no way apart either.
+    held = dataclasses.replace(near, mode=Mode.HOLD)
+    c_far, _ = plan_swarm([held, far, *ring], CAM, P, [M0] * 10, 0.0)[1]
+    assert c_far.mode == Mode.HOLD and "no way apart" in str(c_far.reason)
+
+
+def test_the_farther_drone_moves_apart_clear_of_others_when_the_nearer_holds() -> None:
+    near = S(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0), mode=Mode.HOLD)
+    far = S(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75))
+    # Arrived drones beside drone 2's image on the side straight away from drone 1 (+x).
+    side = _arrived_around((0.8, 10.0, 3.75), 0.2, (0.0, 90.0, 270.0))
+    c_far, _ = plan_swarm([near, far, *side], CAM, P, [M0] * 5, 0.0)[1]
+    assert c_far.mode == Mode.DETOUR and c_far.reason.rule == Rule.STARTUP_OVERLAP
+    v = np.array(c_far.velocity)
+    assert not (v[0] > 0.99 * P.speed_mps)  # not straight on into them
+    for peer in side:
+        assert _gap_along(np.array(far.position), v, np.array(peer.position)) > 0
+
+
 def test_startup_overlap_is_resolved_and_reported_by_the_simulator() -> None:
     drones = (
         DroneSpec(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0)),
