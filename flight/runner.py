@@ -49,6 +49,7 @@ from flight.supervisor import (
     decide,
     select_peers,
     takeoff_blockers,
+    takeoff_clearances,
 )
 from flight.tracking import PositionTracker, ReferencePoint
 from flight.vehicle import (
@@ -709,13 +710,20 @@ class MissionRunner:
                 if fresh and ended.issuperset(blockers):
                     # Only peers that ended are in the way, at every height: nobody will move
                     # them, so waiting cannot help; with fresh states the planner can move
-                    # apart once up (a live peer in the way is waited for instead).
+                    # apart once up (a live peer in the way is waited for instead). The climb
+                    # is PX4's own and both vehicles sway in their holds, so it goes where its
+                    # image keeps the most room from them, not to its nominal height (on PX4
+                    # that climbed into an ended drone's image: 11 samples of overlap).
+                    height, room = self._roomiest_takeoff_height(takeoff_alt, peers)
+                    fx = self.camera.intrinsics.fx_px
                     self._say(
                         f"drone {self.config.drone_id}: no clear take-off height; taking off to "
-                        f"{takeoff_alt:.2f} m: the planner moves apart from drone "
-                        + ", ".join(str(i) for i in blockers) + " (ended there) once up"
+                        f"{height:.2f} m, where its image keeps the most room from drone "
+                        + ", ".join(str(i) for i in blockers)
+                        + f" (ended there; {-room * fx:.0f} px short of the margins and sways):"
+                        " the planner moves apart once up"
                     )
-                    return takeoff_alt
+                    return height
             if blockers != said:
                 ids = ", ".join(str(i) for i in blockers)
                 self._say(
@@ -733,26 +741,57 @@ class MissionRunner:
         )  # fmt: skip
 
     def _clear_takeoff_height(self, takeoff_alt: float, peers: Sequence[Peer]) -> float | None:
-        """The take-off height nearest ``takeoff_alt`` (steps of TAKEOFF_HEIGHT_STEP_M, at
-        least 1 m above home) whose top is clear of every peer and inside the envelope (the
-        fence, below the ceiling, in the image); None if there is none."""
-        if self._home_geo is None or self._envelope is None:
+        """The take-off height nearest ``takeoff_alt`` (:meth:`_takeoff_heights`) whose top is
+        clear of every peer; None if there is none."""
+        for height, top in self._takeoff_heights(takeoff_alt):
+            if not self._takeoff_blockers(top, peers):
+                return height
+        return None
+
+    def _roomiest_takeoff_height(
+        self, takeoff_alt: float, peers: Sequence[Peer]
+    ) -> tuple[float, float]:
+        """The take-off height (:meth:`_takeoff_heights`, ``takeoff_alt`` first) whose top
+        keeps the largest image clearance from every peer, and that clearance (normalised)."""
+        best = (takeoff_alt, -math.inf)
+        nominal = self._top_at(takeoff_alt)  # checked before arming: inside the envelope
+        heights = [(takeoff_alt, nominal)] if nominal is not None else []
+        for height, top in heights + self._takeoff_heights(takeoff_alt):
+            gaps = takeoff_clearances(
+                top, peers, self.safety, self.camera, self.params,
+                ground_z=-self.camera.pose.height_m, own_id=self.config.drone_id,
+            )  # fmt: skip
+            room = min(gaps.values(), default=math.inf)
+            if room > best[1]:
+                best = (height, room)
+        return best
+
+    def _top_at(self, height: float) -> Vec3 | None:
+        if self._home_geo is None:
             return None
         lat, lon, alt = self._home_geo
+        return self.frame.from_geodetic(lat, lon, alt + height)
+
+    def _takeoff_heights(self, takeoff_alt: float) -> list[tuple[float, Vec3]]:
+        """The other take-off heights (and their tops), nearest ``takeoff_alt`` first: steps of
+        TAKEOFF_HEIGHT_STEP_M, at least 1 m above home, with the top inside the envelope (the
+        fence, below the ceiling, in the image)."""
+        if self._home_geo is None or self._envelope is None:
+            return []
         fence, ceiling_z = self._envelope.fence, self._envelope.ceiling_z
         steps = int(fence.hi[2] - fence.lo[2]) * 4 + 8
+        out: list[tuple[float, Vec3]] = []
         for k in range(1, steps):
             dh = (k + 1) // 2 * TAKEOFF_HEIGHT_STEP_M * (1 if k % 2 else -1)
             height = takeoff_alt + dh
-            if height < 1.0:
+            top = self._top_at(height)
+            if height < 1.0 or top is None:
                 continue
-            top = self.frame.from_geodetic(lat, lon, alt + height)
             if top[2] > ceiling_z or not fence.contains(top):
                 continue
-            verdict = self.camera.check(top, self.params.drone_radius_m, self.params.silhouette)
-            if verdict and not self._takeoff_blockers(top, peers):
-                return height
-        return None
+            if self.camera.check(top, self.params.drone_radius_m, self.params.silhouette):
+                out.append((height, top))
+        return out
 
     async def _until(self, event: asyncio.Event) -> None:
         """Wait for ``event``; raise the loop's fatal error if one comes first."""

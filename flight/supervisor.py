@@ -59,6 +59,7 @@ __all__ = [
     "decide",
     "select_peers",
     "takeoff_blockers",
+    "takeoff_clearances",
 ]
 
 
@@ -451,9 +452,21 @@ def takeoff_blockers(
     top: Vec3, peers: Sequence[Peer], cfg: SafetyConfig, camera: Camera, params: PlannerParams,
     *, ground_z: float, own_id: int,
 ) -> list[int]:  # fmt: skip
-    """The peers (ids) whose image overlaps that of this drone at the top of its take-off
-    column, with the planner's margins and the hold sway: the drone waits on the ground while
-    there is any. The climb is PX4's own and plans nothing, so a drone that took off into a
+    """The peers (ids) in the image where the take-off ends (:func:`takeoff_clearances`
+    not above 0): the drone waits on the ground while there is any."""
+    gaps = takeoff_clearances(
+        top, peers, cfg, camera, params, ground_z=ground_z, own_id=own_id
+    )  # fmt: skip
+    return sorted(i for i, g in gaps.items() if g <= 0.0)
+
+
+def takeoff_clearances(
+    top: Vec3, peers: Sequence[Peer], cfg: SafetyConfig, camera: Camera, params: PlannerParams,
+    *, ground_z: float, own_id: int,
+) -> dict[int, float]:  # fmt: skip
+    """Per peer (id), the image clearance (normalised; <= 0: in the way) between it and this
+    drone at the top of its take-off column, with the planner's margins and the hold sway. The
+    climb is PX4's own and plans nothing, so a drone that took off into a
     peer hovering there (a runner that had ended, its vehicle holding mid-flight) overlapped it
     until the planner took over and moved apart. Peers as :func:`select_peers` counts them,
     without the columns below the dead ones (the take-off column is its own).
@@ -478,7 +491,7 @@ def takeoff_blockers(
             points.append((s.drone_id, s.destination))
     points = [(i, q) for i, q in points if q[1] > NEAR_PLANE_M]
     if not points or top[1] <= NEAR_PLANE_M:
-        return []
+        return {}
     radius = params.drone_radius_m + params.position_uncertainty_m + cfg.hold_sway_m
     uv, rho = image_disks(
         np.array([top, *(q for _, q in points)], dtype=float), radius, params.silhouette
@@ -486,7 +499,10 @@ def takeoff_blockers(
     gap = np.hypot(*(uv[1:] - uv[0]).T) - (rho[1:] + rho[0] + margin_normalised(
         camera, params.margin_px
     ))  # fmt: skip
-    return sorted({i for (i, _), g in zip(points, gap, strict=True) if g <= 0.0})
+    out: dict[int, float] = {}
+    for (i, _), g in zip(points, gap.tolist(), strict=True):
+        out[i] = min(out.get(i, math.inf), g)
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from flight._wire import CameraPoseMessage, camera_topic, encode_camera_pose, en
 from flight.bus import VirtualBus, VirtualStateBus
 from flight.overlap import overlap_matrix
 from flight.runner import ExitCode, MissionRunner, Outcome, RunnerConfig
+from flight.supervisor import takeoff_clearances
 from flight.vehicle import NedVector, VirtualVehicle
 from flight.vehicle._virtual import VirtualVehicle as _VV
 from sitl import FlightMode, Geodetic
@@ -410,6 +411,44 @@ async def test_a_drone_does_not_take_off_into_a_peer_hovering_where_its_take_off
     outcome = await asyncio.wait_for(task, 40.0)
     assert outcome.code == ExitCode.OK, outcome.message
     assert any("take-off is clear" in s for s in said), said
+
+
+async def test_with_no_clear_height_it_takes_off_where_its_image_keeps_the_most_room() -> None:
+    # PX4 suite, session 6: with only ended drones in the way at every height, drone 2 took off
+    # to its nominal height, PX4's own climb, and its image overlapped an ended drone's on the
+    # truth (11 samples, -8.6 px) before the planner moved it apart. It now climbs to the height
+    # of its column where its image keeps the most room from them.
+    hub = VirtualBus(keep_retained=True)
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    tops = {h: FRAME.from_geodetic(lat, lon, alt + h) for h in (1.0, 2.5, 3.0, 5.0, 7.0, 9.0)}
+    for k, h in enumerate((1.0, 3.0, 5.0, 7.0, 9.0)):  # ended, holding; one at the nominal top
+        x, y, z = tops[h]
+        _leave_behind(hub, 2 + k, (x + 0.5, y, z), Mode.HOLD, 5.0)
+    vehicle = _vehicle_at(START)
+    said: list[str] = []
+    runner = MissionRunner(_config(), vehicle, VirtualStateBus(hub, 1), say=said.append)
+    stop = asyncio.Event()
+    task = asyncio.create_task(runner.run(stop))
+    try:
+        deadline = time.monotonic() + 20.0
+        while not vehicle.model.armed and time.monotonic() < deadline and not task.done():
+            await asyncio.sleep(0.1)
+        assert vehicle.model.armed, said
+        chosen = [s for s in said if "no clear take-off height; taking off to" in s]
+        assert chosen and "most room" in chosen[0], said
+        height = float(chosen[0].split("taking off to ")[1].split(" m")[0])
+        peers = runner.bus.peers(time.monotonic())
+        room = {
+            h: min(takeoff_clearances(
+                FRAME.from_geodetic(lat, lon, alt + h), peers, runner.safety, CAMERA,
+                runner.params, ground_z=-POSE.alt_amsl_m + 488.0, own_id=1,
+            ).values())
+            for h in (height, 3.0)
+        }  # fmt: skip
+        assert height != 3.0 and room[height] > room[3.0], (height, room)
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, 30.0)
 
 
 async def test_the_take_off_waits_for_fresh_states_before_it_gives_up_waiting() -> None:
