@@ -278,9 +278,17 @@ class VehicleModel:
         self.setpoint: Setpoint | None = None
         self._previous_setpoint_at: float | None = None
         self.setpoint_drop = False
+        """Fault injection: setpoints are lost on the way in (a link fault), as if never sent."""
         self.velocity_fault = False
         """Fault injection: LOCAL_POSITION_NED carries a NaN north velocity."""
-        """Fault injection: setpoints are lost on the way in (a link fault), as if never sent."""
+        self.offboard_refusals = 0
+        """Fault injection: refuse this many more switches to Offboard (TEMPORARILY_REJECTED,
+        PX4's text), as PX4 does while its offboard check fails, setpoints arriving or not."""
+        self.offboard_switches_ignored = 0
+        """Fault injection: accept this many more switches to Offboard but stay in the mode, as
+        PX4 v1.16 SIH once did after a take-off (accepted, still HOLD 3 s later)."""
+        self.offboard_switch_requests = 0
+        """How many switches to Offboard were asked for (MAV_CMD_DO_SET_MODE or SET_MODE)."""
         self.setpoints_received = 0
         self.setpoints_rejected = 0
         self.on_status_text: Callable[[int, str], None] | None = None
@@ -428,6 +436,8 @@ class VehicleModel:
 
     def set_mode(self, mode: FlightMode) -> CommandResult:
         """``MAV_CMD_DO_SET_MODE``; PX4 answers TEMPORARILY_REJECTED where the mode cannot run."""
+        if mode == FlightMode.OFFBOARD:
+            self.offboard_switch_requests += 1
         if mode == self.mode:
             return CommandResult.ACCEPTED
         if not self.ready:
@@ -436,6 +446,13 @@ class VehicleModel:
         if mode == FlightMode.OFFBOARD and not self._offboard_stream_ok():
             self._say(2, "Switching to Offboard is currently not available")
             return CommandResult.TEMPORARILY_REJECTED
+        if mode == FlightMode.OFFBOARD and self.offboard_refusals > 0:
+            self.offboard_refusals -= 1
+            self._say(2, "Switching to Offboard is currently not available")
+            return CommandResult.TEMPORARILY_REJECTED
+        if mode == FlightMode.OFFBOARD and self.offboard_switches_ignored > 0:
+            self.offboard_switches_ignored -= 1
+            return CommandResult.ACCEPTED
         if mode == FlightMode.TAKEOFF:
             return self.takeoff()
         if mode == FlightMode.LAND:

@@ -175,6 +175,17 @@ class SimVehicle:
         """Fault injection: lose every setpoint on the way in, as a broken link would."""
         self.model.setpoint_drop = drop
 
+    def refuse_offboard(self, times: int = 1) -> None:
+        """Fault injection: refuse the next ``times`` switches to Offboard with PX4's answer
+        and text, though setpoints arrive (PX4 refuses so while its offboard check fails)."""
+        self.model.offboard_refusals = _count("refusals", times)
+
+    def ignore_offboard_switch(self, times: int = 1) -> None:
+        """Fault injection: accept the next ``times`` switches to Offboard but stay in the
+        mode the vehicle is in, as PX4 v1.16 SIH once did after its take-off (BENCHMARKS.md,
+        "The PX4 suite, session 6": accepted, still HOLD 3 s later)."""
+        self.model.offboard_switches_ignored = _count("ignored switches", times)
+
 
 class SimSwarm:
     """Many simulated vehicles in one event loop, at real time times ``speed``."""
@@ -581,3 +592,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def _count(what: str, times: int) -> int:
+    if not isinstance(times, int) or times < 0:
+        raise ValueError(f"{what}: {times!r} is not a whole number >= 0")
+    return times

@@ -35,6 +35,19 @@ _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _SETPOINT_WARMUP_S = 0.3  # MAVSDK resends at 20 Hz: ~6 setpoints, well above PX4's 2 Hz
 _TAKEOFF_DONE_SHORT_M = 1.0  # PX4 finished its take-off this far short at most: accepted
 _MODE_CONFIRM_S = 2.5  # two of PX4's 1 Hz heartbeats, and some
+# Starting offboard (:meth:`MavsdkVehicle.start_offboard`). PX4 reports its mode in a 1 Hz
+# heartbeat, which a loaded machine delivers late: a switch counts as not taken once this many
+# mode reports after PX4's accept all say otherwise, and at least the shorter time has passed;
+# the longer one bounds a link whose reports stopped coming.
+OFFBOARD_START_TRIES = 3
+_OFFBOARD_MODE_REPORTS = 3
+_OFFBOARD_MODE_MIN_S = 2.5
+_OFFBOARD_MODE_MAX_S = 8.0
+# PX4's documentation asks for the setpoint stream to run for a second before the switch; the
+# first try keeps the short warm-up that has always sufficed, a retry streams this long first.
+_OFFBOARD_RETRY_STREAM_S = 1.0
+# How often the zero setpoint is set again around a switch: well inside PX4's 2 Hz rule.
+_OFFBOARD_RESTREAM_S = 0.25
 
 
 class MavsdkVehicle(VehicleLink):
@@ -73,6 +86,7 @@ class MavsdkVehicle(VehicleLink):
         self._native_offboard: Any = None
         self._system: Any = None
         self._yaw_deg = 0.0
+        self._mode_reports = 0
         self._closed = False
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -237,7 +251,7 @@ class MavsdkVehicle(VehicleLink):
             ("armed", False, setter("armed", bool)),
             ("in_air", False, setter("in_air", bool)),
             ("landed_state", False, setter("landed_state", _name)),
-            ("flight_mode", False, lambda m: self._note_flight_mode(_name(m))),
+            ("flight_mode", False, self._on_mode_report),
             ("health", False, health),
             ("status_text", False, status),
         ]
@@ -257,6 +271,12 @@ class MavsdkVehicle(VehicleLink):
             )
             getattr(native, f"subscribe_{name}")(callback)
             self._native_subscriptions += 1
+
+    def _on_mode_report(self, mode: Any) -> None:
+        # MAVSDK reports the mode with every autopilot heartbeat (1 Hz on PX4), changed or not:
+        # the count tells how many heartbeats came while a switch was awaited.
+        self._mode_reports += 1
+        self._note_flight_mode(_name(mode))
 
     def _stored_callback(
         self, loop: asyncio.AbstractEventLoop, name: str, apply: Callable[[Any], None]
@@ -416,27 +436,135 @@ class MavsdkVehicle(VehicleLink):
                 self.heading_deg = h.heading_deg
 
     async def start_offboard(self) -> None:
-        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
+        """Stream the zero setpoint, switch to OFFBOARD and wait until the vehicle reports it;
+        up to :data:`OFFBOARD_START_TRIES` times, each try logged with the vehicle's last
+        status text. PX4 refuses the switch, or leaves offboard again at once (its
+        offboard-loss fallback, HOLD), while its last setpoint is older than ``COM_OF_LOSS_T``
+        or its local position or velocity is invalid; and MAVSDK stops resending the setpoint
+        by itself once a heartbeat more than 3 s after the switch does not say OFFBOARD, so
+        the setpoint is set again before every try and while the mode is awaited. After the
+        last try the vehicle is asked for HOLD (where it is after a take-off) and the error
+        says what happened: :class:`VehicleRefused` if the last switch was refused,
+        :class:`VehicleError` if it was accepted but never reported."""
+        from mavsdk.asyncio.plugins.offboard import OffboardError
 
         self._require()
         await self._read_heading()
         self._yaw_deg = self.heading_deg if self.heading_deg is not None else 0.0
-        self.last_status_text = ""
-        try:
-            await self._offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg))
-            await asyncio.sleep(_SETPOINT_WARMUP_S)
+        started = time.monotonic()
+        refusal: OffboardError | None = None
+        for attempt in range(1, OFFBOARD_START_TRIES + 1):
+            self.last_status_text = ""
+            await self._stream_zero_setpoint_for(
+                _SETPOINT_WARMUP_S if attempt == 1 else _OFFBOARD_RETRY_STREAM_S
+            )
             self._expect_offboard(True)
-            await self._offboard.start()
-        except OffboardError as exc:
+            try:
+                await self._offboard.start()
+            except OffboardError as exc:
+                self._expect_offboard(False)
+                refusal = exc
+                await asyncio.sleep(0.2)  # PX4 sends its reason as a status text beside it
+                self._log_offboard_try(attempt, f"refused ({_name(exc.result)})")
+                continue
+            refusal = None
+            if await self._await_offboard():
+                if attempt > 1:
+                    log.warning(
+                        "vehicle %s: in OFFBOARD on try %d of %d, %.1f s after the first",
+                        self.system_id, attempt, OFFBOARD_START_TRIES,
+                        time.monotonic() - started,
+                    )  # fmt: skip
+                return
             self._expect_offboard(False)
-            raise await self._refused("start offboard", exc) from exc
+            self._log_offboard_try(attempt, f"accepted, but it still reports {self.flight_mode}")
+        said = self.last_status_text
+        left_in = await self._hold_after_failed_start()
+        tries = f"{OFFBOARD_START_TRIES} tries over {time.monotonic() - started:.0f} s"
+        check = (
+            "check that the setpoints reach the vehicle (more than 2 Hz, none older than its "
+            "COM_OF_LOSS_T) and that its local position and velocity are valid"
+        )
+        if refusal is not None:
+            reason = f"{_name(refusal.result)} on each of {tries}" + (
+                f"; vehicle says: {said}" if said else ""
+            )
+            raise VehicleRefused("start offboard", f"{reason}; {left_in}; {check}")
+        raise VehicleError(
+            f"the vehicle accepted offboard but reports {self.flight_mode}, {tries}"
+            + (f" (vehicle says: {said})" if said else "")
+            + f"; {left_in}; {check}"
+        )
+
+    async def _stream_zero_setpoint(self) -> None:
+        """Set the zero-velocity setpoint: MAVSDK sends it at once and resends it at 20 Hz,
+        and starts resending again if it had stopped."""
+        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
+
+        setpoint = VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg)
         try:
-            await self.wait_until(lambda: self.flight_mode == "OFFBOARD", 3.0)
-        except TimeoutError:
-            self._expect_offboard(False)
-            raise VehicleError(
-                f"the vehicle accepted offboard but reports {self.flight_mode} after 3 s"
-            ) from None
+            if self._native_offboard is not None:
+                self._native_offboard.set_velocity_ned(setpoint)
+            else:
+                await self._offboard.set_velocity_ned(setpoint)
+        except OffboardError as exc:
+            raise VehicleError(f"cannot send the zero setpoint before offboard: {exc}") from exc
+
+    async def _stream_zero_setpoint_for(self, seconds: float) -> None:
+        """Stream the zero setpoint for ``seconds``, set again every
+        :data:`_OFFBOARD_RESTREAM_S` and last just before returning: after a try that PX4 did
+        not take, MAVSDK stops its resend at the next heartbeat (its 3 s since the last switch
+        have passed), and a switch asked for then would find no setpoint set."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            await self._stream_zero_setpoint()
+            await asyncio.sleep(min(left, _OFFBOARD_RESTREAM_S))
+        await self._stream_zero_setpoint()
+
+    async def _await_offboard(self) -> bool:
+        """True once the vehicle reports OFFBOARD; False once :data:`_OFFBOARD_MODE_REPORTS`
+        mode reports since now said otherwise and :data:`_OFFBOARD_MODE_MIN_S` passed, or
+        after :data:`_OFFBOARD_MODE_MAX_S` whatever came."""
+        start, reports = time.monotonic(), self._mode_reports
+
+        def decided() -> bool:
+            if self.flight_mode == "OFFBOARD":
+                return True
+            waited = time.monotonic() - start
+            return waited >= _OFFBOARD_MODE_MAX_S or (
+                waited >= _OFFBOARD_MODE_MIN_S
+                and self._mode_reports - reports >= _OFFBOARD_MODE_REPORTS
+            )
+
+        while not decided():
+            with contextlib.suppress(TimeoutError):
+                await self.wait_until(decided, _OFFBOARD_RESTREAM_S)
+            if self.flight_mode != "OFFBOARD":
+                await self._stream_zero_setpoint()
+        return self.flight_mode == "OFFBOARD"
+
+    def _log_offboard_try(self, attempt: int, what: str) -> None:
+        said = f"; vehicle says: {self.last_status_text}" if self.last_status_text else ""
+        again = "trying again" if attempt < OFFBOARD_START_TRIES else "giving up"
+        log.warning(
+            "vehicle %s: offboard start, try %d of %d: %s%s; %s",
+            self.system_id, attempt, OFFBOARD_START_TRIES, what, said, again,
+        )  # fmt: skip
+
+    async def _hold_after_failed_start(self) -> str:
+        """Stop MAVSDK's setpoint stream and ask for HOLD, which PX4 keeps in the air (the mode
+        a take-off ends in); returns where the vehicle was left, for the error message."""
+        from mavsdk.asyncio.plugins.action import ActionError
+        from mavsdk.asyncio.plugins.offboard import OffboardError
+
+        try:
+            async with asyncio.timeout(3.0):
+                await self._offboard.stop()  # no more setpoints, and HOLD
+        except (OffboardError, ActionError, TimeoutError) as exc:
+            log.warning("vehicle %s: HOLD after the failed offboard start: %s", self.system_id, exc)
+        if await self.wait_mode("HOLD", _MODE_CONFIRM_S):
+            return "the vehicle was left in HOLD"
+        return f"the vehicle reports {self.flight_mode}, not HOLD, after being asked for HOLD"
 
     async def set_velocity_ned(
         self, north: float, east: float, down: float, yaw_deg: float | None = None

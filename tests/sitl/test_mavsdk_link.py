@@ -6,6 +6,7 @@ Outcomes are judged by the simulator's ground truth, not by what the link believ
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -20,6 +21,7 @@ from flight.vehicle import (
     VehicleRefused,
     default_connection_url,
 )
+from flight.vehicle._mavsdk import OFFBOARD_START_TRIES
 from sitl import NoiseSpec, SimSwarm, build_specs, client_url
 from tests.sitl._helpers import (
     CountingRelay,
@@ -144,10 +146,74 @@ async def test_offboard_refused_by_the_vehicle_without_setpoints_accepted_with_t
     with pytest.raises(VehicleRefused, match="start offboard") as err:
         await link.start_offboard()
     assert "Offboard is currently not available" in str(err.value)
+    assert "left in HOLD" in str(err.value)
+    assert vehicle.model.offboard_switch_requests == OFFBOARD_START_TRIES
     assert vehicle.truth().mode == "HOLD"
     vehicle.drop_setpoints(False)
     await link.start_offboard()
     assert vehicle.truth().mode == "OFFBOARD"
+
+
+# PX4 v1.16 SIH once accepted offboard after its take-off and still reported HOLD 3 s later
+# (BENCHMARKS.md, "The PX4 suite, session 6"): the start tries again, bounded.
+
+
+async def test_offboard_start_tries_again_when_the_vehicle_accepted_but_stayed_in_hold(
+    flight: Factory, caplog: pytest.LogCaptureFixture
+) -> None:
+    swarm, link = await airborne(flight)
+    vehicle = swarm.vehicles[0]
+    vehicle.ignore_offboard_switch()
+    with caplog.at_level(logging.WARNING, logger="flight.vehicle._mavsdk"):
+        await link.start_offboard()
+    assert vehicle.truth().mode == "OFFBOARD" and link.flight_mode == "OFFBOARD"
+    assert vehicle.model.offboard_switch_requests == 2
+    assert "try 1 of 3: accepted, but it still reports HOLD; trying again" in caplog.text
+    assert link.failsafe is None
+    before = vehicle.truth()
+    for _ in range(30):  # and it flies what it is told
+        await link.set_velocity_ned(2.0, 0.0, 0.0)
+        await asyncio.sleep(0.05)
+    assert vehicle.truth().north_m - before.north_m > 1.0
+
+
+async def test_offboard_start_tries_again_after_a_refused_switch(
+    flight: Factory, caplog: pytest.LogCaptureFixture
+) -> None:
+    swarm, link = await airborne(flight)
+    vehicle = swarm.vehicles[0]
+    vehicle.refuse_offboard()
+    with caplog.at_level(logging.WARNING, logger="flight.vehicle._mavsdk"):
+        await link.start_offboard()
+    assert vehicle.truth().mode == "OFFBOARD"
+    assert vehicle.model.offboard_switch_requests == 2
+    # Each try is logged with what the vehicle said about it.
+    assert (
+        "try 1 of 3: refused (COMMAND_DENIED); vehicle says: Switching to Offboard is currently"
+        " not available; trying again" in caplog.text
+    )
+
+
+async def test_offboard_start_gives_up_after_its_tries_leaving_the_vehicle_in_hold(
+    flight: Factory,
+) -> None:
+    swarm, link = await airborne(flight)
+    vehicle = swarm.vehicles[0]
+    vehicle.ignore_offboard_switch(99)
+    with pytest.raises(VehicleError) as err:
+        await link.start_offboard()
+    assert type(err.value) is VehicleError  # accepted each time: not a refusal
+    message = str(err.value)
+    assert "accepted offboard but reports HOLD, 3 tries" in message
+    assert "left in HOLD" in message and "COM_OF_LOSS_T" in message  # what to check
+    assert vehicle.model.offboard_switch_requests == OFFBOARD_START_TRIES
+    truth = vehicle.truth()
+    assert truth.mode == "HOLD" and truth.landed_state == "IN_AIR"
+    # Nothing streams on: MAVSDK's resend was stopped, so no stale setpoint can fly later.
+    received = vehicle.model.setpoints_received
+    await asyncio.sleep(0.5)
+    assert vehicle.model.setpoints_received == received
+    assert link.failsafe is None
 
 
 async def test_mavsdk_refuses_offboard_before_any_setpoint(flight: Factory) -> None:
