@@ -188,6 +188,40 @@ async def test_a_failsafe_taking_over_ends_the_mission_with_its_own_code(
         assert field.samples[-1].modes[0] == "HOLD"
 
 
+async def test_an_offboard_switch_the_vehicle_never_takes_ends_the_mission_holding_in_the_air(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    # Fault injection needs the built-in simulator: it accepts every switch to offboard and
+    # stays in HOLD, as PX4 once did after a take-off (the runner then retried and gave up).
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        assert field.swarm is not None
+        vehicle = field.swarm.vehicle(1)
+        vehicle.ignore_offboard_switch(99)
+        runner = await field.start_runner(1, DEST, "--hold-for", "1")
+        assert await runner.wait(90) == 8, runner.output()
+        out = runner.output()
+        assert out.count("offboard start, try") == 3, out  # each try is logged
+        assert "accepted offboard but reports HOLD, 3 tries" in out
+        assert "COM_OF_LOSS_T" in out  # what to check
+        assert "holding where it stopped" in out
+        assert vehicle.model.offboard_switch_requests == 3
+        last = field.samples[-1]
+        assert last.modes[0] == "HOLD" and last.in_air[0]  # a mode PX4 keeps, in the air
+        assert not any(s.modes[0] == "OFFBOARD" for s in field.samples)
+
+
+async def test_a_first_offboard_switch_refused_is_tried_again_and_the_mission_flies(
+    mosquitto: MosquittoBroker, tmp_path: Path
+) -> None:
+    async with Field(mosquitto, tmp_path, [START]) as field:
+        assert field.swarm is not None
+        field.swarm.vehicle(1).refuse_offboard()
+        runner = await field.start_runner(1, DEST, "--hold-for", "1")
+        assert await runner.wait(90) == 0, runner.output()
+        assert "try 1 of 3: refused" in runner.output()
+        assert distance(field.position(1), DEST) < AT_DESTINATION_M
+
+
 # -- issue 10 ------------------------------------------------------------------------------------
 
 
