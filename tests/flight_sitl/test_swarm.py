@@ -19,12 +19,15 @@ from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
 
-# Drone 1 (nearer) flies slowly along its own line of sight, from y = 4 to y = 7: its image
-# stays in the middle of the picture for 12 s whatever its dynamics. Drone 2 (farther, y = 10)
-# crosses the whole image at that image height, through drone 1's image, 3 s after its own
-# take-off. However the two runners' start-up times differ, drone 2 meets drone 1 while drone 1
-# still moves and is too slow to get out of the way: the nearer detours, the farther waits.
-NEAR_START, NEAR_DEST = (0.0, 4.0, 0.5), (0.0, 7.0, 0.875)
+# Drone 1 (nearer) flies slowly along its own line of sight, from y = 3 to y = 8 (z/y = 0.125
+# throughout): its image stays in the middle of the picture, on drone 2's straight path, for
+# the 40 s and more that 5 m take at 0.12 m/s, whatever its dynamics. Drone 2 (farther, y = 10)
+# crosses the whole image at that image height. Its runner starts only once drone 1 flies, so
+# drone 1 is neither on the ground nor arrived when drone 2 gets there: drone 2's start-up,
+# take-off (PX4's vary by seconds: 9 to 13 s recorded) and the 3.5 m to the crossing take 15
+# to 30 s, against the 40 s drone 1 still moves. The nearer detours, the farther waits.
+NEAR_START, NEAR_DEST = (0.0, 3.0, 0.375), (0.0, 8.0, 1.0)
+NEAR_SPEED_MPS = 0.12
 FAR_START, FAR_DEST = (4.5, 10.0, 1.25), (-4.5, 10.0, 1.25)
 
 
@@ -32,10 +35,13 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
     mosquitto: MosquittoBroker, tmp_path: Path, backend: str
 ) -> None:
     async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], backend=backend) as field:
-        near = await field.start_runner(1, NEAR_DEST, "--hold-for", "1", "--speed", "0.25")
+        near = await field.start_runner(
+            1, NEAR_DEST, "--hold-for", "1", "--speed", f"{NEAR_SPEED_MPS:g}"
+        )
+        await field.wait_until(lambda: field.phase_reached(1, "fly"), 90, "drone 1 flying")
         far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
-        assert await near.wait(120) == 0, near.output()
         assert await far.wait(120) == 0, far.output()
+        assert await near.wait(150) == 0, near.output()
         assert field.overlap_frames() == [], field.min_clearance_px()
         assert len(field.flying_samples()) > 40  # they did fly together
         assert "DETOUR" in modes_flown(near), modes_flown(near)
