@@ -17,10 +17,15 @@ import pytest
 
 from tests.flight_sitl._harness import CAMERA, CameraFeed, Field, modes_flown
 from tests.flight_sitl._tolerances import AT_DESTINATION_M
-from tests.flight_sitl.test_swarm import FAR_DEST, FAR_START, NEAR_DEST, NEAR_START
 from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
+
+# The crossing along the nearer drone's line of sight that test_swarm.py flew until session 7
+# (both runners started at once; docs/camera_loop.md's figures are of it): drone 1 from y = 4
+# to 7 at 0.25 m/s, its image fixed, drone 2 across the whole image at y = 10 through it.
+NEAR_START, NEAR_DEST = (0.0, 4.0, 0.5), (0.0, 7.0, 0.875)
+FAR_START, FAR_DEST = (4.5, 10.0, 1.25), (-4.5, 10.0, 1.25)
 
 FEEDBACK = ("--gnss-sigma", "1.0", "--camera-feedback")
 
@@ -32,8 +37,8 @@ def _image_px(p: np.ndarray | tuple[float, float, float]) -> np.ndarray:
 async def test_crossing_with_biased_gnss_and_camera_feedback_has_no_overlap_on_the_truth(
     mosquitto: MosquittoBroker, tmp_path: Path
 ) -> None:
-    # The crossing of test_swarm.py along the nearer drone's line of sight, where a depth
-    # error is largest and a bearing error overlaps soonest.
+    # The crossing along the nearer drone's line of sight, where a depth error is largest and
+    # a bearing error overlaps soonest.
     async with Field(mosquitto, tmp_path, [NEAR_START, FAR_START], gnss_bias_m=1.0) as field:
         assert field.swarm is not None
         async with CameraFeed(field) as feed:
