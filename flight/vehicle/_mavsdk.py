@@ -499,16 +499,7 @@ class MavsdkVehicle(VehicleLink):
     async def _stream_zero_setpoint(self) -> None:
         """Set the zero-velocity setpoint: MAVSDK sends it at once and resends it at 20 Hz,
         and starts resending again if it had stopped."""
-        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
-
-        setpoint = VelocityNedYaw(0.0, 0.0, 0.0, self._yaw_deg)
-        try:
-            if self._native_offboard is not None:
-                self._native_offboard.set_velocity_ned(setpoint)
-            else:
-                await self._offboard.set_velocity_ned(setpoint)
-        except OffboardError as exc:
-            raise VehicleError(f"cannot send the zero setpoint before offboard: {exc}") from exc
+        await self._send_velocity(0.0, 0.0, 0.0, "the zero setpoint before offboard")
 
     async def _stream_zero_setpoint_for(self, seconds: float) -> None:
         """Stream the zero setpoint for ``seconds``, set again every
@@ -569,13 +560,16 @@ class MavsdkVehicle(VehicleLink):
     async def set_velocity_ned(
         self, north: float, east: float, down: float, yaw_deg: float | None = None
     ) -> None:
-        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
-
         self._require()
         self._raise_if_failsafe()
         check_finite("velocity setpoint", north, east, down, yaw_deg)
         if yaw_deg is not None:
             self._yaw_deg = yaw_deg
+        await self._send_velocity(north, east, down, "the velocity setpoint")
+
+    async def _send_velocity(self, north: float, east: float, down: float, what: str) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardError, VelocityNedYaw
+
         setpoint = VelocityNedYaw(north, east, down, self._yaw_deg)
         try:
             if self._native_offboard is not None:
@@ -583,7 +577,7 @@ class MavsdkVehicle(VehicleLink):
             else:
                 await self._offboard.set_velocity_ned(setpoint)
         except OffboardError as exc:
-            raise VehicleError(f"cannot send the velocity setpoint: {exc}") from exc
+            raise VehicleError(f"cannot send {what}: {exc}") from exc
 
     async def set_position_ned(
         self, north: float, east: float, down: float, yaw_deg: float | None = None
