@@ -486,7 +486,7 @@ class MavsdkVehicle(VehicleLink):
             "COM_OF_LOSS_T) and that its local position and velocity are valid"
         )
         if refusal is not None:
-            reason = f"{_name(refusal.result)} on each of {tries}" + (
+            reason = f"{_name(refusal.result)} on the last of {tries}" + (
                 f"; vehicle says: {said}" if said else ""
             )
             raise VehicleRefused("start offboard", f"{reason}; {left_in}; {check}")

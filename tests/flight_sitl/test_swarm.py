@@ -41,7 +41,7 @@ async def test_two_drones_crossing_nearer_detours_farther_waits_no_overlap(
         await field.wait_until(lambda: field.phase_reached(1, "fly"), 90, "drone 1 flying")
         far = await field.start_runner(2, FAR_DEST, "--hold-for", "1")
         assert await far.wait(120) == 0, far.output()
-        assert await near.wait(150) == 0, near.output()
+        assert await near.wait(180) == 0, near.output()  # 55 to 84 s after "fly" seen
         assert field.overlap_frames() == [], field.min_clearance_px()
         assert len(field.flying_samples()) > 40  # they did fly together
         assert "DETOUR" in modes_flown(near), modes_flown(near)
