@@ -845,13 +845,16 @@ def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) ->
     d.outcome[overlap_now] = _CLEAR_WAIT
     if not rows_apart.any():
         return
-    vel, boxed = _ways_apart(s, rows_apart, params)
+    vel, boxed, unsure = _ways_apart(s, rows_apart, params)
     d.vel[rows_apart] = vel
-    boxed_rows = np.nonzero(rows_apart)[0][boxed]
+    drows = np.nonzero(rows_apart)[0]
+    boxed_rows = drows[boxed | unsure]
     d.mode[boxed_rows] = _M[Mode.HOLD]
     d.vel[boxed_rows] = 0.0
-    for i in boxed_rows.tolist():
+    for i in drows[boxed & ~unsure].tolist():
         d.detail[i] = "no way apart: each enters another drone's area or deepens the overlap"
+    for i in drows[unsure].tolist():
+        d.detail[i] = "no way apart known: the images lie within their shared uncertainty"
 
 
 APART_TURNS_DEG = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0)
@@ -865,9 +868,13 @@ _APART_TURNS_RAD = np.radians(np.array(APART_TURNS_DEG))
 
 def _ways_apart(
     s: _Situation, rows_apart: npt.NDArray[np.bool_], params: PlannerParams
-) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """For the rows moving apart (D of them): the velocity of the first clear turn from straight
-    away (:data:`APART_TURNS_DEG`), (D, 3), and whether none is clear (D,)."""
+    away (:data:`APART_TURNS_DEG`), (D, 3); whether none is clear (D,); and whether the way
+    apart is not known (D,): an overlap whose images' centres lie closer than the two drones'
+    shared uncertainties reach in the image. Which side of the peer the drone truly is on is
+    then a guess, and a guess that moved a drone "apart" from a held peer flew it into that
+    peer on the truth (the simulator's case (b), seed 17: 1.7 m of GNSS bias)."""
     sel = s.ov_pair & rows_apart[s.pr]
     away = _away_per_row(s.own, s.swarm.pos, s.pr, s.pc, sel, s.n_rows)
     drows = np.nonzero(rows_apart)[0]
@@ -903,7 +910,17 @@ def _ways_apart(
     first = np.argmax(ok, axis=1)
     boxed = ~ok.any(axis=1)
     chosen = vel[np.arange(drows.size), first]
-    return np.where(boxed[:, None], 0.0, chosen), boxed
+    unsure = np.zeros(drows.size, dtype=bool)
+    if s.widen.any():
+        own_cols = s.rows[s.pr[pairs]]
+        du = s.w_peer[own_cols, 0, 0] - s.w_peer[pcol, 0, 0]
+        dv = s.w_peer[own_cols, 0, 1] - s.w_peer[pcol, 0, 1]
+        reach = _radius(s.own[s.pr[pairs]], s.widen[own_cols], params) + _radius(
+            s.swarm.pos[pcol], s.widen[pcol], params
+        )
+        guess = ov & (reach > 0.0) & (np.sqrt(du * du + dv * dv) < reach)
+        unsure[di[guess]] = True
+    return np.where((boxed | unsure)[:, None], 0.0, chosen), boxed, unsure
 
 
 def _arrive_or_cruise(s: _Situation, d: _Decisions) -> None:

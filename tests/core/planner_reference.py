@@ -268,7 +268,8 @@ def _plan_rows(
         cols = cols[np.argsort(swarm.ids[cols], kind="stable")]  # peer order never matters
         results.append(
             _plan_one(int(swarm.ids[row]), swarm.pos[row], swarm.dest[row], memory, swarm, cols,
-                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now)
+                      peer_paths, peer_r, stale, t, margin, float(base_r[k]), camera, params, now,
+                      widen, row)
         )
     return results
 
@@ -290,7 +291,7 @@ def _plan_one(
     own_id: int, p: FloatArray, dest: FloatArray, memory: PlannerMemory, swarm: _Swarm,
     cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
     stale: npt.NDArray[np.bool_], t: FloatArray, margin: float, base_r: float,
-    camera: Camera, params: PlannerParams, now: float,
+    camera: Camera, params: PlannerParams, now: float, widen: FloatArray, row: int,
 ) -> tuple[Command, PlannerMemory]:
     zero: Vec3 = (0.0, 0.0, 0.0)
     to_go = dest - p
@@ -309,6 +310,18 @@ def _plan_one(
         if nearer.any():
             return (
                 Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, "farther drone holds")),
+                replace(memory, wait_started=None),
+            )
+        # Which side of an overlapping peer this drone is on is a guess where their images'
+        # centres lie within the reach of their shared uncertainties: it holds.
+        q = swarm.pos[cols][overlapping]
+        yp, yq = max(p[1], 1e-6), np.maximum(q[:, 1], 1e-6)
+        sep = np.hypot(p[0] / yp - q[:, 0] / yq, p[2] / yp - q[:, 2] / yq)
+        reach = _radius(p, widen[row], params) + _radius(q, widen[cols][overlapping], params)
+        if ((reach > 0.0) & (sep < reach)).any():
+            why = "no way apart known: the images lie within their shared uncertainty"
+            return (
+                Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, why)),
                 replace(memory, wait_started=None),
             )
         away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])

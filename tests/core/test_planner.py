@@ -524,6 +524,31 @@ def test_the_farther_drone_moves_apart_clear_of_others_when_the_nearer_holds() -
         assert _gap_along(np.array(far.position), v, np.array(peer.position)) > 0
 
 
+def test_a_drone_does_not_move_apart_when_the_side_it_is_on_is_within_the_uncertainty() -> None:
+    # The simulator's case (b), seed 17: drone 5 "moved apart" from an overlap in its widened
+    # area, away from where drone 7 (held) was believed, and so into where drone 7 truly was,
+    # 1.7 m of GNSS bias off. Their images' centres lay closer than 3 sigma of both.
+    moving = dataclasses.replace(S(5, (-3.32, 12.79, 5.0), (3.0, 12.79, 5.0)), sigma_h_m=0.3,
+                                 sigma_v_m=0.3)  # fmt: skip
+    held = dataclasses.replace(S(7, (-1.25, 8.71, 3.24), (2.0, 8.71, 3.24), mode=Mode.HOLD),
+                               sigma_h_m=0.3, sigma_v_m=0.3)  # fmt: skip
+    cmd, _ = plan_swarm([moving, held], CAM, P, [M0, M0], 0.0)[0]
+    assert cmd.reason.rule == Rule.STARTUP_OVERLAP and cmd.reason.opponent == 7
+    assert cmd.mode == Mode.HOLD and cmd.velocity == (0.0, 0.0, 0.0)
+    assert "no way apart known" in str(cmd.reason)
+    # Known exactly (no shared sigma) and as far apart, it is no overlap at all: it flies.
+    exact = [dataclasses.replace(x, sigma_h_m=0.0, sigma_v_m=0.0) for x in (moving, held)]
+    cmd, _ = plan_swarm(exact, CAM, P, [M0, M0], 0.0)[0]
+    assert cmd.mode in (Mode.CRUISE, Mode.DETOUR) and cmd.reason.rule != Rule.STARTUP_OVERLAP
+
+
+def test_uncertainty_widened_planning_keeps_a_held_drone_clear_on_the_truth() -> None:
+    sc = Scenario()
+    sim = dataclasses.replace(sc.sim, gnss_bias_h_m=1.0, gnss_tau_s=60.0, share_uncertainty=True)
+    run = simulate_run(dataclasses.replace(sc, sim=sim).validate(), 17)
+    assert run.overlap_frames == 0  # 39 before (a drone moved "apart" into a held one)
+
+
 def test_startup_overlap_is_resolved_and_reported_by_the_simulator() -> None:
     drones = (
         DroneSpec(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0)),
