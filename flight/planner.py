@@ -28,7 +28,9 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   checked against every peer: straight away from the images it touches, or the nearest turn
   from it (:data:`APART_TURNS_DEG`) that deepens none of those overlaps and enters no other
   drone's no-entry area within the horizon. A drone with no such way holds (and so stays put:
-  the farther one then moves apart).
+  the farther one then moves apart). So does a drone whose image's centre and a peer's lie
+  closer than their shared uncertainties reach: which side of the peer it truly is on is then
+  a guess.
 * **Destination blocked**: a destination inside the no-entry area of a peer that stays put is
   reported with that opponent (``Rule.DESTINATION_BLOCKED``); the drone holds clear of the
   opponent instead of circling it, and resumes when it leaves. If the opponent has arrived (or
