@@ -39,6 +39,10 @@ def _interrupt(_signum: int, _frame: object) -> None:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    # Ctrl-C ends the server with its summary written, however it was started: a program
+    # started in the background by a script inherits SIGINT ignored, and Python then keeps it
+    # so (seen: SIGINT'd beside PX4, it streamed on until killed, its summary lost).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if not 1 <= args.buffer <= 64:
         raise ValueError(f"--buffer {args.buffer!r} must be 1 to 64 frames")
     if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):

@@ -245,3 +245,45 @@ def test_a_source_that_cannot_be_used_is_refused_naming_it_and_what_is_allowed(
         open_capture(str(junk))
     assert main(["serve", "--source", "nowhere.mp4"]) == 2
     assert main(["serve", "--source", str(junk), "--buffer", "0"]) == 2
+
+
+def test_edge_serve_ends_on_sigint_with_its_summary_even_when_started_with_sigint_ignored(
+    tmp_path: Path,
+) -> None:
+    # A program started in the background by a script inherits SIGINT ignored (POSIX sh);
+    # the operator's Ctrl-C (or a harness's SIGINT) must still end the server cleanly.
+    video = tmp_path / "scene.ts"
+    render_video(video)
+    port = free_udp_port()
+    summary_path = tmp_path / "summary.json"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "edge.cli", "serve", "--source", f"udp://127.0.0.1:{port}"]
+        + ["--fps", str(FPS), "--json", str(summary_path), "--quiet"]
+        + ["--open-timeout", "30", "--read-timeout", "10", "--stall", "60"],
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        time.sleep(1.0)
+        sender = subprocess.run(
+            [ffmpeg(), "-hide_banner", "-loglevel", "error", "-readrate", "1", "-i", str(video)]
+            + ["-c", "copy", "-f", "mpegts", f"udp://127.0.0.1:{port}?pkt_size=1316"],
+            timeout=120,
+            stdin=subprocess.DEVNULL,
+        )
+        assert sender.returncode == 0
+    finally:
+        # The stream has stopped; the server would wait --stall (60 s) for more.
+        server.send_signal(signal.SIGINT)
+        try:
+            _, err = server.communicate(timeout=25)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            _, err = server.communicate()
+            raise AssertionError(f"edge serve ignored SIGINT: {err[-2000:]}") from None
+    assert server.returncode == 0, err
+    summary = json.loads(summary_path.read_text())
+    assert summary["frames_processed"] > 0
+
