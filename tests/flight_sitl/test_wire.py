@@ -36,7 +36,11 @@ async def test_setpoints_arrive_at_the_requested_rate(
         # is system-wide): a moving point with its velocity (flight.tracking.ReferencePoint:
         # position and velocity both set), and position alone where it stopped.
         flown = [(t, m) for t, m in tap.setpoints if t0 <= t <= t1]
-        moving = [m for _, m in flown if (m.type_mask & 0b111000) == 0]
+        # Until the first tick's setpoint is on the wire, MAVSDK may still repeat the zero
+        # velocity that started offboard (velocity alone: PX4 asks for a setpoint stream before
+        # the switch); seen once on PX4 in session 7. From then on every velocity has its point.
+        first = next((k for k, (_, m) in enumerate(flown) if m.type_mask & 0b111 == 0), 0)
+        moving = [m for _, m in flown[first:] if (m.type_mask & 0b111000) == 0]
         assert len(moving) > 2, "no position-velocity setpoint seen on the wire"
         assert all(m.type_mask & 0b111 == 0 for m in moving), "a velocity without its point"
         period = 1.0 / rate_hz
