@@ -888,8 +888,7 @@ def _ways_apart(
     t = s.t_single
     k_half = t.size
     paths = s.own[drows][:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]
-    radii = np.broadcast_to(s.base_r[drows][:, None, None], paths.shape[:-1])
-    w, rho = _image(paths, radii, params)
+    w, rho = _image(paths, s.base_r[drows][:, None, None], params)
     # Every pair of these rows, each candidate against both hypotheses of the peer.
     pairs = np.nonzero(rows_apart[s.pr])[0]
     di = np.searchsorted(drows, s.pr[pairs])
