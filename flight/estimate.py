@@ -26,21 +26,31 @@ The runner's call each tick (it keeps a short history of its own fixes)::
     state = DroneState(..., position=estimate.position, sigma_h_m=estimate.sigma_h_m,
                        sigma_v_m=estimate.sigma_v_m)
 
+**Peers that stopped talking.** A drone whose runner ended leaves its vehicle holding where its
+GNSS says, so its truth wanders with its receiver's bias while its last state stands still.
+The camera still films it: :func:`corrected_peer` moves such a peer (its state older than the
+camera's latest measurement of it, holding: ARRIVED or HOLD) onto the measured ray at the
+range it last shared, with the camera's uncertainty plus what a hovering vehicle can move over
+the measurement's age (``FusionParams.hold_speed_mps``). The measurement must fall within
+``gate_sigmas`` of where the peer can be: its shared sigma and its receiver's bias drift since
+its state (the swarm's receivers are taken to be alike: ``FusionParams.receiver``).
+
 All times are on one clock (the drones' and the edge server's, GNSS-disciplined).
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from flight._state import CameraMeasurement, Vec3
+from flight._state import CameraMeasurement, DroneState, Mode, Peer, Vec3
 from flight.camera import Camera
 from sitl.gnss import GnssErrorModel
 
@@ -77,9 +87,13 @@ class FusionParams:
     receiver: GnssErrorModel = GnssErrorModel(bias_sigma_h_m=1.0, bias_sigma_v_m=0.5)
     """What the drone knows of its receiver's error: how fast the bias drifts (its sigma and
     time constant) and the white noise of one fix."""
+    hold_speed_mps: float = 0.3
+    """1-sigma speed of a vehicle in its position hold (PX4 SIH in HOLD: velocity estimates up
+    to 0.46 m/s, BENCHMARKS.md): how far a silent holding peer may have moved since the
+    camera's frame of it (:func:`corrected_peer`)."""
 
     def validate(self) -> FusionParams:
-        for name in ("max_age_s", "max_future_s", "gate_sigmas"):
+        for name in ("max_age_s", "max_future_s", "gate_sigmas", "hold_speed_mps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not (
                 math.isfinite(v) and v > 0
@@ -274,3 +288,76 @@ def _correction(
     if off > gate:
         return f"the measurement is {off:.2f} m off the GNSS fix (gate {gate:.2f} m)"
     return (on_ray[0] - q[0], on_ray[1] - q[1], on_ray[2] - q[2]), sigma_cam
+
+
+def corrected_peer(
+    state: DroneState,
+    measurement: CameraMeasurement | None,
+    camera: Camera,
+    now: float,
+    params: FusionParams = FusionParams(),
+) -> tuple[DroneState, str]:
+    """A silent holding peer's ``state`` moved onto the camera's measured ray of it (see the
+    module docstring), with the reason; ``state`` itself, and why, where the measurement
+    cannot be used or would not improve on it. ``now`` is the receiver's clock (the wall
+    clock, like the stamps)."""
+    if measurement is None:
+        return state, "no camera measurement"
+    if measurement.drone_id != state.drone_id:
+        return state, f"the measurement is of drone {measurement.drone_id}"
+    if state.mode not in (Mode.ARRIVED, Mode.HOLD):
+        return state, f"{state.mode.value}: not holding"
+    if measurement.stamp <= state.stamp:
+        return state, "its own state is newer"
+    age = now - measurement.stamp
+    if age > params.max_age_s:
+        return state, f"measurement {age:.2f} s old (max {params.max_age_s:g} s)"
+    if age < -params.max_future_s:
+        return state, f"measurement stamped {-age:.2f} s ahead of the receiver's clock"
+    d = bearing(camera, measurement.centre_px)
+    q = state.position
+    if not q[1] > 0:
+        return state, "its state lies behind the camera"
+    # At the range it shared (its image's size is the range's), not the ray's nearest point
+    # to it: a peer that wandered far across the line of sight keeps its distance.
+    s = math.hypot(*q) / math.hypot(*d)
+    on_ray = (s * d[0], s * d[1], s * d[2])
+    f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
+    sigma_cam = measurement.sigma_px / f_min * s  # s = the depth y on the ray (d_y = 1)
+    shared = max(state.sigma_h_m, state.sigma_v_m)
+    drift = max(params.receiver.drift_sigma_m(measurement.stamp - state.stamp))
+    off = math.dist(on_ray, q)
+    gate = params.gate_sigmas * math.sqrt(shared**2 + drift**2 + sigma_cam**2)
+    if off > gate:
+        return state, f"the measurement is {off:.2f} m off its state (gate {gate:.2f} m)"
+    sigma = math.hypot(sigma_cam, params.hold_speed_mps * max(age, 0.0))
+    # Its state is as uncertain now as its sigma and the drift since it was shared.
+    prior = math.hypot(shared, max(params.receiver.drift_sigma_m(max(now - state.stamp, 0.0))))
+    if sigma >= prior:
+        return state, "the camera would not improve on its state"
+    return dataclasses.replace(
+        state, position=on_ray, sigma_h_m=sigma, sigma_v_m=sigma
+    ), "corrected by the camera"
+
+
+def camera_corrected_peers(
+    peers: Sequence[Peer],
+    latest: Callable[[int], CameraMeasurement | None],
+    camera: Camera,
+    now: float,
+    params: FusionParams = FusionParams(),
+) -> tuple[list[Peer], list[int]]:
+    """``peers`` with every silent holding one :func:`corrected_peer` by its latest
+    measurement (``latest(drone_id)``), and the ids of those corrected."""
+    out: list[Peer] = []
+    corrected: list[int] = []
+    for peer in peers:
+        s = peer.state
+        if s.mode in (Mode.ARRIVED, Mode.HOLD):
+            fixed, _ = corrected_peer(s, latest(s.drone_id), camera, now, params)
+            if fixed is not s:
+                out.append(dataclasses.replace(peer, state=fixed))
+                corrected.append(s.drone_id)
+                continue
+        out.append(peer)
+    return out, corrected

@@ -28,7 +28,15 @@ from flight._wire import CameraPoseMessage
 from flight.bus import BrokerUnavailable, MeasurementTable, StateBus
 from flight.bus._camera import KEPT_PER_DRONE
 from flight.camera import Camera
-from flight.estimate import Estimate, FusionParams, GnssFix, fix_at, fuse, fuse_recent
+from flight.estimate import (
+    Estimate,
+    FusionParams,
+    GnssFix,
+    camera_corrected_peers,
+    fix_at,
+    fuse,
+    fuse_recent,
+)
 from flight.frames import CameraFrame
 from flight.planner import Command, PlannerParams
 from flight.scenario import GeodeticPose, camera_with_pose
@@ -456,6 +464,10 @@ class MissionRunner:
         )  # fmt: skip
         self._injected_error: Vec3 = (0.0, 0.0, 0.0)
         self._injected_at: float | None = None
+        self._camera_peers: set[int] = set()
+        """Peers ever placed by the camera's measurements of them."""
+        self.camera_placed: list[int] = []
+        """Peers placed by the camera's measurements of them on the last look."""
         self.camera_ticks = 0
         """States shared corrected by the camera."""
         self.gnss_ticks = 0
@@ -495,7 +507,7 @@ class MissionRunner:
         outcome = Outcome(ExitCode.VEHICLE_ERROR, "the runner ended unexpectedly")
         try:
             if self.config.camera_feedback:
-                self.measurements = self.bus.listen_measurements()
+                self.measurements = self.bus.listen_measurements(every_drone=True)
             await self.bus.start()
             if self.config.led_port is not None:
                 self.led = LedBeacon(
@@ -683,7 +695,7 @@ class MissionRunner:
         last = self._clock()
         while True:
             now = self._clock()
-            peers = self.bus.peers(now)
+            peers = self._peers(now)
             blockers = self._takeoff_blockers(self._takeoff_top, peers)
             if not blockers:
                 if said:
@@ -1074,7 +1086,25 @@ class MissionRunner:
         if own is None:
             return
         self._last_own = own
-        await self.bus.publish(dataclasses.replace(own, mode=self._mode))
+        last = dataclasses.replace(own, mode=self._mode)
+        rx = self.config.receiver
+        if self.config.camera_feedback and rx is not None and self._gnss_position is not None:
+            # From here on the vehicle holds where its GNSS says and nothing corrects that:
+            # its truth wanders with the bias. GNSS's own position and sigma bound it for
+            # ever; the camera-corrected one did only for the moment (seen: 0.4 m off the
+            # truth 30 s after the runner ended, the camera's sigma 0.008 m).
+            last = dataclasses.replace(
+                last, position=self._gnss_position, sigma_h_m=rx.sigma_h_m,
+                sigma_v_m=rx.sigma_v_m,
+            )  # fmt: skip
+            if self.estimate is not None and self.estimate.source == "camera":
+                self.camera_ticks -= 1  # _own_state counted it corrected; it is shared GNSS's
+                self.gnss_ticks += 1
+            self.estimate = Estimate(
+                self._gnss_position, rx.sigma_h_m, rx.sigma_v_m, "gnss",
+                "the runner ends: its vehicle holds on GNSS alone",
+            )  # fmt: skip
+        await self.bus.publish(last)
 
     # -- the control loop --------------------------------------------------------------------
 
@@ -1196,6 +1226,24 @@ class MissionRunner:
                           f"{est.sigma_h_m:.2f} m, so a wider margin")  # fmt: skip
         return est
 
+    def _peers(self, now: float) -> list[Peer]:
+        """The bus's peers, with camera feedback every silent holding one moved to where the
+        camera last saw it (``flight.estimate.corrected_peer``): its vehicle holds on its own
+        GNSS, which wanders, while its last state stands still."""
+        peers = self.bus.peers(now)
+        if self.measurements is None:
+            return peers
+        peers, corrected = camera_corrected_peers(
+            peers, self.measurements.latest, self.camera, self._wall(), self._fusion
+        )
+        for i in corrected:
+            if i not in self._camera_peers:
+                self._say(f"drone {self.config.drone_id}: drone {i} (silent, holding) placed "
+                          "by the camera's measurements of it while they are fresh")  # fmt: skip
+        self._camera_peers.update(corrected)
+        self.camera_placed = corrected
+        return peers
+
     async def _tick(self) -> None:
         now = self._clock()
         self.ticks += 1
@@ -1215,7 +1263,7 @@ class MissionRunner:
             own=own,
             position_silent_s=math.inf if self._fresh_at is None else now - self._fresh_at,
             bus_connected=self.bus.connected,
-            peers=self.bus.peers(now),
+            peers=self._peers(now),
             bus_silent_s=self.bus.silent_s(now),
             ground_z=-self.camera.pose.height_m,
         )
@@ -1385,6 +1433,7 @@ class MissionRunner:
                 for p in peers
             ],
             "ignored": [] if d.selection is None else d.selection.leftovers,
+            "camera_placed": self.camera_placed,
             "bus_connected": self.bus.connected,
             "reason": None if cmd is None else str(cmd.reason),
             "cmd_camera": None if cmd is None else _r(cmd.velocity),

@@ -23,6 +23,7 @@ from flight._wire import (
     decode_camera_pose,
     default_prefix,
     encode_state,
+    measurement_subscription,
     measurement_topic,
     new_session_id,
     subscriptions,
@@ -82,6 +83,7 @@ class StateBus(abc.ABC):
         self.measurements = MeasurementTable(self.prefix)
         """The camera's measurements of this drone, once :meth:`listen_measurements` asked."""
         self._listening = False
+        self._listening_all = False
         self._camera_pose_event = asyncio.Event()
         self.stats = BusStats()
         self._clock = clock
@@ -171,17 +173,22 @@ class StateBus(abc.ABC):
         """Where this bus connects to, for messages a field operator reads."""
         return type(self).__name__
 
-    def listen_measurements(self) -> MeasurementTable:
+    def listen_measurements(self, *, every_drone: bool = False) -> MeasurementTable:
         """Also receive the camera's measurements of this drone
-        (``<prefix>/drones/<own id>/measurement``) into :attr:`measurements`. Call it before
-        :meth:`start`: the subscription is made with every connection."""
+        (``<prefix>/drones/<own id>/measurement``) into :attr:`measurements`, or with
+        ``every_drone`` those of every drone (``<prefix>/drones/+/measurement``: a runner
+        corrects its silent holding peers by them, ``flight.estimate.corrected_peer``). Call it
+        before :meth:`start`: the subscription is made with every connection."""
         self._listening = True
+        self._listening_all = self._listening_all or every_drone
         return self.measurements
 
     def filters(self) -> tuple[str, ...]:
         """The topic filters this bus subscribes to on every connection."""
-        own = (self.measurement_topic,) if self._listening else ()
-        return (*subscriptions(self.prefix), self.camera_topic, *own)
+        if not self._listening:
+            return (*subscriptions(self.prefix), self.camera_topic)
+        own = measurement_subscription(self.prefix, None if self._listening_all else self.drone_id)
+        return (*subscriptions(self.prefix), self.camera_topic, own)
 
     async def __aenter__(self) -> Self:
         await self.start()
@@ -224,8 +231,8 @@ class StateBus(abc.ABC):
         if topic_name == self.camera_topic:
             self._camera_pose_received(payload)
             return
-        if topic_name == self.measurement_topic:
-            if self._listening:
+        if topic_name.endswith("/measurement"):
+            if self._listening and (self._listening_all or topic_name == self.measurement_topic):
                 self.measurements.handle(topic_name, payload)
             return
         self._table.handle(

@@ -207,6 +207,42 @@ async def test_a_state_bus_receives_its_own_drone_s_measurements_only(
     assert bus.stats.dropped == 0, bus.stats  # nothing of it went to the peer table
 
 
+async def test_a_state_bus_that_asked_for_every_drone_receives_every_drone_s_measurements(
+    mosquitto: MosquittoBroker,
+) -> None:
+    # What a runner with camera feedback subscribes to since it places its silent holding
+    # peers by the camera (flight.estimate.corrected_peer): every drone's measurements, each
+    # checked against its topic; a measurement of drone 3 on drone 2's topic is refused.
+    from flight._state import CameraMeasurement
+    from flight.bus import MqttStateBus
+
+    def measurement(drone_id: int, frame: int) -> CameraMeasurement:
+        return CameraMeasurement(drone_id, "cam0", frame, 1000.0 + frame, (320.5, 200.0),
+                                 (12.0, 12.0), 1.0)  # fmt: skip
+
+    bus = MqttStateBus(1, mosquitto.host, mosquitto.port)
+    table = bus.listen_measurements(every_drone=True)
+    assert f"{PREFIX}/drones/+/measurement" in bus.filters()
+    async with bus:
+        await bus.wait_connected(5.0)
+        async with aiomqtt.Client(mosquitto.host, mosquitto.port) as client:
+            await client.publish(f"{PREFIX}/drones/2/measurement",
+                                 encode_measurement(measurement(3, 2)), qos=1)  # fmt: skip
+            await client.publish(f"{PREFIX}/drones/2/measurement",
+                                 encode_measurement(measurement(2, 1)), qos=1)  # fmt: skip
+            await client.publish(f"{PREFIX}/drones/1/measurement",
+                                 encode_measurement(measurement(1, 7)), qos=1)  # fmt: skip
+            for _ in range(100):
+                if table.latest(1) is not None and table.latest(2) is not None:
+                    break
+                await asyncio.sleep(0.02)
+    assert table.latest(1) == measurement(1, 7)
+    assert table.latest(2) == measurement(2, 1)
+    assert table.latest(3) is None
+    assert table.stats.received == 2 and table.stats.dropped_id_mismatch == 1, table.stats
+    assert bus.stats.dropped == 0, bus.stats
+
+
 async def test_a_state_bus_that_did_not_ask_receives_no_measurements(
     mosquitto: MosquittoBroker,
 ) -> None:

@@ -11,13 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight._state import CameraMeasurement
+from flight._state import CameraMeasurement, DroneState, Mode, Peer
 from flight.camera import Camera
 from flight.estimate import (
     FusionConfigError,
     FusionParams,
     GnssFix,
     bearing,
+    camera_corrected_peers,
+    corrected_peer,
     fix_at,
     fuse,
     fuse_recent,
@@ -190,6 +192,7 @@ def test_the_fix_at_a_frame_time_is_interpolated_from_the_history() -> None:
         ({"max_age_s": 0.0}, "max_age_s must be a finite number > 0, got 0.0"),
         ({"gate_sigmas": math.nan}, "gate_sigmas must be a finite number > 0, got nan"),
         ({"receiver": 1.0}, "receiver must be a sitl.gnss.GnssErrorModel"),
+        ({"hold_speed_mps": -0.1}, "hold_speed_mps must be a finite number > 0, got -0.1"),
     ],
 )
 def test_bad_fusion_parameters_are_refused_naming_the_value(
@@ -281,3 +284,100 @@ def test_the_receiver_s_correlation_gives_its_drift() -> None:
     for lag in (0.05, 0.3, 2.0, 30.0):
         c = model.correlation(np.array([0.0, lag]))
         assert math.sqrt(2 * (c[0] - c[1])) == pytest.approx(model.drift_sigma_m(lag)[0])
+
+
+# -- silent holding peers (corrected_peer) -----------------------------------------------------
+
+
+def _ended(p: np.ndarray, stamp: float, sigma: float = 1.0, mode: Mode = Mode.ARRIVED,
+           drone_id: int = 2) -> DroneState:  # fmt: skip
+    pos = (float(p[0]), float(p[1]), float(p[2]))
+    return DroneState(drone_id, 40, stamp, pos, (0.0, 0.0, 0.0), pos, mode, online=False,
+                      sigma_h_m=sigma, sigma_v_m=sigma / 2)  # fmt: skip
+
+
+def _image_gap_px(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.hypot(*(CAM.to_pixels(CAM.normalised(a)) - CAM.to_pixels(CAM.normalised(b)))))
+
+
+def test_a_silent_holding_peer_is_put_where_the_camera_sees_it_at_the_range_it_shared() -> None:
+    # Its runner ended 30 s ago at `said`; its vehicle's hold followed its GNSS's bias 0.8 m
+    # across the line of sight: the camera sees it at `truth`.
+    said = np.array([0.5, 6.0, 2.5])
+    truth = said + [0.8, 0.0, -0.3]
+    state = _ended(said, 100.0)
+    fixed, why = corrected_peer(state, measure(truth, 130.0, drone_id=2), CAM, 130.1, P)
+    assert why == "corrected by the camera"
+    q = np.array(fixed.position)
+    assert _image_gap_px(q, truth) < 0.01  # on the measured ray
+    assert _image_gap_px(np.array(state.position), truth) > 50  # where its state said: far off
+    assert np.linalg.norm(q) == pytest.approx(np.linalg.norm(said))  # the range it shared
+    # The camera's 1 px at 6 m (1 cm) and 0.1 s of a hovering vehicle's sway, not GNSS's metre.
+    assert fixed.sigma_h_m == fixed.sigma_v_m
+    assert fixed.sigma_h_m == pytest.approx(math.hypot(6.0 / CAM.intrinsics.fy, 0.03), rel=0.05)
+    assert (fixed.drone_id, fixed.mode, fixed.online, fixed.destination) == (
+        state.drone_id, state.mode, state.online, state.destination)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("case", "words"),
+    [
+        ("missing", "no camera measurement"),
+        ("other drone", "of drone 3"),
+        ("flying", "not holding"),
+        ("own state newer", "its own state is newer"),
+        ("old", "s old"),
+        ("future", "ahead of the receiver's clock"),
+        ("misidentified", "off its state"),
+        ("behind", "behind the camera"),
+        ("no better", "would not improve"),
+    ],
+)
+def test_a_peer_is_kept_as_it_said_when_the_measurement_cannot_be_used(
+    case: str, words: str
+) -> None:
+    said = np.array([0.5, 6.0, 2.5])
+    truth = said + [0.4, 0.0, 0.0]
+    state = _ended(said, 100.0)
+    m: CameraMeasurement | None = measure(truth, 130.0, drone_id=2)
+    now = 130.1
+    if case == "missing":
+        m = None
+    elif case == "other drone":
+        m = measure(truth, 130.0, drone_id=3)
+    elif case == "flying":
+        state = dataclasses.replace(state, mode=Mode.CRUISE)
+    elif case == "own state newer":
+        state = dataclasses.replace(state, stamp=130.05)
+    elif case == "old":
+        now = 131.0
+    elif case == "future":
+        now = 129.8
+    elif case == "misidentified":
+        # Another drone's image, 4 m off one that shared 0.2 m of sigma 5 s ago: farther than
+        # its GNSS can have wandered since (0.4 m, 1 sigma).
+        state = _ended(said, 125.0, sigma=0.2)
+        m = measure(said + [4.0, 0.0, 0.0], 130.0, drone_id=2)
+    elif case == "behind":
+        state = _ended(np.array([0.5, -1.0, 2.5]), 100.0)
+    elif case == "no better":
+        # A state of 1 cm shared 0.1 s before a frame with 20 px of noise (10 cm at 6 m).
+        state = _ended(said, 129.9, sigma=0.01)
+        m = measure(said, 130.0, sigma_px=20.0, drone_id=2)
+    fixed, why = corrected_peer(state, m, CAM, now, P)
+    assert fixed is state
+    assert words in why, why
+
+
+def test_only_silent_holding_peers_are_corrected_in_a_swarm() -> None:
+    said = np.array([0.5, 6.0, 2.5])
+    ended = Peer(_ended(said, 100.0), 30.0)
+    hovering = Peer(_ended(said + [3, 4, 0], 100.0, mode=Mode.HOLD, drone_id=3), 30.0)
+    flying = Peer(_ended(said + [-3, 4, 0], 100.0, mode=Mode.CRUISE, drone_id=4), 30.0)
+    seen = {i: measure(np.array(p.state.position) + [0.3, 0, 0], 130.0, drone_id=i)
+            for i, p in ((2, ended), (3, hovering), (4, flying))}  # fmt: skip
+    out, corrected = camera_corrected_peers([ended, hovering, flying], seen.get, CAM, 130.1, P)
+    assert corrected == [2, 3]
+    assert out[2] is flying
+    assert [p.age_s for p in out] == [30.0, 30.0, 30.0]
+    assert out[0].state.position != ended.state.position

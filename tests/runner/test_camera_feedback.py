@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from flight import DroneState
+from flight import DroneState, Mode
 from flight._state import CameraMeasurement, Vec3
 from flight._wire import encode_measurement, measurement_topic
 from flight.bus import VirtualBus, VirtualStateBus
 from flight.camera import Camera
+from flight.overlap import separation_matrix
 from flight.planner import PlannerParams
 from flight.runner import ExitCode, MissionRunner, Outcome, RunnerConfig, flight_params
 from flight.supervisor import Phase
@@ -215,8 +216,9 @@ async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until
     assert max(math.dist(p, held[0]) for p in held) < 0.5
     notes = runner.notes  # type: ignore[attr-defined]
     assert any("GNSS alone" in n and "old" in n for n in notes), notes
-    # After the camera is back it is corrected again and arrives.
-    assert shared.sources[-1] == "camera"
+    # After the camera is back it is corrected again and arrives (the last state, shared as
+    # the runner ends, is GNSS's: test_the_last_state_...).
+    assert shared.sources[-2] == "camera"
 
 
 async def test_malformed_measurements_are_dropped_and_counted_and_the_flight_goes_on() -> None:
@@ -320,3 +322,69 @@ async def test_an_injected_gnss_error_is_what_the_camera_corrects_on_a_vehicle_w
     assert float(np.median(steps)) < 0.05, float(np.median(steps))
     errors = [shared.image_error_px(runner.camera, k) for k in fused]
     assert float(np.median(errors)) < 2.0, float(np.median(errors))
+
+
+# -- peers that stopped talking ----------------------------------------------------------------
+
+
+class _Filmed:
+    """The camera's measurements of a hovering drone that says nothing (its runner ended),
+    every 50 ms, 1 px of noise, stamped now."""
+
+    def __init__(self, hub: VirtualBus, camera: Camera, drone_id: int, truth: Vec3) -> None:
+        self.hub, self.camera, self.drone_id, self.truth = hub, camera, drone_id, truth
+        self.rng = np.random.default_rng(5)
+
+    async def run(self) -> None:
+        frame = 0
+        while True:
+            await asyncio.sleep(0.05)
+            centre, radius = self.camera.project(np.array(self.truth), 0.12)
+            noise = self.rng.normal(0.0, 1.0, 2)
+            frame += 1
+            m = CameraMeasurement(
+                self.drone_id, "cam0", frame, time.time(),
+                (float(centre[0] + noise[0]), float(centre[1] + noise[1])),
+                (float(2 * radius), float(2 * radius)), 1.0,
+            )  # fmt: skip
+            self.hub.inject(measurement_topic(PREFIX, self.drone_id), encode_measurement(m))
+
+
+async def test_a_silent_holding_peer_is_flown_around_where_the_camera_sees_it() -> None:
+    # Drone 2's runner ended 30 s ago, sharing a camera-corrected position with 1 cm of sigma
+    # (what runners shared before they shared GNSS's as their last word). Its vehicle has
+    # since held on its GNSS, whose bias wandered: it truly hovers 2.5 m aside, on drone 1's
+    # straight path, and the camera sees it there. Drone 1 flies around the truth.
+    from flight._wire import encode_state, encode_status
+
+    hub = VirtualBus(keep_retained=True)
+    truth_2 = (1.25, 5.0, 2.5)
+    said_2 = (3.75, 5.0, 2.5)
+    stamp = time.time() - 30.0
+    last = DroneState(2, 900, stamp, said_2, (0.0, 0.0, 0.0), said_2, Mode.ARRIVED,
+                      sigma_h_m=0.01, sigma_v_m=0.01)  # fmt: skip
+    hub.inject(f"{PREFIX}/drones/2/state", encode_state(last, "old2"), retain=True)
+    hub.inject(f"{PREFIX}/drones/2/status", encode_status(2, "old2", stamp + 0.1, online=False),
+               retain=True)  # fmt: skip
+    vehicle = _biased_vehicle()
+    runner, shared, cam = await _start(_feedback_config(), vehicle, hub)
+    filmed = _Filmed(hub, runner.camera, 2, truth_2)
+    film_2 = asyncio.create_task(filmed.run())
+    try:
+        async with filming(cam):
+            outcome = await asyncio.wait_for(runner.run(asyncio.Event()), 90.0)
+    finally:
+        film_2.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await film_2
+    assert outcome.code == ExitCode.OK, outcome.message
+    flown = [p for p, s in zip(shared.truth, shared.states, strict=True)
+             if s.mode in (Mode.CRUISE, Mode.DETOUR, Mode.WAIT, Mode.HOLD)]  # fmt: skip
+    assert len(flown) > 20
+    gaps = [float(separation_matrix(np.array([p, truth_2]), runner.camera, 0.12, 0.0)[0, 1])
+            for p in flown]  # fmt: skip
+    notes = runner.notes  # type: ignore[attr-defined]
+    assert min(gaps) > 0.0, (min(gaps), notes, runner.camera_placed)
+    assert any("drone 2 (silent, holding) placed by the camera" in n for n in notes), notes
+    assert runner.camera_placed == [2]
+    assert runner.measurements is not None and runner.measurements.stats.dropped == 0
