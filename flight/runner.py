@@ -1227,9 +1227,10 @@ class MissionRunner:
         return est
 
     def _peers(self, now: float) -> list[Peer]:
-        """The bus's peers, with camera feedback every silent holding one moved to where the
-        camera last saw it (``flight.estimate.corrected_peer``): its vehicle holds on its own
-        GNSS, which wanders, while its last state stands still."""
+        """The bus's peers, with camera feedback every holding one whose state is older than
+        the camera's latest measurement of it moved to where the camera saw it
+        (``flight.estimate.corrected_peer``): above all one whose runner ended, its vehicle
+        holding on its own GNSS, which wanders, while its last state stands still."""
         peers = self.bus.peers(now)
         if self.measurements is None:
             return peers
@@ -1238,8 +1239,10 @@ class MissionRunner:
         )
         for i in corrected:
             if i not in self._camera_peers:
-                self._say(f"drone {self.config.drone_id}: drone {i} (silent, holding) placed "
-                          "by the camera's measurements of it while they are fresh")  # fmt: skip
+                self._say(
+                    f"drone {self.config.drone_id}: drone {i} (holding) placed by the camera's "
+                    "measurements of it when they are newer than its state"
+                )
         self._camera_peers.update(corrected)
         self.camera_placed = corrected
         return peers

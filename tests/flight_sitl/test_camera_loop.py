@@ -74,6 +74,14 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
             on_camera = [t for t in after if t.get("source") == "camera"]
             assert len(after) > 200, (runner.drone_id, len(after))  # 10 s and more
             assert len(on_camera) > 0.8 * len(after), (len(on_camera), len(after))
+        # Once drone 1's runner had ended (its vehicle holding on its own GNSS, which wanders),
+        # drone 2 placed it where the camera saw it on most of its ticks, not by its last state
+        # (docs/camera_loop.md, "Peers that stopped talking").
+        ended_at = near.ticks()[-1]["mono"]
+        later = [t for t in far.ticks() if t["phase"] == "fly" and t["mono"] > ended_at + 1.0]
+        if later:
+            placed = [t for t in later if 1 in t.get("camera_placed", [])]
+            assert len(placed) > 0.5 * len(later), (len(placed), len(later))
 
     assert summary, camera.server_output()[-3000:]
     assert camera.frames_rendered > 600, camera.frames_rendered

@@ -385,6 +385,6 @@ async def test_a_silent_holding_peer_is_flown_around_where_the_camera_sees_it() 
             for p in flown]  # fmt: skip
     notes = runner.notes  # type: ignore[attr-defined]
     assert min(gaps) > 0.0, (min(gaps), notes, runner.camera_placed)
-    assert any("drone 2 (silent, holding) placed by the camera" in n for n in notes), notes
+    assert any("drone 2 (holding) placed by the camera" in n for n in notes), notes
     assert runner.camera_placed == [2]
     assert runner.measurements is not None and runner.measurements.stats.dropped == 0
