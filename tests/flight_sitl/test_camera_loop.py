@@ -29,14 +29,15 @@ from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
 
-# Drone 1 (nearer) flies slowly along its line of sight; drone 2 (farther) crosses the whole
-# image through drone 1's image, slowly enough (about 70 s) that both are filmed long after
-# they are identified (a WHOLE-layout telemetry message takes about 16 s of video, and on a
-# loaded machine the video runs slower than the wall clock).
+# Drone 1 (nearer) flies slowly along its line of sight; drone 2 (farther) crosses the image
+# through drone 1's image, slowly enough (about 50 s) that both are filmed long after they are
+# identified (a WHOLE-layout telemetry message takes about 16 s of video, and on a loaded
+# machine the video runs slower than the wall clock). Drone 1 ends (its runner exits, its
+# vehicle holds) before drone 2 reaches its image, 35 to 45 s into the flight.
 FEEDBACK = ("--gnss-sigma", "1.0", "--camera-feedback")
 WIRE_PER_FRAME_PX = CAMERA.intrinsics.width_px / SIZE[0]  # measurements are in CAMERA's pixels
 NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
-FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-4.0, 9.0, 3.4)
+FAR_START, FAR_DEST = (4.0, 9.0, 3.4), (-2.0, 9.0, 3.4)
 
 
 async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and_measures_them(
@@ -50,10 +51,10 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         await asyncio.to_thread(camera.start)
         try:
             near = await field.start_runner(
-                1, NEAR_DEST, "--hold-for", "5", "--speed", "0.05", *FEEDBACK
+                1, NEAR_DEST, "--hold-for", "2", "--speed", "0.05", *FEEDBACK
             )
             far = await field.start_runner(
-                2, FAR_DEST, "--hold-for", "5", "--speed", "0.12", *FEEDBACK
+                2, FAR_DEST, "--hold-for", "2", "--speed", "0.12", *FEEDBACK
             )
             assert await near.wait(240) == 0, near.output()
             assert await far.wait(240) == 0, far.output()
