@@ -12,6 +12,7 @@ from pathlib import Path
 
 import aiomqtt
 
+from flight._state import CameraMeasurement
 from flight._wire import encode_measurement, encode_state, measurement_subscription
 from flight.bus import MeasurementTable
 from flight.replay_camera import measurements_from_scenario
@@ -20,6 +21,13 @@ from tests.mqtt_broker import MosquittoBroker
 
 REPO = Path(__file__).resolve().parents[2]
 PREFIX = "vlc/default"
+
+
+def measurement(drone_id: int, frame: int) -> CameraMeasurement:
+    return CameraMeasurement(drone_id, "cam0", frame, 1000.0 + frame, (320.5, 200.0),
+                             (12.0, 12.0), 1.0)  # fmt: skip
+
+
 SHORT = """
 [sim]
 drones = 3
@@ -179,12 +187,7 @@ async def test_a_state_bus_receives_its_own_drone_s_measurements_only(
     # What a runner with camera feedback subscribes to, through a real Mosquitto: its own
     # drone's measurement topic; a malformed payload there is refused and counted; another
     # drone's measurements never arrive.
-    from flight._state import CameraMeasurement
     from flight.bus import MqttStateBus
-
-    def measurement(drone_id: int, frame: int) -> CameraMeasurement:
-        return CameraMeasurement(drone_id, "cam0", frame, 1000.0 + frame, (320.5, 200.0),
-                                 (12.0, 12.0), 1.0)  # fmt: skip
 
     bus = MqttStateBus(1, mosquitto.host, mosquitto.port)
     table = bus.listen_measurements()
@@ -213,12 +216,7 @@ async def test_a_state_bus_that_asked_for_every_drone_receives_every_drone_s_mea
     # What a runner with camera feedback subscribes to since it places its silent holding
     # peers by the camera (flight.estimate.corrected_peer): every drone's measurements, each
     # checked against its topic; a measurement of drone 3 on drone 2's topic is refused.
-    from flight._state import CameraMeasurement
     from flight.bus import MqttStateBus
-
-    def measurement(drone_id: int, frame: int) -> CameraMeasurement:
-        return CameraMeasurement(drone_id, "cam0", frame, 1000.0 + frame, (320.5, 200.0),
-                                 (12.0, 12.0), 1.0)  # fmt: skip
 
     bus = MqttStateBus(1, mosquitto.host, mosquitto.port)
     table = bus.listen_measurements(every_drone=True)
