@@ -250,6 +250,25 @@ def _camera_estimate(fix: GnssFix, position: Vec3, sigma_h: float, sigma_v: floa
     return Estimate(position, min(sigma_h, fix.sigma_h_m), min(sigma_v, fix.sigma_v_m), "camera")
 
 
+def _too_old_or_early(
+    measurement: CameraMeasurement, now: float, params: FusionParams, clock: str
+) -> str:
+    """Why the measurement is too old or stamped too far ahead of ``clock`` (``now``) to use;
+    empty if neither."""
+    age = now - measurement.stamp
+    if age > params.max_age_s:
+        return f"measurement {age:.2f} s old (max {params.max_age_s:g} s)"
+    if age < -params.max_future_s:
+        return f"measurement stamped {-age:.2f} s ahead of {clock} clock"
+    return ""
+
+
+def _camera_sigma_m(camera: Camera, measurement: CameraMeasurement, depth_m: float) -> float:
+    """The camera's 1-sigma error across the line of sight at ``depth_m`` (y), in metres."""
+    f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
+    return measurement.sigma_px / f_min * depth_m
+
+
 def _correction(
     fix: GnssFix,
     fix_at_frame: GnssFix | None,
@@ -264,11 +283,9 @@ def _correction(
     there (m); or why it cannot be used."""
     if drone_id is not None and measurement.drone_id != drone_id:
         return f"the measurement is of drone {measurement.drone_id}"
-    age = now - measurement.stamp
-    if age > params.max_age_s:
-        return f"measurement {age:.2f} s old (max {params.max_age_s:g} s)"
-    if age < -params.max_future_s:
-        return f"measurement stamped {-age:.2f} s ahead of the drone's clock"
+    stale = _too_old_or_early(measurement, now, params, "the drone's")
+    if stale:
+        return stale
     if fix_at_frame is None:
         return "no GNSS fix at the frame's time"
     d = bearing(camera, measurement.centre_px)
@@ -278,9 +295,7 @@ def _correction(
     if not s > 0:
         return "the GNSS fix lies behind the camera on the measured bearing"
     on_ray = (s * d[0], s * d[1], s * d[2])
-    # The camera's error across the line of sight at this depth (pixels -> metres).
-    f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
-    sigma_cam = measurement.sigma_px / f_min * s  # s = the depth y on the ray (d_y = 1)
+    sigma_cam = _camera_sigma_m(camera, measurement, s)
     off = math.dist(on_ray, q)
     gate = params.gate_sigmas * math.hypot(
         max(fix_at_frame.sigma_h_m, fix_at_frame.sigma_v_m), sigma_cam
@@ -309,11 +324,10 @@ def corrected_peer(
         return state, f"{state.mode.value}: not holding"
     if measurement.stamp <= state.stamp:
         return state, "its own state is newer"
+    stale = _too_old_or_early(measurement, now, params, "the receiver's")
+    if stale:
+        return state, stale
     age = now - measurement.stamp
-    if age > params.max_age_s:
-        return state, f"measurement {age:.2f} s old (max {params.max_age_s:g} s)"
-    if age < -params.max_future_s:
-        return state, f"measurement stamped {-age:.2f} s ahead of the receiver's clock"
     d = bearing(camera, measurement.centre_px)
     q = state.position
     if not q[1] > 0:
@@ -322,8 +336,7 @@ def corrected_peer(
     # to it: a peer that wandered far across the line of sight keeps its distance.
     s = math.hypot(*q) / math.hypot(*d)
     on_ray = (s * d[0], s * d[1], s * d[2])
-    f_min = min(camera.intrinsics.fx_px, camera.intrinsics.fy)
-    sigma_cam = measurement.sigma_px / f_min * s  # s = the depth y on the ray (d_y = 1)
+    sigma_cam = _camera_sigma_m(camera, measurement, s)
     shared = max(state.sigma_h_m, state.sigma_v_m)
     drift = max(params.receiver.drift_sigma_m(measurement.stamp - state.stamp))
     off = math.dist(on_ray, q)
@@ -353,11 +366,10 @@ def camera_corrected_peers(
     corrected: list[int] = []
     for peer in peers:
         s = peer.state
-        if s.mode in (Mode.ARRIVED, Mode.HOLD):
-            fixed, _ = corrected_peer(s, latest(s.drone_id), camera, now, params)
-            if fixed is not s:
-                out.append(dataclasses.replace(peer, state=fixed))
-                corrected.append(s.drone_id)
-                continue
-        out.append(peer)
+        fixed, _ = corrected_peer(s, latest(s.drone_id), camera, now, params)
+        if fixed is s:
+            out.append(peer)
+        else:
+            out.append(dataclasses.replace(peer, state=fixed))
+            corrected.append(s.drone_id)
     return out, corrected

@@ -1082,29 +1082,21 @@ class MissionRunner:
             if v is not None and math.hypot(v.north, v.east, v.down) < LAST_STATE_SPEED_MPS:
                 break
             await asyncio.sleep(period)
-        own = self._own_state(self._clock())
+        # With camera feedback the last state is GNSS's alone: from here on the vehicle holds
+        # where its GNSS says and nothing corrects that, so its truth wanders with the bias.
+        # GNSS's position and sigma bound it for ever; the camera-corrected one did only for
+        # the moment (seen: 0.4 m off the truth 30 s after the runner ended, its sigma 8 mm).
+        own = self._own_state(self._clock(), camera=False)
         if own is None:
             return
         self._last_own = own
-        last = dataclasses.replace(own, mode=self._mode)
-        rx = self.config.receiver
-        if self.config.camera_feedback and rx is not None and self._gnss_position is not None:
-            # From here on the vehicle holds where its GNSS says and nothing corrects that:
-            # its truth wanders with the bias. GNSS's own position and sigma bound it for
-            # ever; the camera-corrected one did only for the moment (seen: 0.4 m off the
-            # truth 30 s after the runner ended, the camera's sigma 0.008 m).
-            last = dataclasses.replace(
-                last, position=self._gnss_position, sigma_h_m=rx.sigma_h_m,
-                sigma_v_m=rx.sigma_v_m,
-            )  # fmt: skip
-            if self.estimate is not None and self.estimate.source == "camera":
-                self.camera_ticks -= 1  # _own_state counted it corrected; it is shared GNSS's
-                self.gnss_ticks += 1
+        if self.config.camera_feedback:
+            self.gnss_ticks += 1
             self.estimate = Estimate(
-                self._gnss_position, rx.sigma_h_m, rx.sigma_v_m, "gnss",
+                own.position, own.sigma_h_m, own.sigma_v_m, "gnss",
                 "the runner ends: its vehicle holds on GNSS alone",
             )  # fmt: skip
-        await self.bus.publish(last)
+        await self.bus.publish(dataclasses.replace(own, mode=self._mode))
 
     # -- the control loop --------------------------------------------------------------------
 
@@ -1137,7 +1129,9 @@ class MissionRunner:
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
 
-    def _own_state(self, now: float) -> DroneState | None:
+    def _own_state(self, now: float, *, camera: bool = True) -> DroneState | None:
+        """The state to share now (None without a fresh position and velocity): with camera
+        feedback and ``camera``, corrected by the camera; otherwise GNSS's and its sigma."""
         fix = self.vehicle.position
         stale = self.params.stale_after_s
         if fix is None or now - fix.stamp > stale:
@@ -1155,7 +1149,7 @@ class MissionRunner:
         rx = self.config.receiver
         sigma_h, sigma_v = (0.0, 0.0) if rx is None else (rx.sigma_h_m, rx.sigma_v_m)
         self._gnss_position = pos
-        if self.config.camera_feedback:
+        if self.config.camera_feedback and camera:
             est = self._fused(GnssFix(pos, sigma_h, sigma_v, stamp), wall)
             pos, sigma_h, sigma_v = est.position, est.sigma_h_m, est.sigma_v_m
         self._seq += 1
