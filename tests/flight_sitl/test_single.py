@@ -177,9 +177,13 @@ async def test_a_failsafe_taking_over_ends_the_mission_with_its_own_code(
     # the vehicle's offboard-loss failsafe (COM_OF_LOSS_T) puts it in HOLD.
     async with Field(mosquitto, tmp_path, [START]) as field:
         runner = await field.start_runner(1, (-2.0, 5.0, 3.0), "--speed", "0.3")
+        # The failsafe must strike a mission under way: the runner confirms offboard itself
+        # (it watches the mode for a moment after the switch), and setpoints lost inside that
+        # window are a refused start (exit 5), not a takeover.
         await field.wait_until(
-            lambda: bool(field.samples) and field.samples[-1].modes[0] == "OFFBOARD", 60,
-            "offboard",
+            lambda: "offboard, flying to" in runner.output()
+            and bool(field.samples) and field.samples[-1].modes[0] == "OFFBOARD",
+            60, "the runner flying in offboard",
         )  # fmt: skip
         assert field.swarm is not None
         field.swarm.vehicle(1).drop_setpoints()
