@@ -217,18 +217,31 @@ class VehicleLink(abc.ABC):
             raise ValueError(
                 f"takeoff altitude {altitude_m:g} m is not in [{low:g}, {high:g}] m"
             )
+        # The vehicle climbs to the altitude above home, where its estimate was when it armed
+        # on the ground; its local frame's origin is elsewhere by the estimate's error then
+        # (with a consumer receiver's vertical bias, up to a metre), so the climb counts from
+        # where it stands now, not from that origin. (Counted from the origin, a take-off that
+        # had ended waited 23 s more, until PX4's sway lifted the estimate past the mark.)
+        p0 = self.position_ned
+        ground_down = p0.down if p0 is not None and not self.in_air else 0.0
         await self._send_takeoff(altitude_m)
 
-        def reached() -> bool:
+        def climbed() -> float:
             p = self.position_ned
-            if p is None:
+            return -(p.down - ground_down) if p is not None else math.nan
+
+        def reached() -> bool:
+            height = climbed()
+            if math.isnan(height):
                 return False
-            return -p.down >= altitude_m - TAKEOFF_MARGIN_M or self._takeoff_done(altitude_m)
+            return height >= altitude_m - TAKEOFF_MARGIN_M or self._takeoff_done(
+                altitude_m, height
+            )
 
         try:
             await self.wait_until(reached, timeout_s)
         except TimeoutError:
-            height = -self.position_ned.down if self.position_ned else float("nan")
+            height = climbed()
             raise VehicleError(
                 f"takeoff did not reach {altitude_m:g} m within {timeout_s:g} s"
                 f" (at {height:.1f} m, mode {self.flight_mode})"
@@ -242,9 +255,10 @@ class VehicleLink(abc.ABC):
     async def _send_takeoff(self, altitude_m: float) -> None:
         """Ask the vehicle to take off to ``altitude_m`` (checked); VehicleRefused if it won't."""
 
-    def _takeoff_done(self, altitude_m: float) -> bool:
-        """Whether the vehicle itself says its take-off is done (below the margin); called
-        with each new telemetry sample while :meth:`takeoff` waits."""
+    def _takeoff_done(self, altitude_m: float, height_m: float) -> bool:
+        """Whether the vehicle itself says its take-off is done (below the margin), having
+        climbed ``height_m`` by its estimate; called with each new telemetry sample while
+        :meth:`takeoff` waits."""
         return False
 
     @abc.abstractmethod

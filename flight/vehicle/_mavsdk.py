@@ -411,18 +411,16 @@ class MavsdkVehicle(VehicleLink):
         except ActionError as exc:
             raise await self._refused("take off", exc) from exc
 
-    def _takeoff_done(self, altitude_m: float) -> bool:
-        # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate then reads
-        # up to about 0.3 m short of the altitude asked (recorded on PX4 SIH: the local
-        # frame's origin is not exactly home), so its word counts, within reason.
+    def _takeoff_done(self, altitude_m: float, height_m: float) -> bool:
+        # PX4 says its take-off is done by leaving TAKEOFF for HOLD; its estimate may then
+        # read short of the altitude asked (its position loop and sway), so its word counts,
+        # within reason.
         self._seen_takeoff = self._seen_takeoff or self.flight_mode == "TAKEOFF"
-        p = self.position_ned
         return (
             self._seen_takeoff
             and self.flight_mode == "HOLD"
             and self.in_air
-            and p is not None
-            and -p.down >= altitude_m - _TAKEOFF_DONE_SHORT_M
+            and height_m >= altitude_m - _TAKEOFF_DONE_SHORT_M
         )
 
     async def _read_heading(self) -> None:

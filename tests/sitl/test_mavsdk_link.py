@@ -6,6 +6,7 @@ Outcomes are judged by the simulator's ground truth, not by what the link believ
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 import time
@@ -101,6 +102,24 @@ async def test_arm_and_take_off_to_altitude(flight: Factory) -> None:
     assert truth.armed
     assert truth.alt_amsl_m - swarm.vehicles[0].spec.start.alt_amsl_m == pytest.approx(4.0, abs=0.5)
     assert link.armed and link.in_air
+
+
+async def test_a_take_off_counts_its_climb_from_where_the_vehicle_armed_not_the_origin(
+    flight: Factory,
+) -> None:
+    # A consumer receiver's vertical bias puts the vehicle's estimate on the ground a metre
+    # off its local frame's origin; PX4 climbs to the altitude above home (its estimate when
+    # it armed). Counted from the origin, the climb reads 1.2 m short: the take-off that had
+    # ended was not seen to (in the closed-loop test a runner waited 23 s more for it).
+    noise = dataclasses.replace(NoiseSpec.off(), ground_bias_m=1.2)
+    swarm, (link,) = await flight(noise=noise)
+    await link.wait_ready(timeout_s=10.0)
+    await link.arm()
+    await link.takeoff(3.0, timeout_s=15.0)
+    assert link.position_ned is not None and -link.position_ned.down < 2.0  # the origin's view
+    truth = swarm.vehicles[0].truth()
+    assert truth.alt_amsl_m - swarm.vehicles[0].spec.start.alt_amsl_m == pytest.approx(3.0, abs=0.5)
+    assert link.in_air
 
 
 async def test_arm_refused_before_the_vehicle_is_ready(flight: Factory) -> None:
