@@ -100,6 +100,7 @@ _SAFETY_BOUNDS: dict[str, tuple[float, float]] = {
     "margin_px": (0.0, 500.0),
     "drone_radius_m": (1e-3, 10.0),
     "speed_mps": (1e-3, 30.0),
+    "apart_speed_mps": (0.0, 30.0),
     "wait_timeout_s": (1e-3, 3600.0),
 }
 
@@ -197,6 +198,13 @@ class PlannerParams:
     max_uncertainty_px: float = 150.0
     """A drone whose own widening (``k sigma``, in pixels at its distance) exceeds this holds
     and says so (``Rule.POSITION_UNCERTAIN``)."""
+    apart_speed_mps: float = 0.0
+    """A drone moving apart from an overlap does so at least this fast (m/s), whatever its
+    cruise speed; 0: at the cruise speed (the paper). An overlap is closed by where both
+    drones truly are, and a real peer sways and drifts on its receiver's bias at a few tenths
+    of a m/s (docs/camera_loop.md): a drone cruising at 0.05 m/s that moved apart at that speed
+    was overtaken by a drifting ended peer (BENCHMARKS.md, "The closed loop and the drones that
+    ended")."""
 
     def validate(self) -> PlannerParams:  # noqa: C901 - one check per parameter, each with its own error message
         def positive(name: str) -> None:
@@ -225,6 +233,7 @@ class PlannerParams:
             "approach_lag_s",
             "arrival_speed_mps",
             "uncertainty_sigmas",
+            "apart_speed_mps",
         ):
             v = getattr(self, name)
             if (
@@ -690,8 +699,10 @@ def _look_ahead(
     moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
     w_peer, rho_peer, peer_reach = _peer_images(swarm, moving, peer_r, params)
     own = swarm.pos[rows]
+    # The broad phase covers the fastest way this drone may pick: cruising, or moving apart.
+    fastest = max(params.speed_mps, params.apart_speed_mps)
     own_reach, interior = _reach(
-        own, w_peer[:, 0][rows], params.speed_mps * params.horizon_s, base_r, camera, params
+        own, w_peer[:, 0][rows], fastest * params.horizon_s, base_r, camera, params
     )
     dest = swarm.dest[rows]
     dist, v_straight = _straight_line(swarm, rows, own, dest, params)
@@ -884,7 +895,7 @@ def _ways_apart(
     cos, sin = np.cos(_APART_TURNS_RAD), np.sin(_APART_TURNS_RAD)
     n_turns = cos.size
     dirs = np.stack([ux * cos - uz * sin, np.zeros((drows.size, n_turns)), ux * sin + uz * cos], -1)
-    vel = dirs * params.speed_mps  # (D, A, 3)
+    vel = dirs * max(params.speed_mps, params.apart_speed_mps)  # (D, A, 3)
     t = s.t_single
     k_half = t.size
     paths = s.own[drows][:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]

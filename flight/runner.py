@@ -117,6 +117,12 @@ FLIGHT_MARGINS = {"position_uncertainty_m": 0.3, "margin_px": 4.0, "arrival_tole
 #: only at a walking pace on its own estimate lets the hold start where the drone is.
 FLIGHT_APPROACH = {"approach_gain_per_s": 0.8, "approach_lag_s": 0.5, "arrival_speed_mps": 0.3}
 
+#: A flying drone moves apart from an overlap at least this fast, whatever its cruise speed:
+#: a hovering PX4 vehicle sways at up to about 0.46 m/s, and an ended peer holding on its own
+#: GNSS drifts with the receiver's bias, so a drone cruising at 0.05 m/s that moved apart at
+#: that speed was overtaken (BENCHMARKS.md, "The closed loop and the drones that ended").
+FLIGHT_APART_SPEED_MPS = 0.5
+
 #: Before an on-arrival landing: still within the arrival tolerance and below this speed for
 #: this long (or the time limit), so that PX4's LAND starts from a hover above the destination.
 SETTLE_SPEED_MPS = 0.15
@@ -131,14 +137,16 @@ def flight_params(
     params: PlannerParams, rate_hz: float, speed_mps: float | None = None
 ) -> PlannerParams:
     """The planner parameters for flying: at least :data:`FLIGHT_MARGINS`, the approach of
-    :data:`FLIGHT_APPROACH` where the scenario sets none, the control period of ``rate_hz``
-    and, if given, the cruise speed."""
+    :data:`FLIGHT_APPROACH` where the scenario sets none, a move-apart speed of at least
+    :data:`FLIGHT_APART_SPEED_MPS`, the control period of ``rate_hz`` and, if given, the
+    cruise speed."""
     changes: dict[str, Any] = {
         name: max(getattr(params, name), floor) for name, floor in FLIGHT_MARGINS.items()
     }
     for name, default in FLIGHT_APPROACH.items():
         if getattr(params, name) == 0:  # 0: not set (the paper's kinematic drone)
             changes[name] = default
+    changes["apart_speed_mps"] = max(params.apart_speed_mps, FLIGHT_APART_SPEED_MPS)
     changes["control_period_s"] = 1.0 / rate_hz
     if speed_mps is not None:
         changes["speed_mps"] = speed_mps

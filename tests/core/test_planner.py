@@ -453,6 +453,36 @@ def test_startup_overlap_nearer_moves_apart_farther_holds() -> None:
     assert after > before
 
 
+@pytest.mark.parametrize("cruise", [0.05, 0.3, 2.0])
+def test_a_slow_drone_moves_apart_at_the_apart_speed_not_its_cruise_speed(cruise: float) -> None:
+    # An overlap closes at the speed the two drones truly move, and a held peer sways and
+    # drifts whatever its runner says: a drone cruising at 0.05 m/s that moved apart at that
+    # speed was overtaken by an ended peer drifting on its GNSS (BENCHMARKS.md, session 8).
+    near = S(1, (0.0, 8.0, 3.0), (2.0, 8.0, 3.0))
+    far = S(2, (0.05, 10.0, 3.75), (-2.5, 10.0, 3.75), mode=Mode.ARRIVED)
+    params = dataclasses.replace(P, speed_mps=cruise, apart_speed_mps=0.5)
+    cmd, _ = plan_swarm([near, far], CAM, params, [M0, M0], 0.0)[0]
+    assert cmd.mode == Mode.DETOUR and cmd.reason.rule == Rule.STARTUP_OVERLAP
+    assert math.hypot(*cmd.velocity) == pytest.approx(max(cruise, 0.5))
+    # Without an apart speed: the cruise speed, as in the paper.
+    as_paper = dataclasses.replace(P, speed_mps=cruise)
+    paper, _ = plan_swarm([near, far], CAM, as_paper, [M0, M0], 0.0)[0]
+    assert math.hypot(*paper.velocity) == pytest.approx(cruise)
+    # Apart is away: the gap grows along the faster way too.
+    moved = np.array(near.position) + 0.1 * np.array(cmd.velocity)
+    before = oracle.clearance(near.position, far.position, 0.12, silhouette="bounding")
+    after = oracle.clearance(
+        (moved[0], moved[1], moved[2]), far.position, 0.12, silhouette="bounding"
+    )
+    assert after > before
+
+
+def test_the_apart_speed_is_checked_like_the_cruise_speed() -> None:
+    for bad in (-0.1, math.nan, math.inf, 31.0, True):
+        with pytest.raises(PlannerConfigError, match="apart_speed_mps"):
+            dataclasses.replace(P, apart_speed_mps=bad).validate()
+
+
 def test_a_drone_moving_apart_turns_away_from_an_arrived_neighbour_in_its_way() -> None:
     # Straight away from drone 2 is -x, where drone 3 has arrived 0.8 m off: the way apart
     # must keep clear of drone 3 as well (seen on the stand-in: a drone moved apart from one

@@ -45,6 +45,8 @@ def test_array_planner_equals_reference_on_random_swarms(seed: int) -> None:
             arrival_speed_mps=0.3,
             arrival_tolerance_m=0.3,
         )
+    if seed % 4 == 3:  # as flown slowly: moving apart faster than cruising
+        params = dataclasses.replace(params, speed_mps=0.3, apart_speed_mps=0.5)
     fast = plan_swarm(states, cam, params, memories, 2.0, ages)
     slow = plan_swarm_reference(states, cam, params, memories, 2.0, ages)
     mismatched = [k for k in range(len(states)) if not _same(fast[k], slow[k])]
