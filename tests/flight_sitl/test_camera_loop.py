@@ -29,11 +29,12 @@ from tests.mqtt_broker import MosquittoBroker
 
 pytestmark = pytest.mark.slow
 
-# Drone 1 (nearer) flies slowly along its line of sight; drone 2 (farther) crosses the image
-# through drone 1's image, slowly enough (about 50 s) that both are filmed long after they are
-# identified (a WHOLE-layout telemetry message takes about 16 s of video, and on a loaded
-# machine the video runs slower than the wall clock). Drone 1 ends (its runner exits, its
-# vehicle holds) before drone 2 reaches its image, 35 to 45 s into the flight.
+# Drone 1 (nearer) flies slowly along its line of sight (about 27 s); drone 2 (farther)
+# crosses the image through drone 1's image (about 30 s). Each hovers until the server has
+# identified it (a WHOLE-layout telemetry message takes about 16 s of video, and on a loaded
+# machine the video runs slower than the wall clock: 15 s idle, 27 to 34 s loaded), so both
+# are filmed flying for tens of seconds after. Which ends first depends on when each was
+# identified; the one that ended holds on its own GNSS, and the other passes it.
 FEEDBACK = ("--gnss-sigma", "1.0", "--camera-feedback")
 WIRE_PER_FRAME_PX = CAMERA.intrinsics.width_px / SIZE[0]  # measurements are in CAMERA's pixels
 NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
@@ -51,10 +52,10 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         await asyncio.to_thread(camera.start)
         try:
             near = await field.start_runner(
-                1, NEAR_DEST, "--hold-for", "2", "--speed", "0.05", *FEEDBACK
+                1, NEAR_DEST, "--hold-for", "2", "--speed", "0.08", *FEEDBACK
             )
             far = await field.start_runner(
-                2, FAR_DEST, "--hold-for", "2", "--speed", "0.12", *FEEDBACK
+                2, FAR_DEST, "--hold-for", "2", "--speed", "0.2", *FEEDBACK
             )
             assert await near.wait(240) == 0, near.output()
             assert await far.wait(240) == 0, far.output()
