@@ -315,20 +315,26 @@ class Field:
 
     # -- judging -----------------------------------------------------------------------------
 
-    def flying_samples(self, ids: Sequence[int] | None = None) -> list[Sample]:
-        """Samples at which every vehicle of ``ids`` is in the air and done taking off."""
+    def flying_samples(
+        self, ids: Sequence[int] | None = None, until: float = math.inf
+    ) -> list[Sample]:
+        """Samples at which every vehicle of ``ids`` is in the air and done taking off, up to
+        the monotonic time ``until``."""
         idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
         return [
             s for s in self.samples
-            if all(s.in_air[i] and s.modes[i] != "TAKEOFF" for i in idx)
+            if s.mono <= until and all(s.in_air[i] and s.modes[i] != "TAKEOFF" for i in idx)
         ]  # fmt: skip
 
-    def overlap_frames(self, ids: Sequence[int] | None = None) -> list[tuple[float, int, int]]:
-        """(time, drone a, drone b) of every sample at which two drones' images overlap,
-        judged from the vehicles' positions with the true drone radius and no margin."""
+    def overlap_frames(
+        self, ids: Sequence[int] | None = None, until: float = math.inf
+    ) -> list[tuple[float, int, int]]:
+        """(time, drone a, drone b) of every sample (up to ``until``) at which two drones'
+        images overlap, judged from the vehicles' positions with the true drone radius and no
+        margin."""
         idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
         found = []
-        for s in self.flying_samples(ids):
+        for s in self.flying_samples(ids, until):
             pos = s.positions[idx]
             if (pos[:, 1] <= 0).any():
                 continue
@@ -337,11 +343,14 @@ class Field:
                 found.append((s.mono, idx[int(a)] + 1, idx[int(b)] + 1))
         return found
 
-    def min_clearance_px(self, ids: Sequence[int] | None = None) -> float:
-        """The smallest gap between two drones' image disks while flying, in pixels."""
+    def min_clearance_px(
+        self, ids: Sequence[int] | None = None, until: float = math.inf
+    ) -> float:
+        """The smallest gap between two drones' image disks while flying (up to ``until``), in
+        pixels."""
         idx = [i - 1 for i in (ids or range(1, len(self.starts) + 1))]
         best = math.inf
-        for s in self.flying_samples(ids):
+        for s in self.flying_samples(ids, until):
             pos = s.positions[idx]
             if (pos[:, 1] <= 0).any():
                 continue

@@ -61,7 +61,13 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
             assert await far.wait(240) == 0, far.output()
         finally:
             summary = await asyncio.to_thread(camera.stop)
-        assert field.overlap_frames() == [], field.min_clearance_px()
+        # Judged while a runner still flew: once both had ended, their vehicles hold in the
+        # autopilot's own HOLD and nobody keeps their images apart (on PX4 SIH a vehicle
+        # lurched 0.9 m within 3 s of its runner's end, and two ended drones touched;
+        # docs/camera_loop.md, "Once every runner has ended").
+        last_runner = max(near.ticks()[-1]["mono"], far.ticks()[-1]["mono"])
+        overlap = field.overlap_frames(until=last_runner)
+        assert overlap == [], field.min_clearance_px(until=last_runner)
         assert len(field.flying_samples()) > 200  # they flew together for 10 s and more
         # The runners flew on the server's measurements: from the server's first measurement
         # of it on, each shared camera-corrected positions for most of its flight, not once.
