@@ -20,6 +20,7 @@ import bisect
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +30,7 @@ sys.path.insert(0, str(REPO))
 from tests.flight_sitl._harness import CAMERA, DRONE_RADIUS_M  # noqa: E402
 
 
-def _lines(path: Path) -> list[dict[str, object]]:
+def _lines(path: Path) -> list[dict[str, Any]]:
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
 
 
@@ -38,19 +39,19 @@ def analyse(run: Path) -> dict[str, dict[str, float]]:
     ticks = [r for r in _lines(run / "drone1.jsonl") if "mono" in r and "t" in r]
     # The truth is stamped by the monotonic clock, the measurements by the wall clock: the
     # runner's ticks carry both.
-    offset = float(np.median([float(r["t"]) - float(r["mono"]) for r in ticks]))  # type: ignore[arg-type]
-    stamps = [float(s["mono"]) + offset for s in truth]  # type: ignore[arg-type]
+    offset = float(np.median([float(r["t"]) - float(r["mono"]) for r in ticks]))
+    stamps = [float(s["mono"]) + offset for s in truth]
     rows: dict[int, list[tuple[float, float, float]]] = {}
     for m in _lines(run / "edge_record.jsonl"):
         if m.get("kind") != "measurement":
             continue
-        k = bisect.bisect_left(stamps, float(m["stamp"]))  # type: ignore[arg-type]
+        k = bisect.bisect_left(stamps, float(m["stamp"]))
         if not 0 < k < len(stamps):
             continue
-        drone = int(m["id"])  # type: ignore[call-overload]
+        drone = int(m["id"])
         p = np.asarray(truth[k]["pos"], dtype=float)[drone - 1]
         _, radius_px = CAMERA.project(p, DRONE_RADIUS_M)
-        size = float(m["size"][0])  # type: ignore[index]
+        size = float(m["size"][0])
         rows.setdefault(drone, []).append((size, 2.0 * float(radius_px), float(p[1])))
     out: dict[str, dict[str, float]] = {}
     for drone, vals in sorted(rows.items()):

@@ -206,6 +206,12 @@ class PlannerParams:
     was overtaken by a drifting ended peer (BENCHMARKS.md, "The closed loop and the drones that
     ended")."""
 
+    @property
+    def moving_apart_mps(self) -> float:
+        """The speed a drone moves apart at: the cruise speed, or ``apart_speed_mps`` if faster.
+        It is also the fastest any way this drone picks goes."""
+        return max(self.speed_mps, self.apart_speed_mps)
+
     def validate(self) -> PlannerParams:  # noqa: C901 - one check per parameter, each with its own error message
         def positive(name: str) -> None:
             v = getattr(self, name)
@@ -699,10 +705,9 @@ def _look_ahead(
     moving = _predict(swarm.pos, swarm.vel, swarm.dest, t_single)  # (N, K, 3)
     w_peer, rho_peer, peer_reach = _peer_images(swarm, moving, peer_r, params)
     own = swarm.pos[rows]
-    # The broad phase covers the fastest way this drone may pick: cruising, or moving apart.
-    fastest = max(params.speed_mps, params.apart_speed_mps)
+    # The broad phase covers the fastest way this drone may pick: moving apart.
     own_reach, interior = _reach(
-        own, w_peer[:, 0][rows], fastest * params.horizon_s, base_r, camera, params
+        own, w_peer[:, 0][rows], params.moving_apart_mps * params.horizon_s, base_r, camera, params
     )
     dest = swarm.dest[rows]
     dist, v_straight = _straight_line(swarm, rows, own, dest, params)
@@ -895,7 +900,7 @@ def _ways_apart(
     cos, sin = np.cos(_APART_TURNS_RAD), np.sin(_APART_TURNS_RAD)
     n_turns = cos.size
     dirs = np.stack([ux * cos - uz * sin, np.zeros((drows.size, n_turns)), ux * sin + uz * cos], -1)
-    vel = dirs * max(params.speed_mps, params.apart_speed_mps)  # (D, A, 3)
+    vel = dirs * params.moving_apart_mps  # (D, A, 3)
     t = s.t_single
     k_half = t.size
     paths = s.own[drows][:, None, None, :] + vel[:, :, None, :] * t[None, None, :, None]

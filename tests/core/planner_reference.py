@@ -198,7 +198,7 @@ def _plan_rows(
         peer_paths, peer_r[:, None], params
     ).max(1)
     own = swarm.pos[rows]
-    travel = max(params.speed_mps, params.apart_speed_mps) * params.horizon_s
+    travel = params.moving_apart_mps * params.horizon_s
     y_low = own[:, 1] - travel
     w_own = w_all[rows]
     rho_own = _radius(own, base_r, params)
@@ -485,8 +485,8 @@ def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, bas
     for turn in APART_TURNS_DEG:
         a = math.radians(turn)
         c, sn = math.cos(a), math.sin(a)
-        speed = max(params.speed_mps, params.apart_speed_mps)
-        v = np.array([away[0] * c - away[2] * sn, 0.0, away[0] * sn + away[2] * c]) * speed
+        v = np.array([away[0] * c - away[2] * sn, 0.0, away[0] * sn + away[2] * c])
+        v = v * params.moving_apart_mps
         path = p[None, :] + v[None, :] * t[:, None]  # (2K, 3): both halves at the same instants
         gaps = _gap(path[None, :, :], peer_paths, base_r, peer_r[:, None], params, margin)
         deepens = (gaps[overlapping][:, k_half + 1 :] < gap_now[overlapping][:, None] - 1e-12).any()
