@@ -31,13 +31,16 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from edge import PanelTransmitter, Receiver, Renderer, RenderSettings, camera_at  # noqa: E402
+from edge._yuv import I420Frame  # noqa: E402
 from flight.camera import Camera  # noqa: E402
 from led_tx import Keying, Modulation, PanelLayout, choose_cell_layout, make_modulator  # noqa: E402
 
@@ -66,6 +69,14 @@ def main() -> int:
         default="background",
         help="whole-frame search in a worker process (default) or on the frame path (before)",
     )
+    ap.add_argument(
+        "--format",
+        dest="frames_format",
+        choices=["bgr", "i420"],
+        default="bgr",
+        help="the frames handed over: BGR (an encoded stream's, converted by the reader) or raw "
+        "I420 as a raw camera sends them (converted where the receiver reads them)",
+    )
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
@@ -89,7 +100,11 @@ def main() -> int:
         for i, d in enumerate(distances)
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
-    frames = [renderer.render(k, pos, txs).image for k in range(args.frames)]
+    frames: list[Any] = [renderer.render(k, pos, txs).image for k in range(args.frames)]
+    if args.frames_format == "i420":
+        frames = [
+            I420Frame(cv2.cvtColor(f, cv2.COLOR_BGR2YUV_I420).reshape(-1), w, h) for f in frames
+        ]
     rx = Receiver(
         frame_size=(w, h),
         keying=Keying.COLOUR,
@@ -123,6 +138,7 @@ def main() -> int:
         "modulation": args.modulation,
         "full_detect_every": args.full_detect_every,
         "search": args.search,
+        "format": args.frames_format,
         "frames": args.frames,
         "wall_fps": args.frames / wall,
         "full_detections": rx.stats.full_detections,

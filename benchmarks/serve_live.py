@@ -77,6 +77,13 @@ def main() -> int:
         help="only read the encoded scene through OpenCV's FFmpeg backend as fast as it goes "
         "(what edge serve's grabber does per frame): frames per second and CPU per frame",
     )
+    ap.add_argument(
+        "--frames",
+        choices=["auto", "bgr"],
+        default="auto",
+        help="edge serve --frames: auto keeps a raw I420 stream's frames as they come (the "
+        "default), bgr has the reader convert every frame whole (before)",
+    )
     ap.add_argument("--video", type=Path, help="reuse (or keep) the encoded scene here")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
@@ -122,6 +129,13 @@ def main() -> int:
         return 0
     run_server(args, video, work, pos, ids, w, h, fps)
     return 0
+
+
+def _cpu_s(proc: subprocess.Popen[bytes]) -> float:
+    """Wait for ``proc``; the user and system CPU seconds it used."""
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return float(usage.ru_utime + usage.ru_stime)
 
 
 def decode_only(args: argparse.Namespace, video: Path, w: int, h: int) -> None:
@@ -267,21 +281,25 @@ def run_server(
         + ["--source", f"{args.transport}://127.0.0.1:{port}"]
         + ["--broker", f"mqtt://{broker.host}:{broker.port}", "--fps", str(fps), "--quiet"]
         + ["--full-detect-every", str(args.full_detect_every), "--confirm-messages", "1"]
-        + ["--json", str(summary_path), "--open-timeout", "30"],
+        + ["--json", str(summary_path), "--open-timeout", "30", "--frames", args.frames],
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
     if sender is None:
         time.sleep(1.5)
-        subprocess.run([*sender_cmd, f"udp://127.0.0.1:{port}?pkt_size=1316"], check=True)
-    else:
-        sender.wait()
+        sender = subprocess.Popen([*sender_cmd, f"udp://127.0.0.1:{port}?pkt_size=1316"])
+    # CPU seconds each used (its own threads and the processes it waited for: the server's
+    # search worker), from the kernel's accounting: what the machine's other load does not add.
+    sender_cpu = _cpu_s(sender)
     time.sleep(1.0)
     server.send_signal(2)
-    server.wait(60)
+    server_cpu = _cpu_s(server)
     stop.set()
     sub.loop_stop()
     broker.stop()
+    if sender.returncode != 0:
+        raise SystemExit(f"the ffmpeg sender failed (exit {sender.returncode})")
     summary = json.loads(summary_path.read_text())
+    sent = int(args.seconds * fps) * (1 + args.loop)
     result = {
         "frame_size": [w, h],
         "drones": args.drones,
@@ -289,8 +307,11 @@ def run_server(
         "full_detect_every": args.full_detect_every,
         "transport": args.transport,
         "codec": args.codec,
-        "frames_sent": int(args.seconds * fps) * (1 + args.loop),
+        "frames": args.frames,
+        "frames_sent": sent,
         **{k: summary[k] for k in summary if k.startswith(("frames_", "fps_", "latency_"))},
+        "server_cpu_ms_per_frame": 1000 * server_cpu / max(summary["frames_processed"], 1),
+        "sender_cpu_ms_per_frame": 1000 * sender_cpu / max(sent, 1),
         "identified": len(summary["identified"]),
         "messages": summary["messages"],
         "measurements_received": len(received),
@@ -304,6 +325,8 @@ def run_server(
         f"{result['frames_dropped']}, lost in the stream {result['frames_lost_in_stream']}; "
         f"latency p50 {result['latency_ms_p50']:.1f} ms, p99 {result['latency_ms_p99']:.1f} ms; "
         f"{result['identified']} identified, {result['measurements_received']} measurements; "
+        f"CPU per frame: server {result['server_cpu_ms_per_frame']:.1f} ms, sender "
+        f"{result['sender_cpu_ms_per_frame']:.1f} ms; "
         f"load {load_before[0]:.2f} -> {os.getloadavg()[0]:.2f}"
     )
     if args.json_path:

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from edge._render import DEFAULT_DRONE_RADIUS_M
+from edge._yuv import Frame, region, to_bgr
 from led_tx import PanelLayout
 
 BgrFrame = npt.NDArray[np.uint8]
@@ -59,12 +60,17 @@ class Detection:
 class Detector(ABC):
     """Finds drones in one frame. Implementations must not keep state between frames."""
 
+    reads_i420: bool = False
+    """It takes :class:`edge._yuv.I420Frame` frames as well as BGR ones. A detector that
+    leaves this False is given BGR frames only (the receiver converts an I420 frame whole)."""
+
     @abstractmethod
-    def detect(self, frame: BgrFrame) -> list[Detection]:
-        """Drones in ``frame`` ((H, W, 3) uint8 BGR); an empty list when there are none."""
+    def detect(self, frame: Frame) -> list[Detection]:
+        """Drones in ``frame`` ((H, W, 3) uint8 BGR, or an I420 frame if :attr:`reads_i420`);
+        an empty list when there are none."""
 
     def detect_regions(
-        self, frame: BgrFrame, boxes: list[tuple[int, int, int, int]]
+        self, frame: Frame, boxes: list[tuple[int, int, int, int]]
     ) -> list[Detection] | None:
         """Drones whose centres lie in ``boxes`` ((x0, y0, x1, y1) pixels), looked for there
         only; None when this detector can only look at the whole frame (the default)."""
@@ -116,7 +122,10 @@ class BlobDetector(Detector):
         self.params = params if params is not None else BlobParams()
         self.panel_ratio = panel_ratio(self.layout, drone_radius_m)
 
-    def detect(self, frame: BgrFrame) -> list[Detection]:
+    reads_i420 = True
+
+    def detect(self, frame: Frame) -> list[Detection]:
+        frame = to_bgr(frame)
         p = self.params
         h, w = frame.shape[:2]
         f = max(1, math.ceil(w / p.detect_width))
@@ -159,7 +168,7 @@ class BlobDetector(Detector):
         return _suppress(found)
 
     def detect_regions(
-        self, frame: BgrFrame, boxes: list[tuple[int, int, int, int]]
+        self, frame: Frame, boxes: list[tuple[int, int, int, int]]
     ) -> list[Detection]:
         """The full-resolution check of :meth:`detect` run on each box alone (the region a
         tracker predicts a drone in), without the shrunk whole-frame search: a body found in
@@ -174,7 +183,7 @@ class BlobDetector(Detector):
         return _suppress(found)
 
     def _verify(
-        self, frame: BgrFrame, gray: BgrFrame | None, x0: int, y0: int, x1: int, y1: int
+        self, frame: Frame, gray: BgrFrame | None, x0: int, y0: int, x1: int, y1: int
     ) -> list[Detection]:
         """Bodies whose centres lie in the box; ``gray`` is the frame's grey image, or None to
         convert only the crop (the same pixels: the conversion is per pixel)."""
@@ -183,17 +192,15 @@ class BlobDetector(Detector):
         pad = max(4, (max(x1 - x0, y1 - y0)) // 2 + 2)
         cx0, cy0 = max(x0 - pad, 0), max(y0 - pad, 0)
         cx1, cy1 = min(x1 + pad, w), min(y1 + pad, h)
+        crop = region(frame, cy0, cy1, cx0, cx1)
         if gray is None:
-            g = np.asarray(
-                cv2.cvtColor(frame[cy0:cy1, cx0:cx1], cv2.COLOR_BGR2GRAY), dtype=np.uint8
-            )
+            g = np.asarray(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
         else:
             g = gray[cy0:cy1, cx0:cx1]
         if g.size < 9:
             return []
         border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])
         bg = float(np.median(border))
-        crop = frame[cy0:cy1, cx0:cx1]
         ring = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])
         sky = np.median(ring, axis=0)  # per channel, what surrounds the drone
         body = float(g.min())
@@ -219,7 +226,7 @@ class BlobDetector(Detector):
 
     def _body(
         self,
-        frame: BgrFrame,
+        frame: Frame,
         component: npt.NDArray[np.bool_],
         ox: int,
         oy: int,
@@ -254,7 +261,7 @@ class BlobDetector(Detector):
         py0, py1 = max(int(row - half_h), 0), min(int(math.ceil(row + half_h)), hgt)
         lit = False
         if px1 > px0 and py1 > py0:
-            panel = frame[py0:py1, px0:px1].reshape(-1, 3).astype(np.float64)
+            panel = region(frame, py0, py1, px0, px1).reshape(-1, 3).astype(np.float64)
             # Brighter than the body and, in some colour, than the surroundings: a sky pixel
             # caught in the panel square of a tiny body is not a lit LED.
             lit = bool(
@@ -326,7 +333,8 @@ class OnnxDetector(Detector):
         self.drone_class = drone_class
         self.nms_iou = nms_iou
 
-    def detect(self, frame: BgrFrame) -> list[Detection]:
+    def detect(self, frame: Frame) -> list[Detection]:
+        frame = to_bgr(frame)
         h, w = frame.shape[:2]
         scale = self.size / max(h, w)
         nw, nh = round(w * scale), round(h * scale)

@@ -48,6 +48,7 @@ from edge._detect import BlobDetector, Detection, Detector, panel_ratio
 from edge._render import DEFAULT_DRONE_RADIUS_M
 from edge._search import SearchWorker
 from edge._track import Track, Tracker, TrackLost
+from edge._yuv import Frame, I420Frame, region
 from led_tx import CellLayout, Keying, Modulation, PanelLayout, cells_to_grid, make_demodulator
 from led_tx.modulations import AnyDemodulator
 from led_tx.pilot import DemodStats, symbol_map
@@ -233,6 +234,8 @@ class Receiver:
 
     def _check(self, frame: object, index: int) -> tuple[str, str] | None:
         """(reason counted in stats.refused, message) for a frame to refuse, else None."""
+        if isinstance(frame, I420Frame):
+            return self._check_size(frame.width, frame.height, index)
         if not isinstance(frame, np.ndarray):
             return "not an image", f"frame {index} is a {type(frame).__name__}, not a numpy image"
         if frame.dtype != np.uint8:
@@ -245,7 +248,9 @@ class Receiver:
                 "not (height, width, 3)",
                 f"frame {index} has shape {frame.shape}, (height, width, 3) BGR is needed",
             )
-        h, w = frame.shape[:2]
+        return self._check_size(frame.shape[1], frame.shape[0], index)
+
+    def _check_size(self, w: int, h: int, index: int) -> tuple[str, str] | None:
         if h < 16 or w < 16:
             return "smaller than 16x16", f"frame {index} is {w}x{h}, at least 16x16 is needed"
         if self.frame_size is not None and (w, h) != self.frame_size:
@@ -268,10 +273,15 @@ class Receiver:
         if refused is not None:
             self.stats.refused[refused[0]] += 1
             return FrameResult(idx, refused[1])
-        assert isinstance(frame, np.ndarray)
+        img: Frame
+        if isinstance(frame, I420Frame):
+            # Converted where it is read (edge._yuv), unless the detector reads BGR only.
+            img = frame if self.detector.reads_i420 else frame.bgr()
+        else:
+            assert isinstance(frame, np.ndarray)
+            img = np.ascontiguousarray(frame)  # OpenCV refuses strided views
         if self.frame_size is None:
-            self.frame_size = (frame.shape[1], frame.shape[0])
-        img: BgrFrame = np.ascontiguousarray(frame)  # OpenCV refuses strided views
+            self.frame_size = (img.shape[1], img.shape[0])
         try:
             detections = self._detect(img, idx)
         except Exception as e:
@@ -311,7 +321,7 @@ class Receiver:
             st.report.last_frame = idx
         return FrameResult(idx, None, tuple(detections), tuple(tracks), tuple(messages), grids)
 
-    def _detect(self, img: BgrFrame, idx: int) -> list[Detection]:
+    def _detect(self, img: Frame, idx: int) -> list[Detection]:
         """The whole frame's detections, or only those in the live tracks' regions."""
         last = self._last_full
         due = last is None or idx - last >= self.full_detect_every or idx < last
@@ -329,7 +339,7 @@ class Receiver:
         self.stats.full_detections += 1
         return self.detector.detect(img)
 
-    def _detect_background(self, img: BgrFrame, idx: int, due: bool) -> list[Detection] | None:
+    def _detect_background(self, img: Frame, idx: int, due: bool) -> list[Detection] | None:
         """The tracks' regions and those of the latest finished background search, checked in
         this frame; the next search handed to the worker when one is due and it is free. None
         for a detector that cannot look at regions (it searches this frame inline)."""
@@ -462,7 +472,7 @@ class Receiver:
 
     # -- sampling ---------------------------------------------------------------------------
 
-    def sample(self, frame: BgrFrame, centre: tuple[float, float], radius_px: float) -> Grid:
+    def sample(self, frame: Frame, centre: tuple[float, float], radius_px: float) -> Grid:
         """The LED grid (rows, cols, 3) uint8 RGB, 0 or 255 per channel, of the panel of a
         drone whose body is centred at ``centre`` with ``radius_px``."""
         lay = self.layout
@@ -475,7 +485,6 @@ class Receiver:
         by0, by1 = max(int(cy - r), 0), min(int(math.ceil(cy + r)), h)
         if bx1 <= bx0 or by1 <= by0:
             return np.zeros((lay.rows, lay.cols, 3), dtype=np.uint8)
-        black = frame[by0:by1, bx0:bx1].reshape(-1, 3).min(axis=0).astype(np.float64)
         led_px = pw * lay.led_pitch_m / lay.width_m
         panel_px = pw * lay.panel_width_m / lay.width_m
         if led_px >= 2.5:
@@ -484,17 +493,25 @@ class Receiver:
             us, vs, win, smap = self._panel_u, self._panel_v, 0.3 * panel_px, self._panel_map
         else:
             us, vs, win, smap = _CENTRE, _CENTRE, 0.5 * max(pw, 1.0), None
+        rows = [_window(y0 + v * ph, win, h) for v in vs.tolist()]
+        cols = [_window(x0 + u * pw, win, w) for u in us.tolist()]
+        # One region holds the body and every LED's window: an I420 frame converts it once.
+        oy = min([by0] + [r0 for r0, r1 in rows if r1 > r0])
+        oy1 = max([by1] + [r1 for r0, r1 in rows if r1 > r0])
+        ox = min([bx0] + [c0 for c0, c1 in cols if c1 > c0])
+        ox1 = max([bx1] + [c1 for c0, c1 in cols if c1 > c0])
+        near = region(frame, oy, oy1, ox, ox1)
+        black = (
+            near[by0 - oy : by1 - oy, bx0 - ox : bx1 - ox]
+            .reshape(-1, 3).min(axis=0).astype(np.float64)
+        )  # fmt: skip
         values = np.empty((len(vs), len(us), 3), dtype=np.float64)
-        for i, v in enumerate(vs.tolist()):
-            row = y0 + v * ph
-            r0, r1 = _window(row, win, h)
-            for j, u in enumerate(us.tolist()):
-                col = x0 + u * pw
-                c0, c1 = _window(col, win, w)
+        for i, (r0, r1) in enumerate(rows):
+            for j, (c0, c1) in enumerate(cols):
                 if r1 <= r0 or c1 <= c0:
                     values[i, j] = black
                     continue
-                patch = frame[r0:r1, c0:c1].reshape(-1, 3)
+                patch = near[r0 - oy : r1 - oy, c0 - ox : c1 - ox].reshape(-1, 3)
                 values[i, j] = patch.max(axis=0) if smap is None else patch.mean(axis=0)
         thr = black + self.contrast
         if smap is not None and self.modulation is Modulation.PILOT:

@@ -6,6 +6,9 @@ to 21 ms at 4K) instead of using the other core. A process has its own interpret
 is copied once into memory both share (a few milliseconds at 4K, once per search), the
 detections (a few numbers each) come back through a pipe.
 
+A raw stream's frame (:class:`edge._yuv.I420Frame`) crosses as it came, half the bytes of its
+BGR image, and the worker converts it there, on its own core.
+
 At most one search is in flight; :meth:`SearchWorker.submit` refuses a second, so nothing
 queues. A failed search comes back as its error's text and is raised by :meth:`result`.
 """
@@ -17,17 +20,24 @@ import multiprocessing as mp
 import time
 from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
 from edge._detect import Detection, Detector
+from edge._yuv import Frame, I420Frame
 
 BgrFrame = npt.NDArray[np.uint8]
 _READY = "ready"
+_I420 = "i420"  # the buffer's first bytes hold an I420 frame, not a BGR one
 
 
 def _search_main(detector: Detector, buffer: Any, shape: tuple[int, ...], conn: Any) -> None:
     frame: BgrFrame = np.frombuffer(buffer, dtype=np.uint8).reshape(shape)
+    h, w = shape[0], shape[1]
+    even = h % 2 == 0 and w % 2 == 0  # I420 frames only come in even sizes
+    planar = np.frombuffer(buffer, np.uint8, w * h * 3 // 2).reshape(-1, w) if even else None
+    converted: BgrFrame = np.empty(shape, dtype=np.uint8)  # touched only by I420 frames
     conn.send(_READY)
     while True:
         try:
@@ -37,6 +47,10 @@ def _search_main(detector: Detector, buffer: Any, shape: tuple[int, ...], conn: 
         if msg is None:
             return
         try:
+            if msg == _I420 and planar is not None:
+                cv2.cvtColor(planar, cv2.COLOR_YUV2BGR_I420, dst=converted)
+                conn.send(detector.detect(converted))
+                continue
             conn.send(detector.detect(frame))
         except Exception as e:  # the receiver counts it; the worker goes on
             conn.send(f"{type(e).__name__}: {e}")
@@ -84,7 +98,7 @@ class SearchWorker:
         """A search is in flight (its result not taken yet)."""
         return self._busy
 
-    def submit(self, frame: BgrFrame) -> None:
+    def submit(self, frame: Frame) -> None:
         """Start a search of ``frame`` (copied: the caller may reuse it at once)."""
         if self._busy:
             raise RuntimeError("a search is already in flight: take its result first")
@@ -92,8 +106,12 @@ class SearchWorker:
             raise ValueError(f"frame of shape {frame.shape}, the worker's is {self.shape}")
         if not self._proc.is_alive():
             raise RuntimeError(f"the search worker has ended (exit code {self._proc.exitcode})")
-        np.copyto(self._frame, frame)
-        self._conn.send(True)
+        if isinstance(frame, I420Frame):
+            np.copyto(self._frame.reshape(-1)[: frame.data.size], frame.data)
+            self._conn.send(_I420)
+        else:
+            np.copyto(self._frame, frame)
+            self._conn.send(True)
         self._busy = True
 
     def wait_done(self, timeout_s: float) -> bool:

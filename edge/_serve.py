@@ -7,7 +7,8 @@ Between them a buffer of ``buffer`` frames: when the server falls behind, the gr
 the oldest waiting frame and counts it (:attr:`FrameGrabber.dropped`); frames are never queued
 without bound, and the receiver sees the gap in the frame numbers (the NRZ decoder keeps its
 timing through it). A file is read at its own frame rate (real time), a camera or a stream as
-fast as it delivers.
+fast as it delivers. A stream of raw I420 frames is taken as it comes (:func:`raw_i420`,
+``--frames auto``) and converted to BGR only where the receiver reads it (:mod:`edge._yuv`).
 
 MQTT through paho-mqtt (its own network thread; ``publish`` never waits for the network): the
 measurements, link reports and messages go out; the swarm's states come in
@@ -35,6 +36,7 @@ import numpy.typing as npt
 
 from edge._live import LiveCore, Outgoing, StepResult, pooled_ber
 from edge._wire import encode_message
+from edge._yuv import Frame, I420Frame
 
 BgrFrame = npt.NDArray[np.uint8]
 
@@ -96,11 +98,35 @@ def open_capture(
     return cap
 
 
+_I420_TAGS = (0, int.from_bytes(b"I420", "little"), int.from_bytes(b"IYUV", "little"))
+
+
+def raw_i420(capture: cv2.VideoCapture) -> tuple[int, int] | None:
+    """Switch ``capture`` to its stream's packets if its frames are raw I420 (rawvideo
+    yuv420p: a raw camera's or capture card's stream), and return their (width, height);
+    None, the capture unchanged, for anything else (an encoded stream, another layout, an
+    odd size). Its reads then give the frames' bytes as sent, without FFmpeg's conversion to
+    BGR (see :mod:`edge._yuv`)."""
+    i420 = int.from_bytes(b"I420", "little")
+    try:
+        pixel_format = int(capture.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT))
+        codec = int(capture.get(cv2.CAP_PROP_FOURCC))
+        w = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
+        h = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    except (cv2.error, TypeError, ValueError, OverflowError):
+        return None
+    if pixel_format != i420 or codec not in _I420_TAGS or w < 2 or h < 2 or w % 2 or h % 2:
+        return None
+    if not capture.set(cv2.CAP_PROP_FORMAT, -1):  # -1: the demuxed packets themselves
+        return None
+    return w, h
+
+
 @dataclass(frozen=True)
 class Grabbed:
     index: int  # frame number in the source, gaps where frames were dropped
     stamp: float  # wall clock when it arrived (s since the epoch)
-    image: BgrFrame | None  # None: failed to decode
+    image: Frame | None  # None: failed to decode
 
 
 class FrameGrabber:
@@ -115,6 +141,9 @@ class FrameGrabber:
             with no frame for ``stall_s`` seconds (a live stream whose sender paused, or that
             a loaded machine starved for a moment, recovers; 0: at the first failure run,
             as for a file's end).
+        i420_size: (width, height) if the capture gives raw I420 packets (:func:`raw_i420`):
+            each becomes an :class:`edge._yuv.I420Frame`; a packet of another size is a
+            failed read.
         fps: the source's frame rate; with it, a frame's number comes from its timestamp in
             the stream (``CAP_PROP_POS_MSEC``), so a frame lost before it reached us (a UDP
             packet overrun, a decoding error) leaves a gap the receiver sees, as a dropped one
@@ -130,6 +159,7 @@ class FrameGrabber:
         clock: Callable[[], float] = time.time,
         stall_s: float = 0.0,
         fps: float | None = None,
+        i420_size: tuple[int, int] | None = None,
     ) -> None:
         if buffer < 1:
             raise ValueError(f"buffer must be >= 1 frame, got {buffer!r}")
@@ -140,6 +170,7 @@ class FrameGrabber:
         self.stall_s = stall_s
         self.clock = clock
         self.fps = fps if fps and fps > 0 else None
+        self.i420_size = i420_size
         self.lost = 0  # frames missing by the stream's timestamps
         self.grabbed = 0
         self.dropped = 0
@@ -178,7 +209,8 @@ class FrameGrabber:
                         time.sleep(wait)
                 ok, img = self.capture.read()
                 stamp = self.clock()
-                if not ok or img is None:
+                frame = self._frame(img) if ok and img is not None else None
+                if frame is None:
                     failures += 1
                     self.failed += 1
                     stalled = time.monotonic() - last_frame >= self.stall_s
@@ -191,13 +223,22 @@ class FrameGrabber:
                 last_frame = time.monotonic()
                 number = self._number(index)
                 self.lost += max(number - index, 0)
-                self._put(Grabbed(number, stamp, np.asarray(img, dtype=np.uint8)))
+                self._put(Grabbed(number, stamp, frame))
                 index = number + 1
         finally:
             self.capture.release()
             with self._cond:
                 self.ended = True
                 self._cond.notify_all()
+
+    def _frame(self, img: Any) -> Frame | None:
+        data = np.asarray(img, dtype=np.uint8)
+        if self.i420_size is None:
+            return data
+        w, h = self.i420_size
+        if data.size != w * h * 3 // 2:
+            return None
+        return I420Frame(data, w, h)
 
     def _number(self, next_index: int) -> int:
         """The frame's number by its stream timestamp, never going back."""

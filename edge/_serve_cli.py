@@ -18,7 +18,7 @@ from edge._identify import Identifier, IdentityParams
 from edge._live import LiveCore
 from edge._pipeline import Receiver
 from edge._render import camera_at
-from edge._serve import FrameGrabber, MqttLink, SourceError, open_capture, serve
+from edge._serve import FrameGrabber, MqttLink, SourceError, open_capture, raw_i420, serve
 from flight._wire import check_prefix, default_prefix
 from flight.camera import Camera
 from flight.scenario import load_scenario
@@ -88,8 +88,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         except ConnectionError:
             cap.release()
             raise
+    i420 = raw_i420(cap) if args.frames == "auto" else None
     grabber = FrameGrabber(
         cap,
+        i420_size=i420,
         pace_fps=fps if is_file else None,
         buffer=args.buffer,
         fps=fps,
@@ -98,7 +100,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     )
     print(
         f"edge serve: {args.source} {w}x{h} at {fps:g} fps -> "
-        f"{link.config.url if link else 'no broker'} ({prefix}), camera {args.camera_id}",
+        f"{link.config.url if link else 'no broker'} ({prefix}), camera {args.camera_id}"
+        + (", raw I420 frames" if i420 else ""),
         file=sys.stderr,
     )
     t0 = time.monotonic()
@@ -136,6 +139,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         "frames_dropped": grabber.dropped,
         "frames_lost_in_stream": grabber.lost,
         "frames_failed": grabber.failed,
+        "frames_format": "i420" if i420 else "bgr",
         "fps_processed": stats.fps,
         "wall_s": wall,
         "latency_ms_p50": stats.latency_percentile(50),

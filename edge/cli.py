@@ -160,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the whole-frame search in a worker process off the frame path (default), or on it",
     )
     v.add_argument(
+        "--frames",
+        choices=["auto", "bgr"],
+        default="auto",
+        help="auto (default): a stream of raw I420 frames is kept as it comes and converted to "
+        "BGR only where it is read; bgr: every frame converted whole by the reader (as before)",
+    )
+    v.add_argument(
         "--confirm-messages",
         type=int,
         default=2,

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,8 @@ import pytest
 from paho.mqtt.enums import CallbackAPIVersion
 
 from edge import PanelTransmitter, Renderer, RenderSettings, camera_at
-from edge._serve import FrameGrabber, SourceError, open_capture
+from edge._serve import FrameGrabber, SourceError, open_capture, raw_i420
+from edge._yuv import I420Frame
 from edge.cli import main
 from flight._state import DroneState, Mode
 from flight._wire import encode_state, new_session_id
@@ -63,10 +65,8 @@ def telemetry(drone_id: int) -> Any:
     return payload
 
 
-def render_video(path: Path) -> dict[int, tuple[float, float]]:
-    """Encode the scene with ffmpeg (H.264 in MPEG-TS); returns each drone's true centre in
-    the pixels of the swarm's camera model (``edge serve``'s ``--camera``, the PoC's at its own
-    1920x1080), in which the server publishes its measurements whatever the stream's size."""
+def scene_frames() -> Iterator[bytes]:
+    """The scene's BGR frames, SECONDS of them at FPS."""
     cam = camera_at(Camera.poc(), *SIZE)
     layout = PanelLayout()
     ids = sorted(DRONES)
@@ -85,6 +85,20 @@ def render_video(path: Path) -> dict[int, tuple[float, float]]:
         for i, p in zip(ids, pos, strict=True)
     ]
     renderer = Renderer(cam, settings=RenderSettings(seed=0))
+    for k in range(int(SECONDS * FPS)):
+        yield renderer.render(k, pos, txs).image.tobytes()
+
+
+def true_centres() -> dict[int, tuple[float, float]]:
+    """Each drone's true centre in the pixels of the swarm's camera model (``edge serve``'s
+    ``--camera``, the PoC's at its own 1920x1080), in which the server publishes its
+    measurements whatever the stream's size."""
+    wire = Camera.poc()
+    return {i: tuple(map(float, wire.project(np.array(p), 0.12)[0])) for i, p in DRONES.items()}
+
+
+def render_video(path: Path) -> dict[int, tuple[float, float]]:
+    """Encode the scene with ffmpeg (H.264 in MPEG-TS); returns :func:`true_centres`."""
     w, h = SIZE
     enc = subprocess.Popen(
         [ffmpeg(), "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"]
@@ -94,13 +108,11 @@ def render_video(path: Path) -> dict[int, tuple[float, float]]:
         stdin=subprocess.PIPE,
     )
     assert enc.stdin is not None
-    for k in range(int(SECONDS * FPS)):
-        frame = renderer.render(k, pos, txs)
-        enc.stdin.write(frame.image.tobytes())
+    for frame in scene_frames():
+        enc.stdin.write(frame)
     enc.stdin.close()
     assert enc.wait(60) == 0
-    wire = Camera.poc()
-    return {i: tuple(map(float, wire.project(np.array(DRONES[i]), 0.12)[0])) for i in ids}
+    return true_centres()
 
 
 class Subscriber:
@@ -145,6 +157,25 @@ def share_states(broker: MosquittoBroker, stop: threading.Event) -> None:
     client.disconnect()
 
 
+def end_server(
+    server: subprocess.Popen[str] | None,
+    stop: threading.Event,
+    swarm: threading.Thread,
+    sub: Subscriber,
+) -> str:
+    """SIGINT the server (its summary written on the way out), stop the swarm's states and
+    the subscriber; the server's stderr."""
+    err = ""
+    if server is not None:
+        server.send_signal(signal.SIGINT)
+        _, err = server.communicate(timeout=30)
+    stop.set()
+    swarm.join(5)
+    time.sleep(0.3)
+    sub.stop()
+    return err
+
+
 def test_edge_serve_reads_a_live_udp_stream_and_publishes_confirmed_drones_only(
     tmp_path: Path, mosquitto: MosquittoBroker
 ) -> None:
@@ -179,12 +210,7 @@ def test_edge_serve_reads_a_live_udp_stream_and_publishes_confirmed_drones_only(
         assert sender.returncode == 0
         time.sleep(1.0)  # the last frames through the server
     finally:
-        server.send_signal(signal.SIGINT)
-        _, err = server.communicate(timeout=30)
-        stop.set()
-        swarm.join(5)
-        time.sleep(0.3)
-        sub.stop()
+        err = end_server(server, stop, swarm, sub)
     assert server.returncode == 0, err
     summary = json.loads(summary_path.read_text())
     # Every frame that arrived was processed or dropped and counted (the buffer holds 32).
@@ -211,6 +237,121 @@ def test_edge_serve_reads_a_live_udp_stream_and_publishes_confirmed_drones_only(
     in_file = [json.loads(line) for line in messages_path.read_text().splitlines()]
     assert len(on_topic) == len(in_file) == summary["messages"] >= 4
     assert {m["id"] for m in in_file} >= {3, 4}
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def test_edge_serve_takes_a_raw_i420_tcp_stream_as_it_comes_and_reads_it_alike(
+    tmp_path: Path, mosquitto: MosquittoBroker
+) -> None:
+    """A raw camera's stream (rawvideo yuv420p in NUT over TCP, as a capture card gives it):
+    the server keeps its frames planar and converts only what it reads (``--frames auto``),
+    and identifies and measures the drones as from the encoded stream above."""
+    port = free_tcp_port()
+    w, h = SIZE
+    sender = subprocess.Popen(
+        # At half real time: a loaded test machine keeps up, so no frame is dropped and what
+        # is decoded does not depend on its load.
+        [ffmpeg(), "-hide_banner", "-loglevel", "error", "-readrate", "0.5", "-f", "rawvideo"]
+        + ["-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", str(FPS), "-i", "-", "-pix_fmt", "yuv420p"]
+        + ["-c:v", "rawvideo", "-f", "nut", f"tcp://127.0.0.1:{port}?listen=1"],
+        stdin=subprocess.PIPE,
+    )
+    assert sender.stdin is not None
+    sub = Subscriber(mosquitto)
+    stop = threading.Event()
+    swarm = threading.Thread(target=share_states, args=(mosquitto, stop), daemon=True)
+    swarm.start()
+    summary_path = tmp_path / "summary.json"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    server = None
+    try:
+        frames = scene_frames()
+        sender.stdin.write(next(frames))  # ffmpeg listens once it knows its input
+        time.sleep(1.0)
+        server = subprocess.Popen(
+            [sys.executable, "-m", "edge.cli", "serve", "--source", f"tcp://127.0.0.1:{port}"]
+            + ["--broker", f"mqtt://{mosquitto.host}:{mosquitto.port}", "--fps", str(FPS)]
+            + ["--json", str(summary_path), "--quiet", "--open-timeout", "30"]
+            + ["--buffer", "32"],
+            env=env,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        # TCP holds the sender to what the server reads: nothing is lost in the stream.
+        for frame in frames:
+            sender.stdin.write(frame)
+        sender.stdin.close()
+        assert sender.wait(120) == 0
+        time.sleep(1.0)  # the last frames through the server
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+        err = end_server(server, stop, swarm, sub)
+    assert server is not None and server.returncode == 0, err
+    summary = json.loads(summary_path.read_text())
+    assert summary["frames_format"] == "i420", summary
+    assert summary["refused"] == {}, summary  # (failed reads: those after the stream ended)
+    # Every frame sent was processed, dropped or counted lost (a few before the server's
+    # first read, in both modes), none refused.
+    done = summary["frames_processed"] + summary["frames_dropped"]
+    assert done + summary["frames_lost_in_stream"] == int(SECONDS * FPS), summary
+    assert done >= int(SECONDS * FPS) - 8 and summary["frames_dropped"] == 0, summary
+    assert set(summary["identified"]) == {"3", "4"}, json.dumps(summary)
+    truth = true_centres()
+    measured = sub.on("/measurement")
+    assert {t.split("/")[3] for t, _ in measured} == {"3", "4"}
+    for _, payload in measured:
+        m = json.loads(payload)
+        error = math.dist(m["px"], truth[m["id"]])
+        assert error <= 3 * math.sqrt(2) * m["sigma_px"], (m, truth[m["id"]])
+    assert summary["messages"] >= 4
+
+
+def test_a_raw_i420_source_is_read_as_sent_and_an_encoded_one_as_before(tmp_path: Path) -> None:
+    w, h, n = 64, 48, 12
+    rng = np.random.default_rng(7)
+    frames = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(n)]
+    raw, sent = tmp_path / "raw.nut", tmp_path / "sent.yuv"
+    for out, fmt in ((raw, ["-c:v", "rawvideo", "-f", "nut"]), (sent, ["-f", "rawvideo"])):
+        subprocess.run(
+            [ffmpeg(), "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo"]
+            + ["-pix_fmt", "bgr24", "-s", f"{w}x{h}", "-r", "60", "-i", "-"]
+            + ["-pix_fmt", "yuv420p", *fmt, str(out)],
+            input=b"".join(f.tobytes() for f in frames),
+            check=True,
+            timeout=60,
+        )
+    cap = open_capture(str(raw))
+    size = raw_i420(cap)
+    assert size == (w, h)
+    grabber = FrameGrabber(cap, buffer=n, max_failures=1, i420_size=size).start()
+    while not grabber.ended:
+        time.sleep(0.01)
+    got = []
+    while (g := grabber.get(0.1)) is not None:
+        got.append(g)
+    grabber.stop()
+    # Each frame's bytes exactly as ffmpeg sent them.
+    planes = np.frombuffer(sent.read_bytes(), np.uint8).reshape(n, -1)
+    assert len(got) == n and all(isinstance(g.image, I420Frame) for g in got)
+    assert all(np.array_equal(g.image.data, p) for g, p in zip(got, planes, strict=True))  # type: ignore[union-attr]
+    # An encoded stream is not raw I420: its frames come converted, as before.
+    avi = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 60, (w, h))
+    for f in frames:
+        writer.write(f)
+    writer.release()
+    cap = open_capture(str(avi))
+    assert raw_i420(cap) is None
+    ok, image = cap.read()
+    cap.release()
+    assert ok and image.shape == (h, w, 3)
 
 
 def test_frames_the_server_cannot_take_are_dropped_and_counted(tmp_path: Path) -> None:
