@@ -9,12 +9,14 @@ import logging
 import math
 import random
 import socket
+import ssl
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import aiomqtt
+from paho.mqtt.enums import MQTTErrorCode
 
 from flight._state import DroneState
 from flight._wire import DEFAULT_SWARM, encode_status
@@ -34,6 +36,51 @@ def backoff_delay(attempt: int, initial_s: float, max_s: float, rng: random.Rand
     return ceiling / 2.0 + rng.uniform(0.0, ceiling / 2.0)
 
 
+# A PUBLISH of QoS 0, whatever its dup and retain flags: the fixed header's type and QoS bits.
+_QOS0_PUBLISH_MASK = 0xF6
+_QOS0_PUBLISH = 0x30
+_PEEK_BYTES = 65536
+
+
+def split_qos0_publishes(data: bytes) -> tuple[int, list[tuple[str, bytes, bool]]]:
+    """The complete MQTT 3.1.1 PUBLISH packets of QoS 0 at the start of ``data``: how many
+    bytes they take and, in order, each one's (topic, payload, retained).
+
+    It stops at the first packet that is anything else (another packet type, a QoS above 0, a
+    malformed length, a topic that is not UTF-8) or is not complete in ``data``: paho reads
+    that one, as it reads everything when this is not used.
+    """
+    out: list[tuple[str, bytes, bool]] = []
+    pos, n = 0, len(data)
+    while pos < n:
+        first = data[pos]
+        if first & _QOS0_PUBLISH_MASK != _QOS0_PUBLISH:
+            break
+        length, shift, i = 0, 0, pos + 1
+        while True:
+            if i >= n or shift > 21:  # not all here yet, or longer than MQTT's 4 bytes
+                return pos, out
+            byte = data[i]
+            i += 1
+            length |= (byte & 0x7F) << shift
+            shift += 7
+            if not byte & 0x80:
+                break
+        end = i + length
+        if end > n or length < 2:
+            break
+        topic_end = i + 2 + ((data[i] << 8) | data[i + 1])
+        if topic_end > end:
+            break
+        try:
+            topic = data[i + 2 : topic_end].decode("utf-8")
+        except UnicodeDecodeError:
+            break
+        out.append((topic, data[topic_end:end], bool(first & 1)))
+        pos = end
+    return pos, out
+
+
 class _InlineClient(aiomqtt.Client):
     """aiomqtt's client, with each received message handed to ``deliver`` (topic, payload,
     retained) at once, in the socket's read callback, instead of into its message queue.
@@ -42,6 +89,18 @@ class _InlineClient(aiomqtt.Client):
     ``Message`` (a validated ``Topic`` each) is built for every one; with N drones at 20 Hz
     that was most of the receive cost. Nothing is ever queued, so the iterator in
     ``MqttStateBus._receive_loop`` only waits for the disconnection, which it still reports.
+
+    The states themselves (PUBLISH packets of QoS 0) skip paho too: when the socket is
+    readable, everything waiting in it is looked at (``MSG_PEEK``), the complete QoS-0
+    PUBLISH packets at its front are taken out with one read and delivered one after the
+    other (:func:`split_qos0_publishes`), and whatever comes next (a QoS-1 status, an ack,
+    a ping response, a packet not all here yet) is left to paho's own ``loop_read``.
+    paho's reader makes three system calls and builds an ``MQTTMessage``, its properties
+    and a topic match for every packet, and the event loop wakes once per packet: that
+    was about two thirds of a runner's receive cost. Nothing waits longer than before:
+    every message is delivered at the first wake-up that finds it, with its arrival time
+    taken then, as paho's reader took it. Over TLS (or with a paho without the reader
+    state this looks at) every packet goes through paho as before.
     """
 
     def __init__(
@@ -49,10 +108,56 @@ class _InlineClient(aiomqtt.Client):
     ) -> None:
         self._deliver = deliver
         super().__init__(*args, **kwargs)
+        paho = self._client
+        self._paho_loop_read = paho.loop_read
+        self.fast_reads = 0
+        """Wake-ups whose states were taken past paho (at least one each)."""
+        self.fast_messages = 0
+        """States taken past paho."""
+        self.fast_path = all(
+            hasattr(paho, name) for name in ("_in_packet", "_msgtime_mutex", "_last_bytes_received")
+        )
+        """Whether this paho has the reader state the fast path needs (tests check it)."""
+        if self.fast_path:
+            paho.loop_read = self._loop_read  # type: ignore[method-assign] # aiomqtt's socket callback calls it
 
     def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
         # paho's on_message (aiomqtt sets its own method as it): paho.mqtt.MQTTMessage
         self._deliver(message.topic, message.payload, bool(message.retain))
+
+    def _loop_read(self, max_packets: int = 1) -> MQTTErrorCode:
+        paho = self._client
+        sock = paho.socket()
+        if (
+            not isinstance(sock, socket.socket)
+            or isinstance(sock, ssl.SSLSocket)
+            or paho._in_packet["command"] != 0  # paho is in the middle of a packet
+        ):
+            return self._paho_loop_read(max_packets)
+        try:
+            data = sock.recv(_PEEK_BYTES, socket.MSG_PEEK)
+        except BlockingIOError:
+            return MQTTErrorCode.MQTT_ERR_SUCCESS  # nothing there after all, as paho
+        except OSError:
+            return self._paho_loop_read(max_packets)  # paho meets the error and handles it
+        taken, messages = split_qos0_publishes(data)
+        if taken:
+            left = taken
+            while left:  # already in the socket's buffer: one read takes them all
+                chunk = sock.recv(left)
+                if not chunk:
+                    break
+                left -= len(chunk)
+            with paho._msgtime_mutex:  # what paho's keepalive counts as traffic
+                paho._last_bytes_received = time.monotonic()
+            self.fast_reads += 1
+            self.fast_messages += len(messages)
+            for topic_name, payload, retained in messages:
+                self._deliver(topic_name, payload, retained)
+        if taken < len(data) or not data:
+            # Another packet next (or the end of the stream, or an error): paho's turn.
+            return self._paho_loop_read(max_packets)
+        return MQTTErrorCode.MQTT_ERR_SUCCESS
 
 
 class MqttStateBus(StateBus):
@@ -146,6 +251,7 @@ class MqttStateBus(StateBus):
         self._session_up = False
         # (seq, monotonic time) of the oldest state sent whose echo has not come back.
         self._unechoed: tuple[int, float] | None = None
+        self._current: _InlineClient | None = None
 
     @classmethod
     def from_config(cls, drone_id: int, config: BrokerConfig, **kwargs: Any) -> MqttStateBus:
@@ -161,6 +267,13 @@ class MqttStateBus(StateBus):
             tls_ca=config.tls_ca,
             **kwargs,
         )
+
+    @property
+    def read_counts(self) -> tuple[bool, int, int]:
+        """Of the current (or last) connection: whether states skip paho's reader, in how many
+        wake-ups they were read so, and how many (see ``_InlineClient``)."""
+        c = self._current
+        return (False, 0, 0) if c is None else (c.fast_path, c.fast_reads, c.fast_messages)
 
     def describe(self) -> str:
         scheme = "mqtts" if self._tls else "mqtt"
@@ -214,7 +327,7 @@ class MqttStateBus(StateBus):
             qos=1,
             retain=True,
         )
-        return _InlineClient(
+        self._current = _InlineClient(
             self._deliver,
             self.host,
             self.port,
@@ -232,6 +345,7 @@ class MqttStateBus(StateBus):
             # and the receiver acks late (delayed ACK): ~40 ms added to a 250-byte message.
             socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)],
         )
+        return self._current
 
     async def _run(self) -> None:
         attempt = 0

@@ -192,3 +192,123 @@ async def test_unreachable_broker_gives_a_clear_error() -> None:
     assert bus.stats.connect_failures >= 1
 
 
+
+
+# --- the states' read past paho (flight/bus/_mqtt.py, split_qos0_publishes) -----------------
+
+
+def _remaining_length(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def publish_packet(
+    topic_name: bytes, payload: bytes, *, qos: int = 0, retain: bool = False, mid: int = 1
+) -> bytes:
+    """An MQTT 3.1.1 PUBLISH packet as a broker sends it."""
+    body = len(topic_name).to_bytes(2, "big") + topic_name
+    if qos:
+        body += mid.to_bytes(2, "big")
+    body += payload
+    return bytes([0x30 | qos << 1 | int(retain)]) + _remaining_length(len(body)) + body
+
+
+def test_complete_qos0_publishes_are_split_as_paho_reads_them() -> None:
+    from paho.mqtt._packet import decode_publish
+    from paho.mqtt.enums import MQTTProtocolVersion
+
+    from flight.bus._mqtt import split_qos0_publishes
+
+    packets = [
+        publish_packet(b"vlc/default/drones/2/state", b'{"v":2}'),
+        publish_packet(b"vlc/default/drones/3/state", b"x" * 300, retain=True),  # 2-byte length
+        publish_packet(b"vlc/default/drones/4/state", b""),  # an empty payload: a peer left
+        publish_packet("vlc/d\u00e9faut/drones/5/state".encode(), b"\x00\xff" * 9000),  # 3 bytes
+    ]
+    taken, messages = split_qos0_publishes(b"".join(packets))
+    assert taken == sum(map(len, packets))
+    for packet, (topic_name, payload, retained) in zip(packets, messages, strict=True):
+        header_len = 1 + len(_remaining_length(len(packet) - 1))
+        while len(_remaining_length(len(packet) - header_len)) + 1 != header_len:
+            header_len += 1
+        paho = decode_publish(packet[0], packet[header_len:], MQTTProtocolVersion.MQTTv311)
+        assert (topic_name, payload, retained) == (paho.topic.decode(), paho.payload, paho.retain)
+
+
+@pytest.mark.parametrize(
+    ("odd", "at_end"),
+    [
+        (publish_packet(b"vlc/default/drones/2/status", b"{}", qos=1), False),  # paho acks it
+        (b"\xd0\x00", False),  # a ping response
+        (publish_packet(b"vlc/\xff/state", b"{}"), False),  # a topic that is not UTF-8
+        (b"\x30\xff\xff\xff\xff\x01", False),  # a length of 5 bytes: malformed
+        (b"\x30\x01\x00", False),  # too short for its topic's length
+        (b"\x30\x03\x00\x05a", False),  # a topic longer than the packet
+        (publish_packet(b"vlc/default/drones/2/state", b"{}")[:-1], True),  # not all here yet
+        (b"\x30", True),  # only the first byte here
+        (b"\x30\xff\xff", True),  # the length not all here
+    ],
+    ids=["qos1", "pingresp", "topic-not-utf8", "length-5-bytes", "no-topic-length",
+         "topic-too-long", "incomplete", "header-only", "length-incomplete"],
+)  # fmt: skip
+def test_the_split_stops_where_paho_must_read(odd: bytes, at_end: bool) -> None:
+    from flight.bus._mqtt import split_qos0_publishes
+
+    head = publish_packet(b"vlc/default/drones/2/state", b'{"v":2}')
+    after = b"" if at_end else publish_packet(b"vlc/default/drones/3/state", b"later")
+    taken, messages = split_qos0_publishes(head + odd + after)
+    # The packet at the front is taken; from the odd one on, nothing (paho reads it next).
+    assert taken == len(head)
+    assert messages == [("vlc/default/drones/2/state", b'{"v":2}', False)]
+    assert split_qos0_publishes(odd + after) == (0, [])
+
+
+async def test_a_burst_waiting_in_the_socket_is_delivered_whole_and_in_order(
+    buses: Buses, mosquitto: MosquittoBroker
+) -> None:
+    # 7 peers' states (QoS 0) and status markers (QoS 1: paho's part) sent while this drone's
+    # event loop is blocked: they wait in its socket and are read in a few wake-ups.
+    import paho.mqtt.client as mqtt
+
+    from flight._wire import encode_state, encode_status, topic
+
+    b = await buses(1)
+    await b.publish(state(1, 0))
+    await eventually(lambda: b.stats.own_echoes >= 1, "drone 1's own state back")
+    assert b.read_counts[0], "this paho lacks what the fast read needs: it reads as before"
+    sender = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+    sender.connect(mosquitto.host, mosquitto.port)
+    sender.loop_start()
+    received_before, reads_before = b.stats.received, b.read_counts
+    try:
+        infos = []
+        for seq in range(60):
+            for drone_id in range(2, 9):
+                payload = encode_state(state(drone_id, seq), "s" + str(drone_id))
+                infos.append(sender.publish(topic(b.prefix, drone_id, "state"), payload, 0))
+            if seq % 20 == 0:
+                for drone_id in range(2, 9):
+                    status = encode_status(drone_id, "s" + str(drone_id), time.time(), online=True)
+                    infos.append(sender.publish(topic(b.prefix, drone_id, "status"), status, 1))
+        for info in infos:
+            info.wait_for_publish(5.0)
+        time.sleep(0.3)  # block this loop: the broker's deliveries wait in the socket
+    finally:
+        sender.loop_stop()
+        sender.disconnect()
+    await eventually(lambda: b.stats.received - received_before == 7 * 60, "all 420 states")
+    assert b.stats.status_received == 7 * 3
+    assert b.stats.dropped == 0 and b.stats.dropped_stale_seq == 0  # in order, none lost
+    assert [p.state.seq for p in b.peers()] == [59] * 7
+    _, reads, messages = b.read_counts
+    assert messages - reads_before[2] >= 7 * 60
+    assert reads - reads_before[1] < (messages - reads_before[2]) / 2  # batched wake-ups
+    # The own echo still comes (the silent-broker watchdog), through the same read.
+    echoes = b.stats.own_echoes
+    await b.publish(state(1, 1))
+    await eventually(lambda: b.stats.own_echoes > echoes, "drone 1's next echo")
+    assert b.connected
