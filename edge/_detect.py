@@ -200,9 +200,9 @@ class BlobDetector(Detector):
         if g.size < 9:
             return []
         border = np.concatenate([g[0], g[-1], g[:, 0], g[:, -1]])
-        bg = float(np.median(border))
+        bg = float(_median(border))
         ring = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])
-        sky = np.median(ring, axis=0)  # per channel, what surrounds the drone
+        sky = _median(ring)  # per channel, what surrounds the drone
         body = float(g.min())
         if bg - body < p.dark_contrast:
             return []
@@ -270,6 +270,16 @@ class BlobDetector(Detector):
             )
         score = fill * min(1.0, (bg - body) / 100.0)
         return Detection((col, row), radius, lit, score)
+
+
+def _median(values: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
+    """``np.median(values, axis=0)`` to the bit, for the small uint8 arrays of every frame's
+    every drone without its wrapper's cost (a third of the call)."""
+    s = np.sort(values, axis=0)
+    k = s.shape[0] // 2
+    if s.shape[0] % 2:
+        return np.asarray(s[k], dtype=np.float64)
+    return np.asarray((s[k - 1].astype(np.float64) + s[k]) / 2, dtype=np.float64)
 
 
 def _suppress(found: list[Detection]) -> list[Detection]:

@@ -512,7 +512,8 @@ class Receiver:
                     values[i, j] = black
                     continue
                 patch = near[r0 - oy : r1 - oy, c0 - ox : c1 - ox].reshape(-1, 3)
-                values[i, j] = patch.max(axis=0) if smap is None else patch.mean(axis=0)
+                # The sum of uint8 is exact, so this is np.mean to the bit, at less cost.
+                values[i, j] = patch.max(axis=0) if smap is None else patch.sum(axis=0) / len(patch)
         thr = black + self.contrast
         if smap is not None and self.modulation is Modulation.PILOT:
             on = values[smap.pilots_on[0]]
