@@ -86,8 +86,13 @@ class LedBeacon:
         *,
         modulation: str | None = None,
         retry_s: float = 2.0,
+        identified: Callable[[], bool] | None = None,
     ) -> None:
         """``modulation``: "nrz" or "pilot" (:class:`led_tx.Modulation`); None: the default.
+        ``identified``: whether the camera has measured this drone lately (its measurements
+        reach the drone with ``--camera-feedback``), so that the edge server knows its id;
+        until it says so, telemetry sends the id alone (see :meth:`next_payload`). None: not
+        known (telemetry and the id by turns).
 
         Raises:
             ValueError: an unknown ``modulation``.
@@ -100,6 +105,7 @@ class LedBeacon:
         self.camera = camera
         self.own_state = own_state
         self.retry_s = retry_s
+        self.identified = identified
         self.stats = LedStats(modulation=self.modulation.value)
 
     def _chunks(self) -> list[bytes]:
@@ -128,6 +134,18 @@ class LedBeacon:
         }
         return json.dumps(body, separators=(",", ":")).encode()[:MESSAGE_BYTES]
 
+    def next_payload(self, index: int, chunks: list[bytes]) -> bytes:
+        """Message ``index``: the file's next chunk; or, for telemetry, the id alone while the
+        camera has not measured the drone lately (a hovering drone waits for it: the id alone
+        takes a third of a telemetry message's symbols, so it is named in seconds, not after
+        a 16 s message it may lose), else telemetry and the id alone by turns (a small,
+        swaying drone far from the camera loses most long messages: docs/edge.md)."""
+        if chunks:
+            return chunks[index % len(chunks)]
+        if self.identified is not None and not self.identified():
+            return self._identification()
+        return self._identification() if index % 2 else self._telemetry()
+
     def _layout(self) -> CellLayout:
         from led_tx.pilot import CellLayout, choose_cell_layout
 
@@ -155,12 +173,7 @@ class LedBeacon:
                         # than start a slow whole-panel message the drone will outfly.
                         await asyncio.sleep(0.2)
                     while True:
-                        if chunks:
-                            payload = chunks[index % len(chunks)]
-                        else:
-                            # Telemetry and the id alone by turns: a small, swaying drone far
-                            # from the camera loses most long messages (docs/edge.md).
-                            payload = self._identification() if index % 2 else self._telemetry()
+                        payload = self.next_payload(index, chunks)
                         index += 1
                         layout = self._layout()
                         modulator.cell_layout = layout

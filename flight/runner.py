@@ -102,6 +102,9 @@ LAST_STATE_WAIT_S = 1.5
 #: How long a runner without --camera or a scenario pose waits for the camera's retained
 #: pose on the broker (it comes with the subscription, within milliseconds).
 CAMERA_POSE_WAIT_S = 2.0
+#: With --camera-feedback and --led-port: no measurement of this drone for this long, and its
+#: panels send its id alone, not telemetry, until the camera has named it again.
+IDENTIFIED_FOR_S = 3.0
 
 #: Margins the runner flies with at the least (the simulator's exact defaults are smaller):
 #: a hovering PX4 SIH vehicle wanders about +-0.25 m and its velocity estimate is noisy by
@@ -521,6 +524,7 @@ class MissionRunner:
                 self.led = LedBeacon(
                     self.config.led_port, self.config.led_data, self.camera,
                     lambda: self._last_own, modulation=self.config.led_modulation,
+                    identified=self._camera_sees_us if self.measurements is not None else None,
                 )  # fmt: skip
                 self._led_task = asyncio.create_task(self.led.run(), name="led")
             mission = asyncio.create_task(self._mission(), name="mission")
@@ -1193,6 +1197,12 @@ class MissionRunner:
             # the drone has moved at most one fix interval since, as good as none.
             then = fixes[-1]
         return then
+
+    def _camera_sees_us(self) -> bool:
+        """The camera has measured this drone in the last :data:`IDENTIFIED_FOR_S`: the edge
+        server knows its id (it publishes a measurement only for a confirmed id)."""
+        m = None if self.measurements is None else self.measurements.latest(self.config.drone_id)
+        return m is not None and self._wall() - m.stamp <= IDENTIFIED_FOR_S
 
     def _fused(self, fix: GnssFix, wall: float) -> Estimate:
         """The GNSS fix corrected by the camera's latest measurement of this drone (GNSS

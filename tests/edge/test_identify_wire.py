@@ -63,6 +63,26 @@ def test_the_id_alone_that_flight_run_sends_between_telemetry_names_the_drone() 
     )
 
 
+def test_until_the_camera_has_measured_it_a_drone_sends_its_id_alone() -> None:
+    from flight import DroneState
+    from flight._led import LedBeacon
+    from flight._state import Mode
+
+    state = DroneState(7, 1, 1765432100.25, (-12.25, 40.5, 6.75), (0.0, 0.0, 0.0),
+                       (0.0, 40.0, 6.0), Mode.CRUISE)  # fmt: skip
+    seen = [False]
+    beacon = LedBeacon("P", "telemetry", Camera.simulation(), lambda: state,
+                       identified=lambda: seen[0])  # fmt: skip
+    short, long = beacon._identification(), beacon._telemetry()
+    assert [beacon.next_payload(k, []) for k in range(4)] == [short] * 4
+    seen[0] = True  # named: telemetry and the id by turns, as without camera feedback
+    assert [beacon.next_payload(k, []) for k in range(4)] == [long, short, long, short]
+    unknown = LedBeacon("P", "telemetry", Camera.simulation(), lambda: state)
+    assert [unknown.next_payload(k, []) for k in range(2)] == [long, short]
+    # A file's chunks go out as they are, whatever the camera knows.
+    assert [beacon.next_payload(k, [b"a", b"b"]) for k in range(3)] == [b"a", b"b", b"a"]
+
+
 A = TrackSeen(1, (100.0, 100.0), 5.0)
 B = TrackSeen(2, (300.0, 100.0), 5.0)
 

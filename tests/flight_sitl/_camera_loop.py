@@ -7,9 +7,11 @@ time (or as fast as the machine allows: the stream's clock then runs behind the 
 and every frame is still of the truth at the moment it was rendered) with edge's
 :class:`edge.Renderer`, the drones where the :class:`tests.flight_sitl._harness.Field`'s
 recorder last saw them, and each drone's panel showing what ``flight run --led-port`` shows:
-its id alone (``{"id":N}``, about 5 s of video) and its telemetry (``{"id":N,"t":...,
-"p":[...],"m":..}`` cut at 48 bytes, about 16 s) by turns, on-off keyed NRZ, as one cell
-(WHOLE: the panels span a few pixels at these distances). ffmpeg
+its id alone (``{"id":N}``, about 5 s of video) until the server has measured the drone
+within ``flight.runner.IDENTIFIED_FOR_S`` (the runner with ``--camera-feedback`` knows so from
+the same measurement topic, which this camera subscribes to as well), then the id alone and
+its telemetry (``{"id":N,"t":..., "p":[...],"m":..}`` cut at 48 bytes, about 16 s) by turns,
+on-off keyed NRZ, as one cell (WHOLE: the panels span a few pixels at these distances). ffmpeg
 encodes the raw frames (H.264, ultrafast, zero latency) into MPEG-TS over UDP; ``edge
 serve`` identifies the drones by that telemetry and writes ``--record`` (what ``flight
 report`` reads) and its summary.
@@ -29,8 +31,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import paho.mqtt.client as mqtt
+from paho.mqtt.enums import CallbackAPIVersion
 
 from edge import PanelTransmitter, Renderer, RenderSettings, camera_at
+from flight._wire import default_prefix
+from flight.runner import IDENTIFIED_FOR_S
 from led_tx import CellLayout, Keying, PanelLayout, make_modulator
 from tests.edge.test_serve_stream import ffmpeg, free_udp_port
 from tests.flight_sitl._harness import CAMERA, DRONE_RADIUS_M, REPO, Field
@@ -66,6 +72,15 @@ class LiveCamera:
     _encoder: subprocess.Popen[bytes] | None = None
     _server: subprocess.Popen[bytes] | None = None
     _error: BaseException | None = None
+    _measured_at: dict[int, float] = field(default_factory=dict)  # drone id -> wall clock
+    _sub: Any = None
+
+    def _identified(self, drone_id: int) -> bool:
+        at = self._measured_at.get(drone_id)
+        return at is not None and time.time() - at <= IDENTIFIED_FOR_S
+
+    def _on_measurement(self, _c: Any, _u: Any, msg: Any) -> None:
+        self._measured_at[int(msg.topic.split("/")[-2])] = time.time()
 
     @property
     def record(self) -> Path:
@@ -80,6 +95,12 @@ class LiveCamera:
         return self.field.workdir / "edge_serve.err"
 
     def start(self) -> None:
+        sub = mqtt.Client(CallbackAPIVersion.VERSION2, client_id="live-camera-panels")
+        sub.on_message = self._on_measurement
+        sub.connect(self.field.broker.host, self.field.broker.port)
+        sub.subscribe(f"{default_prefix()}/drones/+/measurement")
+        sub.loop_start()
+        self._sub = sub
         port = free_udp_port()
         w, h = self.size
         env = dict(os.environ)
@@ -114,7 +135,9 @@ class LiveCamera:
 
     def _telemetry(self, k: int) -> Any:
         def payload(n: int, _t: float) -> bytes:
-            if n % 2 == 0:  # flight run --led-port: the id alone, then telemetry, by turns
+            # flight run --led-port --camera-feedback: the id alone until the camera has named
+            # the drone, then the id alone and telemetry by turns.
+            if n % 2 == 0 or not self._identified(self.drone_ids[k]):
                 return json.dumps({"id": self.drone_ids[k]}, separators=(",", ":")).encode()
             s = self.field.samples[-1] if self.field.samples else None
             p = s.positions[k].tolist() if s is not None else [0.0, 0.0, 0.0]
@@ -191,6 +214,9 @@ class LiveCamera:
             except subprocess.TimeoutExpired:
                 self._server.kill()
                 self._server.wait()
+        if self._sub is not None:
+            self._sub.loop_stop()
+            self._sub.disconnect()
         path = self.field.workdir / "edge_summary.json"
         self.summary = json.loads(path.read_text()) if path.exists() else {}
         if self._error is not None:

@@ -31,10 +31,10 @@ pytestmark = pytest.mark.slow
 
 # Drone 1 (nearer) flies slowly along its line of sight (about 27 s); drone 2 (farther)
 # crosses the image through drone 1's image (about 30 s). Each hovers until the server has
-# identified it (a WHOLE-layout telemetry message takes about 16 s of video, and on a loaded
-# machine the video runs slower than the wall clock: 15 s idle, 27 to 34 s loaded), so both
-# are filmed flying for tens of seconds after. Which ends first depends on when each was
-# identified; the one that ended holds on its own GNSS, and the other passes it.
+# identified it (its panels send its id alone until then, about 5 s of video a message; on a
+# loaded machine the video runs slower than the wall clock), so both are filmed flying for
+# tens of seconds after. Which ends first depends on when each was identified; the one that
+# ended holds on its own GNSS, and the other passes it.
 FEEDBACK = ("--gnss-sigma", "1.0", "--camera-feedback")
 WIRE_PER_FRAME_PX = CAMERA.intrinsics.width_px / SIZE[0]  # measurements are in CAMERA's pixels
 NEAR_START, NEAR_DEST = (0.0, 4.0, 1.5), (0.0, 6.0, 2.25)
@@ -71,9 +71,9 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         assert len(field.flying_samples()) > 200  # they flew together for 10 s and more
         # The runners flew on the server's measurements: from the server's first measurement
         # of it on, each shared camera-corrected positions for most of its flight, not once.
-        # (When that first measurement comes is the server's: the farther drone's first
-        # messages are sometimes not decoded, and it was identified 90 to 120 s into the
-        # flight in runs on both backends, against 20 to 40 s for the nearer; open, issue 12.)
+        # (When that first measurement comes is the server's. With telemetry and the id by
+        # turns from the start, the farther drone was identified 34 to 120 s into the flight;
+        # with the id alone until the camera has named a drone, both were at about 6 to 7 s.)
         for runner in (near, far):
             flying = [t for t in runner.ticks() if t["phase"] == "fly"]
             first = next((k for k, t in enumerate(flying) if t.get("source") == "camera"), None)

@@ -188,9 +188,12 @@ async def test_without_measurements_it_shares_gnss_and_its_sigma_and_holds_until
         await asyncio.sleep(0.3)  # under way, corrected by the camera
         assert runner.estimate is not None and runner.estimate.source == "camera"
         assert math.dist(_truth(vehicle), dest) > 1.5
+        assert runner._camera_sees_us()  # its LEDs would send telemetry and the id by turns
         cam.on.clear()
         cut_at = time.monotonic()
         await asyncio.sleep(3.0)  # 6 simulated seconds without the camera (3 of its clock)
+        # IDENTIFIED_FOR_S without a measurement: its LEDs would send the id alone.
+        assert not runner._camera_sees_us()
         # The planner's stop is held by the vehicle's own position control, where the stop
         # began, not by velocity commands through the tracker: on PX4 SIH a drone held so for
         # 200 s wandered 2 to 3 m.
