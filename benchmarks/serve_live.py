@@ -84,6 +84,7 @@ def main() -> int:
         help="edge serve --frames: auto keeps a raw I420 stream's frames as they come (the "
         "default), bgr has the reader convert every frame whole (before)",
     )
+    ap.add_argument("--buffer", type=int, default=2, help="edge serve --buffer (2, its default)")
     ap.add_argument("--video", type=Path, help="reuse (or keep) the encoded scene here")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args()
@@ -281,7 +282,8 @@ def run_server(
         + ["--source", f"{args.transport}://127.0.0.1:{port}"]
         + ["--broker", f"mqtt://{broker.host}:{broker.port}", "--fps", str(fps), "--quiet"]
         + ["--full-detect-every", str(args.full_detect_every), "--confirm-messages", "1"]
-        + ["--json", str(summary_path), "--open-timeout", "30", "--frames", args.frames],
+        + ["--json", str(summary_path), "--open-timeout", "30", "--frames", args.frames]
+        + ["--buffer", str(args.buffer)],
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )
     if sender is None:
@@ -308,6 +310,7 @@ def run_server(
         "transport": args.transport,
         "codec": args.codec,
         "frames": args.frames,
+        "buffer": args.buffer,
         "frames_sent": sent,
         **{k: summary[k] for k in summary if k.startswith(("frames_", "fps_", "latency_"))},
         "server_cpu_ms_per_frame": 1000 * server_cpu / max(summary["frames_processed"], 1),
