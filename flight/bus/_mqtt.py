@@ -109,6 +109,7 @@ class _InlineClient(aiomqtt.Client):
         self._deliver = deliver
         super().__init__(*args, **kwargs)
         paho = self._client
+        self._writing_now = False
         self._paho_loop_read = paho.loop_read
         self.fast_reads = 0
         """Wake-ups whose states were taken past paho (at least one each)."""
@@ -120,6 +121,46 @@ class _InlineClient(aiomqtt.Client):
         """Whether this paho has the reader state the fast path needs (tests check it)."""
         if self.fast_path:
             paho.loop_read = self._loop_read  # type: ignore[method-assign] # aiomqtt's socket callback calls it
+
+    def _on_socket_register_write(self, client: Any, userdata: Any, sock: Any) -> None:
+        if self._writing_now:
+            return  # publish_state writes it itself, right after queueing it
+        super()._on_socket_register_write(client, userdata, sock)
+
+    async def publish_state(self, topic_name: str, payload: bytes, timeout_s: float) -> None:
+        """Publish ``payload`` retained at QoS 0, written to the socket at once.
+
+        aiomqtt's ``publish`` has paho queue the packet and ask for a writer (a wake-up of the
+        loop through ``call_soon_threadsafe``, a writer added, the write, the writer removed)
+        and waits for paho's "published" with a task and a timer: several turns of the loop
+        for every state. Here paho queues it and writes it in the same call; only when the
+        socket does not take it all is aiomqtt's writer added for the rest, and the wait for
+        it bounded by ``timeout_s`` as aiomqtt's (MqttError "Operation timed out").
+        """
+        paho = self._client
+        self._writing_now = True
+        try:
+            info = paho.publish(topic_name, payload, 0, True)
+            if info.rc == MQTTErrorCode.MQTT_ERR_SUCCESS and not info.is_published():
+                paho.loop_write()
+        except Exception as exc:  # as aiomqtt's writer: a broken connection, disconnect
+            if not self._disconnected.done():
+                self._disconnected.set_exception(exc)
+            raise aiomqtt.MqttError(f"could not write: {exc}") from exc
+        finally:
+            self._writing_now = False
+        if info.rc != MQTTErrorCode.MQTT_ERR_SUCCESS:
+            raise aiomqtt.MqttCodeError(info.rc, "Could not publish message")
+        if info.is_published():
+            return
+        sock = paho.socket()
+        if sock is not None and paho.want_write():
+            super()._on_socket_register_write(paho, None, sock)  # the rest when writable
+        deadline = time.monotonic() + timeout_s
+        while not info.is_published():
+            if time.monotonic() > deadline:
+                raise aiomqtt.MqttError("Operation timed out")
+            await asyncio.sleep(0.005)
 
     def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
         # paho's on_message (aiomqtt sets its own method as it): paho.mqtt.MQTTMessage
@@ -320,7 +361,7 @@ class MqttStateBus(StateBus):
 
     # --- the connection task ---------------------------------------------------------------
 
-    def _client(self) -> aiomqtt.Client:
+    def _client(self) -> _InlineClient:
         will = aiomqtt.Will(
             self.status_topic,
             encode_status(self.drone_id, self.session, self._wall_clock(), online=False),
@@ -411,7 +452,7 @@ class MqttStateBus(StateBus):
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), delay)
 
-    async def _serve(self, client: aiomqtt.Client) -> None:
+    async def _serve(self, client: _InlineClient) -> None:
         """Receive and send until the link fails (MqttError) or close() is called (returns)."""
         receiver = asyncio.ensure_future(self._receive_loop(client))
         sender = asyncio.ensure_future(self._send_loop(client))
@@ -440,7 +481,7 @@ class MqttStateBus(StateBus):
         async for _ in client.messages:
             pass  # never reached: messages are handled inline (see _InlineClient)
 
-    async def _send_loop(self, client: aiomqtt.Client) -> None:
+    async def _send_loop(self, client: _InlineClient) -> None:
         while True:
             await self._outbox_ready.wait()
             self._outbox_ready.clear()
@@ -452,13 +493,7 @@ class MqttStateBus(StateBus):
                 self.stats.publish_expired += 1
                 continue
             try:
-                await client.publish(
-                    self.state_topic,
-                    payload,
-                    qos=0,
-                    retain=True,
-                    timeout=self._publish_timeout_s,
-                )
+                await client.publish_state(self.state_topic, payload, self._publish_timeout_s)
             except aiomqtt.MqttError as exc:
                 self.stats.publish_failed += 1
                 _log.warning("drone %d could not publish seq %d: %s", self.drone_id, seq, exc)

@@ -312,3 +312,61 @@ async def test_a_burst_waiting_in_the_socket_is_delivered_whole_and_in_order(
     await b.publish(state(1, 1))
     await eventually(lambda: b.stats.own_echoes > echoes, "drone 1's next echo")
     assert b.connected
+
+
+async def test_a_state_the_socket_takes_only_in_part_is_finished_when_it_is_writable(
+    buses: Buses,
+) -> None:
+    # publish_state writes a state in the call that queues it; a socket that takes only part
+    # of it (full) leaves the rest to aiomqtt's writer, and the state is still sent whole.
+    a = await buses(1)
+    b = await buses(2)
+    client = a._current
+    assert client is not None
+    paho = client._client
+    real_send = paho._sock_send
+    short: list[int] = []
+
+    def send_part(buf: Any) -> int:
+        if not short:
+            short.append(len(buf))
+            return real_send(buf[:7])
+        return real_send(buf)
+
+    paho._sock_send = send_part  # type: ignore[method-assign]
+    try:
+        await a.publish(state(1, 0, pos=(1.5, 6.0, 3.0)))
+        await eventually(lambda: peer_of(b, 1) is not None, "drone 1's state at drone 2")
+    finally:
+        paho._sock_send = real_send  # type: ignore[method-assign]
+    assert short, "the state was not written in the publishing call"
+    assert peer_of(b, 1).state.position == (1.5, 6.0, 3.0)
+    assert (a.stats.sent, a.stats.publish_failed) == (1, 0)
+    await a.publish(state(1, 1))
+    await eventually(lambda: a.stats.sent == 2, "the next state")
+    assert not paho.want_write()
+
+
+async def test_a_state_the_socket_never_takes_fails_after_the_publish_timeout(
+    buses: Buses,
+) -> None:
+    a = await buses(1, publish_timeout_s=0.2)
+    client = a._current
+    assert client is not None
+    paho = client._client
+    real_send = paho._sock_send
+
+    def full(buf: Any) -> int:
+        raise BlockingIOError
+
+    paho._sock_send = full  # type: ignore[method-assign]
+    try:
+        await a.publish(state(1, 0))
+        await eventually(lambda: a.stats.publish_failed == 1, "the publish to time out")
+    finally:
+        paho._sock_send = real_send  # type: ignore[method-assign]
+    assert a.stats.sent == 0
+    # Once the socket takes it, the queued packet goes out and the link carries on.
+    await a.publish(state(1, 1))
+    await eventually(lambda: a.stats.sent == 1, "the next state once the socket takes it")
+    assert a.connected

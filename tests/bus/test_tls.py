@@ -97,6 +97,8 @@ async def test_states_are_exchanged_over_tls(tls_broker: tuple[MosquittoBroker, 
         while not b.peers() and time.monotonic() < deadline:
             await asyncio.sleep(0.01)
         assert [p.state.position for p in b.peers()] == [position]
+        # Over TLS every packet goes through paho's own reader (no peeking at an SSL socket).
+        assert b.read_counts[2] == 0
 
 
 async def test_a_broker_certificate_from_an_unknown_ca_is_refused(
