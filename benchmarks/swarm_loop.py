@@ -21,7 +21,12 @@ from "every drone flies its plan" to "every drone holds at its destination" plus
   log records the wall time) to the arrival of that state at a subscriber on the broker
   (this process, one more peer); the same machine's clock at both ends;
 * ``runner_cpu_percent``: CPU time of each runner process over the window, per cent of one
-  core (median; max also given);
+  core (median; max also given). The window's length follows the flights (7 to 21 s seen), and
+  its share of the last drones' arrival varies with it, so the figure mixes those with the
+  steady state; ``runner_cpu_steady_percent`` (median; max also given) is the CPU over the
+  ``--steady-window`` seconds (10) right after the window, every drone holding its destination
+  (no planning: a drone holds without the planner) and every runner still running (nan if one
+  ended or a drone was not holding), a fixed length of one state only;
 * the vehicles run ``--per-sim`` (default 4) to a simulator process: one process for many
   vehicles falls behind its own sockets under load and then flies PX4's offboard-loss failsafe;
 * runners start one after another (each once the previous one's control loop runs), unless
@@ -257,6 +262,18 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:  # noqa: C901 - one l
         await asyncio.sleep(args.hold_window)
         w1 = time.time()
         cpu1 = [cpu_seconds(p.pid) for p in procs]
+        # The steady state: every drone holding, nothing starting or arriving; a fixed length,
+        # so that the figure does not depend on how long the flights took.
+        all_hold = all(p == "hold" for p in phases())
+        if args.steady_window > 0 and all_hold and all(p.returncode is None for p in procs):
+            await asyncio.sleep(args.steady_window)
+        w2 = time.time()
+        cpu2 = [cpu_seconds(p.pid) for p in procs]
+        steady_ok = (
+            all_hold
+            and all(p == "hold" for p in phases())
+            and all(p.returncode is None for p in procs)
+        )
         for p in procs:
             with contextlib.suppress(ProcessLookupError):
                 p.send_signal(signal.SIGTERM)
@@ -311,6 +328,11 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:  # noqa: C901 - one l
             for t in ticks
         ])  # fmt: skip
     cpu = [100 * (b - a) / (w1 - w0) for a, b in zip(cpu0, cpu1, strict=True)]
+    steady = (
+        [100 * (b - a) / (w2 - w1) for a, b in zip(cpu1, cpu2, strict=True)]
+        if steady_ok and args.steady_window > 0
+        else []
+    )
     flying = [(p, m) for (t, p, m) in truth if w0 <= t <= w1]
     overlap_window = sum(bool(np.triu(overlap_matrix(p, camera, 0.12, 0.0), 1).any())
                          for p, _ in flying if (p[:, 1] > 0).all())  # fmt: skip
@@ -337,6 +359,9 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:  # noqa: C901 - one l
         "state_samples": len(latencies),
         "runner_cpu_percent": round(pct(cpu, 50), 2),
         "runner_cpu_max_percent": round(max(cpu), 2),
+        "steady_window_s": round(w2 - w1, 2) if steady else 0.0,
+        "runner_cpu_steady_percent": round(pct(steady, 50), 2),
+        "runner_cpu_steady_max_percent": round(max(steady), 2) if steady else math.nan,
         "simulator_processes": len(groups),
         "simulator_late_ticks": late_ticks,
         "simulator_ticks": sim_ticks,
@@ -512,6 +537,10 @@ def main() -> int:
     p.add_argument(
         "--hold-window", type=float, default=3.0, help="seconds measured after all hold (default 3)"
     )
+    p.add_argument(
+        "--steady-window", type=float, default=10.0,
+        help="then seconds of every drone holding, for runner_cpu_steady_percent (10; 0: none)",
+    )  # fmt: skip
     p.add_argument("--timeout", type=float, default=600.0)
     p.add_argument("--per-sim", type=int, default=4, help="vehicles per simulator process (4)")
     p.add_argument(
