@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import aiomqtt
+from paho.mqtt.client import MQTTv31, MQTTv311
 from paho.mqtt.enums import MQTTErrorCode
 
 from flight._state import DroneState
@@ -115,10 +116,13 @@ class _InlineClient(aiomqtt.Client):
         """Wake-ups whose states were taken past paho (at least one each)."""
         self.fast_messages = 0
         """States taken past paho."""
-        self.fast_path = all(
+        # MQTT 5 PUBLISH packets carry properties (and may alias topics): only 3.1 and 3.1.1
+        # are the layout split_qos0_publishes reads.
+        self.fast_path = getattr(paho, "_protocol", None) in (MQTTv31, MQTTv311) and all(
             hasattr(paho, name) for name in ("_in_packet", "_msgtime_mutex", "_last_bytes_received")
         )
-        """Whether this paho has the reader state the fast path needs (tests check it)."""
+        """Whether this paho speaks MQTT 3.1.1 and has the reader state the fast path needs
+        (tests check it)."""
         if self.fast_path:
             paho.loop_read = self._loop_read  # type: ignore[method-assign] # aiomqtt's socket callback calls it
 

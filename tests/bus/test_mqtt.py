@@ -370,3 +370,18 @@ async def test_a_state_the_socket_never_takes_fails_after_the_publish_timeout(
     await a.publish(state(1, 1))
     await eventually(lambda: a.stats.sent == 1, "the next state once the socket takes it")
     assert a.connected
+
+
+async def test_the_read_past_paho_is_for_mqtt_3_only() -> None:
+    # MQTT 5 PUBLISH packets carry properties after the topic: read as 3.1.1 they would give
+    # wrong payloads, so such a client reads every packet through paho.
+    from aiomqtt import ProtocolVersion
+
+    from flight.bus._mqtt import _InlineClient
+
+    def deliver(_t: str, _p: object, _r: bool) -> None:
+        pass
+
+    assert _InlineClient(deliver, "127.0.0.1").fast_path
+    v5 = _InlineClient(deliver, "127.0.0.1", protocol=ProtocolVersion.V5)
+    assert not v5.fast_path
