@@ -448,8 +448,11 @@ class CameraFeed:
     async def __aexit__(self, *exc: object) -> None:
         if self._task is not None:
             self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+            # aiomqtt's exit waits without a bound for paho's "disconnected" after sending
+            # DISCONNECT; once (1 suite run in many) that never came and the whole suite hung
+            # here after both runners had ended. A second cancel after the bound ends it.
+            with contextlib.suppress(asyncio.CancelledError, TimeoutError):
+                await asyncio.wait_for(self._task, 5.0)
 
     async def _run(self) -> None:
         import aiomqtt
