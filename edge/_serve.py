@@ -108,8 +108,11 @@ def raw_i420(capture: cv2.VideoCapture) -> tuple[int, int] | None:
     odd size). Its reads then give the frames' bytes as sent, without FFmpeg's conversion to
     BGR (see :mod:`edge._yuv`)."""
     i420 = int.from_bytes(b"I420", "little")
+    prop = getattr(cv2, "CAP_PROP_CODEC_PIXEL_FORMAT", None)  # OpenCV 4.5 and later
+    if prop is None:
+        return None
     try:
-        pixel_format = int(capture.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT))
+        pixel_format = int(capture.get(prop))
         codec = int(capture.get(cv2.CAP_PROP_FOURCC))
         w = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
         h = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
