@@ -98,7 +98,8 @@ def open_capture(
     return cap
 
 
-_I420_TAGS = (0, int.from_bytes(b"I420", "little"), int.from_bytes(b"IYUV", "little"))
+_I420 = int.from_bytes(b"I420", "little")
+_I420_TAGS = (0, _I420, int.from_bytes(b"IYUV", "little"))
 
 
 def raw_i420(capture: cv2.VideoCapture) -> tuple[int, int] | None:
@@ -107,7 +108,6 @@ def raw_i420(capture: cv2.VideoCapture) -> tuple[int, int] | None:
     None, the capture unchanged, for anything else (an encoded stream, another layout, an
     odd size). Its reads then give the frames' bytes as sent, without FFmpeg's conversion to
     BGR (see :mod:`edge._yuv`)."""
-    i420 = int.from_bytes(b"I420", "little")
     prop = getattr(cv2, "CAP_PROP_CODEC_PIXEL_FORMAT", None)  # OpenCV 4.5 and later
     if prop is None:
         return None
@@ -118,7 +118,7 @@ def raw_i420(capture: cv2.VideoCapture) -> tuple[int, int] | None:
         h = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
     except (cv2.error, TypeError, ValueError, OverflowError):
         return None
-    if pixel_format != i420 or codec not in _I420_TAGS or w < 2 or h < 2 or w % 2 or h % 2:
+    if pixel_format != _I420 or codec not in _I420_TAGS or w < 2 or h < 2 or w % 2 or h % 2:
         return None
     if not capture.set(cv2.CAP_PROP_FORMAT, -1):  # -1: the demuxed packets themselves
         return None
@@ -238,10 +238,10 @@ class FrameGrabber:
         data = np.asarray(img, dtype=np.uint8)
         if self.i420_size is None:
             return data
-        w, h = self.i420_size
-        if data.size != w * h * 3 // 2:
+        try:
+            return I420Frame(data, *self.i420_size)
+        except ValueError:  # a packet of another size
             return None
-        return I420Frame(data, w, h)
 
     def _number(self, next_index: int) -> int:
         """The frame's number by its stream timestamp, never going back."""
