@@ -80,6 +80,12 @@ class Peer:
     """Time since the last message from this peer arrived (None: the same as ``age_s``)."""
     replayed: bool = False
     """Known only from a retained replay: no live state of its run has arrived yet."""
+    sway_m: float = 0.0
+    """How far the peer's vehicle may stray from its reported position, in metres across the
+    line of sight, before the next state shows it (a position hold's sway): the planner widens
+    the peer's no-entry area by it. Unlike the shared sigmas it says nothing about where the
+    peer is, so it never makes which side of it this drone is on a guess. Set by
+    ``flight.supervisor.select_peers``; 0 for a peer taken as it is."""
 
 
 @dataclass(frozen=True, slots=True)

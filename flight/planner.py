@@ -52,6 +52,11 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   own widening exceeds ``max_uncertainty_px`` pixels where it is holds
   (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less uncertainty a position
   allows.
+* **Sway** (``Peer.sway_m``, given by the runner's supervisor to every peer in the air but an
+  arrived one): how far a peer's vehicle may stray in a position hold. Its no-entry area is
+  widened by it as by a position error of that size (``sway |p| / y`` metres of sphere
+  radius), whatever ``uncertainty_sigmas`` is; unlike a shared sigma it never makes the side a
+  drone is on a guess, nor holds a drone as too uncertain.
 
 The step is a pure function of its inputs: the same own state, peers, camera, parameters,
 memory and time give bit-identical outputs, whether one drone's runner calls :func:`plan_step`
@@ -319,9 +324,12 @@ class _Swarm:
     invalid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     reported_vel: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) unzeroed
     sigma: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) max(sigma_h, sigma_v)
+    sway: FloatArray = field(default_factory=lambda: np.zeros(0))  # (N,) Peer.sway_m (metres)
 
 
-def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
+def _swarm_from(
+    states: Sequence[DroneState], ages: Sequence[float], sways: Sequence[float] | None = None
+) -> _Swarm:
     n = len(states)
     # Flat arrays straight from the states: per-field list comprehensions and arrays of
     # tuples cost more than the planning itself for large swarms.
@@ -370,32 +378,55 @@ def _swarm_from(states: Sequence[DroneState], ages: Sequence[float]) -> _Swarm:
     sigma = np.maximum(table[:, 9], table[:, 10])
     # An uncertainty that is not a finite number >= 0 cannot be honoured either.
     invalid |= ~(np.isfinite(table[:, 9:11]).all(1) & (table[:, 9:11] >= 0).all(1))
+    sway = np.zeros(n) if sways is None else np.asarray(sways, np.float64).reshape(n)
+    if sways is not None:
+        # So is a sway bound that is not a finite number >= 0.
+        invalid |= ~(np.isfinite(sway) & (sway >= 0))
     if invalid.any():
         pos = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), pos)
         dest = np.where(invalid[:, None], np.array([0.0, 1e9, 0.0]), dest)
         vel = np.where(invalid[:, None], 0.0, vel)
         age = np.where(invalid, 0.0, age)
         sigma = np.where(invalid, 0.0, sigma)
+        sway = np.where(invalid, 0.0, sway)
     reported_vel = table[:, 3:6]
     return _Swarm(
         ids, pos, vel, dest, stationary, offline, age, ignore, arrived, holding, invalid,
-        reported_vel, sigma,
+        reported_vel, sigma, sway,
     )
+
+
+def _off_axis_factor(pos: FloatArray) -> FloatArray:
+    """``|p| / y`` per drone (N,): metres of sphere radius per metre of displacement across the
+    line of sight, for the image to grow by the most that displacement can move it. Behind
+    the camera (y <= 0; never detectable) the factor is 1."""
+    y = pos[:, 1]
+    r = np.sqrt(_dot3(pos, pos))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(np.where(y > 1e-6, r / y, 1.0), dtype=np.float64)
 
 
 def _widening_m(swarm: _Swarm, params: PlannerParams) -> FloatArray:
     """Metres added to each drone's sphere radius for its shared uncertainty (N,):
     ``k sigma |p| / y``, so that in the normalised image the area grows by ``k sigma |p| / y**2``,
-    the most an error ``k sigma`` across the line of sight can move the image. Behind the camera
-    (y <= 0; never detectable) the factor is 1."""
+    the most an error ``k sigma`` across the line of sight can move the image."""
     if not swarm.sigma.any():
         return np.zeros(swarm.ids.size)
-    p = swarm.pos
-    y = p[:, 1]
-    r = np.sqrt(_dot3(p, p))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.where(y > 1e-6, r / y, 1.0)
+    factor = _off_axis_factor(swarm.pos)
     return np.asarray(params.uncertainty_sigmas * swarm.sigma * factor, dtype=np.float64)
+
+
+def _sway_widening_m(swarm: _Swarm) -> FloatArray | None:
+    """Metres added to each drone's sphere radius for how far its vehicle may stray while it
+    holds (``Peer.sway_m``, ``sway |p| / y``): the geometry of a position error across the line
+    of sight, but a bound on where the drone may go, not an uncertainty about where it is. It
+    widens the no-entry area and nothing else: which side of a peer a drone is on, and its own
+    ``Rule.POSITION_UNCERTAIN`` test, take the shared sigmas alone (a hovering peer's sway
+    counted as uncertainty once held a drone that was moving apart from it, and the two
+    hovered into each other on PX4). None where no drone carries one."""
+    if not swarm.sway.size or not swarm.sway.any():
+        return None
+    return np.asarray(swarm.sway * _off_axis_factor(swarm.pos), dtype=np.float64)
 
 
 def _sample_times(params: PlannerParams) -> FloatArray:
@@ -693,6 +724,9 @@ def _look_ahead(
     # Every drone's sphere radius, widened by its own uncertainty (exactly the fixed radius
     # where it shares none: x + 0.0 is x).
     col_r = (params.drone_radius_m + params.position_uncertainty_m) + widen
+    sway_r = _sway_widening_m(swarm)
+    if sway_r is not None:
+        col_r = col_r + sway_r
     base_r = col_r[rows]
     stale = (swarm.age > params.stale_after_s) & ~swarm.offline
     # A stale peer could have flown this far since its state was measured.
@@ -1784,9 +1818,11 @@ def plan_step(
     to the next step.
     """
     _validated(params)
-    states = [own] + [pe.state for pe in peers if pe.state.drone_id != own.drone_id]
-    ages = [0.0] + [pe.age_s for pe in peers if pe.state.drone_id != own.drone_id]
-    swarm = _swarm_from(states, ages)
+    others = [pe for pe in peers if pe.state.drone_id != own.drone_id]
+    states = [own] + [pe.state for pe in others]
+    ages = [0.0] + [pe.age_s for pe in others]
+    sways = [0.0] + [pe.sway_m for pe in others] if any(pe.sway_m for pe in others) else None
+    swarm = _swarm_from(states, ages, sways)
     return _plan_rows(np.array([0]), swarm, [memory], camera, params, now)[0]
 
 

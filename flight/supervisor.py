@@ -379,21 +379,9 @@ def _column(state: DroneState, ground_z: float, age_s: float) -> list[Peer]:
     return out
 
 
-def _swaying(state: DroneState, sway_sigma_m: float) -> DroneState:
-    """``state`` with its shared sigmas widened by ``sway_sigma_m``: the planner widens a
-    peer's area by ``uncertainty_sigmas`` of them, so the sway becomes ``hold_sway_m`` more of
-    no-entry area across the line of sight, the planner's own geometry for a position error."""
-    if sway_sigma_m <= 0.0:
-        return state
-    return dataclasses.replace(
-        state, sigma_h_m=state.sigma_h_m + sway_sigma_m, sigma_v_m=state.sigma_v_m + sway_sigma_m
-    )
-
-
 def select_peers(
-    peers: Sequence[Peer], cfg: SafetyConfig, *, ground_z: float, own_id: int,
-    uncertainty_sigmas: float = 0.0,
-) -> PeerSelection:  # fmt: skip
+    peers: Sequence[Peer], cfg: SafetyConfig, *, ground_z: float, own_id: int
+) -> PeerSelection:
     """What the planner flies around, from the bus's peers (pure; docs/mqtt.md, "What a
     peer's state may do").
 
@@ -405,17 +393,19 @@ def select_peers(
     * online and talking: as it is, its age capped at ``peer_lost_after_s`` so that no peer
       widens its no-entry area without bound, however old its stamps say it is.
 
-    A peer pinned by its vehicle's position hold away from its destination, hovering for
-    safety (HOLD) or offline there (its vehicle left holding where its runner ended), is
-    widened by ``cfg.hold_sway_m``, passed to the planner as ``hold_sway_m /
-    uncertainty_sigmas`` of shared sigma (the planner's ``uncertainty_sigmas``; 0 ignores every
-    shared sigma, and this one too). A flying drone then keeps the sway from it, so that it may
-    itself begin to hover there (any tick may be the start of a hover) without the two held
-    drones swaying into each other's image. A peer ARRIVED (holding its destination, online or
-    offline) is not widened: the destinations are drawn at the planner's margins (the paper's
-    density), and a neighbour whose destination lies within the sway could never arrive.
+    Every peer in the air but one holding its destination (ARRIVED) carries the hold sway,
+    ``Peer.sway_m = cfg.hold_sway_m``, by which the planner widens its no-entry area: a peer
+    hovering for safety (HOLD) or offline away from its destination (its vehicle left holding
+    where its runner ended) is pinned by its vehicle's position hold and sways; a flying one
+    (CRUISE, DETOUR, WAIT, and the take-off and landing PX4 flies) may begin to hover at any
+    tick, and so may this drone. Keeping the sway from it now is what keeps the two apart
+    when both stop: on PX4 two drones that stopped at the margins, flying, each still moved
+    0.55 m toward the other in their holds and overlapped (BENCHMARKS.md, "The closed loop,
+    session 10"). A peer ARRIVED (online or offline) is not widened: the destinations are
+    drawn at the planner's margins (the paper's density), and a neighbour whose destination
+    lies within the sway could never arrive.
     """
-    sway = cfg.hold_sway_m / uncertainty_sigmas if uncertainty_sigmas > 0 else 0.0
+    sway = cfg.hold_sway_m
     sel = PeerSelection([])
     for peer in peers:
         s = peer.state
@@ -430,8 +420,7 @@ def select_peers(
             continue
         if not s.online or silent > cfg.peer_lost_after_s:
             frozen = dataclasses.replace(s, online=False, velocity=(0.0, 0.0, 0.0))
-            held = frozen if s.mode == Mode.ARRIVED else _swaying(frozen, sway)
-            sel.peers.append(Peer(held, 0.0))
+            sel.peers.append(Peer(frozen, 0.0, sway_m=0.0 if s.mode == Mode.ARRIVED else sway))
             if s.mode in (Mode.ARRIVED, Mode.HOLD):
                 sel.static.append(s.drone_id)
             else:
@@ -441,10 +430,9 @@ def select_peers(
         age = min(peer.age_s, cfg.peer_lost_after_s)
         if peer.age_s > cfg.stale_after_s:
             sel.stale.append(s.drone_id)
-        if s.mode == Mode.HOLD and sway > 0.0:
-            sel.peers.append(Peer(_swaying(s, sway), age, peer.silent_s, peer.replayed))
-        else:
-            sel.peers.append(Peer(s, age) if age != peer.age_s else peer)
+        sel.peers.append(
+            Peer(s, age, peer.silent_s, peer.replayed, 0.0 if s.mode == Mode.ARRIVED else sway)
+        )
     return sel
 
 
@@ -624,10 +612,7 @@ def decide(
         )  # fmt: skip
     if state.link_lost_since is not None:
         state = dataclasses.replace(state, link_lost_since=None, waiting_fresh_since=now)
-    selection = select_peers(
-        inputs.peers, cfg, ground_z=inputs.ground_z, own_id=drone_id,
-        uncertainty_sigmas=params.uncertainty_sigmas,
-    )  # fmt: skip
+    selection = select_peers(inputs.peers, cfg, ground_z=inputs.ground_z, own_id=drone_id)
     # 4: broker back: wait (bounded) until every talking peer is fresh again
     if state.waiting_fresh_since is not None:
         waited = now - state.waiting_fresh_since

@@ -682,6 +682,43 @@ def test_a_drone_whose_uncertainty_exceeds_what_its_position_allows_holds_and_sa
     assert step(alone, params=loose)[0].mode == Mode.CRUISE
 
 
+def test_a_peer_s_sway_widens_its_area_as_a_position_error_of_that_size_would() -> None:
+    beside = S(2, (0.5, 10.0, 3.75 + 0.45), (0.5, 10.0, 4.2))
+    assert step(NEAR, Peer(beside))[0].mode == Mode.CRUISE
+    swaying, _ = step(NEAR, Peer(beside, sway_m=0.45))
+    assert swaying.mode != Mode.CRUISE and swaying.reason.opponent == 2
+    # The same metres as 3 sigma of a shared error: the same decision.
+    assert swaying == step(NEAR, _sigma(beside, 0.15))[0]
+    # Counted whatever uncertainty_sigmas is: it is a bound on where the peer may go.
+    ignore = dataclasses.replace(P, uncertainty_sigmas=0.0)
+    assert step(NEAR, Peer(beside, sway_m=0.45), params=ignore)[0].mode != Mode.CRUISE
+
+
+def test_a_peer_s_sway_does_not_make_the_side_it_is_on_a_guess() -> None:
+    # On PX4 a drone moving apart from a hovering peer held "no way apart known" within 0.6 s,
+    # because the peer's sway counted as uncertainty about where it was; both then hovered,
+    # and their holds swayed them into each other. The sway widens the area; the side is
+    # known from the states.
+    moving = S(5, (-3.32, 12.79, 5.0), (3.0, 12.79, 5.0))
+    held = S(7, (-1.25, 8.71, 3.24), (2.0, 8.71, 3.24), mode=Mode.HOLD)
+    as_sigma, _ = step(moving, _sigma(held, 0.3))
+    assert as_sigma.mode == Mode.HOLD and "no way apart known" in str(as_sigma.reason)
+    cmd, _ = step(moving, Peer(held, sway_m=0.9))
+    assert cmd.reason.rule == Rule.STARTUP_OVERLAP and cmd.reason.opponent == 7
+    assert cmd.mode == Mode.DETOUR and cmd.velocity != (0.0, 0.0, 0.0)
+    # Away from the held peer: its image grows apart from the peer's.
+    v = np.array(cmd.velocity)
+    g0 = oracle.clearance(moving.position, held.position, 0.6, silhouette="bounding")
+    after = tuple(float(c) for c in np.array(moving.position) + v * 0.5)
+    assert oracle.clearance(after, held.position, 0.6, silhouette="bounding") > g0
+
+
+@pytest.mark.parametrize("bad", [math.nan, -0.1, math.inf])
+def test_a_sway_that_is_not_a_number_from_0_holds_the_drone(bad: float) -> None:
+    cmd, _ = step(NEAR, Peer(FAR, sway_m=bad))
+    assert cmd.mode == Mode.HOLD and cmd.reason.rule == Rule.INVALID_STATE
+
+
 @pytest.mark.parametrize("bad", [math.nan, -0.1, math.inf])
 def test_an_uncertainty_that_is_not_a_number_from_0_holds_the_drone(bad: float) -> None:
     cmd, _ = step(_sigma(NEAR, bad), FAR)
