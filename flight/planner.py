@@ -26,11 +26,11 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   holds (unless the nearer stays put: arrived, holding, waiting or offline; then the farther
   moves apart); the command's reason says so (``Rule.STARTUP_OVERLAP``). The way apart is
   checked against every peer: straight away from the images it touches, or the nearest turn
-  from it (:data:`APART_TURNS_DEG`) that deepens none of those overlaps and enters no other
-  drone's no-entry area within the horizon. A drone with no such way holds (and so stays put:
-  the farther one then moves apart). So does a drone whose image's centre and a peer's lie
-  closer than their shared uncertainties reach: which side of the peer it truly is on is then
-  a guess.
+  from it (:data:`APART_TURNS_DEG`) that deepens none of those overlaps, enters no other
+  drone's no-entry area within the horizon and keeps a detectable drone detectable. A drone
+  with no such way holds (and so stays put: the farther one then moves apart). So does a
+  drone whose image's centre and a peer's lie closer than their shared uncertainties reach:
+  which side of the peer it truly is on is then a guess.
 * **Destination blocked**: a destination inside the no-entry area of a peer that stays put is
   reported with that opponent (``Rule.DESTINATION_BLOCKED``); the drone holds clear of the
   opponent instead of circling it, and resumes when it leaves. If the opponent has arrived (or
@@ -704,7 +704,7 @@ def _plan_rows(
     d = _Decisions.open(memories, now)
     _hold_on_invalid_state(s, d)
     _hold_when_too_uncertain(s, d, camera, params)
-    _resolve_overlap_now(s, d, params)
+    _resolve_overlap_now(s, d, camera, params)
     _arrive_or_cruise(s, d)
     detour_rows = _resolve_conflicts(s, d, params, now)
     # Known before a detour may turn a timed-out wait into a hover or an escape.
@@ -876,7 +876,9 @@ def _hold_when_too_uncertain(
         )
 
 
-def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) -> None:
+def _resolve_overlap_now(
+    s: _Situation, d: _Decisions, camera: Camera, params: PlannerParams
+) -> None:
     """Drones whose images touch now (start-up overlap, or closer than the margin): the
     farther holds for a nearer drone that will move apart itself; one that stays put
     (arrived, holding, waiting, offline) never will, so the farther moves apart instead."""
@@ -897,14 +899,17 @@ def _resolve_overlap_now(s: _Situation, d: _Decisions, params: PlannerParams) ->
     d.outcome[overlap_now] = _CLEAR_WAIT
     if not rows_apart.any():
         return
-    vel, boxed, unsure = _ways_apart(s, rows_apart, params)
+    vel, boxed, unsure = _ways_apart(s, rows_apart, camera, params)
     d.vel[rows_apart] = vel
     drows = np.nonzero(rows_apart)[0]
     boxed_rows = drows[boxed | unsure]
     d.mode[boxed_rows] = _M[Mode.HOLD]
     d.vel[boxed_rows] = 0.0
     for i in drows[boxed & ~unsure].tolist():
-        d.detail[i] = "no way apart: each enters another drone's area or deepens the overlap"
+        d.detail[i] = (
+            "no way apart: each enters another drone's area, deepens the overlap or leaves "
+            "the detectable range"
+        )
     for i in drows[unsure].tolist():
         d.detail[i] = "no way apart known: the images lie within their shared uncertainty"
 
@@ -919,14 +924,18 @@ _APART_TURNS_RAD = np.radians(np.array(APART_TURNS_DEG))
 
 
 def _ways_apart(
-    s: _Situation, rows_apart: npt.NDArray[np.bool_], params: PlannerParams
+    s: _Situation, rows_apart: npt.NDArray[np.bool_], camera: Camera, params: PlannerParams
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """For the rows moving apart (D of them): the velocity of the first clear turn from straight
     away (:data:`APART_TURNS_DEG`), (D, 3); whether none is clear (D,); and whether the way
     apart is not known (D,): an overlap whose images' centres lie closer than the two drones'
     shared uncertainties reach in the image. Which side of the peer the drone truly is on is
     then a guess, and a guess that moved a drone "apart" from a held peer flew it into that
-    peer on the truth (the simulator's case (b), seed 17: 1.7 m of GNSS bias)."""
+    peer on the truth (the simulator's case (b), seed 17: 1.7 m of GNSS bias). A turn that
+    leads a drone detectable now out of the detectable range within the horizon is no way
+    apart either (as for every other command): on PX4 a drone moving apart upward, near the
+    top of the image, left the camera's view, lost its camera measurements and, on GNSS alone
+    too uncertain to fly, hovered there out of view for minutes."""
     sel = s.ov_pair & rows_apart[s.pr]
     away = _away_per_row(s.own, s.swarm.pos, s.pr, s.pc, sel, s.n_rows)
     drows = np.nonzero(rows_apart)[0]
@@ -957,6 +966,10 @@ def _ways_apart(
     bad_pair = np.where(ov[:, None], deepens, enters)  # (P', A)
     bad = np.zeros((drows.size, n_turns), dtype=np.int64)
     np.add.at(bad, di, bad_pair.astype(np.int64))
+    edge = s.detectable_now[drows] & ~s.interior[drows]
+    if edge.any():
+        inside = camera.detectable_mask(paths[edge], params.drone_radius_m, params.silhouette)
+        bad[edge] += ~inside.all(-1)
     ok = bad == 0
     first = np.argmax(ok, axis=1)
     boxed = ~ok.any(axis=1)

@@ -325,10 +325,12 @@ def _plan_one(
                 replace(memory, wait_started=None),
             )
         away = _away_direction(p, swarm.pos[cols][overlapping], swarm.ids[cols][overlapping])
+        inside_now = bool(camera.detectable_mask(p, params.drone_radius_m, params.silhouette))
         v = _way_apart(p, away, gap_now, overlapping, peer_paths[cols], peer_r[cols], t, margin,
-                       base_r, params)
+                       base_r, params, camera if inside_now else None)
         if v is None:
-            why = "no way apart: each enters another drone's area or deepens the overlap"
+            why = ("no way apart: each enters another drone's area, deepens the overlap or leaves "
+                   "the detectable range")
             return (
                 Command(zero, Mode.HOLD, Reason(Rule.STARTUP_OVERLAP, opp, why)),
                 replace(memory, wait_started=None),
@@ -478,9 +480,11 @@ def _away_direction(p: FloatArray, others: FloatArray, other_ids: npt.NDArray[np
     return np.array([u[0], 0.0, u[1]])
 
 
-def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, base_r, params):
+def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, base_r, params,
+               camera=None):
     """The first turn from straight away (APART_TURNS_DEG) that deepens none of the overlaps
-    (were those peers to stop) and enters no other peer's area over the horizon; None if none."""
+    (were those peers to stop), enters no other peer's area over the horizon and, given the
+    camera (the drone detectable now), stays detectable; None if none."""
     k_half = t.size // 2
     for turn in APART_TURNS_DEG:
         a = math.radians(turn)
@@ -491,6 +495,10 @@ def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, bas
         gaps = _gap(path[None, :, :], peer_paths, base_r, peer_r[:, None], params, margin)
         deepens = (gaps[overlapping][:, k_half + 1 :] < gap_now[overlapping][:, None] - 1e-12).any()
         later = np.concatenate([gaps[~overlapping][:, 1:k_half], gaps[~overlapping][:, k_half + 1 :]], 1)
+        if camera is not None and not camera.detectable_mask(
+            path[:k_half], params.drone_radius_m, params.silhouette
+        ).all():
+            continue
         if not deepens and not (later <= 0.0).any():
             return v
     return None

@@ -572,6 +572,28 @@ def test_a_drone_does_not_move_apart_when_the_side_it_is_on_is_within_the_uncert
     assert cmd.mode in (Mode.CRUISE, Mode.DETOUR) and cmd.reason.rule != Rule.STARTUP_OVERLAP
 
 
+def test_a_drone_moving_apart_near_the_edge_of_the_image_stays_detectable() -> None:
+    # On PX4 a drone near the top of the image moved apart from a peer below it straight up,
+    # out of the camera's view: it lost its camera measurements and, on GNSS alone too
+    # uncertain to fly, hovered out of view. The way apart keeps it inside, as every command.
+    y = 8.0
+    z = (CAM.intrinsics.v_bounds[1] - 0.045) * y  # its disk some 16 px below the top edge
+    own = S(1, (0.0, y, z), (2.0, y, z))
+    below = S(2, (0.0, y, z - 0.15), (0.0, y, z - 0.15), mode=Mode.HOLD)
+    assert CAM.check(own.position, P.drone_radius_m)
+    assert not CAM.check((0.0, y, z + P.speed_mps * P.horizon_s), P.drone_radius_m)
+    cmd, _ = step(own, below)
+    assert cmd.reason.rule == Rule.STARTUP_OVERLAP and cmd.mode == Mode.DETOUR
+    v = np.array(cmd.velocity)
+    assert np.linalg.norm(v) > 0.5 * P.speed_mps
+    for t in np.linspace(0.0, P.horizon_s, P.horizon_samples + 1):
+        assert CAM.check(tuple(np.array(own.position) + v * t), P.drone_radius_m), t
+    # Still apart: the overlap does not deepen.
+    g0 = oracle.clearance(own.position, below.position, P.drone_radius_m, silhouette="bounding")
+    after = tuple(np.array(own.position) + v * 0.5)
+    assert oracle.clearance(after, below.position, P.drone_radius_m, silhouette="bounding") > g0
+
+
 def test_uncertainty_widened_planning_keeps_a_held_drone_clear_on_the_truth() -> None:
     sc = Scenario()
     sim = dataclasses.replace(sc.sim, gnss_bias_h_m=1.0, gnss_tau_s=60.0, share_uncertainty=True)
