@@ -219,7 +219,12 @@ class BlobDetector(Detector):
                 continue
             if stats[j, cv2.CC_STAT_AREA] < 2:
                 continue
-            det = self._body(frame, labels == j, cx0, cy0, bg, body, sky)
+            # The component's own box and a pixel of background round it, not the whole
+            # crop: a near drone's crop is ten times its body, and every array below with it.
+            bx, by, bw, bh = (int(v) for v in stats[j, :4])
+            sx0, sy0 = max(bx - 1, 0), max(by - 1, 0)
+            sub = labels[sy0 : by + bh + 1, sx0 : bx + bw + 1] == j
+            det = self._body(frame, sub, (sx0, sy0), cx0, cy0, bg, body, sky)
             if det is not None:
                 out.append(det)
         return out
@@ -228,20 +233,28 @@ class BlobDetector(Detector):
         self,
         frame: Frame,
         component: npt.NDArray[np.bool_],
+        at: tuple[int, int],
         ox: int,
         oy: int,
         bg: float,
         body: float,
         sky: npt.NDArray[np.float64],
     ) -> Detection | None:
+        """The detection of one dark component, given as a window of the crop at ``at`` (x, y)
+        holding it and background round it; the crop lies at ``ox``, ``oy`` in the frame."""
         p = self.params
         comp = component.astype(np.uint8)
-        contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        sx, sy = at
+        # The contour in crop coordinates (offset), so that it, its enclosing circle and its
+        # box are exactly those of the whole crop's component.
+        contours, _ = cv2.findContours(
+            comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(sx, sy)
+        )
         if not contours:
             return None
         contour = max(contours, key=len)
         filled = np.zeros_like(comp)
-        cv2.drawContours(filled, [contour], -1, 1, thickness=-1)
+        cv2.drawContours(filled, [contour], -1, 1, thickness=-1, offset=(-sx, -sy))
         area = float(filled.sum())
         (_, _), r_enc = cv2.minEnclosingCircle(contour)
         radius = math.sqrt(area / math.pi)
@@ -252,8 +265,11 @@ class BlobDetector(Detector):
         if fill < p.min_fill or max(bw, bh) > 1.8 * min(bw, bh) + 1:
             return None
         m = cv2.moments(filled, binaryImage=True)
-        col = ox + m["m10"] / m["m00"] + 0.5
-        row = oy + m["m01"] / m["m00"] + 0.5
+        # First moments back in crop coordinates: sums of whole pixel coordinates, exact in
+        # float64, so the centre is the whole crop's to the bit.
+        m00 = m["m00"]
+        col = ox + (m["m10"] + sx * m00) / m00 + 0.5
+        row = oy + (m["m01"] + sy * m00) / m00 + 0.5
         rw, rh = self.panel_ratio
         half_w, half_h = max(rw * radius, 0.5), max(rh * radius, 0.5)
         hgt, wid = frame.shape[:2]

@@ -21,6 +21,10 @@ import numpy.typing as npt
 
 BgrFrame = npt.NDArray[np.uint8]
 
+#: Converted blocks an :class:`I420Frame` keeps for later regions inside them: a frame's
+#: drones (8 and more) each have one crop, and everything else read of a drone lies in it.
+_KEEP_BLOCKS = 32
+
 
 class I420Frame:
     """One ``width`` x ``height`` frame of planar YUV 4:2:0: ``data`` holds its Y plane, then
@@ -30,7 +34,7 @@ class I420Frame:
         ValueError: an odd width or height, or ``data`` of another size.
     """
 
-    __slots__ = ("_bgr", "_u", "_v", "_y", "data", "height", "width")
+    __slots__ = ("_bgr", "_blocks", "_u", "_v", "_y", "data", "height", "width")
 
     def __init__(self, data: npt.NDArray[np.uint8], width: int, height: int) -> None:
         if width < 2 or height < 2 or width % 2 or height % 2:
@@ -49,6 +53,9 @@ class I420Frame:
         self._u = flat[width * height : width * height + q].reshape(height // 2, width // 2)
         self._v = flat[width * height + q :].reshape(height // 2, width // 2)
         self._bgr: BgrFrame | None = None
+        # Blocks converted so far, (y0, y1, x0, x1, bgr) in whole 2x2 blocks: the receiver
+        # reads a drone's crop, then its panel and its LEDs inside that crop.
+        self._blocks: list[tuple[int, int, int, int, BgrFrame]] = []
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -78,6 +85,10 @@ class I420Frame:
             return np.zeros((max(y1 - y0, 0), max(x1 - x0, 0), 3), dtype=np.uint8)
         if self._bgr is not None:
             return self._bgr[y0:y1, x0:x1]
+        for cy0, cy1, cx0, cx1, done in reversed(self._blocks):
+            if cy0 <= y0 and y1 <= cy1 and cx0 <= x0 and x1 <= cx1:
+                # A block's pixels are the whole frame's (below): a slice of it is the region.
+                return done[y0 - cy0 : y1 - cy0, x0 - cx0 : x1 - cx0]
         # Whole 2x2 blocks: each pixel's chroma is then the one the whole frame gives it.
         by0, bx0 = y0 & ~1, x0 & ~1
         by1, bx1 = min(h, y1 + (y1 & 1)), min(w, x1 + (x1 & 1))
@@ -88,8 +99,14 @@ class I420Frame:
         rows, cols = slice(by0 // 2, by1 // 2), slice(bx0 // 2, bx1 // 2)
         block[n : n + q].reshape(bh // 2, bw // 2)[:] = self._u[rows, cols]
         block[n + q :].reshape(bh // 2, bw // 2)[:] = self._v[rows, cols]
-        out = cv2.cvtColor(block.reshape(bh * 3 // 2, bw), cv2.COLOR_YUV2BGR_I420)
-        return np.asarray(out, dtype=np.uint8)[y0 - by0 : y1 - by0, x0 - bx0 : x1 - bx0]
+        out = np.asarray(
+            cv2.cvtColor(block.reshape(bh * 3 // 2, bw), cv2.COLOR_YUV2BGR_I420), dtype=np.uint8
+        )
+        out.flags.writeable = False  # handed out in slices, again and again
+        if len(self._blocks) >= _KEEP_BLOCKS:
+            del self._blocks[0]
+        self._blocks.append((by0, by1, bx0, bx1, out))
+        return out[y0 - by0 : y1 - by0, x0 - bx0 : x1 - bx0]
 
 
 Frame = BgrFrame | I420Frame

@@ -53,6 +53,31 @@ def test_a_region_is_bit_for_bit_the_whole_frames_conversion_there(
     assert np.array_equal(frame.region(y0, y1, x0, x1).reshape(-1), want.reshape(-1))  # cached
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.integers(2, 20).map(lambda k: 2 * k), st.integers(2, 20).map(lambda k: 2 * k), st.data())
+def test_regions_read_again_inside_converted_ones_are_still_the_whole_frames_pixels(
+    w: int, h: int, data: st.DataObject
+) -> None:
+    # The receiver reads a drone's crop, then its panel and LEDs inside it: those come from
+    # the crop's conversion, and must be what the whole frame's conversion holds there.
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    frame = I420Frame(rng.integers(0, 256, w * h * 3 // 2, dtype=np.uint8), w, h)
+    whole = _whole(frame)
+    boxes = data.draw(
+        st.lists(
+            st.tuples(st.integers(0, h), st.integers(0, h), st.integers(0, w), st.integers(0, w)),
+            min_size=1,
+            max_size=40,
+        )
+    )
+    for a, b, c, d in boxes:
+        y0, y1, x0, x1 = min(a, b), max(a, b), min(c, d), max(c, d)
+        got = frame.region(y0, y1, x0, x1)
+        assert np.array_equal(got.reshape(-1), whole[y0:y1, x0:x1].reshape(-1))
+        # Handed out again in later slices: nobody may write to it.
+        assert got.size == 0 or not got.flags.writeable
+
+
 def test_a_frame_of_the_wrong_size_or_layout_is_refused_saying_what_it_needs() -> None:
     with pytest.raises(ValueError, match="even width and height, got 5x4"):
         I420Frame(np.zeros(30, np.uint8), 5, 4)
