@@ -189,7 +189,10 @@ async def test_a_failsafe_taking_over_ends_the_mission_with_its_own_code(
         field.swarm.vehicle(1).drop_setpoints()
         assert await runner.wait(30) == 6, runner.output()
         assert "left OFFBOARD by itself" in runner.output()
-        assert field.samples[-1].modes[0] == "HOLD"
+        # The runner and the field's ground-station tap each see the mode by the vehicle's
+        # heartbeats, not at the same moment: the tap's latest sample may still be the one
+        # before the failsafe (2 runs in 9 failed on that alone).
+        assert await field.mode_reported(1, "HOLD", MODE_REPORTED_S) == "HOLD"
 
 
 async def test_an_offboard_switch_the_vehicle_never_takes_ends_the_mission_holding_in_the_air(

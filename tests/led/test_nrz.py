@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from led_tx import (
@@ -83,6 +83,7 @@ LAYOUT_KEYING = [(cl, k) for cl in CellLayout for k in Keying]
 @pytest.mark.parametrize(("cell_layout", "keying"), LAYOUT_KEYING)
 @settings(max_examples=8, deadline=None)
 @given(phase=st.floats(0, 0.999), ppm=st.floats(-200, 200), size=st.integers(0, 24))
+@example(phase=0.0, ppm=-57.0, size=0)  # LEDS, colour: the first message's header refused
 def test_round_trip_through_an_unlocked_60fps_camera(
     cell_layout: CellLayout, keying: Keying, phase: float, ppm: float, size: int
 ) -> None:
@@ -96,10 +97,13 @@ def test_round_trip_through_an_unlocked_60fps_camera(
     if got != sent:
         # Only the ends may cost a message, and then it is counted: the first when the first
         # samples leave the phase ambiguous and the guess is wrong; the last when a blend
-        # first shows in its last symbols and the idle hold after it brings no evidence.
+        # first shows in its last symbols and the idle hold after it brings no evidence. A
+        # message is counted lost where its header or its payload failed its CRC, or where
+        # the timing slipped or symbols or frames went missing.
         assert got in (sent[1:], sent[:-1], sent[1:-1]), s
         lost = len(sent) - len(got)
-        assert s.timing_slips + s.missed_symbols + s.frames_lost + s.crc_failures >= lost, s
+        counted = s.timing_slips + s.missed_symbols + s.frames_lost + s.crc_failures
+        assert counted + s.bad_headers >= lost, s
     assert s.crc_failures + s.bad_headers <= 2
 
 
