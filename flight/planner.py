@@ -52,11 +52,11 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   own widening exceeds ``max_uncertainty_px`` pixels where it is holds
   (``Rule.POSITION_UNCERTAIN``): the nearer to the camera, the less uncertainty a position
   allows.
-* **Sway** (``Peer.sway_m``, given by the runner's supervisor to every peer in the air but an
-  arrived one): how far a peer's vehicle may stray in a position hold. Its no-entry area is
-  widened by it as by a position error of that size (``sway |p| / y`` metres of sphere
-  radius), whatever ``uncertainty_sigmas`` is; unlike a shared sigma it never makes the side a
-  drone is on a guess, nor holds a drone as too uncertain.
+* **Sway** (``Peer.sway_m``, given by the runner's supervisor to a peer hovering for safety or
+  left holding by a runner that ended): how far a peer's vehicle may stray in a position hold.
+  Its no-entry area is widened by it as by a position error of that size (``sway |p| / y``
+  metres of sphere radius), whatever ``uncertainty_sigmas`` is; unlike a shared sigma it never
+  makes the side a drone is on a guess, nor holds a drone as too uncertain.
 
 The step is a pure function of its inputs: the same own state, peers, camera, parameters,
 memory and time give bit-identical outputs, whether one drone's runner calls :func:`plan_step`

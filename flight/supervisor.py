@@ -393,17 +393,18 @@ def select_peers(
     * online and talking: as it is, its age capped at ``peer_lost_after_s`` so that no peer
       widens its no-entry area without bound, however old its stamps say it is.
 
-    Every peer in the air but one holding its destination (ARRIVED) carries the hold sway,
-    ``Peer.sway_m = cfg.hold_sway_m``, by which the planner widens its no-entry area: a peer
-    hovering for safety (HOLD) or offline away from its destination (its vehicle left holding
-    where its runner ended) is pinned by its vehicle's position hold and sways; a flying one
-    (CRUISE, DETOUR, WAIT, and the take-off and landing PX4 flies) may begin to hover at any
-    tick, and so may this drone. Keeping the sway from it now is what keeps the two apart
-    when both stop: on PX4 two drones that stopped at the margins, flying, each still moved
-    0.55 m toward the other in their holds and overlapped (BENCHMARKS.md, "The closed loop,
-    session 10"). A peer ARRIVED (online or offline) is not widened: the destinations are
-    drawn at the planner's margins (the paper's density), and a neighbour whose destination
-    lies within the sway could never arrive.
+    A peer pinned by its vehicle's position hold away from its destination, hovering for
+    safety (HOLD) or offline there (its vehicle left holding where its runner ended), carries
+    the hold sway, ``Peer.sway_m = cfg.hold_sway_m``, by which the planner widens its no-entry
+    area (a bound on where it may go, not an uncertainty about where it is: it never makes the
+    side a drone is on a guess). A flying drone then keeps the sway from it, so that it may
+    itself begin to hover there (any tick may be the start of a hover) without the two held
+    drones swaying into each other's image. A peer ARRIVED (holding its destination, online or
+    offline) is not widened: the destinations are drawn at the planner's margins (the paper's
+    density), and a neighbour whose destination lies within the sway could never arrive. Nor
+    is a flying one (CRUISE, DETOUR, WAIT): widened, two drones flying to neighbouring
+    destinations each found its own inside the other's area and made way for each other for
+    minutes on PX4 (the demo's paper scenario, seed 1).
     """
     sway = cfg.hold_sway_m
     sel = PeerSelection([])
@@ -431,7 +432,7 @@ def select_peers(
         if peer.age_s > cfg.stale_after_s:
             sel.stale.append(s.drone_id)
         sel.peers.append(
-            Peer(s, age, peer.silent_s, peer.replayed, 0.0 if s.mode == Mode.ARRIVED else sway)
+            Peer(s, age, peer.silent_s, peer.replayed, sway if s.mode == Mode.HOLD else 0.0)
         )
     return sel
 

@@ -209,23 +209,23 @@ def test_the_take_off_waits_with_the_hold_sway_of_both_drones() -> None:
         SafetyConfig(hold_sway_m=6).validate()
 
 
-def test_every_peer_in_the_air_but_an_arrived_one_is_flown_around_with_its_sway() -> None:
+def test_a_hovering_peer_is_flown_around_with_its_sway() -> None:
     # A peer hovering for safety is pinned by PX4's position hold and sways, and so is a dead
-    # runner's vehicle, left holding where the runner ended. A flying one may begin to hover
-    # at any tick, and so may this drone: on PX4 two flying drones that stopped at the margins
-    # each moved 0.55 m toward the other in their holds. One that holds its destination is not
-    # widened: the destinations are drawn at the margins, and a neighbour's could then never
-    # be reached.
+    # runner's vehicle, left holding where the runner ended; this drone may itself begin to
+    # hover at any tick. One that holds its destination is not widened: the destinations are
+    # drawn at the margins, and a neighbour's could then never be reached. Nor is a flying
+    # one: two drones flying to neighbouring destinations made way for each other for minutes.
     peers = [peer(2, (1.0, 6.0, 2.0), mode=Mode.HOLD), peer(3, (1.0, 6.0, 2.0)),
              peer(4, (-1.0, 6.0, 2.0), online=False),
              peer(5, (-1.0, 6.0, 4.0), mode=Mode.ARRIVED, online=False),
              peer(6, (-1.0, 6.0, 4.0), mode=Mode.ARRIVED),
              peer(7, (2.0, 6.0, 2.0), mode=Mode.WAIT), peer(8, (3.0, 6.0, 2.0), mode=Mode.DETOUR),
-             peer(9, (3.0, 6.0, 3.0), mode=Mode.TAKEOFF)]  # fmt: skip
+             peer(9, (3.0, 6.0, 3.0), mode=Mode.HOLD, silent=CFG.peer_lost_after_s + 1),
+             ]  # fmt: skip
     sel = select_peers(peers, CFG, ground_z=-1.0, own_id=1)
     sway = {p.state.drone_id: p.sway_m for p in sel.peers if p.state.drone_id < COLUMN_ID_BASE}
-    assert sway == {2: CFG.hold_sway_m, 3: CFG.hold_sway_m, 4: CFG.hold_sway_m, 5: 0.0, 6: 0.0,
-                    7: CFG.hold_sway_m, 8: CFG.hold_sway_m, 9: CFG.hold_sway_m}  # fmt: skip
+    assert sway == {2: CFG.hold_sway_m, 3: 0.0, 4: CFG.hold_sway_m, 5: 0.0, 6: 0.0,
+                    7: 0.0, 8: 0.0, 9: CFG.hold_sway_m}  # fmt: skip
     # The sway is a bound on where the peer may go, not an uncertainty about where it is: the
     # shared sigmas pass unchanged.
     assert all(p.state.sigma_h_m == p.state.sigma_v_m == 0.0 for p in sel.peers)
