@@ -27,6 +27,11 @@ def _i420(bgr: BgrFrame) -> I420Frame:
     return I420Frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420).reshape(-1), w, h)
 
 
+def _random_i420(w: int, h: int, data: st.DataObject) -> I420Frame:
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    return I420Frame(rng.integers(0, 256, w * h * 3 // 2, dtype=np.uint8), w, h)
+
+
 def _whole(frame: I420Frame) -> BgrFrame:
     return np.asarray(cv2.cvtColor(frame.planar, cv2.COLOR_YUV2BGR_I420), dtype=np.uint8)
 
@@ -40,8 +45,7 @@ def _whole(frame: I420Frame) -> BgrFrame:
 def test_a_region_is_bit_for_bit_the_whole_frames_conversion_there(
     w: int, h: int, data: st.DataObject
 ) -> None:
-    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
-    frame = I420Frame(rng.integers(0, 256, w * h * 3 // 2, dtype=np.uint8), w, h)
+    frame = _random_i420(w, h, data)
     whole = _whole(frame)
     y0, y1 = sorted(data.draw(st.lists(st.integers(0, h + 3), min_size=2, max_size=2)))
     x0, x1 = sorted(data.draw(st.lists(st.integers(0, w + 3), min_size=2, max_size=2)))
@@ -60,8 +64,7 @@ def test_regions_read_again_inside_converted_ones_are_still_the_whole_frames_pix
 ) -> None:
     # The receiver reads a drone's crop, then its panel and LEDs inside it: those come from
     # the crop's conversion, and must be what the whole frame's conversion holds there.
-    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
-    frame = I420Frame(rng.integers(0, 256, w * h * 3 // 2, dtype=np.uint8), w, h)
+    frame = _random_i420(w, h, data)
     whole = _whole(frame)
     boxes = data.draw(
         st.lists(
