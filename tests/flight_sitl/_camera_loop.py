@@ -20,6 +20,7 @@ report`` reads) and its summary.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -51,6 +52,7 @@ LEAD_S = 1.5  # video time at which the panels' first whole message begins
 @dataclass
 class Measurement:
     drone_id: int
+    frame: int  # the frame's number by the stream's timestamps (the rendered frame's, offset)
     stamp: float  # wall clock (time.time()) of the frame's arrival at the server
     centre_px: tuple[float, float]
     radius_px: float
@@ -66,6 +68,8 @@ class LiveCamera:
     size: tuple[int, int] = SIZE
     frames_rendered: int = 0
     frames_late: int = 0  # rendered after their slot (the stream's clock fell behind)
+    # per rendered frame: the wall clock it was rendered at and the truth it shows
+    rendered: list[tuple[float, np.ndarray]] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
@@ -189,6 +193,7 @@ class LiveCamera:
             s = self.field.samples[-1]
             pos = np.asarray(s.positions, dtype=float)
             image = renderer.render(k, pos, txs).image
+            self.rendered.append((time.time(), pos))
             self._encoder.stdin.write(image.tobytes())
             self.frames_rendered += 1
             k += 1
@@ -234,25 +239,44 @@ class LiveCamera:
             r = json.loads(line)
             if r.get("kind") == "measurement":
                 out.append(
-                    Measurement(int(r["id"]), float(r["stamp"]), (r["px"][0], r["px"][1]),
-                                float(r["size"][0]) / 2, float(r["sigma_px"]))
+                    Measurement(int(r["id"]), int(r["frame"]), float(r["stamp"]),
+                                (r["px"][0], r["px"][1]), float(r["size"][0]) / 2,
+                                float(r["sigma_px"]))
                 )  # fmt: skip
         return out
 
-    def truth_px(self, stamp: float, window_s: float) -> dict[int, list[np.ndarray]]:
-        """Per drone id the truth's image centres over the ``window_s`` before ``stamp`` (wall
-        clock), in the swarm camera's pixels, as the server publishes and records its
-        measurements (the stream's frames are smaller): a frame is rendered from the latest
-        truth sample and reaches the server after encoding and decoding."""
-        cam = CAMERA
-        offset = time.time() - time.monotonic()
-        out: dict[int, list[np.ndarray]] = {i: [] for i in self.drone_ids}
-        for s in self.field.samples:
-            t = s.mono + offset
-            if stamp - window_s <= t <= stamp + 0.05:
-                for k, i in enumerate(self.drone_ids):
-                    p = np.asarray(s.positions[k], dtype=float)
-                    if p[1] > 0:
-                        centre, _ = cam.project(p, DRONE_RADIUS_M)
-                        out[i].append(np.asarray(centre, dtype=float))
+    def truth_centres(self) -> dict[int, np.ndarray]:
+        """Per drone id, per rendered frame, the image centre of the truth that frame shows,
+        in the swarm camera's pixels as the server publishes its measurements (the stream's
+        frames are smaller); NaN where the drone was behind the camera."""
+        out = {i: np.full((len(self.rendered), 2), np.nan) for i in self.drone_ids}
+        for k, (_, pos) in enumerate(self.rendered):
+            for j, i in enumerate(self.drone_ids):
+                if pos[j][1] > 0:
+                    out[i][k] = CAMERA.project(pos[j], DRONE_RADIUS_M)[0]
         return out
+
+    def frame_offset(
+        self, measured: list[Measurement], centres: dict[int, np.ndarray], search: int = 600
+    ) -> int:
+        """The offset from the server's frame numbers to the rendered frames' (0 when it read
+        the stream from its first frame): the one under which the measurements lie nearest,
+        in the median, to the truth of the frames they name."""
+        sample = measured[:: max(1, len(measured) // 300)]
+        best, best_err = 0, math.inf
+        n = len(self.rendered)
+        for d in range(-search, search + 1):
+            errs = [
+                float(np.hypot(*(np.asarray(m.centre_px) - centres[m.drone_id][m.frame + d])))
+                if 0 <= m.frame + d < n else math.inf
+                for m in sample
+            ]  # fmt: skip
+            err = float(np.nanmedian(errs)) if errs else math.inf
+            if err < best_err:
+                best, best_err = d, err
+        return best
+
+    def latency_s(self, m: Measurement, offset: int) -> float | None:
+        """From rendering the frame to its arrival at the server."""
+        k = m.frame + offset
+        return m.stamp - self.rendered[k][0] if 0 <= k < len(self.rendered) else None

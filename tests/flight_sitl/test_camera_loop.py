@@ -21,9 +21,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from tests.flight_sitl._camera_loop import SCENARIO, SIZE, LiveCamera
+from tests.flight_sitl._camera_loop import SCENARIO, SIZE, LiveCamera, Measurement
 from tests.flight_sitl._harness import CAMERA, REPO, Field
 from tests.mqtt_broker import MosquittoBroker
 
@@ -97,18 +98,33 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
     measured = camera.measurements()
     ids = {m.drone_id for m in measured}
     assert ids == {1, 2}, (ids, json.dumps(summary)[:2000])
-    # Every measurement is of the drone it names: near where that drone truly was in the image
-    # in the moments before the frame reached the server (rendering, encoding, the stream and
-    # decoding lie between), and nearer to it than to the other.
+    # Every measurement is of the drone it names: near where that drone truly was in the frame
+    # it names (the server numbers frames by the stream's timestamps, so its frame n is the
+    # camera's frame n + offset), and nearer to it than to the other. Judged by frame, not by
+    # wall clock: on a loaded machine a frame reached the server more than a second after it
+    # was rendered, and a hovering PX4 vehicle moves 14 px in that time.
+    centres = camera.truth_centres()
+    offset = camera.frame_offset(measured, centres)
+
+    def nearest(m: Measurement, drone_id: int) -> float:
+        k = m.frame + offset
+        frames = centres[drone_id][max(k - 1, 0) : k + 2]  # a frame either side: rounding
+        d = np.hypot(*(frames - np.asarray(m.centre_px)).T)
+        return float(np.nanmin(d)) if np.isfinite(d).any() else math.inf
+
     wrong = []
+    errors = []
     for m in measured:
-        truth = camera.truth_px(m.stamp, window_s=1.0)
-        own = min((math.dist(m.centre_px, c) for c in truth[m.drone_id]), default=math.inf)
-        other_id = 3 - m.drone_id
-        other = min((math.dist(m.centre_px, c) for c in truth[other_id]), default=math.inf)
-        if not (own <= 3 * m.sigma_px + 6.0 * WIRE_PER_FRAME_PX and own < other):
+        own, other = nearest(m, m.drone_id), nearest(m, 3 - m.drone_id)
+        errors.append(own)
+        if not (own <= 3 * m.sigma_px + 2.0 * WIRE_PER_FRAME_PX and own < other):
             wrong.append((m, own, other))
-    assert not wrong, wrong[:5]
+    latencies = sorted(x for m in measured if (x := camera.latency_s(m, offset)) is not None)
+    errors.sort()
+    print(f"frame offset {offset}; error to the frame's truth p50 {errors[len(errors) // 2]:.1f}"
+          f" px, max {errors[-1]:.1f} px; render to server p50 "
+          f"{latencies[len(latencies) // 2]:.3f} s, max {latencies[-1]:.3f} s")  # fmt: skip
+    assert not wrong, (offset, wrong[:5])
     assert len(measured) > 300  # measured through much of the flight, not once
 
     # flight report: the paper's table from the runners' logs and the edge record.
