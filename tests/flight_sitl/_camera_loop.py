@@ -263,17 +263,19 @@ class LiveCamera:
         the stream from its first frame): the one under which the measurements lie nearest,
         in the median, to the truth of the frames they name."""
         sample = measured[:: max(1, len(measured) // 300)]
-        best, best_err = 0, math.inf
         n = len(self.rendered)
+        frames = np.array([m.frame for m in sample])
+        seen = np.array([m.centre_px for m in sample], dtype=float).reshape(-1, 2)
+        truth = np.stack([centres[m.drone_id] for m in sample]) if sample else np.empty((0, n, 2))
+        best, best_err = 0, math.inf
         for d in range(-search, search + 1):
-            errs = [
-                float(np.hypot(*(np.asarray(m.centre_px) - centres[m.drone_id][m.frame + d])))
-                if 0 <= m.frame + d < n else math.inf
-                for m in sample
-            ]  # fmt: skip
-            err = float(np.nanmedian(errs)) if errs else math.inf
-            if err < best_err:
-                best, best_err = d, err
+            k = frames + d
+            ok = (k >= 0) & (k < n)
+            err = np.full(len(sample), np.inf)
+            err[ok] = np.hypot(*(truth[ok, k[ok]] - seen[ok]).T)
+            median = float(np.nanmedian(err)) if len(err) else math.inf
+            if median < best_err:
+                best, best_err = d, median
         return best
 
     def latency_s(self, m: Measurement, offset: int) -> float | None:
