@@ -33,6 +33,10 @@ _I420 = "i420"  # the buffer's first bytes hold an I420 frame, not a BGR one
 
 
 def _search_main(detector: Detector, buffer: Any, shape: tuple[int, ...], conn: Any) -> None:
+    # The worker is there to put the search on the core the frame path leaves free; OpenCV's
+    # own thread pool in it would take both and spin against the frame path and the grabber
+    # (edge serve at 4K: p99 latency 58-60 ms with it, 48-50 ms without, BENCHMARKS.md).
+    cv2.setNumThreads(1)
     frame: BgrFrame = np.frombuffer(buffer, dtype=np.uint8).reshape(shape)
     h, w = shape[0], shape[1]
     even = h % 2 == 0 and w % 2 == 0  # I420 frames only come in even sizes

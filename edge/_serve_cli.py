@@ -45,6 +45,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if not 1 <= args.buffer <= 64:
         raise ValueError(f"--buffer {args.buffer!r} must be 1 to 64 frames")
+    if not 1 <= args.opencv_threads <= 64:
+        raise ValueError(f"--opencv-threads {args.opencv_threads!r} must be 1 to 64")
+    cv2.setNumThreads(args.opencv_threads)
     if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
         raise ValueError(f"--fps {args.fps!r} must be a positive number of frames per second")
     prefix = check_prefix(args.topic_prefix) if args.topic_prefix else default_prefix()

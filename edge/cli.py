@@ -148,6 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--symbol-rate", type=float, default=30.0, help="symbols per second (30)")
     v.add_argument("--buffer", type=int, default=2, help="frames waiting at most (2)")
     v.add_argument(
+        "--opencv-threads",
+        type=int,
+        default=1,
+        help="OpenCV's worker threads for the server thread's work (1: none beside it; "
+        "its regions are small, and the grabber and the search use the other core)",
+    )
+    v.add_argument(
         "--full-detect-every",
         type=int,
         default=6,

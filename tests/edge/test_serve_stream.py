@@ -374,7 +374,7 @@ def test_frames_the_server_cannot_take_are_dropped_and_counted(tmp_path: Path) -
 
 
 def test_a_source_that_cannot_be_used_is_refused_naming_it_and_what_is_allowed(
-    tmp_path: Path,
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     with pytest.raises(SourceError, match=r"'nowhere\.mp4' is not a file, a camera"):
         open_capture("nowhere.mp4")
@@ -386,6 +386,9 @@ def test_a_source_that_cannot_be_used_is_refused_naming_it_and_what_is_allowed(
         open_capture(str(junk))
     assert main(["serve", "--source", "nowhere.mp4"]) == 2
     assert main(["serve", "--source", str(junk), "--buffer", "0"]) == 2
+    capsys.readouterr()
+    assert main(["serve", "--source", str(junk), "--opencv-threads", "0"]) == 2
+    assert "--opencv-threads 0 must be 1 to 64" in capsys.readouterr().err
 
 
 def test_edge_serve_ends_on_sigint_with_its_summary_even_when_started_with_sigint_ignored(
