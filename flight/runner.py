@@ -606,6 +606,10 @@ class MissionRunner:
             if cfg.hold_for_s is not None:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._until_fatal(), cfg.hold_for_s)
+                # PX4's HOLD holds wherever the vehicle is when it takes over: hand over at
+                # the destination, not while still swinging past it (seen on PX4: 0.5 m away
+                # after a 1 s hold, then 1.1 m after PX4's own wander).
+                await self._settle(then="leaving it in HOLD where it is")
             else:
                 await self._until_fatal()
             try:
@@ -968,9 +972,10 @@ class MissionRunner:
             self._phase = phase
             raise
 
-    async def _settle(self) -> None:
+    async def _settle(self, then: str = "landing anyway") -> None:
         """Hold the destination until the drone hovers there (see :data:`SETTLE_SPEED_MPS`),
-        for at most :data:`SETTLE_LIMIT_S`; the control loop flies the hold meanwhile."""
+        for at most :data:`SETTLE_LIMIT_S` (then it says so and goes on: ``then``); the
+        control loop flies the hold meanwhile."""
 
         def settled(own: DroneState) -> bool:
             return (
@@ -982,7 +987,7 @@ class MissionRunner:
         if not await self._until_still(settled, SETTLE_FOR_S, SETTLE_LIMIT_S, raise_fatal=True):
             self._say(
                 f"drone {self.config.drone_id}: not settled above the destination within "
-                f"{SETTLE_LIMIT_S:g} s; landing anyway"
+                f"{SETTLE_LIMIT_S:g} s; {then}"
             )
 
     async def _until_still(

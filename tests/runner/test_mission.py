@@ -20,6 +20,8 @@ from flight.frames import CameraFrame
 from flight.planner import PlannerParams
 from flight.runner import (
     FLIGHT_APPROACH,
+    SETTLE_FOR_S,
+    SETTLE_SPEED_MPS,
     ExitCode,
     MissionRunner,
     Outcome,
@@ -171,3 +173,26 @@ async def test_before_arming_the_runner_makes_an_offboard_loss_a_position_hold()
         outcome = await _fly(_config(hold_for_s=0.1), vehicle)
     assert outcome.code == ExitCode.OK, outcome.message
     assert vehicle.model.params["COM_OBL_RC_ACT"] == 5
+
+
+async def test_a_drone_still_moving_when_its_hold_time_ends_is_left_in_hold_once_settled() -> None:
+    # PX4's HOLD holds wherever the vehicle is when it takes over. A sluggish vehicle (its
+    # velocity follows the command with a 1.5 s lag; the built-in model's is 0.35 s) still
+    # moves when a short hold time ends: the runner keeps flying the hold until it hovers at
+    # the destination, and only then leaves offboard. (Without that, it was handed over
+    # 0.25 m away at 0.14 m/s, 0.33 m away a moment before.)
+    vehicle = _vehicle()
+    vehicle.model.velocity_tau_s = 1.5
+    async with flying(vehicle) as truth:
+        outcome = await _fly(_config(hold_for_s=0.1), vehicle)
+        handed_over = time.monotonic()
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert vehicle.flight_mode == "HOLD" and vehicle.in_air
+    tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
+    # Hovering at the destination through the settling time before the handover (in real
+    # time: the simulation runs SPEED times faster, so this is the last of it).
+    last = [s for s, t in zip(truth.samples, truth.times, strict=True)
+            if t >= handed_over - SETTLE_FOR_S / SPEED]  # fmt: skip
+    assert last
+    assert max(math.dist(s[0], DEST) for s in last) <= tol, last
+    assert max(s[1] for s in last) <= SETTLE_SPEED_MPS, last
