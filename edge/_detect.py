@@ -277,12 +277,14 @@ class BlobDetector(Detector):
         py0, py1 = max(int(row - half_h), 0), min(int(math.ceil(row + half_h)), hgt)
         lit = False
         if px1 > px0 and py1 > py0:
-            panel = region(frame, py0, py1, px0, px1).reshape(-1, 3).astype(np.float64)
+            # Each colour's brightest pixel (rows reduced first: the view's fast axis order).
+            brightest = region(frame, py0, py1, px0, px1).max(axis=0).max(axis=0)
+            brightest = brightest.astype(np.float64)
             # Brighter than the body and, in some colour, than the surroundings: a sky pixel
             # caught in the panel square of a tiny body is not a lit LED.
             lit = bool(
-                (panel.max() - body > p.bright_contrast)
-                and (panel - sky > p.bright_contrast / 2).any()
+                (brightest.max() - body > p.bright_contrast)
+                and (brightest - sky > p.bright_contrast / 2).any()
             )
         score = fill * min(1.0, (bg - body) / 100.0)
         return Detection((col, row), radius, lit, score)

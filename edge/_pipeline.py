@@ -41,6 +41,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -501,19 +502,20 @@ class Receiver:
         ox = min([bx0] + [c0 for c0, c1 in cols if c1 > c0])
         ox1 = max([bx1] + [c1 for c0, c1 in cols if c1 > c0])
         near = region(frame, oy, oy1, ox, ox1)
-        black = (
-            near[by0 - oy : by1 - oy, bx0 - ox : bx1 - ox]
-            .reshape(-1, 3).min(axis=0).astype(np.float64)
-        )  # fmt: skip
-        values = np.empty((len(vs), len(us), 3), dtype=np.float64)
-        for i, (r0, r1) in enumerate(rows):
-            for j, (c0, c1) in enumerate(cols):
-                if r1 <= r0 or c1 <= c0:
-                    values[i, j] = black
-                    continue
-                patch = near[r0 - oy : r1 - oy, c0 - ox : c1 - ox].reshape(-1, 3)
-                # The sum of uint8 is exact, so this is np.mean to the bit, at less cost.
-                values[i, j] = patch.max(axis=0) if smap is None else patch.sum(axis=0) / len(patch)
+        # Rows first, then columns: numpy reduces the view's outer axis as whole rows, where a
+        # reshape would copy a near drone's whole box first and a reduction over both axes at
+        # once runs pixel by pixel (40 times slower for a 200 px box).
+        box = near[by0 - oy : by1 - oy, bx0 - ox : bx1 - ox]
+        black = box.min(axis=0).min(axis=0).astype(np.float64)
+        if smap is None:
+            (r0, r1), (c0, c1) = rows[0], cols[0]
+            values = np.empty((1, 1, 3), dtype=np.float64)
+            if r1 <= r0 or c1 <= c0:
+                values[0, 0] = black
+            else:
+                values[0, 0] = near[r0 - oy : r1 - oy, c0 - ox : c1 - ox].max(axis=0).max(axis=0)
+        else:
+            values = _window_means(near, rows, cols, oy, ox, black)
         thr = black + self.contrast
         if smap is not None and self.modulation is Modulation.PILOT:
             on = values[smap.pilots_on[0]]
@@ -532,6 +534,37 @@ def _square(cx: float, cy: float, half: float) -> tuple[int, int, int, int]:
         math.ceil(cx + half),
         math.ceil(cy + half),
     )
+
+
+def _window_means(
+    near: npt.NDArray[np.uint8],
+    rows: list[tuple[int, int]],
+    cols: list[tuple[int, int]],
+    oy: int,
+    ox: int,
+    empty: npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """The mean colour of every window ``rows[i] x cols[j]`` (frame pixels; ``near`` holds
+    them from ``(oy, ox)``), ``empty`` where a window holds no pixel; (rows, cols, 3).
+
+    From one summed-area table instead of a slice per LED: sums of uint8 are exact in it, so
+    each mean is the bit that np.mean of the window gives (sum over count, in float64).
+    """
+    h, w = near.shape[:2]
+    table = cv2.integral(np.ascontiguousarray(near))  # (h + 1, w + 1, 3) int32
+    r = np.asarray(rows, dtype=np.int64).reshape(-1, 2) - oy
+    c = np.asarray(cols, dtype=np.int64).reshape(-1, 2) - ox
+    r0, r1 = np.minimum(np.maximum(r[:, 0], 0), h), np.minimum(np.maximum(r[:, 1], 0), h)
+    c0, c1 = np.minimum(np.maximum(c[:, 0], 0), w), np.minimum(np.maximum(c[:, 1], 0), w)
+    sums = (
+        table[r1[:, None], c1[None, :]]
+        - table[r0[:, None], c1[None, :]]
+        - table[r1[:, None], c0[None, :]]
+        + table[r0[:, None], c0[None, :]]
+    )
+    count = np.outer(np.maximum(r1 - r0, 0), np.maximum(c1 - c0, 0))
+    means = sums / np.maximum(count, 1)[..., None]
+    return np.where((count > 0)[..., None], means, empty)
 
 
 def _window(centre: float, half: float, size: int) -> tuple[int, int]:

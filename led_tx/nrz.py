@@ -377,7 +377,10 @@ class _Parser:
             if cl is CellLayout.LEDS:
                 cells = on
             else:
-                cells = on.reshape(r, lay.rows // r, c, lay.cols // c, 3).mean(axis=(1, 3)) > 0.5
+                # A cell is on when more than half its LEDs are: counted one axis at a time
+                # (numpy reduces one axis of a view at a time far faster than two at once).
+                block = on.reshape(r, lay.rows // r, c, lay.cols // c, 3)
+                cells = 2 * block.sum(axis=3).sum(axis=1) > (lay.rows // r) * (lay.cols // c)
             if ook:
                 bits[cl] = cells.any(axis=-1).astype(np.uint8).ravel()
             else:

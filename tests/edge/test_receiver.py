@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from edge import Receiver
 from edge._measure import distance_table, run_scene
+from edge._pipeline import _window_means
 from flight.camera import Camera
 from led_tx import Keying
 from tests.edge.conftest import sky_positions, transmitters
@@ -137,3 +140,39 @@ def test_a_detector_failing_on_one_frame_costs_that_frame_only(poc: Camera) -> N
     assert all(res.refused is None for i, res in enumerate(results) if i != 2)
     assert dict(rx.stats.refused) == {"detector failed": 1}
     assert len(results[5].tracks) == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    h=st.integers(1, 40),
+    w=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    n_rows=st.integers(1, 6),
+    n_cols=st.integers(1, 6),
+)
+def test_the_leds_window_means_are_each_windows_mean_to_the_bit(
+    h: int, w: int, seed: int, n_rows: int, n_cols: int
+) -> None:
+    # The LED sampler's means come from one summed-area table: each must be np.mean of its
+    # window exactly (the decoder's thresholds compare them), windows with no pixel (empty or
+    # off the region) the given colour.
+    rng = np.random.default_rng(seed)
+    near = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    oy, ox = int(rng.integers(0, 50)), int(rng.integers(0, 50))
+
+    def windows(n: int, size: int, origin: int) -> list[tuple[int, int]]:
+        lo = rng.integers(origin - 3, origin + size + 3, n)
+        return [(int(a), int(a + rng.integers(-2, 8))) for a in lo]
+
+    rows, cols = windows(n_rows, h, oy), windows(n_cols, w, ox)
+    empty = np.array([1.5, 2.5, 3.5])
+    got = _window_means(near, rows, cols, oy, ox, empty)
+    for i, (r0, r1) in enumerate(rows):
+        for j, (c0, c1) in enumerate(cols):
+            a0, a1 = max(r0 - oy, 0), min(r1 - oy, h)
+            b0, b1 = max(c0 - ox, 0), min(c1 - ox, w)
+            if a1 <= a0 or b1 <= b0:
+                assert (got[i, j] == empty).all()
+            else:
+                want = near[a0:a1, b0:b1].reshape(-1, 3).mean(axis=0)
+                assert (got[i, j] == want).all(), (i, j, got[i, j], want)
