@@ -608,8 +608,11 @@ class MissionRunner:
                     await asyncio.wait_for(self._until_fatal(), cfg.hold_for_s)
                 # PX4's HOLD holds wherever the vehicle is when it takes over: hand over at
                 # the destination, not while still swinging past it (seen on PX4: 0.5 m away
-                # after a 1 s hold, then 1.1 m after PX4's own wander).
-                await self._settle(then="leaving it in HOLD where it is")
+                # after a 1 s hold, then 1.1 m after PX4's own wander). At a moment the
+                # drone is there and slow, not after a second of it: PX4's position hold
+                # sways about 0.7 m and 0.3 m/s, and rarely stays within the tolerance a
+                # whole second (seen: not settled in 8 s, then handed over moving 0.3 m/s).
+                await self._settle(then="leaving it in HOLD where it is", for_s=0.0)
             else:
                 await self._until_fatal()
             try:
@@ -972,10 +975,10 @@ class MissionRunner:
             self._phase = phase
             raise
 
-    async def _settle(self, then: str = "landing anyway") -> None:
-        """Hold the destination until the drone hovers there (see :data:`SETTLE_SPEED_MPS`),
-        for at most :data:`SETTLE_LIMIT_S` (then it says so and goes on: ``then``); the
-        control loop flies the hold meanwhile."""
+    async def _settle(self, then: str = "landing anyway", for_s: float = SETTLE_FOR_S) -> None:
+        """Hold the destination until the drone hovers there (within the arrival tolerance,
+        below :data:`SETTLE_SPEED_MPS`, for ``for_s``), for at most :data:`SETTLE_LIMIT_S`
+        (then it says so and goes on: ``then``); the control loop flies the hold meanwhile."""
 
         def settled(own: DroneState) -> bool:
             return (
@@ -984,7 +987,7 @@ class MissionRunner:
                 and math.hypot(*own.velocity) <= SETTLE_SPEED_MPS
             )
 
-        if not await self._until_still(settled, SETTLE_FOR_S, SETTLE_LIMIT_S, raise_fatal=True):
+        if not await self._until_still(settled, for_s, SETTLE_LIMIT_S, raise_fatal=True):
             self._say(
                 f"drone {self.config.drone_id}: not settled above the destination within "
                 f"{SETTLE_LIMIT_S:g} s; {then}"

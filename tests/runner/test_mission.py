@@ -20,7 +20,6 @@ from flight.frames import CameraFrame
 from flight.planner import PlannerParams
 from flight.runner import (
     FLIGHT_APPROACH,
-    SETTLE_FOR_S,
     SETTLE_SPEED_MPS,
     ExitCode,
     MissionRunner,
@@ -30,7 +29,7 @@ from flight.runner import (
 )
 from flight.scenario import GeodeticPose
 from flight.vehicle import VirtualVehicle
-from sitl import Geodetic
+from sitl import Geodetic, NoiseSpec
 
 POSE = GeodeticPose(47.397742, 8.545594, 489.0, heading_deg=30.0)
 FRAME = CameraFrame(POSE)
@@ -175,24 +174,24 @@ async def test_before_arming_the_runner_makes_an_offboard_loss_a_position_hold()
     assert vehicle.model.params["COM_OBL_RC_ACT"] == 5
 
 
-async def test_a_drone_still_moving_when_its_hold_time_ends_is_left_in_hold_once_settled() -> None:
-    # PX4's HOLD holds wherever the vehicle is when it takes over. A sluggish vehicle (its
-    # velocity follows the command with a 1.5 s lag; the built-in model's is 0.35 s) still
-    # moves when a short hold time ends: the runner keeps flying the hold until it hovers at
-    # the destination, and only then leaves offboard. (Without that, it was handed over
-    # 0.25 m away at 0.14 m/s, 0.33 m away a moment before.)
-    vehicle = _vehicle()
-    vehicle.model.velocity_tau_s = 1.5
+@pytest.mark.parametrize("seed", [0, 3])
+async def test_a_drone_is_left_in_hold_at_a_moment_it_is_slow_at_its_destination(seed: int) -> None:
+    # PX4's HOLD holds wherever the vehicle is when it takes over, braking from where it was
+    # going. With PX4's recorded hold sway and estimator error (the stand-in's calibrated
+    # noise), a drone handed over the moment it arrived (no hold time) moved at 0.24 to
+    # 0.28 m/s on these seeds; the runner waits for a moment it is within the tolerance and
+    # below the settling speed on its own estimate (0.10 and 0.05 m/s then, on the truth).
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    vehicle = VirtualVehicle(Geodetic(lat, lon, alt), speed=SPEED, noise=NoiseSpec(), seed=seed)
     async with flying(vehicle) as truth:
-        outcome = await _fly(_config(hold_for_s=0.1), vehicle)
-        handed_over = time.monotonic()
+        outcome = await _fly(_config(hold_for_s=0.0), vehicle)
     assert outcome.code == ExitCode.OK, outcome.message
     assert vehicle.flight_mode == "HOLD" and vehicle.in_air
+    handover = max(k for k, m in enumerate(truth.modes) if m == "OFFBOARD")
+    at, speed = truth.samples[handover][0], truth.samples[handover][1]
     tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
-    # Hovering at the destination through the settling time before the handover (in real
-    # time: the simulation runs SPEED times faster, so this is the last of it).
-    last = [s for s, t in zip(truth.samples, truth.times, strict=True)
-            if t >= handed_over - SETTLE_FOR_S / SPEED]  # fmt: skip
-    assert last
-    assert max(math.dist(s[0], DEST) for s in last) <= tol, last
-    assert max(s[1] for s in last) <= SETTLE_SPEED_MPS, last
+    # On the truth: the tolerance is on the estimate, off the truth by up to about 0.3 m
+    # (three sigma of the stand-in's drift and fast error), and the speed within what a
+    # truth sample (20 ms) and the estimate's error (0.05 m/s) add.
+    assert math.dist(at, DEST) <= tol + 0.3, (at, math.dist(at, DEST))
+    assert speed <= SETTLE_SPEED_MPS + 0.05, speed
