@@ -47,6 +47,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", default="3840x2160")
     ap.add_argument("--drones", type=int, default=8)
+    ap.add_argument(
+        "--payload",
+        choices=("telemetry", "id"),
+        default="telemetry",
+        help="what the panels send: telemetry (48 bytes, as `flight run --led-port`) or the id "
+        "alone (as it sends with --camera-feedback until the camera has named the drone: "
+        "about 4 s a message on the far drones, so an 8 s scene names all 8)",
+    )
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--full-detect-every", type=int, default=6)
     ap.add_argument(
@@ -100,6 +108,8 @@ def main() -> int:
 
     def telemetry(i: int) -> Any:
         def payload(k: int, t: float) -> bytes:
+            if args.payload == "id":
+                return json.dumps({"id": i}, separators=(",", ":")).encode()
             body = {"id": i, "t": round(1765432100 + t, 2), "p": [1.0, 2.0, 3.0], "m": "CR"}
             return json.dumps(body, separators=(",", ":")).encode()[:48]
 
@@ -306,6 +316,7 @@ def run_server(
         "frame_size": [w, h],
         "drones": args.drones,
         "seconds": args.seconds,
+        "payload": args.payload,
         "full_detect_every": args.full_detect_every,
         "transport": args.transport,
         "codec": args.codec,
