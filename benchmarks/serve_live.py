@@ -53,7 +53,7 @@ def main() -> int:
         default="telemetry",
         help="what the panels send: telemetry (48 bytes, as `flight run --led-port`) or the id "
         "alone (as it sends with --camera-feedback until the camera has named the drone: "
-        "about 4 s a message on the far drones, so an 8 s scene names all 8)",
+        "5.6 s a message on the far drones: a scene of 12 s or more holds most drones' whole)",
     )
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--full-detect-every", type=int, default=6)

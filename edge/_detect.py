@@ -278,8 +278,8 @@ class BlobDetector(Detector):
         lit = False
         if px1 > px0 and py1 > py0:
             # Each colour's brightest pixel (rows reduced first: the view's fast axis order).
-            brightest = region(frame, py0, py1, px0, px1).max(axis=0).max(axis=0)
-            brightest = brightest.astype(np.float64)
+            panel = region(frame, py0, py1, px0, px1)
+            brightest = panel.max(axis=0).max(axis=0).astype(np.float64)
             # Brighter than the body and, in some colour, than the surroundings: a sky pixel
             # caught in the panel square of a tiny body is not a lit LED.
             lit = bool(

@@ -119,13 +119,13 @@ async def test_edge_serve_on_the_streamed_truth_identifies_the_flying_drones_and
         errors.append(own)
         if not (own <= 3 * m.sigma_px + 2.0 * WIRE_PER_FRAME_PX and own < other):
             wrong.append((m, own, other))
+    assert len(measured) > 300  # measured through much of the flight, not once
     latencies = sorted(x for m in measured if (x := camera.latency_s(m, offset)) is not None)
     errors.sort()
     print(f"frame offset {offset}; error to the frame's truth p50 {errors[len(errors) // 2]:.1f}"
           f" px, max {errors[-1]:.1f} px; render to server p50 "
           f"{latencies[len(latencies) // 2]:.3f} s, max {latencies[-1]:.3f} s")  # fmt: skip
     assert not wrong, (offset, wrong[:5])
-    assert len(measured) > 300  # measured through much of the flight, not once
 
     # flight report: the paper's table from the runners' logs and the edge record.
     out = tmp_path / "report"
