@@ -17,6 +17,11 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   two drones never wait for each other and three-drone cycles cannot form.
 * **Several opponents**: the detour is chosen among candidate velocities checked against *all*
   peers over the horizon; the drone waits if any conflicting opponent is nearer and moving.
+* **Chained no-entry areas** (a dead peer's descent column, drones side by side): areas linked
+  two by two by gaps the drone's own image cannot pass through are gone around as one. The
+  tangents are those to the whole chain, a heading into its angular span costs as much as
+  turning back, and the side chosen stays committed while the opponent is any of its areas
+  (round one area at a time, the shorter way round each led along the chain and back).
 * **Waiting is only for opponents that will move**: an opponent that is itself waiting,
   holding, arrived or offline will not clear the path, so the drone detours at once.
 * **Waiting drones that block each other** (possible only through stale or inconsistent
@@ -1135,6 +1140,8 @@ class _Headings(NamedTuple):
     tangent_ok: npt.NDArray[np.bool_]  # (D,) the tangents exist (an opponent, not touching)
     has_opp: npt.NDArray[np.bool_]  # (D,)
     opp_col: npt.NDArray[np.intp]  # (D,) the opponent's column (a placeholder where none)
+    chain: npt.NDArray[np.bool_]  # (D, N) the opponent and the areas chained to it
+    shadow: npt.NDArray[np.bool_]  # (D, A) headings into a chain of two or more areas
 
 
 def _detour(
@@ -1230,13 +1237,88 @@ def _detour_headings(
         )
     n_dir = params.detour_directions
     ring = base[:, None] + 2 * math.pi * np.arange(n_dir)[None, :] / n_dir
-    reach = (_radius(p, base_r, params) + _radius(q, s.peer_r[opp_col], params) + s.margin) * 1.1
+    own_rho = _radius(p, base_r, params)
+    reach = (own_rho + _radius(q, s.peer_r[opp_col], params) + s.margin) * 1.1
     dq = wq - w
     dn = np.hypot(dq[:, 0], dq[:, 1])
     a0 = np.arctan2(dq[:, 1], dq[:, 0])
+    chain = _opponent_chains(s, drows, opp_col, has_opp, own_rho, params)
+    lo, hi = _chain_span(s, w, a0, chain, own_rho, params)
+    # The tangents to the whole chain: around a dead peer's descent column, say, not around
+    # whichever of its areas is the opponent this tick (the shorter way round one of them
+    # leads along the column, and the next one's shorter way back: a drone went to and fro
+    # beside such a column for 110 s on PX4).
+    angles = np.concatenate([(a0 + hi)[:, None], (a0 + lo)[:, None], ring], axis=1)  # (D, A)
+    tangent_ok = has_opp & (dn > reach) & (hi - lo < 2 * math.pi - 1e-6)
+    # A heading into the angular span of a chain hits one of its areas, however far off it
+    # is; beyond the look-ahead that would be found only once it was too late to turn the
+    # other way round.
+    rel = np.angle(np.exp(1j * (ring - a0[:, None])))
+    in_span = ((rel > lo[:, None]) & (rel < hi[:, None])) | (rel - 2 * math.pi > lo[:, None])
+    in_span |= rel + 2 * math.pi < hi[:, None]
+    multi = (chain.sum(axis=1) >= 2) & tangent_ok
+    shadow = np.concatenate([np.zeros((nd, 2), bool), in_span & multi[:, None]], axis=1)
+    return _Headings(p, w, base, angles, tangent_ok, has_opp, opp_col, chain, shadow)
+
+
+def _opponent_chains(
+    s: _Situation,
+    drows: npt.NDArray[np.intp],
+    opp_col: npt.NDArray[np.intp],
+    has_opp: npt.NDArray[np.bool_],
+    own_rho: FloatArray,
+    params: PlannerParams,
+) -> npt.NDArray[np.bool_]:
+    """Per detouring drone (D rows), the swarm's columns (N) whose no-entry areas are chained to
+    its opponent's: linked two by two by gaps its own image cannot pass through (the reach the
+    tangents keep from each). Only drones that will not move on their own make a chain (two
+    flying drones close together part again); the opponent alone where it has none linked."""
+    nd, n = drows.size, s.swarm.ids.size
+    chain = np.zeros((nd, n), dtype=bool)
+    chain[np.arange(nd), opp_col] = has_opp
+    still = s.swarm.stationary
+    if n < 2 or not (has_opp & still[opp_col]).any():
+        return chain
+    q = s.swarm.pos
+    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
+    reach = (own_rho[:, None] + _radius(q, s.peer_r, params)[None, :] + s.margin) * 1.1  # (D, N)
+    others = (~s.swarm.ignore & still)[None, :] & (np.arange(n)[None, :] != s.rows[drows][:, None])
+    sep = np.hypot(wq[:, None, 0] - wq[None, :, 0], wq[:, None, 1] - wq[None, :, 1])
+    linked = sep[None, :, :] < reach[:, :, None] + reach[:, None, :]  # (D, N, N)
+    linked &= others[:, :, None] & others[:, None, :]
+    frontier = chain.copy()
+    while True:
+        grown = (linked & frontier[:, :, None]).any(axis=1) & ~chain
+        if not grown.any():
+            return chain
+        chain |= grown
+        frontier = grown
+
+
+def _chain_span(
+    s: _Situation,
+    w: FloatArray,
+    a0: FloatArray,
+    chain: npt.NDArray[np.bool_],
+    own_rho: FloatArray,
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The angles (lo, hi), from the opponent's direction ``a0``, within which the drone's
+    image would run into its chain: the union of each member's tangent interval. A member the
+    drone's image touches adds nothing (no tangents exist to it)."""
+    q = s.swarm.pos
+    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
+    reach = (own_rho[:, None] + _radius(q, s.peer_r, params)[None, :] + s.margin) * 1.1  # (D, N)
+    du = wq[None, :, 0] - w[:, None, 0]
+    dv = wq[None, :, 1] - w[:, None, 1]
+    dn = np.hypot(du, dv)
     da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
-    angles = np.concatenate([(a0 + da)[:, None], (a0 - da)[:, None], ring], axis=1)  # (D, A)
-    return _Headings(p, w, base, angles, has_opp & (dn > reach), has_opp, opp_col)
+    rel = np.angle(np.exp(1j * (np.arctan2(dv, du) - a0[:, None])))
+    usable = chain & (dn > reach)
+    lo = np.where(usable, rel - da, np.inf).min(axis=1)
+    hi = np.where(usable, rel + da, -np.inf).max(axis=1)
+    none = ~usable.any(axis=1)
+    return np.where(none, 0.0, lo), np.where(none, 0.0, hi)
 
 
 def _candidate_velocities(
@@ -1300,13 +1382,16 @@ def _candidate_costs(
     side = np.sign(dev)
     group = np.arange(n_c) // n_a
     cost = np.abs(dev) + 0.05 * (group >= 1)[None, :] + 0.1 * (group >= 2)[None, :]
+    cost = cost + np.where(np.tile(h.shadow, (1, 4)), math.pi, 0.0)
     mem_side = np.array([memories[k].detour_side for k in drows], dtype=np.int64)
     mem_opp = np.array(
         [-1 if memories[k].detour_opponent is None else memories[k].detour_opponent for k in drows],
         dtype=np.int64,
     )
-    opp_id = np.where(h.has_opp, s.swarm.ids[h.opp_col], -2)
-    committed = (mem_side != 0) & h.has_opp & (mem_opp == opp_id)
+    # The side stays committed while the opponent is any area of the chain the memory's
+    # opponent belongs to.
+    in_chain = (h.chain & (s.swarm.ids[None, :] == mem_opp[:, None])).any(axis=1)
+    committed = (mem_side != 0) & h.has_opp & in_chain
     cost = cost + np.where(committed[:, None] & (side == -mem_side[:, None]), math.pi, 0.0)
     return np.where(valid, cost, np.inf), side, mem_side
 

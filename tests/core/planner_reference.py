@@ -504,6 +504,26 @@ def _way_apart(p, away, gap_now, overlapping, peer_paths, peer_r, t, margin, bas
     return None
 
 
+def _chain(own_id, start, swarm, peer_r, own_rho, margin, params):
+    """The columns whose areas are linked to column ``start``'s, two by two, by gaps a disk of
+    image radius ``own_rho`` cannot pass through; only drones that will not move chain."""
+    if not swarm.stationary[start]:
+        return [start]
+    others = [j for j in range(swarm.ids.size)
+              if swarm.ids[j] != own_id and not swarm.ignore[j] and swarm.stationary[j]]
+    w = {j: swarm.pos[j][[0, 2]] / max(float(swarm.pos[j][1]), 1e-6) for j in others + [start]}
+    r = {j: (own_rho + float(_radius(swarm.pos[j], float(peer_r[j]), params)) + margin) * 1.1
+         for j in others + [start]}
+    members, todo = [start], [start]
+    while todo:
+        i = todo.pop()
+        for j in others:
+            if j not in members and math.hypot(*(w[i] - w[j])) < r[i] + r[j]:
+                members.append(j)
+                todo.append(j)
+    return members
+
+
 def _detour(
     own_id: int, p: FloatArray, dest: FloatArray, v_straight: FloatArray, memory: PlannerMemory,
     swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
@@ -536,17 +556,41 @@ def _detour(
         base_angle = math.atan2(off[1], off[0]) if math.hypot(off[0], off[1]) > 1e-9 else 0.0
     n_dir = params.detour_directions
     angles = base_angle + 2 * math.pi * np.arange(n_dir) / n_dir
-    # Exact image tangents to the opponent's disk, widened a little: the shorter way around.
+    # Exact image tangents to the opponent's chain (its disk, and those linked to it by gaps
+    # this drone's disk cannot pass through), widened a little: the shorter way around.
+    shadow = np.zeros(n_dir, dtype=bool)
+    chain_ids: set[int] = set()
     if opp_col >= 0:
         q = swarm.pos[cols][opp_col]
         wq = q[[0, 2]] / max(float(q[1]), 1e-6)
-        reach = float(_radius(p, base_r, params) + _radius(q, float(peer_r[cols][opp_col]), params))
+        own_rho = float(_radius(p, base_r, params))
+        reach = float(own_rho + _radius(q, float(peer_r[cols][opp_col]), params))
         reach = (reach + margin) * 1.1
         d = wq - w
         dn = math.hypot(d[0], d[1])
-        if dn > reach:
-            a0, da = math.atan2(d[1], d[0]), math.asin(reach / dn)
-            angles = np.concatenate([np.array([a0 + da, a0 - da]), angles])
+        a0 = math.atan2(d[1], d[0])
+        members = _chain(own_id, int(cols[opp_col]), swarm, peer_r, own_rho, margin, params)
+        chain_ids = {int(swarm.ids[j]) for j in members}
+        lo, hi, any_usable = 0.0, 0.0, False
+        for j in members:
+            qj = swarm.pos[j]
+            wj = qj[[0, 2]] / max(float(qj[1]), 1e-6)
+            rj = (own_rho + float(_radius(qj, float(peer_r[j]), params)) + margin) * 1.1
+            dj = math.hypot(wj[0] - w[0], wj[1] - w[1])
+            if dj <= rj:
+                continue
+            rel = math.atan2(math.sin(math.atan2(wj[1] - w[1], wj[0] - w[0]) - a0),
+                             math.cos(math.atan2(wj[1] - w[1], wj[0] - w[0]) - a0))
+            daj = math.asin(min(rj / dj, 1.0))
+            lo = min(lo, rel - daj) if any_usable else rel - daj
+            hi = max(hi, rel + daj) if any_usable else rel + daj
+            any_usable = True
+        if dn > reach and hi - lo < 2 * math.pi - 1e-6:
+            if len(members) >= 2:
+                rel = np.angle(np.exp(1j * (angles - a0)))
+                shadow = ((rel > lo) & (rel < hi)) | (rel - 2 * math.pi > lo) | (rel + 2 * math.pi < hi)
+            angles = np.concatenate([np.array([a0 + hi, a0 + lo]), angles])
+            shadow = np.concatenate([np.zeros(2, dtype=bool), shadow])
     v_y = float(v_straight[1])
     # Image speed: that of the straight path, but at least a fraction of the cruise speed.
     img_speed = max(float(np.hypot(*((v_straight[[0, 2]] - w * v_y) / y))),
@@ -576,7 +620,8 @@ def _detour(
     side = np.sign(dev)
     group = np.arange(n_c) // len(angles)
     cost = np.abs(dev) + 0.05 * (group >= 1) + 0.1 * (group >= 2)
-    same_opp = memory.detour_opponent == opponent and opponent is not None
+    cost = cost + np.where(np.concatenate([shadow] * len(groups)), math.pi, 0.0)
+    same_opp = opponent is not None and memory.detour_opponent in chain_ids
     if memory.detour_side != 0 and same_opp:
         cost = cost + np.where(side == -memory.detour_side, math.pi, 0.0)
     forced = rule == Rule.WAIT_TIMEOUT

@@ -103,6 +103,36 @@ def test_array_planner_equals_reference_along_simulated_flights(seed: int, sigma
     assert checked > 50
 
 
+@pytest.mark.parametrize("side", [-1, 0, 1])
+def test_array_planner_equals_reference_beside_a_chain_of_stationary_areas(side: int) -> None:
+    # A dead peer's descent column (offline areas 0.2 m apart, ids above the wire's) and an
+    # arrived drone beside it: drone 1 approaches along its path, a memory committed to either
+    # side of one of the areas or to none.
+    from flight import Mode
+
+    cam, params = Camera.simulation(), PlannerParams()
+    column = [
+        DroneState(1200 + k, 1, 0.0, (0.55, 7.08, 3.79 - 0.2 * k), (0.0, 0.0, 0.0),
+                   (0.55, 7.08, 3.79 - 0.2 * k), Mode.LANDING, online=False)
+        for k in range(20)
+    ]  # fmt: skip
+    beside = DroneState(3, 1, 0.0, (1.1, 7.2, 3.7), (0.0, 0.0, 0.0), (1.1, 7.2, 3.7), Mode.ARRIVED)
+    checked = 0
+    for x in np.linspace(-2.5, -0.3, 12):
+        for z in (1.0, 2.1, 3.0):
+            own = DroneState(1, 1, 0.0, (float(x), 5.0, z), (0.4, 0.0, 0.0), (3.0, 5.0, 2.5),
+                             Mode.DETOUR)  # fmt: skip
+            states = [own, beside, *column]
+            memories = [PlannerMemory(detour_side=side, detour_opponent=1205)] + [
+                PlannerMemory() for _ in states[1:]
+            ]
+            fast = plan_swarm(states, cam, params, memories, 2.0)[0]
+            slow = plan_swarm_reference(states, cam, params, memories, 2.0)[0]
+            assert _same(fast, slow), (x, z, fast, slow)
+            checked += fast[0].mode == Mode.DETOUR
+    assert checked > 10
+
+
 @pytest.mark.parametrize("seed", range(30))
 def test_plan_step_gives_the_bits_of_plan_swarm_in_any_peer_order(seed: int) -> None:
     states, _, memories = random_swarm(1000 + seed, uncertain=seed % 2 == 1)

@@ -159,6 +159,64 @@ def test_bounds_name_the_value_and_the_range() -> None:
         SafetyConfig(link_loss="fly on").validate()  # type: ignore[arg-type]
 
 
+# -- a dead peer's descent column is flown around as one area -------------------------------
+
+
+def _fly_past_a_column(
+    start: tuple[float, float, float], dest: tuple[float, float, float],
+    dead: tuple[float, float, float], lag_s: float, seconds: float,
+) -> tuple[float | None, list[tuple[float, float, float]], list[Peer]]:  # fmt: skip
+    """Drone 1 flown as the runner plans it (its flight parameters, 0.4 m/s), the vehicle
+    following each command with a first-order lag, past drone 2 that died flying at ``dead``.
+    Returns when it arrived (None: not within ``seconds``), its track and what it flew around."""
+    from flight.planner import PlannerMemory, plan_step
+    from flight.runner import flight_params
+
+    params = flight_params(PlannerParams(), CFG.rate_hz, 0.4)
+    dt = params.control_period_s
+    died = DroneState(2, 9, 0.0, dead, (0.0, 0.0, 0.0), (0.2, 7.0, 3.8), Mode.CRUISE, False)
+    sel = select_peers([Peer(died, 3.0)], CFG, ground_z=-1.0, own_id=1)
+    pos, vel, memory, t = list(start), [0.0, 0.0, 0.0], PlannerMemory(), 0.0
+    track: list[tuple[float, float, float]] = []
+    follow = 1.0 - math.exp(-dt / lag_s)
+    while t < seconds:
+        me = DroneState(1, len(track) + 1, t, tuple(pos), tuple(vel), dest, Mode.CRUISE)  # type: ignore[arg-type]
+        cmd, memory = plan_step(me, sel.peers, CAM, params, memory, t)
+        if cmd.mode == Mode.ARRIVED:
+            return t, track, sel.peers
+        vel = [v + (c - v) * follow for v, c in zip(vel, cmd.velocity, strict=True)]
+        pos = [x + v * dt for x, v in zip(pos, vel, strict=True)]
+        track.append((pos[0], pos[1], pos[2]))
+        t += dt
+    return None, track, sel.peers
+
+
+@pytest.mark.parametrize(("dead_z", "lag_s"), [(3.65, 0.3), (3.79, 0.3), (3.65, 0.6), (3.79, 0.6)])
+def test_a_drone_goes_over_a_dead_peer_s_descent_column_not_to_and_fro_beside_it(
+    dead_z: float, lag_s: float
+) -> None:
+    # Seen on PX4 (test_one_runner_killed...): drone 2 died climbing in drone 1's path; drone 1
+    # detoured round each area of its descent column by turns, the shorter way round one
+    # leading along the column and the next one's back, for 110 s beside it. The column goes
+    # down to the ground, so the way past it is over the top.
+    from flight.overlap import separation_matrix
+
+    start, dest = (-2.5, 5.0, 2.1), (3.0, 5.0, 2.5)
+    arrived, track, obstacles = _fly_past_a_column(
+        start, dest, (0.55, 7.08, dead_z), lag_s, 60.0
+    )  # fmt: skip
+    assert arrived is not None and arrived < 30.0, track[-1]
+    column = [o.state.position for o in obstacles]
+    assert len(column) > 20  # the peer and the obstacles of its way down
+    worst = min(
+        float(separation_matrix([p, *column], CAM, P.drone_radius_m)[0, 1:].min())
+        for p in track
+    )
+    assert worst > 0.0, worst * CAM.intrinsics.fx_px
+    # It went over the top: its image rose above the dead peer's.
+    assert max(p[2] / p[1] for p in track) > dead_z / 7.08
+
+
 # -- the take-off waits for a clear top of its column ------------------------------------------
 
 
