@@ -186,9 +186,12 @@ def main(argv: list[str] | None = None) -> int:
         for row in pool.imap(_one, seeds, chunksize=4):
             rows.append(row)
             if len(rows) % 50 == 0 or len(rows) == len(seeds):
+                # A log gets a line per 50 seeds, not carriage returns.
+                tty = sys.stderr.isatty()
                 print(
-                    f"\r{len(rows)}/{len(seeds)} seeds, {time.perf_counter() - t0:.0f} s",
-                    end="\n" if len(rows) == len(seeds) else "",
+                    f"{chr(13) if tty else ''}{len(rows)}/{len(seeds)} seeds, "
+                    f"{time.perf_counter() - t0:.0f} s",
+                    end="\n" if len(rows) == len(seeds) or not tty else "",
                     file=sys.stderr,
                     flush=True,
                 )
