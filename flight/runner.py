@@ -131,6 +131,9 @@ FLIGHT_APART_SPEED_MPS = 0.5
 SETTLE_SPEED_MPS = 0.15
 SETTLE_FOR_S = 1.0
 SETTLE_LIMIT_S = 8.0
+#: Stopped (SIGINT/SIGTERM) while holding the destination, the runner waits at most this long
+#: for such a moment before it hands over to HOLD (within :data:`STOP_BOUND_S`).
+STOP_SETTLE_LIMIT_S = 2.0
 #: Then in PX4's own HOLD, still (below SETTLE_SPEED_MPS) for this long, at most the limit.
 HOLD_BEFORE_LAND_S = 2.0
 HOLD_BEFORE_LAND_LIMIT_S = 6.0
@@ -932,6 +935,17 @@ class MissionRunner:
             # A failure came first (or with the stop): its outcome, not "stopped".
             return await self._abort(self._fatal)
         if self._phase == Phase.HOLD and cfg.on_arrival == "hold":
+            # As after --hold-for: PX4's HOLD holds wherever it takes over (seen on PX4: stopped
+            # 0.56 m off its destination mid-sway, the vehicle ended 1.1 m away).
+            if not await self._until_still(
+                self._settled, 0.0, STOP_SETTLE_LIMIT_S, raise_fatal=False
+            ):
+                self._say(
+                    f"drone {cfg.drone_id}: not slow at the destination within "
+                    f"{STOP_SETTLE_LIMIT_S:g} s of the stop; leaving it in HOLD where it is"
+                )
+            if self._fatal is not None:
+                return await self._abort(self._fatal)
             try:
                 await self._leave_offboard_into_hold()
             except VehicleError as exc:
@@ -980,18 +994,18 @@ class MissionRunner:
         below :data:`SETTLE_SPEED_MPS`, for ``for_s``), for at most :data:`SETTLE_LIMIT_S`
         (then it says so and goes on: ``then``); the control loop flies the hold meanwhile."""
 
-        def settled(own: DroneState) -> bool:
-            return (
-                math.dist(own.position, self.config.destination)
-                <= self.params.arrival_tolerance_m
-                and math.hypot(*own.velocity) <= SETTLE_SPEED_MPS
-            )
-
-        if not await self._until_still(settled, for_s, SETTLE_LIMIT_S, raise_fatal=True):
+        if not await self._until_still(self._settled, for_s, SETTLE_LIMIT_S, raise_fatal=True):
             self._say(
                 f"drone {self.config.drone_id}: not settled above the destination within "
                 f"{SETTLE_LIMIT_S:g} s; {then}"
             )
+
+    def _settled(self, own: DroneState) -> bool:
+        """Over the destination: within the arrival tolerance, below SETTLE_SPEED_MPS."""
+        return (
+            math.dist(own.position, self.config.destination) <= self.params.arrival_tolerance_m
+            and math.hypot(*own.velocity) <= SETTLE_SPEED_MPS
+        )
 
     async def _until_still(
         self, still: Callable[[DroneState], bool], for_s: float, limit_s: float, *,

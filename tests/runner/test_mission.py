@@ -175,6 +175,41 @@ async def test_before_arming_the_runner_makes_an_offboard_loss_a_position_hold()
 
 
 @pytest.mark.parametrize("seed", [0, 3])
+async def test_a_drone_stopped_while_holding_is_left_in_hold_at_a_moment_it_is_slow(
+    seed: int,
+) -> None:
+    # Seen on PX4 (flight demo, session 13): three runners holding until stopped were sent
+    # SIGTERM and handed over to HOLD at once, one of them 0.56 m off its destination
+    # mid-sway; PX4's HOLD kept that and more (1.1 m on the truth). Stopped the moment it
+    # arrives (0.24 to 0.28 m/s on these seeds, as above), it waits for a slow moment first.
+    from flight.supervisor import Phase
+
+    lat, lon, alt = FRAME.ground_below(START, 488.0)
+    vehicle = VirtualVehicle(Geodetic(lat, lon, alt), speed=SPEED, noise=NoiseSpec(), seed=seed)
+    config = _config(hold_for_s=None)
+    runner = MissionRunner(config, vehicle, VirtualStateBus(VirtualBus(), config.drone_id))
+    stop = asyncio.Event()
+
+    async def stop_once_holding() -> None:
+        while runner._phase != Phase.HOLD:
+            await asyncio.sleep(0.005)
+        stop.set()
+
+    async with flying(vehicle) as truth:
+        stopper = asyncio.create_task(stop_once_holding())
+        outcome = await asyncio.wait_for(runner.run(stop), 60.0)
+        await stopper
+    assert outcome.code == ExitCode.OK, outcome.message
+    assert "held until stopped" in outcome.message
+    assert vehicle.flight_mode == "HOLD" and vehicle.in_air
+    handover = max(k for k, m in enumerate(truth.modes) if m == "OFFBOARD")
+    at, speed = truth.samples[handover][0], truth.samples[handover][1]
+    tol = flight_params(PlannerParams(), 20.0).arrival_tolerance_m
+    assert math.dist(at, DEST) <= tol + 0.3, (at, math.dist(at, DEST))  # as above
+    assert speed <= SETTLE_SPEED_MPS + 0.05, speed
+
+
+@pytest.mark.parametrize("seed", [0, 3])
 async def test_a_drone_is_left_in_hold_at_a_moment_it_is_slow_at_its_destination(seed: int) -> None:
     # PX4's HOLD holds wherever the vehicle is when it takes over, braking from where it was
     # going. With PX4's recorded hold sway and estimator error (the stand-in's calibrated
