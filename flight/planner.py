@@ -1140,7 +1140,7 @@ class _Headings(NamedTuple):
     tangent_ok: npt.NDArray[np.bool_]  # (D,) the tangents exist (an opponent, not touching)
     has_opp: npt.NDArray[np.bool_]  # (D,)
     opp_col: npt.NDArray[np.intp]  # (D,) the opponent's column (a placeholder where none)
-    chain: npt.NDArray[np.bool_]  # (D, N) the opponent and the areas chained to it
+    chains: dict[int, npt.NDArray[np.intp]]  # row -> columns of its opponent's chain (2 or more)
     shadow: npt.NDArray[np.bool_]  # (D, A) headings into a chain of two or more areas
 
 
@@ -1242,23 +1242,27 @@ def _detour_headings(
     dq = wq - w
     dn = np.hypot(dq[:, 0], dq[:, 1])
     a0 = np.arctan2(dq[:, 1], dq[:, 0])
-    chain = _opponent_chains(s, drows, opp_col, has_opp, own_rho, params)
-    lo, hi = _chain_span(s, w, a0, chain, own_rho, params)
+    da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
+    lo, hi = -da, da
     # The tangents to the whole chain: around a dead peer's descent column, say, not around
     # whichever of its areas is the opponent this tick (the shorter way round one of them
     # leads along the column, and the next one's shorter way back: a drone went to and fro
     # beside such a column for 110 s on PX4).
+    chains = _opponent_chains(s, drows, opp_col, has_opp, own_rho, params)
+    for r, members in chains.items():
+        lo[r], hi[r] = _chain_span(s, w[r], a0[r], members, own_rho[r], params)
     angles = np.concatenate([(a0 + hi)[:, None], (a0 + lo)[:, None], ring], axis=1)  # (D, A)
     tangent_ok = has_opp & (dn > reach) & (hi - lo < 2 * math.pi - 1e-6)
     # A heading into the angular span of a chain hits one of its areas, however far off it
     # is; beyond the look-ahead that would be found only once it was too late to turn the
     # other way round.
-    rel = np.angle(np.exp(1j * (ring - a0[:, None])))
-    in_span = ((rel > lo[:, None]) & (rel < hi[:, None])) | (rel - 2 * math.pi > lo[:, None])
-    in_span |= rel + 2 * math.pi < hi[:, None]
-    multi = (chain.sum(axis=1) >= 2) & tangent_ok
-    shadow = np.concatenate([np.zeros((nd, 2), bool), in_span & multi[:, None]], axis=1)
-    return _Headings(p, w, base, angles, tangent_ok, has_opp, opp_col, chain, shadow)
+    shadow = np.zeros(angles.shape, dtype=bool)
+    for r in chains:
+        if tangent_ok[r]:
+            rel = np.angle(np.exp(1j * (ring[r] - a0[r])))
+            shadow[r, 2:] = ((rel > lo[r]) & (rel < hi[r])) | (rel - 2 * math.pi > lo[r])
+            shadow[r, 2:] |= rel + 2 * math.pi < hi[r]
+    return _Headings(p, w, base, angles, tangent_ok, has_opp, opp_col, chains, shadow)
 
 
 def _opponent_chains(
@@ -1268,57 +1272,62 @@ def _opponent_chains(
     has_opp: npt.NDArray[np.bool_],
     own_rho: FloatArray,
     params: PlannerParams,
-) -> npt.NDArray[np.bool_]:
-    """Per detouring drone (D rows), the swarm's columns (N) whose no-entry areas are chained to
-    its opponent's: linked two by two by gaps its own image cannot pass through (the reach the
-    tangents keep from each). Only drones that will not move on their own make a chain (two
-    flying drones close together part again); the opponent alone where it has none linked."""
-    nd, n = drows.size, s.swarm.ids.size
-    chain = np.zeros((nd, n), dtype=bool)
-    chain[np.arange(nd), opp_col] = has_opp
-    still = s.swarm.stationary
-    if n < 2 or not (has_opp & still[opp_col]).any():
-        return chain
-    q = s.swarm.pos
+) -> dict[int, npt.NDArray[np.intp]]:
+    """Per detouring drone (index into ``drows``) whose opponent has no-entry areas chained to
+    its own, the chain's columns: linked two by two by gaps the drone's own image cannot pass
+    through (the reach the tangents keep from each). Only drones that will not move on their
+    own make a chain (two flying drones close together part again). Rows whose opponent stands
+    alone are left out."""
+    chains: dict[int, npt.NDArray[np.intp]] = {}
+    still = s.swarm.stationary & ~s.swarm.ignore
+    cols = np.nonzero(still)[0]  # the columns a chain can hold, in order
+    rows_c = np.nonzero(has_opp & still[opp_col])[0]  # the rows whose opponent can chain
+    if rows_c.size == 0 or cols.size < 2:
+        return chains
+    q = s.swarm.pos[cols]
     wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
-    reach = (own_rho[:, None] + _radius(q, s.peer_r, params)[None, :] + s.margin) * 1.1  # (D, N)
-    others = (~s.swarm.ignore & still)[None, :] & (np.arange(n)[None, :] != s.rows[drows][:, None])
+    rho = _radius(q, s.peer_r[cols], params)
     sep = np.hypot(wq[:, None, 0] - wq[None, :, 0], wq[:, None, 1] - wq[None, :, 1])
-    linked = sep[None, :, :] < reach[:, :, None] + reach[:, None, :]  # (D, N, N)
-    linked &= others[:, :, None] & others[:, None, :]
-    frontier = chain.copy()
-    while True:
-        grown = (linked & frontier[:, :, None]).any(axis=1) & ~chain
-        if not grown.any():
-            return chain
-        chain |= grown
-        frontier = grown
+    # One row at a time (few detour round a drone that stays put): S x S, not D x N x N.
+    for r in rows_c.tolist():
+        reach = (own_rho[r] + rho + s.margin) * 1.1
+        ok = cols != s.rows[drows[r]]
+        linked = (sep < reach[:, None] + reach[None, :]) & ok[:, None] & ok[None, :]
+        member = cols == opp_col[r]
+        frontier = member.copy()
+        while True:
+            grown = linked[frontier].any(axis=0) & ~member
+            if not grown.any():
+                break
+            member |= grown
+            frontier = grown
+        if member.sum() >= 2:
+            chains[r] = cols[member]
+    return chains
 
 
 def _chain_span(
     s: _Situation,
     w: FloatArray,
-    a0: FloatArray,
-    chain: npt.NDArray[np.bool_],
-    own_rho: FloatArray,
+    a0: float,
+    members: npt.NDArray[np.intp],
+    own_rho: float,
     params: PlannerParams,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[float, float]:
     """The angles (lo, hi), from the opponent's direction ``a0``, within which the drone's
-    image would run into its chain: the union of each member's tangent interval. A member the
-    drone's image touches adds nothing (no tangents exist to it)."""
-    q = s.swarm.pos
+    image (at ``w``) would run into the chain ``members``: the union of each member's tangent
+    interval. A member the drone's image touches adds nothing (no tangents exist to it)."""
+    q = s.swarm.pos[members]
     wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
-    reach = (own_rho[:, None] + _radius(q, s.peer_r, params)[None, :] + s.margin) * 1.1  # (D, N)
-    du = wq[None, :, 0] - w[:, None, 0]
-    dv = wq[None, :, 1] - w[:, None, 1]
+    reach = (own_rho + _radius(q, s.peer_r[members], params) + s.margin) * 1.1
+    du, dv = wq[:, 0] - w[0], wq[:, 1] - w[1]
     dn = np.hypot(du, dv)
     da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
-    rel = np.angle(np.exp(1j * (np.arctan2(dv, du) - a0[:, None])))
-    usable = chain & (dn > reach)
-    lo = np.where(usable, rel - da, np.inf).min(axis=1)
-    hi = np.where(usable, rel + da, -np.inf).max(axis=1)
-    none = ~usable.any(axis=1)
-    return np.where(none, 0.0, lo), np.where(none, 0.0, hi)
+    rel = np.angle(np.exp(1j * (np.arctan2(dv, du) - a0)))
+    usable = dn > reach
+    if not usable.any():
+        return 0.0, 0.0
+    return float((rel - da)[usable].min()), float((rel + da)[usable].max())
 
 
 def _candidate_velocities(
@@ -1390,7 +1399,10 @@ def _candidate_costs(
     )
     # The side stays committed while the opponent is any area of the chain the memory's
     # opponent belongs to.
-    in_chain = (h.chain & (s.swarm.ids[None, :] == mem_opp[:, None])).any(axis=1)
+    opp_id = np.where(h.has_opp, s.swarm.ids[h.opp_col], -2)
+    in_chain = mem_opp == opp_id
+    for r, members in h.chains.items():
+        in_chain[r] = bool((s.swarm.ids[members] == mem_opp[r]).any())
     committed = (mem_side != 0) & h.has_opp & in_chain
     cost = cost + np.where(committed[:, None] & (side == -mem_side[:, None]), math.pi, 0.0)
     return np.where(valid, cost, np.inf), side, mem_side
