@@ -4,10 +4,12 @@ On a fresh machine: an embedded Mosquitto (Debian's ``mosquitto`` on a free loop
 a temporary configuration) unless ``--broker`` is given; N headless vehicles (the built-in
 PX4-compatible simulator, or real PX4 SITL with ``--px4-dir``), each spawned on the ground
 below its drone's start position; N ``flight run`` processes, one per drone, each taking off to
-its start height and flying to its destination. Once every drone holds at its destination (or
-at ``--max-time``) the runners are stopped (SIGTERM: they leave offboard into HOLD) and a
-report is written from the vehicles' ground truth: trajectories, the camera's image over time
-and the metrics of ``flight simulate`` (overlap frames, arrived, added distance, wait time).
+its start height and flying to its destination, holding there :data:`DEMO_HOLD_S` and ending
+its mission itself (``--hold-for``: it hands over to PX4's HOLD at a moment the drone is slow at
+its destination). Once every runner has ended (at ``--max-time`` the rest are stopped by
+SIGTERM) a report is written from the vehicles' ground truth: trajectories, the camera's image
+over time and the metrics of ``flight simulate`` (overlap frames, arrived, added distance, wait
+time).
 """
 
 from __future__ import annotations
@@ -141,6 +143,12 @@ def read_truth(path: Path, frame: CameraFrame, n: int) -> Truth:
     return Truth(np.array(times), np.array(walls), np.array(positions).reshape(-1, n, 3), modes,
                  np.array(in_air, dtype=bool).reshape(-1, n))  # fmt: skip
 
+
+#: How long each runner holds its destination before it ends its mission (``--hold-for``).
+#: Each ends by itself, at a moment its drone is slow at its destination: stopped all at once
+#: by SIGTERM instead, on PX4 a runner caught mid-sway (PX4's hold swings about 0.7 m) had at
+#: most the stop's 2 s to find one, and its vehicle ended 1.1 to 1.2 m away (session 13).
+DEMO_HOLD_S = 3.0
 
 #: How near its destination a vehicle must end, on ground truth, to count as arrived: the
 #: runner's 0.3 m arrival tolerance plus the largest hover sway recorded on PX4 v1.16 SIH
@@ -330,6 +338,7 @@ def cmd_demo(args: argparse.Namespace) -> int:  # noqa: C901 - the demo's one li
                 "--rate", f"{args.rate:g}",
                 "--speed", f"{params.speed_mps:g}",
                 "--log", str(log),
+                "--hold-for", f"{DEMO_HOLD_S:g}",
             ]  # fmt: skip
             if args.scenario:
                 argv += ["--scenario", str(args.scenario)]
@@ -340,10 +349,7 @@ def cmd_demo(args: argparse.Namespace) -> int:  # noqa: C901 - the demo's one li
         t0 = time.monotonic()
         logs = [logs_dir / f"drone{d.drone_id}.jsonl" for d in drones]
         while time.monotonic() - t0 < args.max_time:
-            done = [
-                p.poll() is not None or _holding(log) for p, log in zip(procs, logs, strict=True)
-            ]
-            if all(done):
+            if all(p.poll() is not None for p in procs):
                 break
             time.sleep(0.5)
         else:
@@ -391,19 +397,6 @@ def cmd_demo(args: argparse.Namespace) -> int:  # noqa: C901 - the demo's one li
     print(f"  metrics: {out / 'metrics.json'}; figures: {', '.join(f.name for f in figures)}")
     ok = all(c == 0 for c in codes) and bool(run.arrived.all()) and run.overlap_frames == 0
     return 0 if ok else 1
-
-
-def _holding(log: Path) -> bool:
-    """Has this runner reached its destination (its log shows it holding)?"""
-    try:
-        with log.open("rb") as handle:
-            handle.seek(0, os.SEEK_END)
-            size = handle.tell()
-            handle.seek(max(0, size - 4096))
-            tail = handle.read().decode("utf-8", errors="replace")
-    except OSError:
-        return False
-    return '"phase":"hold"' in tail
 
 
 def _read_log(path: Path) -> list[dict[str, Any]]:
