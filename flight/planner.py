@@ -1248,9 +1248,10 @@ def _detour_headings(
     # whichever of its areas is the opponent this tick (the shorter way round one of them
     # leads along the column, and the next one's shorter way back: a drone went to and fro
     # beside such a column for 110 s on PX4).
-    chains = _opponent_chains(s, drows, opp_col, has_opp, own_rho, params)
-    for r, members in chains.items():
-        lo[r], hi[r] = _chain_span(s, w[r], a0[r], members, own_rho[r], params)
+    chains: dict[int, npt.NDArray[np.intp]] = {}
+    spans = _opponent_chains(s, drows, opp_col, has_opp, w, a0, own_rho, params)
+    for r, (members, lo_r, hi_r) in spans.items():
+        chains[r], lo[r], hi[r] = members, lo_r, hi_r
     angles = np.concatenate([(a0 + hi)[:, None], (a0 + lo)[:, None], ring], axis=1)  # (D, A)
     tangent_ok = has_opp & (dn > reach) & (hi - lo < 2 * math.pi - 1e-6)
     # A heading into the angular span of a chain hits one of its areas, however far off it
@@ -1270,15 +1271,20 @@ def _opponent_chains(
     drows: npt.NDArray[np.intp],
     opp_col: npt.NDArray[np.intp],
     has_opp: npt.NDArray[np.bool_],
+    w: FloatArray,
+    a0: FloatArray,
     own_rho: FloatArray,
     params: PlannerParams,
-) -> dict[int, npt.NDArray[np.intp]]:
+) -> dict[int, tuple[npt.NDArray[np.intp], float, float]]:
     """Per detouring drone (index into ``drows``) whose opponent has no-entry areas chained to
-    its own, the chain's columns: linked two by two by gaps the drone's own image cannot pass
-    through (the reach the tangents keep from each). Only drones that will not move on their
-    own make a chain (two flying drones close together part again). Rows whose opponent stands
-    alone are left out."""
-    chains: dict[int, npt.NDArray[np.intp]] = {}
+    its own: the chain's columns, linked two by two by gaps the drone's own image cannot pass
+    through (the reach the tangents keep from each), and the angles (lo, hi) from the
+    opponent's direction ``a0`` within which the drone's image (at ``w``) would run into the
+    chain, the union of each member's tangent interval (a member the image touches adds
+    nothing: no tangents exist to it). Only drones that will not move on their own make a
+    chain (two flying drones close together part again). Rows whose opponent stands alone are
+    left out."""
+    chains: dict[int, tuple[npt.NDArray[np.intp], float, float]] = {}
     still = s.swarm.stationary & ~s.swarm.ignore
     cols = np.nonzero(still)[0]  # the columns a chain can hold, in order
     rows_c = np.nonzero(has_opp & still[opp_col])[0]  # the rows whose opponent can chain
@@ -1301,33 +1307,19 @@ def _opponent_chains(
                 break
             member |= grown
             frontier = grown
-        if member.sum() >= 2:
-            chains[r] = cols[member]
+        if member.sum() < 2:
+            continue
+        du, dv = wq[member, 0] - w[r, 0], wq[member, 1] - w[r, 1]
+        dn = np.hypot(du, dv)
+        da = np.arcsin(np.clip(reach[member] / np.maximum(dn, 1e-12), 0.0, 1.0))
+        rel = np.angle(np.exp(1j * (np.arctan2(dv, du) - a0[r])))
+        usable = dn > reach[member]
+        if usable.any():
+            span = float((rel - da)[usable].min()), float((rel + da)[usable].max())
+        else:
+            span = 0.0, 0.0
+        chains[r] = (cols[member], *span)
     return chains
-
-
-def _chain_span(
-    s: _Situation,
-    w: FloatArray,
-    a0: float,
-    members: npt.NDArray[np.intp],
-    own_rho: float,
-    params: PlannerParams,
-) -> tuple[float, float]:
-    """The angles (lo, hi), from the opponent's direction ``a0``, within which the drone's
-    image (at ``w``) would run into the chain ``members``: the union of each member's tangent
-    interval. A member the drone's image touches adds nothing (no tangents exist to it)."""
-    q = s.swarm.pos[members]
-    wq = q[:, [0, 2]] / np.maximum(q[:, 1], 1e-6)[:, None]
-    reach = (own_rho + _radius(q, s.peer_r[members], params) + s.margin) * 1.1
-    du, dv = wq[:, 0] - w[0], wq[:, 1] - w[1]
-    dn = np.hypot(du, dv)
-    da = np.arcsin(np.clip(reach / np.maximum(dn, 1e-12), 0.0, 1.0))
-    rel = np.angle(np.exp(1j * (np.arctan2(dv, du) - a0)))
-    usable = dn > reach
-    if not usable.any():
-        return 0.0, 0.0
-    return float((rel - da)[usable].min()), float((rel + da)[usable].max())
 
 
 def _candidate_velocities(

@@ -937,13 +937,10 @@ class MissionRunner:
         if self._phase == Phase.HOLD and cfg.on_arrival == "hold":
             # As after --hold-for: PX4's HOLD holds wherever it takes over (seen on PX4: stopped
             # 0.56 m off its destination mid-sway, the vehicle ended 1.1 m away).
-            if not await self._until_still(
-                self._settled, 0.0, STOP_SETTLE_LIMIT_S, raise_fatal=False
-            ):
-                self._say(
-                    f"drone {cfg.drone_id}: not slow at the destination within "
-                    f"{STOP_SETTLE_LIMIT_S:g} s of the stop; leaving it in HOLD where it is"
-                )
+            await self._settle(
+                then="leaving it in HOLD where it is", for_s=0.0, limit_s=STOP_SETTLE_LIMIT_S,
+                raise_fatal=False,
+            )  # fmt: skip
             if self._fatal is not None:
                 return await self._abort(self._fatal)
             try:
@@ -989,15 +986,18 @@ class MissionRunner:
             self._phase = phase
             raise
 
-    async def _settle(self, then: str = "landing anyway", for_s: float = SETTLE_FOR_S) -> None:
+    async def _settle(
+        self, then: str = "landing anyway", for_s: float = SETTLE_FOR_S,
+        limit_s: float = SETTLE_LIMIT_S, *, raise_fatal: bool = True,
+    ) -> None:  # fmt: skip
         """Hold the destination until the drone hovers there (within the arrival tolerance,
-        below :data:`SETTLE_SPEED_MPS`, for ``for_s``), for at most :data:`SETTLE_LIMIT_S`
-        (then it says so and goes on: ``then``); the control loop flies the hold meanwhile."""
-
-        if not await self._until_still(self._settled, for_s, SETTLE_LIMIT_S, raise_fatal=True):
+        below :data:`SETTLE_SPEED_MPS`, for ``for_s``), for at most ``limit_s`` (then it says
+        so and goes on: ``then``); the control loop flies the hold meanwhile. With
+        ``raise_fatal`` a failure meanwhile is raised."""
+        if not await self._until_still(self._settled, for_s, limit_s, raise_fatal=raise_fatal):
             self._say(
                 f"drone {self.config.drone_id}: not settled above the destination within "
-                f"{SETTLE_LIMIT_S:g} s; {then}"
+                f"{limit_s:g} s; {then}"
             )
 
     def _settled(self, own: DroneState) -> bool:
