@@ -74,8 +74,16 @@ TIMING_WINDOW = 64
 """Camera samples the phase estimate looks at (about 1 s at 60 fps)."""
 LOOKAHEAD = 3
 """Samples after a symbol's end the receiver waits for before reading it."""
-MAX_LOOKAHEAD = 48
-"""Samples it waits at most while the phase is ambiguous (see ``NrzDemodulator._estimate``)."""
+MAX_LOOKAHEAD = 160
+"""Samples it waits at most while the phase is ambiguous (see ``NrzDemodulator._estimate``).
+
+After that it guesses the arc nearest the phase it had, and a wrong guess costs a message
+when a later sample settles it the other way (a timing slip). That happens where a boundary
+drifts into a sample's exposure under a clock offset (frame phase 0.03 to 0.13 of a frame,
+-50 to -200 ppm): with one cell and on-off keying, blends read as "on" and a sample that
+settles it can take seconds to come. In that region 48 samples lost a middle message in 10
+of 150 random cases, 96 in 2 of 300, 160 in none of 450; elsewhere nothing changes. The wait
+delays the messages of an ambiguous stretch by at most 2.7 s at 60 fps."""
 _PHASES = 48  # grid of candidate boundary phases per symbol period
 _MIN_CHANGES = 4  # changes seen before the phase is believed
 _GUARD = 0.05  # samples between an exposure and a boundary for the sample to count as clean

@@ -21,7 +21,7 @@ from led_tx import (
     make_modulator,
     nrz_bit_rates,
 )
-from led_tx.nrz import scrambler, sync_symbols
+from led_tx.nrz import MAX_LOOKAHEAD, scrambler, sync_symbols
 
 Grid = np.ndarray
 EXPOSURE_S = 0.004
@@ -33,7 +33,7 @@ def film(
     ppm: float,
     gain: float = 8.0,
     lead: int = 6,
-    tail: int = 32,
+    tail: int = MAX_LOOKAHEAD // 2 + 8,
 ) -> tuple[list[Grid], list[tuple[int, int]]]:
     """A 60 fps global-shutter camera (4 ms exposure) filming symbols shown at 30/s.
 
@@ -105,6 +105,34 @@ def test_round_trip_through_an_unlocked_60fps_camera(
         counted = s.timing_slips + s.missed_symbols + s.frames_lost + s.crc_failures
         assert counted + s.bad_headers >= lost, s
     assert s.crc_failures + s.bad_headers <= 2
+
+
+@pytest.mark.parametrize(
+    ("phase", "ppm", "size"),
+    [
+        (0.055, -163.0, 2),  # the property test above drew this one in a CI run
+        (0.075, -179.9, 9),
+        (0.081, -123.4, 24),
+        (0.045, -77.1, 18),
+        (0.068, -91.2, 15),
+        (0.043, -143.6, 1),
+        (0.032, -76.1, 7),
+        (0.048, -106.0, 10),
+    ],
+)
+def test_a_boundary_drifting_into_an_exposure_costs_no_message_in_the_middle(
+    phase: float, ppm: float, size: int
+) -> None:
+    """One cell, on-off keying: as the slow LED clock moves the symbol boundaries into the
+    even samples' exposures, the phase is ambiguous between two arcs for seconds (a blend reads
+    "on"). A receiver that guessed too soon jumped twice and lost the middle message."""
+    mod = NrzModulator(cell_layout=CellLayout.WHOLE, keying=Keying.OOK)
+    sent = messages(3, size)
+    frames, _ = film(encode(mod, sent), phase, ppm)
+    demod = NrzDemodulator(keying=Keying.OOK)
+    got = demod.feed(frames)
+    assert got == sent, demod.stats
+    assert demod.stats.timing_slips == 0
 
 
 @pytest.mark.parametrize(
