@@ -10,7 +10,13 @@ Two sweeps (issue 11), each row one configuration flown on the same seeds:
   free of overlaps without the camera, and what the widening costs;
 * ``edge``: camera feedback (c) under GNSS bias 1 m, with the edge server's latency, pixel
   error, frame rate and missed frames made worse one at a time than the defaults (0.1 s, 1 px,
-  20 Hz, 5 %).
+  20 Hz, 5 %);
+* ``spec``: camera feedback (c) under GNSS bias 1 m with the edge server made *better*: latency
+  0.1 s down to none by pixel error 1 px down to 0.3 px, each row against issue 11's targets
+  (0 overlap frames, >= 99 % arrived, >= 90 % of the detours adding < 1 m); and one ablation,
+  ``widening only``: the defaults, but every drone shares its **true** position with the sigma
+  the fusion claims, so the planner's widening is all that differs from a run without error
+  (it wraps the simulator's private position-error model; a measurement, not a setting).
 
 Prints a table per sweep and writes every figure with ``--json``. Not a timed test.
 """
@@ -50,15 +56,58 @@ EDGE = [
 ]  # the defaults (0.1 s, 1 px, 20 Hz, 5 %): paper_quality.py --gnss-bias 1.0
 
 
+SPEC: list[dict[str, Any]] = [
+    {
+        "case": "c",
+        "gnss_bias_h_m": 1.0,
+        "camera_feedback": True,
+        "camera_latency_s": latency,
+        "camera_sigma_px": sigma,
+    }
+    for latency in (0.1, 0.05, 0.02, 0.0)
+    for sigma in (1.0, 0.5, 0.3)
+] + [{"case": "c", "gnss_bias_h_m": 1.0, "camera_feedback": True, "ablation": "widening only"}]
+TARGETS = {"overlap_frames": 0, "arrived_fraction": 0.99, "added_under_1m_fraction": 0.90}
+"""Issue 11's targets for (c); a row meets them when it has no overlap and both fractions."""
+
+
+class _TruthWithSigma:
+    """Wraps the simulator's position-error model: the sigmas it would share, on the true
+    positions (the ``widening only`` ablation)."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    def shared(self, seq: int, t: float, truth: Any, shared: Any) -> tuple[Any, Any]:
+        _, sigma = self._inner.shared(seq, t, truth, shared)
+        return truth.copy(), sigma
+
+
 def _one(job: tuple[dict[str, Any], int]) -> dict[str, Any]:
     config, seed = job
-    sim = dataclasses.replace(Scenario().sim, **{k: v for k, v in config.items() if k != "case"})
-    r = simulate_run(dataclasses.replace(Scenario(), sim=sim).validate(), seed, record=False)
+    settings = {k: v for k, v in config.items() if k not in ("case", "ablation")}
+    sim = dataclasses.replace(Scenario().sim, **settings)
+    scenario = dataclasses.replace(Scenario(), sim=sim).validate()
+    if config.get("ablation") == "widening only":
+        import flight.sim as sim_module
+
+        real = sim_module._PositionError
+        sim_module._PositionError = lambda *a, **k: _TruthWithSigma(real(*a, **k))  # type: ignore[misc,assignment]
+        try:
+            r = simulate_run(scenario, seed, record=False)
+        finally:
+            sim_module._PositionError = real  # type: ignore[misc]
+    else:
+        r = simulate_run(scenario, seed, record=False)
     return {
         "overlap_frames": int(r.overlap_frames),
         "arrived": int(r.arrived.sum()),
         "drones": len(r.drones),
         "deadlock": bool(r.deadlock),
+        "blocked": int(r.blocked.sum()),
         "held": int(r.held_uncertain.sum()),
         "added": [float(a) for a in r.added_distance_m],
         "image_error_px_max": float(r.image_error_px.max()),
@@ -77,23 +126,36 @@ def _row(config: dict[str, Any], runs: list[dict[str, Any]]) -> dict[str, Any]:
         "runs_with_overlap": sum(r["overlap_frames"] > 0 for r in runs),
         "arrived_fraction": sum(r["arrived"] for r in runs) / max(drones, 1),
         "deadlocks": sum(r["deadlock"] for r in runs),
+        "destination_blocked": sum(r["blocked"] for r in runs),
         "held_uncertain": sum(r["held"] for r in runs),
         "detouring_drones": int(added.size),
         "added_under_1m_fraction": float(np.mean(added < 1.0)) if added.size else None,
+        "added_distance_m_p90": float(np.percentile(added, 90)) if added.size else None,
         "image_error_px_max_median": float(np.median([r["image_error_px_max"] for r in runs])),
         "camera_fraction": float(np.mean(cams)) if cams else None,
     }
+
+
+def _meets_targets(row: dict[str, Any]) -> bool:
+    under = row["added_under_1m_fraction"]
+    return (
+        row["overlap_frames"] == TARGETS["overlap_frames"]
+        and row["arrived_fraction"] >= TARGETS["arrived_fraction"]
+        and under is not None
+        and under >= TARGETS["added_under_1m_fraction"]
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=100)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--sweep", choices=("accuracy", "edge", "both"), default="both")
+    ap.add_argument("--sweep", choices=("accuracy", "edge", "spec", "both"), default="both")
     ap.add_argument("--json", type=Path, dest="json_path")
     args = ap.parse_args(argv)
-    sweeps = {"accuracy": ACCURACY, "edge": EDGE}
-    chosen = list(sweeps) if args.sweep == "both" else [args.sweep]
+    sweeps: dict[str, list[dict[str, Any]]] = {"accuracy": ACCURACY, "edge": EDGE, "spec": SPEC}
+    # "both": the two sweeps of issue 11's first measurements, as before the spec sweep.
+    chosen = ["accuracy", "edge"] if args.sweep == "both" else [args.sweep]
     t0 = time.perf_counter()
     out: dict[str, Any] = {"seeds": args.seeds, "workers": args.workers}
     ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
@@ -103,14 +165,15 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{name}: {args.seeds} seeds per row; overlap frames (runs), arrived, "
                 "deadlocks, held (too uncertain), detours < 1 m, image error (px, median of "
-                "each run's worst), camera-corrected",
+                "each run's worst), camera-corrected"
+                + ("; issue 11's targets met?" if name == "spec" else ""),
                 flush=True,
             )
             for config in sweeps[name]:
                 runs = pool.map(_one, [(config, s) for s in range(args.seeds)], chunksize=2)
                 row = _row(config, runs)
                 rows.append(row)
-                label = ", ".join(f"{k}={v}" for k, v in config.items())
+                label = ", ".join(f"{k}={v}" for k, v in config.items() if k != "case")
                 under = row["added_under_1m_fraction"]
                 cam = row["camera_fraction"]
                 print(
@@ -119,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"{row['held_uncertain']:>5} "
                     f"{'-' if under is None else f'{100 * under:.1f} %':>8} "
                     f"{row['image_error_px_max_median']:7.1f} "
-                    f"{'-' if cam is None else f'{100 * cam:.1f} %'}",
+                    f"{'-' if cam is None else f'{100 * cam:.1f} %'}"
+                    + (f"  {'met' if _meets_targets(row) else 'missed'}" if name == "spec" else ""),
                     flush=True,
                 )
             out[name] = rows
