@@ -21,7 +21,10 @@ What the paper leaves open is decided here (each has a test in ``tests/core/test
   two by two by gaps the drone's own image cannot pass through are gone around as one. The
   tangents are those to the whole chain, a heading into its angular span costs as much as
   turning back, and the side chosen stays committed while the opponent is any of its areas
-  (round one area at a time, the shorter way round each led along the chain and back).
+  (round one area at a time, the shorter way round each led along the chain and back). The
+  side is remembered for ``SIDE_MEMORY_S`` after the detour ends: a drone that backed away from
+  a chain until its look-ahead cleared cruised at it again, detoured, chose afresh and, low
+  beside a dead peer's column, went down and up beside it for good.
 * **Waiting is only for opponents that will move**: an opponent that is itself waiting,
   holding, arrived or offline will not clear the path, so the drone detours at once.
 * **Waiting drones that block each other** (possible only through stale or inconsistent
@@ -169,6 +172,7 @@ class PlannerMemory:
     forced_detour: bool = False  # detouring because the wait timed out
     detour_side: int = 0  # +1 / -1: the side of the goal direction the detour keeps to
     detour_opponent: int | None = None
+    detour_at: float | None = None  # the last step that detoured (the side's age)
 
 
 @dataclass(frozen=True, slots=True)
@@ -716,7 +720,7 @@ def _plan_rows(
     forced = d.rule == _R[Rule.WAIT_TIMEOUT]
     if detour_rows.any():
         _detour(s, d, np.nonzero(detour_rows)[0], memories, camera, params)
-    return _commands_and_memories(s, d, memories, forced)
+    return _commands_and_memories(s, d, memories, forced, now)
 
 
 def _look_ahead(
@@ -1444,6 +1448,7 @@ def _commands_and_memories(
     d: _Decisions,
     memories: Sequence[PlannerMemory],
     forced: npt.NDArray[np.bool_],
+    now: float,
 ) -> list[tuple[Command, PlannerMemory]]:
     """The decisions as a command and a new memory per row. ``forced``: the row's detour
     (or hover or escape) is forced by a wait that timed out."""
@@ -1479,9 +1484,12 @@ def _commands_and_memories(
         v = vels[k]
         command = Command((v[0], v[1], v[2]), _MODES[modes_l[k]], reason)
         memory = _new_memory(
-            kind_l[k], memories[k], started_l[k], forced_l[k], side_l[k], opponent
+            kind_l[k], memories[k], started_l[k], forced_l[k], side_l[k], opponent, now
         )
         results[k] = (command, memory)
+    for k, m in enumerate(memories):
+        if m.detour_side != 0 and kind_l[k] == _RESET:
+            results[k] = (results[k][0], _carried_memory(m, now))
     return results
 
 
@@ -1492,15 +1500,16 @@ def _new_memory(
     forced: bool,
     side: int,
     opponent: int | None,
+    now: float,
 ) -> PlannerMemory:
     if outcome == _RESET:
-        return _FRESH
+        return _carried_memory(memory, now)
     if outcome == _START_WAIT:
         return replace(memory, wait_started=wait_started)
     if outcome == _CLEAR_WAIT:
         return memory if memory.wait_started is None else replace(memory, wait_started=None)
     if outcome == _DETOUR:
-        return PlannerMemory(None, forced, side, opponent)
+        return PlannerMemory(None, forced, side, opponent, now)
     if outcome == _HOVER:
         return replace(memory, forced_detour=forced, wait_started=memory.wait_started or None)
     return replace(memory, forced_detour=forced)  # ESCAPE
@@ -1513,6 +1522,20 @@ _R = {r: i for i, r in enumerate(_RULES)}
 _PLAIN_REASONS = {r: Reason(r) for r in Rule}
 _PLAIN_BY_INDEX = tuple(_PLAIN_REASONS[r] for r in _RULES)
 _FRESH = PlannerMemory()
+SIDE_MEMORY_S = 2.0
+"""For this long after its last detouring step a drone that cruises (or arrives) keeps the side
+and the opponent it detoured round; a detour round that opponent or its chain within it goes
+on on the same side (``Chained no-entry areas`` in the module's docstring)."""
+
+
+def _carried_memory(memory: PlannerMemory, now: float) -> PlannerMemory:
+    """The memory of a step that needs none of its own: the detour's side while it is recent."""
+    at = memory.detour_at
+    if memory.detour_side == 0 or at is None or not now - at <= SIDE_MEMORY_S:
+        return _FRESH
+    if memory.wait_started is None and not memory.forced_detour:
+        return memory
+    return PlannerMemory(None, False, memory.detour_side, memory.detour_opponent, at)
 
 
 def _reach(

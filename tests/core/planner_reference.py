@@ -18,7 +18,9 @@ import numpy.typing as npt
 
 from flight._state import DroneState, Mode, Peer, Vec3
 from flight.camera import Camera, FloatArray
-from flight.planner import APART_TURNS_DEG, NEAR_PLANE_M, Command, PlannerMemory, PlannerParams, Reason, Rule
+from flight.planner import (
+    APART_TURNS_DEG, NEAR_PLANE_M, SIDE_MEMORY_S, Command, PlannerMemory, PlannerParams, Reason, Rule,
+)
 
 # Only the planner's public names: its private helpers may be restructured at will, so the
 # reference has its own (the planner's numpy arithmetic, without its C kernels).
@@ -132,6 +134,14 @@ def _gap(a, b, ra_m, rb_m, params, margin):
 def _limit_rows(v, limit):
     s = np.sqrt(np.einsum("ij,ij->i", v, v))
     return v * np.where(s > limit, limit / np.maximum(s, 1e-12), 1.0)[:, None]
+
+
+def _kept(memory, now):
+    """A step with no memory of its own keeps only a recent detour's side and opponent."""
+    if memory.detour_side != 0 and memory.detour_at is not None and now - memory.detour_at <= SIDE_MEMORY_S:
+        return PlannerMemory(detour_side=memory.detour_side, detour_opponent=memory.detour_opponent,
+                             detour_at=memory.detour_at)
+    return PlannerMemory()
 
 
 def _vec(v):
@@ -257,11 +267,11 @@ def _plan_rows(
                             replace(memory, wait_started=None)))
             continue
         if simple_arrived[k]:
-            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()))
+            results.append((Command((0.0, 0.0, 0.0), Mode.ARRIVED, Reason(Rule.ARRIVED)), _kept(memory, now)))
             continue
         if simple_cruise[k]:
             results.append(
-                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), PlannerMemory())
+                (Command(_vec(v_straight[k]), Mode.CRUISE, Reason(Rule.PATH_CLEAR)), _kept(memory, now))
             )
             continue
         cols = np.nonzero(neighbour[k])[0]
@@ -345,7 +355,7 @@ def _plan_one(
         float(np.linalg.norm(own_vel)) > params.arrival_speed_mps
     )
     if dist <= params.arrival_tolerance_m and slow_enough:
-        return Command(zero, Mode.ARRIVED, Reason(Rule.ARRIVED)), PlannerMemory()
+        return Command(zero, Mode.ARRIVED, Reason(Rule.ARRIVED)), _kept(memory, now)
 
     # Straight velocity, slowing so as not to overshoot within one control period.
     speed = min(params.speed_mps, dist / params.control_period_s)
@@ -366,7 +376,7 @@ def _plan_one(
     if not conflicting.any() and range_ok:
         return (
             Command(_vec(v_straight), Mode.CRUISE, Reason(Rule.PATH_CLEAR)),
-            PlannerMemory(),
+            _kept(memory, now),
         )
 
     # Who is the opponent: the earliest conflict (then lowest id).
@@ -401,7 +411,7 @@ def _plan_one(
                     t_j = int(np.nonzero(cols == t_col)[0][0])
                     return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths,
                                    peer_r, t, margin, base_r, camera, params, Rule.MAKE_WAY,
-                                   t_id, t_j, detectable_now, make_way_from=swarm.dest[t_col])
+                                   t_id, t_j, detectable_now, now, make_way_from=swarm.dest[t_col])
         return (
             Command(zero, Mode.HOLD, Reason(Rule.DESTINATION_BLOCKED, dest_blocked,
                                             "destination lies in its no-entry area")),
@@ -446,11 +456,11 @@ def _plan_one(
             return (
                 Command(_vec(v_straight), Mode.CRUISE,
                         Reason(Rule.PATH_CLEAR, int(conf_ids[k]), "the nearer drone detours ahead")),
-                PlannerMemory(),
+                _kept(memory, now),
             )
 
     return _detour(own_id, p, dest, v_straight, memory, swarm, cols, peer_paths, peer_r, t,
-                   margin, base_r, camera, params, rule, opponent, j, detectable_now)
+                   margin, base_r, camera, params, rule, opponent, j, detectable_now, now)
 
 
 def _destination_blocked(
@@ -528,7 +538,7 @@ def _detour(
     own_id: int, p: FloatArray, dest: FloatArray, v_straight: FloatArray, memory: PlannerMemory,
     swarm: _Swarm, cols: npt.NDArray[np.intp], peer_paths: FloatArray, peer_r: FloatArray,
     t: FloatArray, margin: float, base_r: float, camera: Camera, params: PlannerParams,
-    rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool,
+    rule: Rule, opponent: int | None, opp_col: int, detectable_now: bool, now: float,
     make_way_from: FloatArray | None = None,
 ) -> tuple[Command, PlannerMemory]:
     """Move around the no-entry areas in the own x-z plane, keeping the depth motion.
@@ -631,7 +641,7 @@ def _detour(
         chosen_side = int(side[k]) if side[k] != 0 else (memory.detour_side or 1)
         mem = PlannerMemory(
             wait_started=None, forced_detour=forced, detour_side=chosen_side,
-            detour_opponent=opponent,
+            detour_opponent=opponent, detour_at=now,
         )
         return Command(_vec(cand[k]), Mode.DETOUR, Reason(rule, opponent)), mem
     # Nowhere free: hover if hovering is safe, else back away from whatever closes in.

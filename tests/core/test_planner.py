@@ -21,6 +21,7 @@ from flight import DroneState, Mode, Peer
 from flight.camera import Camera
 from flight.overlap import overlap_matrix
 from flight.planner import (
+    SIDE_MEMORY_S,
     Command,
     PlannerConfigError,
     PlannerMemory,
@@ -945,3 +946,18 @@ def test_planning_with_bad_parameters_is_refused(change: dict[str, float]) -> No
     bad = dataclasses.replace(P, **change)  # type: ignore[arg-type]
     with pytest.raises(PlannerConfigError):
         step(NEAR, FAR, params=bad)
+
+
+def test_a_detour_s_side_outlives_a_moment_of_cruising_and_no_more() -> None:
+    # A drone that backed away from a chain until its look-ahead cleared came back, detoured
+    # and chose its side afresh (tests/runner/test_supervisor.py, the low drone beside a
+    # column): the side it went round by is kept for SIDE_MEMORY_S after its last detour.
+    me = DroneState(1, 1, 10.0, (0.0, 6.0, 2.0), (0.0, 0.0, 0.0), (2.0, 6.0, 2.0), Mode.CRUISE)
+    detoured = PlannerMemory(detour_side=-1, detour_opponent=5, detour_at=10.0 - SIDE_MEMORY_S / 2)
+    cmd, memory = plan_step(me, [], CAM, P, detoured, 10.0)
+    assert cmd.mode == Mode.CRUISE
+    assert (memory.detour_side, memory.detour_opponent) == (-1, 5)
+    assert memory.detour_at == detoured.detour_at  # its age runs from the detour, not renewed
+    later = dataclasses.replace(me, stamp=10.0 + SIDE_MEMORY_S)
+    _, memory = plan_step(later, [], CAM, P, memory, 10.0 + SIDE_MEMORY_S)
+    assert memory == PlannerMemory()

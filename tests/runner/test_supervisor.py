@@ -217,6 +217,32 @@ def test_a_drone_goes_over_a_dead_peer_s_descent_column_not_to_and_fro_beside_it
     assert max(p[2] / p[1] for p in track) > dead_z / 7.08
 
 
+@pytest.mark.parametrize(
+    ("start_z", "dest_z"), [(0.0, 0.2), (-0.3, -0.2), (0.5, 0.6), (-0.5, -0.5)]
+)
+def test_a_drone_low_beside_a_tall_column_goes_over_it_not_down_and_up_beside_it(
+    start_z: float, dest_z: float
+) -> None:
+    # Low beside a column that reaches the ground, the shorter way round its nearest area was
+    # down; at the ground it turned up, backed away until its look-ahead cleared, cruised at
+    # the column again and chose afresh, down: down and up beside it for good (none of the
+    # four arrived in 90 s). The detour's side now outlives a moment of cruising.
+    from flight.overlap import separation_matrix
+
+    dead_z = 3.65
+    arrived, track, obstacles = _fly_past_a_column(
+        (-2.5, 5.0, start_z), (3.0, 5.0, dest_z), (0.55, 7.08, dead_z), 0.3, 90.0
+    )  # fmt: skip
+    assert arrived is not None and arrived < 60.0, track[-1]
+    column = [o.state.position for o in obstacles]
+    worst = min(
+        float(separation_matrix([p, *column], CAM, P.drone_radius_m)[0, 1:].min())
+        for p in track
+    )
+    assert worst > 0.0, worst * CAM.intrinsics.fx_px
+    assert max(p[2] / p[1] for p in track) > dead_z / 7.08
+
+
 # -- the take-off waits for a clear top of its column ------------------------------------------
 
 
