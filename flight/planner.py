@@ -1487,8 +1487,10 @@ def _commands_and_memories(
             kind_l[k], memories[k], started_l[k], forced_l[k], side_l[k], opponent, now
         )
         results[k] = (command, memory)
+    # The plain rows (special ones went through _new_memory) keep a recent detour's side.
+    special_l = special.tolist()
     for k, m in enumerate(memories):
-        if m.detour_side != 0 and kind_l[k] == _RESET:
+        if m.detour_side != 0 and not special_l[k]:
             results[k] = (results[k][0], _carried_memory(m, now))
     return results
 

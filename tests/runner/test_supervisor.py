@@ -191,6 +191,17 @@ def _fly_past_a_column(
     return None, track, sel.peers
 
 
+def _worst_clearance(track: list[tuple[float, float, float]], obstacles: list[Peer]) -> float:
+    """The smallest image clearance (normalised) of the track against what it flew around."""
+    from flight.overlap import separation_matrix
+
+    column = [o.state.position for o in obstacles]
+    return min(
+        float(separation_matrix([p, *column], CAM, P.drone_radius_m)[0, 1:].min())
+        for p in track
+    )
+
+
 @pytest.mark.parametrize(("dead_z", "lag_s"), [(3.65, 0.3), (3.79, 0.3), (3.65, 0.6), (3.79, 0.6)])
 def test_a_drone_goes_over_a_dead_peer_s_descent_column_not_to_and_fro_beside_it(
     dead_z: float, lag_s: float
@@ -199,19 +210,13 @@ def test_a_drone_goes_over_a_dead_peer_s_descent_column_not_to_and_fro_beside_it
     # detoured round each area of its descent column by turns, the shorter way round one
     # leading along the column and the next one's back, for 110 s beside it. The column goes
     # down to the ground, so the way past it is over the top.
-    from flight.overlap import separation_matrix
-
     start, dest = (-2.5, 5.0, 2.1), (3.0, 5.0, 2.5)
     arrived, track, obstacles = _fly_past_a_column(
         start, dest, (0.55, 7.08, dead_z), lag_s, 60.0
     )  # fmt: skip
     assert arrived is not None and arrived < 30.0, track[-1]
-    column = [o.state.position for o in obstacles]
-    assert len(column) > 20  # the peer and the obstacles of its way down
-    worst = min(
-        float(separation_matrix([p, *column], CAM, P.drone_radius_m)[0, 1:].min())
-        for p in track
-    )
+    assert len(obstacles) > 20  # the peer and the obstacles of its way down
+    worst = _worst_clearance(track, obstacles)
     assert worst > 0.0, worst * CAM.intrinsics.fx_px
     # It went over the top: its image rose above the dead peer's.
     assert max(p[2] / p[1] for p in track) > dead_z / 7.08
@@ -227,18 +232,12 @@ def test_a_drone_low_beside_a_tall_column_goes_over_it_not_down_and_up_beside_it
     # down; at the ground it turned up, backed away until its look-ahead cleared, cruised at
     # the column again and chose afresh, down: down and up beside it for good (none of the
     # four arrived in 90 s). The detour's side now outlives a moment of cruising.
-    from flight.overlap import separation_matrix
-
     dead_z = 3.65
     arrived, track, obstacles = _fly_past_a_column(
         (-2.5, 5.0, start_z), (3.0, 5.0, dest_z), (0.55, 7.08, dead_z), 0.3, 90.0
     )  # fmt: skip
     assert arrived is not None and arrived < 60.0, track[-1]
-    column = [o.state.position for o in obstacles]
-    worst = min(
-        float(separation_matrix([p, *column], CAM, P.drone_radius_m)[0, 1:].min())
-        for p in track
-    )
+    worst = _worst_clearance(track, obstacles)
     assert worst > 0.0, worst * CAM.intrinsics.fx_px
     assert max(p[2] / p[1] for p in track) > dead_z / 7.08
 
